@@ -1,0 +1,59 @@
+"""Flags spelled the same in every verb, and the parser that reports errors in one line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import NoReturn
+
+from doraemon_replay.config import Config, apply_overrides, preset
+from doraemon_replay.errors import EXIT_USAGE
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line on standard error and exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        sys.stderr.write(f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+        raise SystemExit(EXIT_USAGE)
+
+
+def non_negative_int(text: str) -> int:
+    try:
+        value = int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    value = non_negative_int(text)
+    if value == 0:
+        raise argparse.ArgumentTypeError("expected a positive integer, got 0")
+    return value
+
+
+def add_config_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", default="paper", choices=["paper", "authors_code"],
+                   help="parameter preset (default: paper)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value, e.g. --set retrieval.top_k=12 (repeatable)")
+
+
+def add_house_flags(p: argparse.ArgumentParser, *, default_seed: int | None = 0) -> None:
+    p.add_argument("--house-seed", type=non_negative_int, default=default_seed, metavar="S",
+                   help=f"seed of the generated house (default: {default_seed})")
+    p.add_argument("--mjcf", default=None, metavar="FILE",
+                   help="use your own MJCF scene instead of a generated house")
+    p.add_argument("--targets", default=None, metavar="JSON",
+                   help="with --mjcf: JSON naming the target objects")
+
+
+def add_debug_flag(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+
+
+def config_from(args: argparse.Namespace) -> Config:
+    return apply_overrides(preset(args.preset), args.overrides)

@@ -1,0 +1,70 @@
+"""Entry point of the ``doraemon`` console script.
+
+Exit codes (the README's table): 0 ok; 1 a check found a difference or
+damage; 2 usage error; 3 input error; 4 external service error; 130
+interrupted; 70 an internal error (a bug: rerun with --debug and report it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import traceback
+from collections.abc import Sequence
+
+from doraemon_replay import __version__
+from doraemon_replay.cli.common import OneLineParser
+from doraemon_replay.errors import EXIT_INTERRUPTED, DoraemonError
+
+EXIT_INTERNAL = 70
+
+# verb -> module under doraemon_replay.cli; each has add_arguments(parser) and run(args) -> int.
+VERBS: dict[str, str] = {
+    "demo": "demo",
+    "sim": "sim",
+}
+
+
+def build_parser() -> OneLineParser:
+    parser = OneLineParser(prog="doraemon", description="Record, replay, evaluate and view "
+                           "DORAEMON navigation episodes.")
+    parser.add_argument("--version", action="version", version=f"doraemon-replay {__version__}")
+    sub = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=OneLineParser)
+    for verb, module_name in VERBS.items():
+        module = importlib.import_module(f"doraemon_replay.cli.{module_name}")
+        doc = (module.__doc__ or "").strip().splitlines()
+        p = sub.add_parser(verb, help=doc[0] if doc else verb, description=module.__doc__,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "verb", None):
+        parser.print_help(sys.stderr)
+        return 2
+    debug = bool(getattr(args, "debug", False))
+    try:
+        return int(args._run(args) or 0)
+    except DoraemonError as exc:
+        if debug:
+            traceback.print_exc()
+        print(f"doraemon {args.verb}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print(f"doraemon {args.verb}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as exc:  # a bug: one line, unless --debug
+        if debug:
+            traceback.print_exc()
+        print(f"doraemon {args.verb}: internal error: {type(exc).__name__}: {exc} "
+              "(rerun with --debug for the traceback)", file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":
+    sys.exit(main())

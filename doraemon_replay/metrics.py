@@ -1,0 +1,282 @@
+"""Pure metric functions shared by the agent and the evaluators.
+
+Nothing here imports the simulator or the agent: these functions take plain
+arrays and numbers, so they run the same on sim logs, replays and robot logs.
+Formulas and their sources are in ``SPEC.md`` section 3.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+_EPS = 1e-12
+
+
+def spl(success: bool, shortest: float | None, path: float) -> float | None:
+    """Success weighted by path length for one episode: ``S * l / max(p, l)``.
+
+    ``None`` when there is no shortest path (a robot log without a goal).
+    """
+    if shortest is None or not math.isfinite(shortest):
+        return None
+    if not success:
+        return 0.0
+    denom = max(path, shortest)
+    return 1.0 if denom <= _EPS else shortest / denom
+
+
+def discrete_steps(
+    action_type: str, r: float, theta: float, *, forward_step: float = 0.25,
+    delta_theta_deg: float = 30.0,
+) -> int:
+    """Discrete-action steps equivalent to one polar action (SPEC.md section 3).
+
+    ``stop -> 1``; otherwise ``max(ceil(r / forward_step) + ceil(|theta| / delta_theta), 1)``.
+    A tiny tolerance keeps exact multiples (0.5 m / 0.25 m) from rounding up.
+    """
+    if action_type == "stop":
+        return 1
+    moves = math.ceil(r / forward_step - 1e-9) if r > 0 else 0
+    turns = math.ceil(abs(math.degrees(theta)) / delta_theta_deg - 1e-9) if theta else 0
+    return max(moves + turns, 1)
+
+
+def path_length(xy: np.ndarray) -> float:
+    """Sum of segment lengths of an ``(N, 2)`` polyline."""
+    xy = np.asarray(xy, dtype=np.float64)
+    if len(xy) < 2:
+        return 0.0
+    return float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
+
+
+def path_eta(xy: np.ndarray) -> float:
+    """Path efficiency ``|p_T - p_0| / sum |p_t - p_(t-1)|`` in [0, 1].
+
+    No motion at all is the most stuck case: eta = 0, not a division by zero.
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    total = path_length(xy)
+    if total <= _EPS:
+        return 0.0
+    return float(min(1.0, np.hypot(*(xy[-1] - xy[0])) / total))
+
+
+def path_rho(xy: np.ndarray, yaw: np.ndarray) -> float:
+    """Rotation per metre ``sum |dtheta| / sum |dp|`` in rad/m.
+
+    Turning without moving gives ``inf`` (logs store it as null); neither
+    turning nor moving gives 0.
+    """
+    yaw = np.asarray(yaw, dtype=np.float64)
+    turn = float(np.sum(np.abs(_wrap(np.diff(yaw))))) if len(yaw) > 1 else 0.0
+    total = path_length(xy)
+    if total <= _EPS:
+        return math.inf if turn > _EPS else 0.0
+    return turn / total
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def covered_cells(xy: np.ndarray, cell: float) -> set[tuple[int, int]]:
+    """Grid cells touched by a polyline, sampled at a quarter cell."""
+    xy = np.asarray(xy, dtype=np.float64)
+    if len(xy) == 0:
+        return set()
+    pts = [xy[:1]]
+    for a, b in itertools.pairwise(xy):
+        n = max(1, math.ceil(float(np.hypot(*(b - a))) / (cell / 4.0)))
+        t = np.arange(1, n + 1, dtype=np.float64)[:, None] / n
+        pts.append(a + t * (b - a))
+    idx = np.floor(np.concatenate(pts) / cell).astype(np.int64)
+    return set(map(tuple, np.unique(idx, axis=0).tolist()))
+
+
+def area_gain(window_xy: np.ndarray, history_xy: np.ndarray, cell: float) -> float:
+    """Area (m^2) of cells the window's path covers that the earlier path had not."""
+    new = covered_cells(window_xy, cell) - covered_cells(history_xy, cell)
+    return len(new) * cell * cell
+
+
+@dataclass(frozen=True, slots=True)
+class StuckWindow:
+    """The stuck metrics of one window and its score (the code's points)."""
+
+    eta: float
+    rho: float  # may be inf
+    path: float
+    area_gain: float
+    score: float
+
+
+def stuck_window(
+    xy: np.ndarray, yaw: np.ndarray, history_xy: np.ndarray, *, eta_threshold: float = 0.25,
+    eta_points: float = 4.0, area_gain_threshold: float = 0.35, area_points: float = 3.0,
+    area_cell: float = 0.25, rho_threshold: float = 2.0, rho_path_max: float = 0.5,
+    rho_points: float = 3.0,
+) -> StuckWindow:
+    """Score one window of poses: eta, rho on a short path, and the area gained."""
+    eta = path_eta(xy)
+    rho = path_rho(xy, yaw)
+    length = path_length(xy)
+    gain = area_gain(xy, history_xy, area_cell)
+    score = 0.0
+    if eta < eta_threshold:
+        score += eta_points
+    if gain < area_gain_threshold:
+        score += area_points
+    if length < rho_path_max and rho > rho_threshold:
+        score += rho_points
+    return StuckWindow(eta=eta, rho=rho, path=length, area_gain=gain, score=score)
+
+
+def stuck_flags_consecutive(scores: Sequence[float | None], threshold: float, k: int) -> list[bool]:
+    """The paper's rule: stuck where the last ``k`` window scores are all >= threshold.
+
+    ``None`` marks a step whose window has not filled yet (never stuck).
+    """
+    flags: list[bool] = []
+    run = 0
+    for s in scores:
+        run = run + 1 if (s is not None and s >= threshold) else 0
+        flags.append(run >= k)
+    return flags
+
+
+def stuck_flags_rolling(scores: Sequence[float | None], threshold: float, n: int) -> list[bool]:
+    """The authors' code's rule: stuck where the mean of the last ``n`` scores exceeds threshold."""
+    flags: list[bool] = []
+    recent: list[float] = []
+    for s in scores:
+        if s is None:
+            recent.clear()
+            flags.append(False)
+            continue
+        recent.append(s)
+        del recent[:-n]
+        flags.append(len(recent) == n and sum(recent) / n > threshold)
+    return flags
+
+
+def aori(r_overlap: float, d_norm: float, *, w_c: float = 0.8, w_d: float = 0.2) -> float:
+    """``AORI = 1 - (w_c (1 - r_overlap)^2 + w_d (1 - d_norm))``; lower is better."""
+    return 1.0 - (w_c * (1.0 - r_overlap) ** 2 + w_d * (1.0 - d_norm))
+
+
+def visible_cells(
+    depth: np.ndarray, k: np.ndarray, t_world_camera: np.ndarray, *, grid: float,
+    stride: int = 4, max_depth: float = 5.0,
+) -> np.ndarray:
+    """Integer ``(N, 2)`` ground-grid cells seen by a depth image (unique, sorted).
+
+    ``k`` is the 3x3 intrinsic matrix, ``t_world_camera`` the 4x4 camera pose
+    (OpenCV axes). Pixels are subsampled by ``stride``; invalid or far depth is
+    ignored. Each valid pixel is unprojected and dropped onto the floor plane.
+    """
+    d = np.asarray(depth, dtype=np.float32)[::stride, ::stride]
+    h, w = d.shape
+    v, u = np.mgrid[0:h, 0:w]
+    u = u * stride
+    v = v * stride
+    ok = np.isfinite(d) & (d > 0) & (d <= max_depth)
+    if not np.any(ok):
+        return np.zeros((0, 2), dtype=np.int64)
+    z = d[ok].astype(np.float64)
+    x = (u[ok] - k[0, 2]) / k[0, 0] * z
+    y = (v[ok] - k[1, 2]) / k[1, 1] * z
+    pts = np.stack([x, y, z], axis=1) @ t_world_camera[:3, :3].T + t_world_camera[:3, 3]
+    cells = np.floor(pts[:, :2] / grid).astype(np.int64)
+    return np.unique(cells, axis=0)
+
+
+class AoriPaper:
+    """The paper's AORI over the camera's visible region, one update per step.
+
+    ``r_overlap`` at step t is the share of earlier steps whose visible region
+    shares at least ``explore_threshold`` cells with step t's;
+    ``d_norm = min(1, N_obs / lambda)``, ``N_obs`` the cells seen at least
+    ``explore_threshold`` times, ``lambda = eta * |A_t| / map_area * t``.
+    """
+
+    def __init__(self, *, grid: float = 0.1, explore_threshold: int = 3, density_eta: float = 0.8,
+                 map_size_m: float = 50.0, w_c: float = 0.8, w_d: float = 0.2) -> None:
+        self.grid = grid
+        self.threshold = explore_threshold
+        self.eta = density_eta
+        self.map_area = map_size_m * map_size_m
+        self.w_c, self.w_d = w_c, w_d
+        self.reset()
+
+    def reset(self) -> None:
+        self._steps: list[np.ndarray] = []
+        self._counts: dict[int, int] = {}
+        self.r_overlap = 0.0
+        self.d_norm = 0.0
+
+    @staticmethod
+    def _keys(cells: np.ndarray) -> np.ndarray:
+        cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+        return np.unique((cells[:, 0] << 32) ^ (cells[:, 1] & 0xFFFFFFFF))
+
+    def update(self, cells: np.ndarray) -> float:
+        """Add one step's visible cells; return the AORI after it."""
+        keys = self._keys(cells)
+        t = len(self._steps) + 1
+        if self._steps:
+            hits = sum(
+                1 for prev in self._steps
+                if np.count_nonzero(np.isin(prev, keys, assume_unique=True)) >= self.threshold
+            )
+            self.r_overlap = hits / (t - 1)
+        self._steps.append(keys)
+        for key in keys.tolist():
+            self._counts[key] = self._counts.get(key, 0) + 1
+        observed_area = len(self._counts) * self.grid * self.grid
+        lam = self.eta * observed_area / self.map_area * t
+        n_obs = sum(1 for c in self._counts.values() if c >= self.threshold)
+        self.d_norm = min(1.0, n_obs / lam) if lam > 0 else 0.0
+        return aori(self.r_overlap, self.d_norm, w_c=self.w_c, w_d=self.w_d)
+
+
+class AoriPosition:
+    """The authors' code's AORI over a disk around the position (works on odometry alone).
+
+    The disk radius in cells is ``int(radius / grid)`` as the code computes it
+    (``int(0.6 / 0.2) == 2`` in floating point). ``r_overlap`` is the share of
+    visited cells visited more than once; ``d_norm = min(1, steps / cells / 10)``.
+    """
+
+    def __init__(self, *, grid: float = 0.2, radius: float = 0.6, w_c: float = 0.8,
+                 w_d: float = 0.2) -> None:
+        self.grid = grid
+        self.cells_radius = int(radius / grid)
+        r = self.cells_radius
+        dy, dx = np.mgrid[-r:r + 1, -r:r + 1]
+        keep = dx * dx + dy * dy <= r * r
+        self._disk = np.stack([dx[keep], dy[keep]], axis=1)
+        self.w_c, self.w_d = w_c, w_d
+        self.reset()
+
+    def reset(self) -> None:
+        self._counts: dict[tuple[int, int], int] = {}
+        self.steps = 0
+        self.r_overlap = 0.0
+        self.d_norm = 0.0
+
+    def update(self, x: float, y: float) -> float:
+        """Add one step's position; return the AORI after it."""
+        self.steps += 1
+        centre = np.array([math.floor(x / self.grid), math.floor(y / self.grid)], dtype=np.int64)
+        for cx, cy in (self._disk + centre).tolist():
+            self._counts[(cx, cy)] = self._counts.get((cx, cy), 0) + 1
+        cells = len(self._counts)
+        revisited = sum(1 for c in self._counts.values() if c > 1)
+        self.r_overlap = revisited / cells
+        self.d_norm = min(1.0, self.steps / cells / 10.0)
+        return aori(self.r_overlap, self.d_norm, w_c=self.w_c, w_d=self.w_d)

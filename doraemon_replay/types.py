@@ -1,0 +1,171 @@
+"""Plain typed records shared by the simulator, the agent, the logs and the evaluators.
+
+Conventions (one place, used everywhere): z-up world frame, metres, yaw in
+radians counter-clockwise from +x, time in integer nanoseconds of sim time
+from the episode start. Pixel coordinates have their origin at the centre of
+the top-left pixel (OpenCV's convention).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+ActionType = Literal["move", "turn_around", "stop", "escape"]
+ACTION_TYPES: tuple[str, ...] = ("move", "turn_around", "stop", "escape")
+
+# The six ObjectNav categories of HM3D; every generated house holds some of them.
+OBJECTNAV_CATEGORIES: tuple[str, ...] = ("chair", "bed", "sofa", "toilet", "tv_monitor", "plant")
+
+
+def wrap_angle(angle: float) -> float:
+    """Wrap an angle to [-pi, pi)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass(frozen=True, slots=True)
+class Pose:
+    """A planar robot pose in the world frame; ``z`` is the base height (0 on the floor)."""
+
+    x: float
+    y: float
+    z: float = 0.0
+    yaw: float = 0.0
+
+    def xy(self) -> np.ndarray:
+        """The position as a float64 array ``[x, y]``."""
+        return np.array([self.x, self.y], dtype=np.float64)
+
+    def to_dict(self) -> dict[str, float]:
+        return {"x": self.x, "y": self.y, "z": self.z, "yaw": self.yaw}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, float]) -> Pose:
+        return cls(
+            x=float(data["x"]), y=float(data["y"]), z=float(data.get("z", 0.0)),
+            yaw=float(data.get("yaw", 0.0)),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Action:
+    """A polar action: rotate by ``theta`` (counter-clockwise), then move forward ``r``.
+
+    A turn-around is ``r = 0, theta = pi``; a stop is ``r = 0, theta = 0``.
+    """
+
+    type: ActionType
+    r: float = 0.0
+    theta: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.type not in ACTION_TYPES:
+            raise ValueError(f"unknown action type {self.type!r}; expected one of {ACTION_TYPES}")
+        if not (math.isfinite(self.r) and math.isfinite(self.theta)) or self.r < 0.0:
+            raise ValueError(f"action needs a finite r >= 0 and a finite theta, got {self}")
+
+    @classmethod
+    def move(cls, r: float, theta: float) -> Action:
+        return cls("move", float(r), float(theta))
+
+    @classmethod
+    def stop(cls) -> Action:
+        return cls("stop", 0.0, 0.0)
+
+    @classmethod
+    def turn_around(cls) -> Action:
+        return cls("turn_around", 0.0, math.pi)
+
+    @property
+    def is_stop(self) -> bool:
+        return self.type == "stop"
+
+    def to_dict(self) -> dict[str, object]:
+        return {"type": self.type, "r": self.r, "theta": self.theta}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, object]) -> Action:
+        return cls(str(data["type"]), float(data["r"]), float(data["theta"]))  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True, slots=True)
+class CameraIntrinsics:
+    """Pinhole intrinsics in pixels; ``cx, cy`` use the pixel-centre origin convention."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    @classmethod
+    def from_hfov(cls, width: int, height: int, hfov_deg: float) -> CameraIntrinsics:
+        """Square-pixel intrinsics for a horizontal field of view."""
+        f = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
+        return cls(width, height, f, f, (width - 1) / 2.0, (height - 1) / 2.0)
+
+    @property
+    def vfov_deg(self) -> float:
+        return math.degrees(2.0 * math.atan((self.height / 2.0) / self.fy))
+
+    def matrix(self) -> np.ndarray:
+        return np.array(
+            [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=np.float64
+        )
+
+    def to_dict(self) -> dict[str, float | int]:
+        return {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy,
+                "cx": self.cx, "cy": self.cy}
+
+
+@dataclass(frozen=True, slots=True)
+class Task:
+    """What the agent is asked to find: an ObjectNav category, optionally an instruction."""
+
+    category: str
+    instruction: str | None = None
+
+    @property
+    def text(self) -> str:
+        """The words the agent reasons about: the instruction if given, else the category."""
+        return self.instruction if self.instruction else self.category.replace("_", " ")
+
+    def to_dict(self) -> dict[str, str | None]:
+        return {"category": self.category, "instruction": self.instruction}
+
+
+@dataclass(slots=True)
+class Observation:
+    """One RGB-D frame with the pose it was taken from.
+
+    ``rgb`` is ``(H, W, 3) uint8``; ``depth`` is ``(H, W) float32`` z-depth in
+    metres (0 where unknown); ``segmentation`` is ``(H, W) int32`` object ids of
+    the house spec (0 = no object; simulator only, ``None`` on a robot).
+    ``t_world_camera`` is the 4x4 pose of the camera (OpenCV axes: x right,
+    y down, z forward) in the world frame.
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    pose: Pose
+    intrinsics: CameraIntrinsics
+    t_world_camera: np.ndarray
+    step: int
+    t_ns: int
+    segmentation: np.ndarray | None = None
+    extras: dict[str, object] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class StepOutcome:
+    """What the world reports about one executed action (the ``info`` of ``step``)."""
+
+    moved: float
+    collided: bool
+    pose_before: Pose
+    pose_after: Pose
+    duration_s: float

@@ -1,0 +1,36 @@
+"""Shared test fixtures: small houses and environments at a reduced resolution."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+from doraemon_replay.config import Config, apply_overrides
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+
+
+@pytest.fixture(scope="session")
+def small_config() -> Config:
+    return apply_overrides(Config(), ["sim.width=160", "sim.height=90"])
+
+
+@pytest.fixture(scope="session")
+def house3():
+    from doraemon_replay.world.generator import generate_house
+
+    return generate_house(3)
+
+
+@pytest.fixture()
+def env3(house3, small_config):
+    from doraemon_replay.sim.env import NavEnv
+
+    env = NavEnv(house3, small_config)
+    yield env
+    env.close()

@@ -1,0 +1,62 @@
+"""The core-only check: no torch, no mujoco, and the evaluators still evaluate a fixture.
+
+Run by ``make test-core`` in a venv holding only the core dependencies.
+Exits non-zero on any failure, printing one line per check.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> int:
+    failures = 0
+    passed = 0
+    for heavy in ("torch", "mujoco", "gymnasium", "sentence_transformers", "rerun"):
+        if importlib.util.find_spec(heavy) is not None:
+            print(f"FAIL: {heavy} is installed in the core-only venv")
+            failures += 1
+        else:
+            passed += 1
+    import doraemon_replay.config
+    import doraemon_replay.metrics
+    import doraemon_replay.world.navgrid  # noqa: F401
+    from evaluators.measures import evaluate_episode
+
+    fixtures = sorted((ROOT / "fixtures" / "trajectories").glob("*[0-9].json"))
+    if not fixtures:
+        print("FAIL: no fixture trajectories found")
+        return 1
+    for path in fixtures:
+        before = failures
+        record = json.loads(path.read_text())
+        got = evaluate_episode(record["steps"], record["episode"])
+        want = json.loads(path.with_name(path.stem + ".expected.json").read_text())
+        for key, value in want.items():
+            ok = got[key] == value or (isinstance(value, float) and math.isclose(got[key], value))
+            if not ok:
+                print(f"FAIL: {path.name}: {key} = {got[key]!r}, expected {value!r}")
+                failures += 1
+        if failures > before:
+            continue
+        passed += 1
+        print(f"ok: {path.name}: success={got['success']} spl={got['spl']:.3f} "
+              f"path={got['path_length']:.2f} m aori_position={got['aori_position']:.3f}")
+    for mod in ("mujoco", "torch"):
+        if mod in sys.modules:
+            print(f"FAIL: evaluating a fixture imported {mod}")
+            failures += 1
+        else:
+            passed += 1
+    print(f"core-only: {passed} passed, {failures} failed")
+    return 1 if failures else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
