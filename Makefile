@@ -26,7 +26,7 @@ demo: $(STAMP)
 	$(VENV)/bin/doraemon demo
 
 test: $(STAMP)
-	$(PY) -m pytest
+	$(PY) -m pytest -m "not clip"
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check doraemon_replay recorders evaluators tests bench fixtures
@@ -47,7 +47,7 @@ test-clip:
 	test -x .venv-clip/bin/python || $(PYTHON) -m venv .venv-clip
 	.venv-clip/bin/pip install -q --upgrade pip
 	.venv-clip/bin/pip install -q -e ".[clip,dev]"
-	.venv-clip/bin/python -m pytest -m clip tests
+	.venv-clip/bin/python -m pytest -m clip tests/test_embedders.py
 
 clean:
 	rm -rf $(VENV) .venv-core .venv-clip demo-output

@@ -199,8 +199,12 @@ class VlmConfig:
     max_output_tokens: int = 1024
     timeout_s: float = 60.0
     max_retries: int = 4
+    retry_initial_s: float = 1.0  # first backoff delay; doubles with jitter
     budget_calls: int = 0  # per episode, 0 = unlimited
     budget_tokens: int = 0
+    budget_cost: float = 0.0  # per episode, in the currency of the prices below
+    price_in_per_mtok: float = 0.0  # cost estimate per million input tokens
+    price_out_per_mtok: float = 0.0
 
 
 @dataclass(frozen=True)

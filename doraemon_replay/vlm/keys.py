@@ -1,0 +1,57 @@
+"""The response-cache key: what makes two VLM requests "the same".
+
+``key = sha256(canonical JSON of {v, model, role, generation, prompt, images, ordinal})``:
+
+- ``generation``: temperature, top_p, max_output_tokens, each formatted with
+  ``format(x, ".6g")`` so no float repr can change a key;
+- ``prompt``: the exact text (prompts carry rounded numbers);
+- ``images``: for each image, the SHA-256 of its *decoded* pixels with dtype
+  and shape (not of PNG bytes, which a zlib or OpenCV upgrade can change);
+- ``ordinal``: how many identical requests came before this one in the
+  episode, so a temperature-1 model asked the same thing twice keeps both
+  answers in order.
+
+Canonical JSON sorts keys and uses compact separators, so dict order never
+matters. ``v`` is the key version; changing this recipe bumps it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import numpy as np
+
+from doraemon_replay.vlm.types import GenerationConfig, VlmRequest
+
+KEY_VERSION = 1
+
+
+def image_hash(image: np.ndarray) -> str:
+    """SHA-256 of decoded pixels, their dtype and shape."""
+    arr = np.ascontiguousarray(image)
+    h = hashlib.sha256()
+    h.update(f"{arr.dtype.str}|{'x'.join(map(str, arr.shape))}|".encode())
+    h.update(arr.tobytes())
+    return h.hexdigest()
+
+
+def _generation(cfg: GenerationConfig) -> dict[str, str]:
+    return {"temperature": format(cfg.temperature, ".6g"), "top_p": format(cfg.top_p, ".6g"),
+            "max_output_tokens": str(int(cfg.max_output_tokens))}
+
+
+def base_payload(request: VlmRequest) -> dict[str, object]:
+    """Everything in the key but the ordinal."""
+    return {"v": KEY_VERSION, "model": request.model, "role": request.role,
+            "generation": _generation(request.generation), "prompt": request.prompt,
+            "images": [image_hash(im) for im in request.images]}
+
+
+def canonical(payload: dict[str, object]) -> str:
+    return json.dumps(payload, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+
+
+def request_key(request: VlmRequest, ordinal: int) -> str:
+    return hashlib.sha256(canonical({**base_payload(request), "ordinal": int(ordinal)})
+                          .encode()).hexdigest()
