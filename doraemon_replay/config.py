@@ -160,7 +160,10 @@ class PrecisionConfig:
 
     gamma_step: float = 0.1
     min_step: float = 0.0  # the code keeps at least 0.2 m
-    trigger: Literal["first_vote", "exec_visible", "either"] = "either"
+    # "first_vote" (the code's rule, and "near the target" in the paper's words) is the
+    # default: "exec_visible" also fires on a target seen from afar, and moves of
+    # gamma_step * 1.7 m then crawl toward it for the rest of the episode.
+    trigger: Literal["first_vote", "exec_visible", "either"] = "first_vote"
 
 
 @dataclass(frozen=True)
@@ -268,7 +271,6 @@ PRESETS: dict[str, dict[str, Any]] = {
         "stuck.rule": "rolling_mean",
         "stuck.unit": "memory_nodes",
         "precision.min_step": 0.2,
-        "precision.trigger": "first_vote",
         "proposer.min_obstacle_clearance": 0.6,
         "aori.grid": 0.2,
     },

@@ -114,7 +114,8 @@ class OracleVlm:
                                              _dist(c.get("endpoint_px"), t["centroid_px"]),
                                              int(c["id"])))
             return (f"Stage 6: the {t['category'].replace('_', ' ')} is visible; arrow "
-                    f"{best['id']} leads toward it.\n" + json.dumps({"action": int(best["id"])}))
+                    f"{best['id']} leads toward it.\n"
+                    + json.dumps({"action": int(best["id"]), "target_visible": True}))
         objs = self._visible(ctx) or []
         room = likely_room(o["category"] for o in objs)
         leave = room is not None and not target_likely_in(str(ctx.get("target")), room)
@@ -131,7 +132,8 @@ class OracleVlm:
         best = max(cands, key=score)
         why = (f"this looks like a {room.replace('_', ' ')}, where a {ctx.get('target')} is "
                "unlikely, so head for a doorway" if leave else "explore where I have not been")
-        return f"Stage 5: the target is not in view; {why}.\n" + json.dumps({"action": int(best["id"])})
+        return (f"Stage 5: the target is not in view; {why}.\n"
+                + json.dumps({"action": int(best["id"]), "target_visible": False}))
 
 
 def _dist(a: Any, b: Any) -> float:

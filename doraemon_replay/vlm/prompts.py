@@ -69,5 +69,14 @@ def exec_prompt(task_text: str, candidates: Sequence[dict[str, Any]], memory: Se
         "3. Goal: does anything in view match the target's description or related objects?\n"
         "4. Scene: which directions are open, which are explored?\n"
         "5. Path: which arrow brings me closer to the target or to unexplored space?\n"
-        '6. Decision: answer with one JSON object {"action": k} naming one arrow number.'
+        '6. Decision: answer with one JSON object {"action": k, "target_visible": true|false} '
+        "naming one arrow number."
     )
+
+
+def plain_exec_prompt(task_text: str, candidates: Sequence[dict[str, Any]]) -> str:
+    """The prompt without the ventral stream (a VLMnav-style baseline): no graph, no stages."""
+    ids = ", ".join(str(c["id"]) for c in candidates)
+    return (f"{SYSTEM}\n\nTask: find {task_text}.\nThe numbered arrows on the image are the "
+            f"moves you can make ({ids}; 0 turns around). "
+            'Answer with one JSON object {"action": k}.')

@@ -1,0 +1,52 @@
+"""The step contract's output: a :class:`Decision` explains and replays one step.
+
+Plain data that serialises to JSON losslessly: floats are written with
+Python's shortest round-trip repr, infinities never appear (an infinite rho
+is null with ``rho_infinite``), embeddings are float32 values written as
+floats (exact).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from doraemon_replay.types import Action
+
+
+@dataclass
+class Decision:
+    step: int
+    t_ns: int
+    pose: dict[str, float]
+    action: Action
+    chosen: int | None
+    candidates: list[dict[str, Any]]
+    vlm: list[dict[str, Any]] = field(default_factory=list)
+    memory_added: dict[str, Any] | None = None
+    rebuild: dict[str, Any] | None = None
+    retrieval: dict[str, Any] | None = None
+    stuck: dict[str, Any] | None = None
+    escape: dict[str, Any] | None = None
+    precision: dict[str, Any] = field(default_factory=lambda: {"active": False, "trigger": None})
+    stop_vote: int | None = None
+    stop_votes: list[int] = field(default_factory=list)
+    fallback: dict[str, Any] | None = None
+    graph: dict[str, Any] | None = None
+    flags: list[str] = field(default_factory=list)
+    stop_reason: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["action"] = self.action.to_dict()
+        return d
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True, allow_nan=False)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Decision:
+        data = dict(d)
+        data["action"] = Action.from_dict(d["action"])
+        return cls(**data)

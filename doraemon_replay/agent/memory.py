@@ -1,0 +1,81 @@
+"""The topological map: memory nodes (pose, caption L_t, embedding s_t, target likelihood o_t)."""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from doraemon_replay.config import MemoryConfig
+from doraemon_replay.vlm.commonsense import USUAL_ROOMS
+
+ROOM_WORDS = ("bedroom", "bathroom", "kitchen", "living room", "dining room", "office", "hallway")
+OBJECT_WORDS = tuple(sorted({c.replace("_", " ") for c in USUAL_ROOMS} | {"tv", "monitor", "couch"}))
+
+
+def caption_keywords(caption: str, extra: tuple[str, ...] = ()) -> tuple[str, ...]:
+    """Object and room words found in a caption, in vocabulary order."""
+    text = " " + re.sub(r"[^a-z ]+", " ", caption.lower().replace("_", " ")) + " "
+    vocab = dict.fromkeys((*OBJECT_WORDS, *ROOM_WORDS, *extra))
+    return tuple(w for w in vocab if w and f" {w} " in text)
+
+
+@dataclass
+class MemoryNode:
+    id: int
+    step: int
+    t_s: float
+    x: float
+    y: float
+    yaw: float
+    caption: str
+    keywords: tuple[str, ...]
+    embedding: np.ndarray  # float32, unit norm
+    target_likelihood: float
+    neighbors: list[int] = field(default_factory=list)
+
+    def to_dict(self, *, with_embedding: bool = True) -> dict[str, object]:
+        d: dict[str, object] = {
+            "id": self.id, "step": self.step, "t_s": self.t_s, "x": self.x, "y": self.y,
+            "yaw": self.yaw, "caption": self.caption, "keywords": list(self.keywords),
+            "target_likelihood": self.target_likelihood, "neighbors": list(self.neighbors)}
+        if with_embedding:
+            d["embedding"] = [float(v) for v in self.embedding]
+        return d
+
+
+class TopologicalMap:
+    """Nodes every ``update_interval`` steps or ``sample_distance`` metres; edges to the
+    predecessor and to every node within ``connect_distance``."""
+
+    def __init__(self, cfg: MemoryConfig) -> None:
+        self.cfg = cfg
+        self.nodes: list[MemoryNode] = []
+        self._xy = np.zeros((0, 2))
+
+    def __len__(self) -> int:
+        return len(self.nodes)
+
+    def should_add(self, step: int, x: float, y: float) -> bool:
+        if not self.nodes:
+            return True
+        last = self.nodes[-1]
+        return (step - last.step >= self.cfg.update_interval
+                or math.hypot(x - last.x, y - last.y) > self.cfg.sample_distance)
+
+    def add(self, node: MemoryNode) -> MemoryNode:
+        if self.nodes:
+            d = np.hypot(self._xy[:, 0] - node.x, self._xy[:, 1] - node.y)
+            near = set(np.flatnonzero(d <= self.cfg.connect_distance).tolist())
+            near.add(len(self.nodes) - 1)  # the predecessor
+            node.neighbors = sorted(self.nodes[i].id for i in near)
+            for i in near:
+                self.nodes[i].neighbors.append(node.id)
+        self.nodes.append(node)
+        self._xy = np.vstack([self._xy, [[node.x, node.y]]])
+        return node
+
+    def edges(self) -> list[tuple[int, int]]:
+        return sorted({(min(n.id, m), max(n.id, m)) for n in self.nodes for m in n.neighbors})

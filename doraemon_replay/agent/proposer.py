@@ -1,0 +1,199 @@
+"""The action proposer (after VLMnav): depth -> navigability -> rays -> arrows.
+
+Every valid depth pixel (subsampled by a fixed stride) is unprojected into
+the world; its height above the floor makes it floor (navigable) or an
+obstacle (inside the body's height band). For each candidate direction the
+free distance is the smaller of the nearest obstacle point in a corridor as
+wide as the body (less the body's radius) and the farthest floor seen in it.
+Arrows are ``min(clip_frac * r_free, max_action_dist)`` long; short ones are
+dropped, explored ones rank after unexplored ones, kept arrows are spaced
+apart, and the turn-around (action 0) follows its cooldown. All of it is
+vectorised numpy; outputs are sorted and rounded, so equal inputs give equal
+candidates.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from doraemon_replay.agent.exploration import ExplorationMap
+from doraemon_replay.config import ProposerConfig, SimConfig
+from doraemon_replay.types import Observation
+
+DEPTH_STRIDE = 4
+DEFAULT_TURN = math.radians(60)
+BLOCKED_CONE = math.radians(35)
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One numbered arrow. ``theta`` is counter-clockwise from the heading; id 0 turns around."""
+
+    id: int
+    r: float
+    theta: float
+    r_free: float
+    endpoint_xy: tuple[float, float]
+    endpoint_px: tuple[float, float] | None
+    explored: bool
+    kind: str = "arrow"  # "arrow" | "turn_around" | "rotate" (a default when nothing is viable)
+
+    def to_dict(self) -> dict[str, object]:
+        return {"id": self.id, "r": self.r, "theta": self.theta, "r_free": self.r_free,
+                "endpoint_xy": list(self.endpoint_xy),
+                "endpoint_px": list(self.endpoint_px) if self.endpoint_px else None,
+                "explored": self.explored, "kind": self.kind}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, object]) -> Candidate:
+        px = d.get("endpoint_px")
+        return cls(int(d["id"]), float(d["r"]), float(d["theta"]), float(d["r_free"]),  # type: ignore[arg-type]
+                   tuple(d["endpoint_xy"]), tuple(px) if px else None,  # type: ignore[arg-type]
+                   bool(d["explored"]), str(d.get("kind", "arrow")))
+
+
+@dataclass(frozen=True)
+class PointCloud:
+    """Ground-plane points of one frame in the agent frame (x forward, y left)."""
+
+    floor: np.ndarray  # (N, 2)
+    obstacles: np.ndarray  # (M, 2)
+    valid_pixels: int
+
+
+def ground_points(obs: Observation, sim: SimConfig, tol: float) -> PointCloud:
+    """Unproject the depth image; split points into floor and obstacles by height."""
+    depth = np.asarray(obs.depth, dtype=np.float32)[::DEPTH_STRIDE, ::DEPTH_STRIDE]
+    h, w = depth.shape
+    v, u = np.mgrid[0:h, 0:w]
+    ok = np.isfinite(depth) & (depth > 0)
+    n_valid = int(ok.sum())
+    if n_valid == 0:
+        empty = np.zeros((0, 2))
+        return PointCloud(empty, empty, 0)
+    k = obs.intrinsics
+    z = depth[ok].astype(np.float64)
+    x = (u[ok] * DEPTH_STRIDE - k.cx) / k.fx * z
+    y = (v[ok] * DEPTH_STRIDE - k.cy) / k.fy * z
+    world = np.stack([x, y, z], axis=1) @ obs.t_world_camera[:3, :3].T + obs.t_world_camera[:3, 3]
+    dx, dy = world[:, 0] - obs.pose.x, world[:, 1] - obs.pose.y
+    c, s = math.cos(obs.pose.yaw), math.sin(obs.pose.yaw)
+    local = np.stack([c * dx + s * dy, -s * dx + c * dy], axis=1)
+    height = world[:, 2] - obs.pose.z
+    floor = np.abs(height) < tol
+    obstacle = (height >= tol) & (height <= sim.agent_height + 0.1)
+    return PointCloud(local[floor], local[obstacle], n_valid)
+
+
+def free_distances(cloud: PointCloud, thetas: np.ndarray, radius: float) -> np.ndarray:
+    """Free distance along each direction: min(nearest obstacle - radius, farthest floor)."""
+    d = np.stack([np.cos(thetas), np.sin(thetas)], axis=0)  # (2, K)
+    out = np.zeros(len(thetas))
+    if len(cloud.floor) == 0:
+        return out
+    along_f = cloud.floor @ d
+    perp_f = np.abs(cloud.floor[:, :1] * d[1] - cloud.floor[:, 1:] * d[0])
+    floor_reach = np.where((perp_f < radius) & (along_f > 0), along_f, 0.0).max(axis=0)
+    if len(cloud.obstacles):
+        along_o = cloud.obstacles @ d
+        perp_o = np.abs(cloud.obstacles[:, :1] * d[1] - cloud.obstacles[:, 1:] * d[0])
+        hit = (perp_o < radius) & (along_o > -radius)
+        nearest = np.where(hit, along_o, np.inf).min(axis=0)
+        out = np.minimum(floor_reach, nearest - radius)
+    else:
+        out = floor_reach
+    return np.maximum(out, 0.0)
+
+
+def project(obs: Observation, xy: tuple[float, float]) -> tuple[float, float] | None:
+    """Pixel of a floor point, or None behind the camera."""
+    inv = np.linalg.inv(obs.t_world_camera)
+    cam = inv @ np.array([xy[0], xy[1], obs.pose.z, 1.0])
+    if cam[2] <= 1e-6:
+        return None
+    k = obs.intrinsics
+    return (round(float(k.fx * cam[0] / cam[2] + k.cx), 2),
+            round(float(k.fy * cam[1] / cam[2] + k.cy), 2))
+
+
+class ActionProposer:
+    """Candidates for one frame; owns the exploration map and the turn-around cooldown."""
+
+    def __init__(self, cfg: ProposerConfig, sim: SimConfig, exploration: ExplorationMap) -> None:
+        self.cfg = cfg
+        self.sim = sim
+        self.exploration = exploration
+        self.last_turn_around: int | None = None
+        span = math.radians(cfg.fov_scale * sim.hfov_deg / 2.0)
+        step = 2 * math.pi / cfg.rotation_bins
+        n = int(math.floor(span / step))
+        self.thetas = np.arange(-n, n + 1) * step
+        self.last_r_free = np.zeros(len(self.thetas))
+
+    def propose(self, obs: Observation, *, scale: float = 1.0, min_step: float = 0.0,
+                blocked: tuple[float, ...] = ()) -> tuple[list[Candidate], PointCloud]:
+        """Candidates (action 0 first when allowed); ``scale`` shrinks moves in precision mode.
+
+        ``blocked`` holds world headings the body just failed to move along (an
+        obstacle too close for the camera to see): arrows within
+        ``BLOCKED_CONE`` of them are dropped.
+        """
+        cfg, pose = self.cfg, obs.pose
+        cloud = ground_points(obs, self.sim, cfg.navigable_height_tol)
+        r_free = free_distances(cloud, self.thetas, self.sim.agent_radius)
+        self.last_r_free = r_free
+        length = np.minimum(cfg.clip_frac * r_free, cfg.max_action_dist)
+        viable = (r_free > cfg.min_arrow_length) & (length >= cfg.min_action_dist)
+        for heading in blocked:
+            off = np.abs((pose.yaw + self.thetas - heading + np.pi) % (2 * np.pi) - np.pi)
+            viable &= off >= BLOCKED_CONE
+        rows = []
+        for k in np.flatnonzero(viable).tolist():
+            theta = float(self.thetas[k])
+            r = float(length[k])
+            yaw = pose.yaw + theta
+            end = (pose.x + r * math.cos(yaw), pose.y + r * math.sin(yaw))
+            rows.append((theta, r, float(r_free[k]), end, self.exploration.explored(*end)))
+        # Unexplored first, then longer, then straighter: a fixed, total order.
+        rows.sort(key=lambda t: (t[4], -round(t[1], 6), abs(t[0]), t[0]))
+        kept: list[tuple[float, float, float, tuple[float, float], bool]] = []
+        spacing = math.radians(cfg.min_arrow_spacing_deg) - 1e-9
+        for row in rows:
+            if all(abs(row[0] - other[0]) >= spacing for other in kept):
+                kept.append(row)
+        kept.sort(key=lambda t: -t[0])  # numbered left to right in the image
+        cands = []
+        for i, (theta, r, rf, _, explored) in enumerate(kept, start=1):
+            r_step = max(min_step, r * scale) if scale < 1.0 else r
+            r_step = min(r_step, r)
+            yaw = pose.yaw + theta
+            end = (round(pose.x + r_step * math.cos(yaw), 4), round(pose.y + r_step * math.sin(yaw), 4))
+            cands.append(Candidate(i, round(r_step, 4), round(theta, 6), round(rf, 4), end,
+                                   project(obs, end), explored))
+        if not cands:  # nothing viable: rotate in place to look elsewhere
+            for i, theta in enumerate((DEFAULT_TURN, -DEFAULT_TURN), start=1):
+                yaw = pose.yaw + theta
+                mark = (pose.x + math.cos(yaw), pose.y + math.sin(yaw))
+                cands.append(Candidate(i, 0.0, round(theta, 6), 0.0,
+                                       (round(pose.x, 4), round(pose.y, 4)), project(obs, mark),
+                                       False, "rotate"))
+        cooled = (self.last_turn_around is None
+                  or obs.step - self.last_turn_around > cfg.turn_around_cooldown)
+        if cooled or all(c.kind == "rotate" for c in cands):
+            cands.insert(0, Candidate(0, 0.0, round(math.pi, 6), 0.0,
+                                      (round(pose.x, 4), round(pose.y, 4)), None, False,
+                                      "turn_around"))
+        seen = [(pose.x + min(cfg.explored_frac * float(rf), cfg.max_action_dist)
+                 * math.cos(pose.yaw + float(t)),
+                 pose.y + min(cfg.explored_frac * float(rf), cfg.max_action_dist)
+                 * math.sin(pose.yaw + float(t)))
+                for t, rf in zip(self.thetas, r_free, strict=True) if rf > 0]
+        self.exploration.mark_rays(pose.x, pose.y, seen)
+        return cands, cloud
+
+    def note_action(self, step: int, candidate: Candidate | None) -> None:
+        if candidate is not None and candidate.kind == "turn_around":
+            self.last_turn_around = step

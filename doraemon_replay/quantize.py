@@ -1,0 +1,32 @@
+"""Observations as a log holds them: depth in whole millimetres (16-bit), RGB as stored.
+
+The recorder hands the agent this version of every frame, so a live run and
+its replay feed the agent bit-identical inputs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from doraemon_replay.types import Observation
+
+DEPTH_SCALE_MM = 1000.0
+MAX_DEPTH_MM = 65535
+
+
+def depth_to_mm(depth: np.ndarray) -> np.ndarray:
+    """Metres (float) to ``uint16`` millimetres; unknown (0, NaN, inf, negative) becomes 0."""
+    d = np.asarray(depth, dtype=np.float64)
+    mm = np.where(np.isfinite(d) & (d > 0), np.rint(d * DEPTH_SCALE_MM), 0.0)
+    return np.clip(mm, 0, MAX_DEPTH_MM).astype(np.uint16)
+
+
+def mm_to_depth(mm: np.ndarray) -> np.ndarray:
+    return (np.asarray(mm, dtype=np.float32) / np.float32(DEPTH_SCALE_MM)).astype(np.float32)
+
+
+def as_logged(obs: Observation) -> Observation:
+    """The observation with depth quantised exactly as the log stores it."""
+    return dataclasses.replace(obs, depth=mm_to_depth(depth_to_mm(obs.depth)))
