@@ -90,7 +90,15 @@ def _rank(items: list[Scored]) -> list[Scored]:
 def retrieve(hierarchy: Hierarchy | None, nodes: Sequence[MemoryNode], q: Query,
              cfg: RetrievalConfig) -> RetrievalResult:
     """Beam search from the root; nodes newer than the hierarchy are scored directly."""
-    by_leaf = {leaf_id(n): n for n in nodes}
+    positional = all(nodes[i].id == i for i in (0, len(nodes) - 1)) if nodes else True
+    by_leaf = None if positional else {leaf_id(n): n for n in nodes}
+
+    def leaf(child: str) -> MemoryNode | None:
+        if by_leaf is not None:
+            return by_leaf.get(child)
+        i = int(child[3:])
+        return nodes[i] if 0 <= i < len(nodes) else None
+
     expanded: list[list[Scored]] = []
     leaves: dict[str, Scored] = {}
     if hierarchy is not None:
@@ -102,10 +110,11 @@ def retrieve(hierarchy: Hierarchy | None, nodes: Sequence[MemoryNode], q: Query,
             frontier = [s.id for s in kept]
         for f in frontier:
             for child in hierarchy.nodes[f].children:
-                if child in by_leaf:
-                    leaves[child] = score(by_leaf[child], child, 3, q, cfg)
+                n = leaf(child)
+                if n is not None:
+                    leaves[child] = score(n, child, 3, q, cfg)
     covered = hierarchy.n_observations if hierarchy is not None else 0
-    for n in sorted(nodes, key=lambda m: m.id)[covered:]:
+    for n in nodes[covered:]:  # added since the last rebuild: scored directly
         leaves[leaf_id(n)] = score(n, leaf_id(n), 3, q, cfg)
     ranked = _rank(list(leaves.values()))[: cfg.top_k]
     failed = not ranked or ranked[0].score < cfg.failure_threshold
