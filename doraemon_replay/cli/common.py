@@ -57,3 +57,16 @@ def add_debug_flag(p: argparse.ArgumentParser) -> None:
 
 def config_from(args: argparse.Namespace) -> Config:
     return apply_overrides(preset(args.preset), args.overrides)
+
+
+def add_vlm_flags(p: argparse.ArgumentParser, *, default_cache: str,
+                  cache_choices: tuple[str, ...] = ("record", "replay", "fallback", "off")) -> None:
+    """``--vlm``, ``--vlm-model``, ``--vlm-base-url`` and ``--vlm-cache``; keys come from the
+    environment only (GEMINI_API_KEY / GOOGLE_API_KEY, OPENAI_API_KEY), never from flags."""
+    p.add_argument("--vlm", default="oracle", choices=["oracle", "gemini", "openai"],
+                   help="the VLM backend (default: oracle, the ground-truth stand-in)")
+    p.add_argument("--vlm-model", default=None, metavar="NAME", help="model name for the backend")
+    p.add_argument("--vlm-base-url", default=None, metavar="URL",
+                   help="endpoint (proxies, self-hosted servers, tests)")
+    p.add_argument("--vlm-cache", default=default_cache, choices=list(cache_choices),
+                   help=f"response cache mode (default: {default_cache})")

@@ -23,6 +23,9 @@ EXIT_INTERNAL = 70
 VERBS: dict[str, str] = {
     "demo": "demo",
     "sim": "sim",
+    "record": "record",
+    "doctor": "doctor",
+    "cache": "cache",
 }
 
 

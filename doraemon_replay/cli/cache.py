@@ -1,0 +1,60 @@
+"""Move VLM answers between logs: export the /doraemon/vlm records of logs into one cache file,
+or merge cache files.
+
+Example:
+
+    doraemon cache export logs/*.mcap --out answers.vlmcache.jsonl
+    doraemon cache import more.vlmcache.jsonl other.vlmcache.jsonl --out merged.vlmcache.jsonl
+
+A cache file is JSON lines: a header, then one record per answered request
+(the same records a log's /doraemon/vlm topic holds; no API key is ever in
+them). Replay and resim read one with --vlm-cache-file.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from doraemon_replay.cli.common import add_debug_flag
+from doraemon_replay.errors import InputError
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="action", metavar="ACTION", required=True,
+                           parser_class=type(p))
+    exp = sub.add_parser("export", help="logs -> one cache file")
+    exp.add_argument("logs", nargs="+", metavar="LOG")
+    exp.add_argument("--out", required=True, metavar="FILE")
+    exp.add_argument("--force", action="store_true")
+    add_debug_flag(exp)
+    imp = sub.add_parser("import", help="cache files -> one merged cache file")
+    imp.add_argument("caches", nargs="+", metavar="CACHE")
+    imp.add_argument("--out", required=True, metavar="FILE")
+    imp.add_argument("--force", action="store_true")
+    add_debug_flag(imp)
+    add_debug_flag(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    from doraemon_replay.log.reader import EpisodeLog
+    from doraemon_replay.vlm.cache import ResponseCache
+
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise InputError(f"{out} exists; pass --force to overwrite it")
+    cache = ResponseCache()
+    sources = args.logs if args.action == "export" else args.caches
+    for src in sources:
+        before = len(cache)
+        if args.action == "export":
+            with EpisodeLog(src) as log:
+                for record in log.vlm_records():
+                    cache.add(record)
+        else:
+            for record in ResponseCache.load(Path(src)).records():
+                cache.add(record)
+        print(f"{src}: {len(cache) - before} new answers")
+    cache.save(out)
+    print(f"wrote {len(cache)} answers to {out}")
+    return 0

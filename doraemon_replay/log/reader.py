@@ -1,0 +1,231 @@
+"""Reading episode logs: checked on open, streamed, with one clear error for every kind of damage.
+
+What the ``mcap`` reader does with damage (measured): the seeking reader
+raises a misleading ``RecordLengthLimitExceeded`` on a truncated file, a cut
+inside the summary raises ``struct.error``, and chunk decompression raises
+zstd errors. All of them become :class:`DamagedLog` naming the file and
+pointing at ``doraemon doctor --recover``; random bytes, empty files and
+other tools' MCAP files (ROS 2 bags) become :class:`NotOurLog`.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+
+from doraemon_replay.log import foxglove as fx
+from doraemon_replay.log.errors import DamagedLog, NewerSchema, NotOurLog
+from doraemon_replay.log.schema import (
+    CALIBRATION,
+    DEPTH,
+    EPISODE,
+    METADATA_NAME,
+    RGB,
+    SCHEMA_MAJOR,
+    SCHEMA_VERSION,
+    SEGMENTATION,
+    STEP,
+    VLM,
+    major_of,
+)
+from doraemon_replay.quantize import mm_to_depth
+from doraemon_replay.types import CameraIntrinsics, Observation, Pose
+
+MAGIC = b"\x89MCAP0\r\n"
+JSON_FIELDS = ("config", "house", "episode", "task", "seeds", "vlm", "camera", "robot",
+               "provenance", "ablation")
+READ_ERRORS: tuple[type[BaseException], ...] = (McapError, struct.error, EOFError, ValueError,
+                                                KeyError, IndexError, OSError)
+try:  # zstd and lz4 decompression errors are their own types
+    import zstandard
+
+    READ_ERRORS = (*READ_ERRORS, zstandard.ZstdError)
+except ImportError:  # pragma: no cover - mcap depends on zstandard
+    pass
+
+
+def _damaged(path: Path, exc: BaseException) -> DamagedLog:
+    detail = type(exc).__name__
+    if str(exc):
+        detail += f": {str(exc).splitlines()[0][:120]}"
+    return DamagedLog(f"{path}: truncated or damaged log ({detail}); run "
+                      f"'doraemon doctor {path} --recover OUT.mcap' to salvage its steps")
+
+
+@dataclass
+class Message:
+    topic: str
+    log_time: int
+    schema: str
+    data: Any  # a dict for JSON channels, a protobuf message otherwise
+
+
+def check_magic(path: Path) -> None:
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(len(MAGIC))
+    except FileNotFoundError:
+        raise NotOurLog(f"{path}: no such file") from None
+    except OSError as exc:
+        raise NotOurLog(f"{path}: cannot be read ({exc.strerror})") from None
+    if not head:
+        raise NotOurLog(f"{path}: empty file, not a log")
+    if head != MAGIC:
+        raise NotOurLog(f"{path}: not an MCAP file, so not a doraemon-replay log")
+
+
+class EpisodeLog:
+    """An opened, checked log. Iterate its messages, steps, VLM records and frames."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        check_magic(self.path)
+        self._fh = self.path.open("rb")
+        try:
+            self._reader = SeekingReader(self._fh, validate_crcs=True)
+            header = self._reader.get_header()
+            summary = self._reader.get_summary()
+            raw = None
+            for record in self._reader.iter_metadata():
+                if record.name == METADATA_NAME:
+                    raw = dict(record.metadata)
+                    break
+        except READ_ERRORS as exc:
+            self._fh.close()
+            raise _damaged(self.path, exc) from None
+        if raw is None:
+            self._fh.close()
+            who = f"profile {header.profile!r}, written by {header.library!r}"
+            hint = "; for a ROS 2 bag use 'doraemon import-ros2'" if header.profile == "ros2" else ""
+            raise NotOurLog(f"{self.path}: an MCAP file from another tool ({who}), not a "
+                            f"doraemon-replay log{hint}")
+        if summary is None:
+            self._fh.close()
+            raise _damaged(self.path, EOFError("no summary section"))
+        self.summary = summary
+        version = raw.get("schema_version", "0")
+        if major_of(version) > SCHEMA_MAJOR:
+            self._fh.close()
+            raise NewerSchema(f"{self.path}: log schema {version} is newer than this toolkit reads "
+                              f"({SCHEMA_VERSION}); it was written by doraemon-replay "
+                              f"{raw.get('toolkit_version', '?')}: upgrade to that version or newer")
+        self.raw_metadata = raw
+        self.metadata: dict[str, Any] = {}
+        for key, value in raw.items():
+            if key in JSON_FIELDS:
+                try:
+                    self.metadata[key] = json.loads(value)
+                except json.JSONDecodeError:
+                    self.metadata[key] = value
+            else:
+                self.metadata[key] = value
+        self._schemas = {sid: s.name for sid, s in summary.schemas.items()}
+
+    def close(self) -> None:
+        self._fh.close()
+
+    def __enter__(self) -> EpisodeLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def source(self) -> str:
+        return str(self.metadata.get("source", "sim"))
+
+    @property
+    def recovered(self) -> bool:
+        return str(self.metadata.get("recovered", "false")) == "true"
+
+    def topics(self) -> dict[str, int]:
+        """Message count per topic (from the summary's statistics)."""
+        stats = self.summary.statistics
+        counts = stats.channel_message_counts if stats else {}
+        return {ch.topic: counts.get(cid, 0) for cid, ch in self.summary.channels.items()}
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[Message]:
+        """Messages in the order they were written (decoded); damage raises DamagedLog."""
+        wanted = list(topics) if topics is not None else None
+        try:
+            for schema, channel, msg in self._reader.iter_messages(topics=wanted,
+                                                                   log_time_order=False):
+                name = schema.name if schema else ""
+                if channel.message_encoding == "json":
+                    data: Any = json.loads(msg.data)
+                elif name in fx.MESSAGE_TYPES:
+                    data = fx.MESSAGE_TYPES[name].FromString(msg.data)
+                else:
+                    data = msg.data
+                yield Message(channel.topic, msg.log_time, name, data)
+        except READ_ERRORS as exc:
+            raise _damaged(self.path, exc) from None
+
+    def steps(self) -> Iterator[dict[str, Any]]:
+        for m in self.messages([STEP]):
+            yield m.data
+
+    def vlm_records(self) -> Iterator[dict[str, Any]]:
+        for m in self.messages([VLM]):
+            yield m.data
+
+    def episode(self) -> dict[str, Any] | None:
+        last = None
+        for m in self.messages([EPISODE]):
+            last = m.data
+        return last
+
+    def frames(self, *, segmentation: bool = True) -> Iterator[tuple[dict[str, Any], Observation]]:
+        """Each step record with its observation as the agent saw it (pixels exact)."""
+        topics = [RGB, DEPTH, CALIBRATION, STEP] + ([SEGMENTATION] if segmentation else [])
+        pending: dict[str, Any] = {}
+        for m in self.messages(topics):
+            if m.topic != STEP:
+                pending[m.topic] = m.data
+                continue
+            step = m.data
+            if RGB not in pending or DEPTH not in pending:
+                pending.clear()
+                continue
+            yield step, observation_from(step, pending)
+            pending.clear()
+
+
+def decode_png(data: bytes, *, rgb: bool) -> np.ndarray:
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ValueError("an image does not decode")
+    return np.ascontiguousarray(img[..., ::-1]) if rgb else img
+
+
+def intrinsics_from(cal: Any) -> CameraIntrinsics:
+    k = list(cal.K)
+    return CameraIntrinsics(int(cal.width), int(cal.height), k[0], k[4], k[2], k[5])
+
+
+def observation_from(step: dict[str, Any], images: dict[str, Any]) -> Observation:
+    rgb = decode_png(images[RGB].data, rgb=True)
+    depth = mm_to_depth(decode_png(images[DEPTH].data, rgb=False))
+    seg = None
+    if SEGMENTATION in images:
+        seg = decode_png(images[SEGMENTATION].data, rgb=False).astype(np.int32)
+    cam = step.get("camera_pose")
+    t_wc = np.array(cam, dtype=np.float64).reshape(4, 4) if cam else np.eye(4)
+    intr = intrinsics_from(images[CALIBRATION]) if CALIBRATION in images else \
+        CameraIntrinsics.from_hfov(rgb.shape[1], rgb.shape[0], 131.0)
+    return Observation(rgb=rgb, depth=depth, pose=Pose.from_dict(step["pose"]), intrinsics=intr,
+                       t_world_camera=t_wc, step=int(step["step"]), t_ns=int(step["t_ns"]),
+                       segmentation=seg)
+
+
+def open_log(path: str | Path) -> EpisodeLog:
+    return EpisodeLog(path)

@@ -1,0 +1,201 @@
+"""Writing one episode log: metadata first, every step flushed, PNG encoding off the hot path.
+
+All MCAP writes happen on one writer thread fed through an ordered queue, so
+the bytes are the same on every run however the threads are scheduled, and
+the caller's loop never waits for PNG encoding or compression. Each
+``end_step`` finishes the chunk in progress and flushes the file, so a
+recorder killed at any moment leaves every completed step recoverable.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import queue
+import threading
+from collections.abc import Iterable
+from pathlib import Path
+from typing import IO, Any
+
+import cv2
+import numpy as np
+from mcap.writer import CompressionType, IndexType, Writer
+from mcap_protobuf.schema import build_file_descriptor_set
+
+from doraemon_replay import __version__
+from doraemon_replay.log import foxglove as fx
+from doraemon_replay.log.schema import (
+    CALIBRATION,
+    DEPTH,
+    EMBEDDING,
+    JSON_SCHEMAS,
+    LOG,
+    METADATA_NAME,
+    POSE,
+    PROFILE,
+    PROTOBUF_TOPICS,
+    RGB,
+    SCENE,
+    SEGMENTATION,
+    TF,
+    schema_bytes,
+)
+from doraemon_replay.quantize import depth_to_mm
+from doraemon_replay.types import Observation
+from doraemon_replay.world.parts import Part
+
+PNG_LEVEL = 1  # lossless either way; level 1 is ~3x faster to encode than the default 3
+LIBRARY = f"doraemon-replay/{__version__}"
+_STOP = object()
+
+
+def encode_png(image: np.ndarray, *, rgb: bool) -> bytes:
+    arr = np.ascontiguousarray(image[..., ::-1] if rgb else image)
+    ok, buf = cv2.imencode(".png", arr, [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL])
+    if not ok:
+        raise ValueError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def dumps(payload: dict[str, Any]) -> bytes:
+    """Our JSON: sorted keys, shortest round-trip floats, no NaN or infinity."""
+    return json.dumps(payload, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
+
+
+def embedding_payload(node: int, vector: np.ndarray) -> dict[str, Any]:
+    v = np.ascontiguousarray(vector, dtype="<f4")
+    return {"node": int(node), "dim": int(v.size), "dtype": "float32",
+            "data_b64": base64.b64encode(v.tobytes()).decode("ascii")}
+
+
+class LogWriter:
+    """One MCAP episode log. Use as a context manager or call :meth:`close`."""
+
+    def __init__(self, path: str | Path, metadata: dict[str, str], *, overwrite: bool = False,
+                 extra_topics: Iterable[str] = ()) -> None:
+        self.path = Path(path)
+        self._fh: IO[bytes] = self.path.open("wb" if overwrite else "xb")
+        self._mcap = Writer(self._fh, compression=CompressionType.ZSTD, index_types=IndexType.ALL,
+                            enable_crcs=True, enable_data_crcs=True)
+        self._mcap.start(profile=PROFILE, library=LIBRARY)
+        self._mcap.add_metadata(METADATA_NAME, dict(sorted(metadata.items())))
+        self._channels: dict[str, int] = {}
+        self._sequence: dict[str, int] = {}
+        schema_ids: dict[str, int] = {}
+        for topic, name in sorted(PROTOBUF_TOPICS.items()):
+            if name not in schema_ids:
+                fds = build_file_descriptor_set(fx.MESSAGE_TYPES[name])
+                schema_ids[name] = self._mcap.register_schema(name, "protobuf",
+                                                              fds.SerializeToString())
+            self._channels[topic] = self._mcap.register_channel(topic, "protobuf",
+                                                                schema_ids[name])
+        for topic in sorted(set(JSON_SCHEMAS) | set(extra_topics)):
+            sid = self._mcap.register_schema(JSON_SCHEMAS[topic]["title"], "jsonschema",
+                                             schema_bytes(topic))
+            self._channels[topic] = self._mcap.register_channel(topic, "json", sid)
+        self._mcap.flush()  # metadata and channels are on disk before the first step
+        self._queue: queue.Queue[Any] = queue.Queue(maxsize=16)
+        self._error: BaseException | None = None
+        self._closed = False
+        self._thread = threading.Thread(target=self._work, name="doraemon-log-writer", daemon=True)
+        self._thread.start()
+
+    # -- the caller's side ----------------------------------------------------------------
+    def frame(self, obs: Observation) -> None:
+        """Queue one observation: images, calibration, transforms and pose at ``obs.t_ns``."""
+        self._put(("frame", obs))
+
+    def scene(self, t_ns: int, parts: list[Part], highlight: set[int]) -> None:
+        self._put(("proto", SCENE, t_ns, fx.scene(t_ns, parts, highlight)))
+
+    def log(self, t_ns: int, message: str, *, level: int = 2) -> None:
+        self._put(("proto", LOG, t_ns, fx.log_line(t_ns, message, level=level)))
+
+    def json(self, topic: str, t_ns: int, payload: dict[str, Any]) -> None:
+        self._put(("json", topic, t_ns, payload))
+
+    def embedding(self, t_ns: int, node: int, vector: np.ndarray) -> None:
+        self._put(("json", EMBEDDING, t_ns, embedding_payload(node, vector)))
+
+    def end_step(self) -> None:
+        """Finish the chunk and flush: everything queued so far becomes recoverable."""
+        self._put(("flush",))
+
+    def close(self) -> None:
+        """Write the summary and indexes and close the file (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._queue.put(_STOP)
+        self._thread.join()
+        try:
+            if self._error is None:
+                self._mcap.finish()
+        finally:
+            self._fh.close()
+        if self._error is not None:
+            raise self._error
+
+    def abandon(self) -> None:
+        """Stop writing without a summary (the file stays as a crash would leave it)."""
+        if not self._closed:
+            self._closed = True
+            self._queue.put(_STOP)
+            self._thread.join()
+            self._fh.close()
+
+    def __enter__(self) -> LogWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _put(self, item: tuple[Any, ...]) -> None:
+        if self._error is not None:
+            raise self._error
+        if self._closed:
+            raise RuntimeError(f"{self.path}: the log is closed")
+        self._queue.put(item)
+
+    # -- the writer thread ----------------------------------------------------------------
+    def _work(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is _STOP:
+                return
+            if self._error is not None:
+                continue
+            try:
+                self._handle(item)
+            except BaseException as exc:  # surfaced to the caller on its next call
+                self._error = exc
+
+    def _add(self, topic: str, t_ns: int, data: bytes) -> None:
+        seq = self._sequence.get(topic, 0)
+        self._sequence[topic] = seq + 1
+        self._mcap.add_message(self._channels[topic], log_time=int(t_ns), data=data,
+                               publish_time=int(t_ns), sequence=seq)
+
+    def _handle(self, item: tuple[Any, ...]) -> None:
+        kind = item[0]
+        if kind == "frame":
+            obs: Observation = item[1]
+            t = obs.t_ns
+            self._add(RGB, t, fx.image(t, encode_png(obs.rgb, rgb=True)).SerializeToString())
+            self._add(DEPTH, t, fx.image(t, encode_png(depth_to_mm(obs.depth), rgb=False))
+                      .SerializeToString())
+            if obs.segmentation is not None:
+                seg = np.clip(obs.segmentation, 0, 65535).astype(np.uint16)
+                self._add(SEGMENTATION, t, fx.image(t, encode_png(seg, rgb=False))
+                          .SerializeToString())
+            self._add(CALIBRATION, t, fx.calibration(t, obs.intrinsics).SerializeToString())
+            self._add(TF, t, fx.transforms(t, obs.pose, obs.t_world_camera).SerializeToString())
+            self._add(POSE, t, fx.pose_in_frame(t, obs.pose).SerializeToString())
+        elif kind == "proto":
+            _, topic, t, msg = item
+            self._add(topic, t, msg.SerializeToString())
+        elif kind == "json":
+            _, topic, t, payload = item
+            self._add(topic, t, dumps(payload))
+        elif kind == "flush":
+            self._mcap.flush()

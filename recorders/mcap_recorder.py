@@ -1,0 +1,148 @@
+"""The MCAP recorder: an observer of the episode runner that writes one log per episode.
+
+It wraps the loop (as Gymnasium's ``RecordVideo`` wraps an env): the
+simulator and the agent never call it. VLM records reach it through the
+response cache's sink the moment they are answered.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from doraemon_replay import __version__
+from doraemon_replay.config import Config
+from doraemon_replay.log.schema import EPISODE, MEMORY, SCHEMA_VERSION, STEP, TIMING, VLM
+from doraemon_replay.log.writer import LogWriter
+from doraemon_replay.sim.build import CompiledHouse
+from doraemon_replay.types import CameraIntrinsics, Observation
+from doraemon_replay.world.episodes import Episode
+from recorders.runner import EpisodeObserver, EpisodeResult, StepRecord
+
+
+def _json(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def episode_metadata(*, config: Config, house: CompiledHouse, episode: Episode, vlm_backend: str,
+                     vlm_model: str, embedder: str, intrinsics: CameraIntrinsics) -> dict[str, str]:
+    """The ``doraemon.episode`` metadata record: everything needed to rebuild the run."""
+    note = ("oracle stand-in: answers from simulator ground truth, not a VLM"
+            if vlm_backend == "oracle" else "live VLM")
+    return {
+        "schema_version": SCHEMA_VERSION, "toolkit_version": __version__, "source": "sim",
+        "config": config.to_json(), "config_hash": config.hash(), "preset": config.preset,
+        "house": house.spec.to_json(),
+        "episode": _json(episode.to_dict()), "task": _json(episode.task.to_dict()),
+        "seeds": _json({"house_seed": episode.house_seed, "episode_index": episode.index,
+                        "episode_seed": episode.seed}),
+        "vlm": _json({"backend": vlm_backend, "model": vlm_model, "note": note}),
+        "embedder": embedder, "camera": _json(intrinsics.to_dict()),
+        "ablation": _json(config.to_dict()["ablation"]),
+    }
+
+
+def log_name(episode: Episode) -> str:
+    return f"house{episode.house_seed}_ep{episode.index:03d}_seed{episode.seed}.mcap"
+
+
+def step_payload(record: StepRecord) -> dict[str, Any]:
+    """The ``/doraemon/step`` record of one step."""
+    d = record.decision.to_dict()
+    obs = record.observation
+    if d.get("memory_added"):
+        d["memory_added"] = {k: v for k, v in d["memory_added"].items() if k != "embedding"}
+    d["vlm"] = [v["key"] for v in d["vlm"]]  # the records themselves are on /doraemon/vlm
+    d.pop("rebuild", None)  # on /doraemon/memory
+    stuck = dict(d["stuck"]) if d.get("stuck") else None
+    if stuck is not None:
+        stuck["escape"] = d["escape"]["kind"] if d.get("escape") else None
+    info = record.info
+    return {
+        "step": obs.step, "t_ns": obs.t_ns, "pose": obs.pose.to_dict(),
+        "pose_after": info["pose_after"].to_dict(), "moved": info["moved"],
+        "collided": info["collided"], "action": d["action"], "candidates": d["candidates"],
+        "chosen": d["chosen"], "stop_votes": d["stop_votes"],
+        "precision_mode": bool(d["precision"]["active"]), "stuck": stuck,
+        "retrieval": d["retrieval"], "camera_pose": [float(v) for v in
+                                                     obs.t_world_camera.reshape(-1)],
+        "decision": d,
+    }
+
+
+class McapRecorder(EpisodeObserver):
+    """Writes ``<out>/<log_name>.mcap`` for each episode it observes."""
+
+    def __init__(self, out_dir: Path, *, config: Config, house: CompiledHouse, vlm_backend: str,
+                 vlm_model: str, embedder: str, overwrite: bool = False, timing: bool = False) -> None:
+        self.out_dir = Path(out_dir)
+        self.config = config
+        self.house = house
+        self.vlm_backend = vlm_backend
+        self.vlm_model = vlm_model
+        self.embedder = embedder
+        self.overwrite = overwrite
+        self.timing = timing
+        self.writer: LogWriter | None = None
+        self.path: Path | None = None
+        self._t_ns = 0
+        self._intrinsics: CameraIntrinsics | None = None
+
+    def vlm_sink(self, record: dict[str, Any]) -> None:
+        if self.writer is not None:
+            self.writer.json(VLM, self._t_ns, record)
+
+    def on_start(self, episode: Episode) -> None:
+        self.path = self.out_dir / log_name(episode)
+        sim = self.config.sim
+        intr = CameraIntrinsics.from_hfov(sim.width, sim.height, sim.hfov_deg)
+        meta = episode_metadata(config=self.config, house=self.house, episode=episode,
+                                vlm_backend=self.vlm_backend, vlm_model=self.vlm_model,
+                                embedder=self.embedder, intrinsics=intr)
+        self.writer = LogWriter(self.path, meta, overwrite=self.overwrite)
+        self.writer.scene(0, self.house.parts(), set(episode.goal_ids))
+        self.writer.log(0, f"episode {episode.index} of house {episode.house_seed}: find "
+                        f"{episode.task.text} (vlm {self.vlm_backend})")
+        self.writer.end_step()
+        self._t_ns = 0
+
+    def on_observation(self, obs: Observation) -> None:
+        assert self.writer is not None
+        self._t_ns = obs.t_ns
+        self.writer.frame(obs)
+
+    def on_step(self, record: StepRecord) -> None:
+        assert self.writer is not None
+        w, t, d = self.writer, record.observation.t_ns, record.decision
+        if d.memory_added:
+            node = d.memory_added
+            w.json(MEMORY, t, {"kind": "node", "step": d.step,
+                               "node": {k: v for k, v in node.items() if k != "embedding"}})
+            w.embedding(t, int(node["id"]), np.asarray(node["embedding"], dtype=np.float32))
+        if d.rebuild:
+            w.json(MEMORY, t, {"kind": "rebuild", "step": d.step, "tree": d.rebuild})
+        w.json(STEP, t, step_payload(record))
+        if self.timing:
+            w.json(TIMING, t, {"step": d.step})
+        w.end_step()
+
+    def on_end(self, result: EpisodeResult) -> None:
+        if self.writer is None:
+            return
+        t = self._t_ns
+        if result.records:
+            last = result.records[-1]
+            t = last.observation.t_ns + int(round(last.info["duration_s"] * 1e9))
+        ep = result.episode
+        self.writer.json(EPISODE, t, {
+            "success": result.success, "spl": result.spl, "path_length": result.path_length,
+            "geodesic_distance": ep.geodesic_distance, "steps": result.steps,
+            "stop_reason": result.stop_reason, "target": ep.task.category,
+            "final_pose": result.final_pose, "found_object": result.found_object,
+            "house_seed": ep.house_seed, "episode": ep.index, "interrupted":
+                result.stop_reason == "interrupted"})
+        self.writer.close()
+        self.writer = None

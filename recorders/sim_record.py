@@ -1,0 +1,91 @@
+"""Recording simulated episodes to MCAP, one job per episode (what ``doraemon record`` runs).
+
+A job is plain data, so it runs the same in this process or in a worker; each
+process keeps its compiled houses, environments and the embedder between
+jobs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from doraemon_replay.agent.core import Agent
+from doraemon_replay.config import Config
+from doraemon_replay.embedders import TextEmbedder, make_embedder
+from doraemon_replay.errors import DoraemonError
+from doraemon_replay.sim.env import NavEnv
+from doraemon_replay.sim.houses import open_house
+from doraemon_replay.vlm.backends import make_backend
+from doraemon_replay.vlm.cache import Budget, CachedVlm
+from doraemon_replay.world.episodes import make_episode
+from recorders.mcap_recorder import McapRecorder, log_name
+from recorders.runner import run_episode
+
+
+@dataclass(frozen=True)
+class RecordJob:
+    house_seed: int
+    index: int
+    out_dir: str
+    config: dict[str, Any]
+    vlm: str = "oracle"
+    vlm_model: str | None = None
+    vlm_base_url: str | None = None
+    cache_mode: str = "record"
+    embedder: str = "minilm"
+    overwrite: bool = False
+    timing: bool = False
+
+
+_ENVS: dict[tuple[int, str], NavEnv] = {}
+_EMBEDDERS: dict[str, TextEmbedder] = {}
+
+
+def _env(house_seed: int, config: Config) -> NavEnv:
+    key = (house_seed, config.to_json())
+    if key not in _ENVS:
+        _ENVS[key] = NavEnv(open_house(config, house_seed=house_seed), config)
+    return _ENVS[key]
+
+
+def embedder(name: str) -> TextEmbedder:
+    if name not in _EMBEDDERS:
+        _EMBEDDERS[name] = make_embedder(name)
+    return _EMBEDDERS[name]
+
+
+def planned_path(job: RecordJob) -> Path:
+    config = Config.from_dict(job.config)
+    env = _env(job.house_seed, config)
+    return Path(job.out_dir) / log_name(make_episode(env.world, job.index))
+
+
+def record_episode(job: RecordJob) -> dict[str, Any]:
+    """Record one episode; a summary dict (``error`` and ``exit_code`` set on failure)."""
+    try:
+        config = Config.from_dict(job.config)
+        env = _env(job.house_seed, config)
+        backend = make_backend(job.vlm, config.vlm, model=job.vlm_model, base_url=job.vlm_base_url)
+        model = getattr(backend, "model", None) or "oracle-gt-v1"
+        emb = embedder(job.embedder) if config.ablation.dorsal_stream else None
+        recorder = McapRecorder(Path(job.out_dir), config=config, house=env.house,
+                                vlm_backend=job.vlm, vlm_model=model,
+                                embedder=emb.name if emb else "none", overwrite=job.overwrite,
+                                timing=job.timing)
+        v = config.vlm
+        vlm = CachedVlm(backend, mode=job.cache_mode, sink=recorder.vlm_sink,  # type: ignore[arg-type]
+                        budget=Budget(v.budget_calls, v.budget_tokens, v.budget_cost,
+                                      v.price_in_per_mtok, v.price_out_per_mtok))
+        spec = env.spec
+        agent = Agent(config, vlm, emb, model=model,
+                      ground_truth={o.id: o.category for o in spec.objects} if job.vlm == "oracle"
+                      else None,
+                      doors=[(d.x, d.y) for d in spec.doors] if job.vlm == "oracle" else None)
+        result = run_episode(env, agent, job.index, observers=[recorder], keep_records=False)
+    except DoraemonError as exc:
+        return {"index": job.index, "error": str(exc), "exit_code": exc.exit_code}
+    return {"index": job.index, "path": str(recorder.path), "target": result.episode.task.category,
+            "success": result.success, "spl": result.spl, "steps": result.steps,
+            "path_length": result.path_length, "stop_reason": result.stop_reason}
