@@ -4,15 +4,13 @@ from __future__ import annotations
 
 import math
 import os
-import resource
-import subprocess
-import sys
 import time
 
 import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from bench.common import peak_rss_mib
 from doraemon_replay.config import Config, apply_overrides
 from doraemon_replay.sim.build import compile_house
 from doraemon_replay.sim.env import NavEnv
@@ -82,8 +80,7 @@ for _ in range(40):
 
 
 def episode_peak_rss_mib() -> float:
-    subprocess.run([sys.executable, "-c", EPISODE_SNIPPET], check=True)
-    return resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+    return peak_rss_mib(EPISODE_SNIPPET)
 
 
 def run() -> dict[str, tuple[float, str]]:

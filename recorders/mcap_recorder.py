@@ -51,12 +51,8 @@ def log_name(episode: Episode) -> str:
 
 def step_payload(record: StepRecord) -> dict[str, Any]:
     """The ``/doraemon/step`` record of one step."""
-    d = record.decision.to_dict()
+    d = record.decision.as_logged()
     obs = record.observation
-    if d.get("memory_added"):
-        d["memory_added"] = {k: v for k, v in d["memory_added"].items() if k != "embedding"}
-    d["vlm"] = [v["key"] for v in d["vlm"]]  # the records themselves are on /doraemon/vlm
-    d.pop("rebuild", None)  # on /doraemon/memory
     stuck = dict(d["stuck"]) if d.get("stuck") else None
     if stuck is not None:
         stuck["escape"] = d["escape"]["kind"] if d.get("escape") else None
@@ -117,11 +113,14 @@ class McapRecorder(EpisodeObserver):
     def on_step(self, record: StepRecord) -> None:
         assert self.writer is not None
         w, t, d = self.writer, record.observation.t_ns, record.decision
+        if d.query:
+            w.embedding(t, -1, np.asarray(d.query["embedding"], dtype=np.float32), d.query["text"])
         if d.memory_added:
             node = d.memory_added
             w.json(MEMORY, t, {"kind": "node", "step": d.step,
                                "node": {k: v for k, v in node.items() if k != "embedding"}})
-            w.embedding(t, int(node["id"]), np.asarray(node["embedding"], dtype=np.float32))
+            w.embedding(t, int(node["id"]), np.asarray(node["embedding"], dtype=np.float32),
+                        str(node["embedded_text"]))
         if d.rebuild:
             w.json(MEMORY, t, {"kind": "rebuild", "step": d.step, "tree": d.rebuild})
         w.json(STEP, t, step_payload(record))

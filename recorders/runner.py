@@ -60,8 +60,9 @@ class EpisodeObserver:
 
 def run_episode(env: NavEnv, agent: Agent, index: int, *,
                 observers: Sequence[EpisodeObserver] = (),
-                keep_records: bool = True) -> EpisodeResult:
-    obs, info = env.reset(seed=index)
+                keep_records: bool = True, episode: Episode | None = None) -> EpisodeResult:
+    """Run episode ``index`` of the env's house (or the given ``episode``) to its end."""
+    obs, info = env.reset(seed=index, options={"episode": episode} if episode else None)
     episode: Episode = info["episode"]
     for observer in observers:
         observer.on_start(episode)

@@ -27,17 +27,16 @@ def main() -> int:
     import doraemon_replay.config
     import doraemon_replay.metrics
     import doraemon_replay.world.navgrid  # noqa: F401
-    from evaluators.measures import evaluate_episode
+    from evaluators.logs import evaluate_log
 
-    fixtures = sorted((ROOT / "fixtures" / "trajectories").glob("*[0-9].json"))
+    fixtures = sorted((ROOT / "fixtures" / "golden").glob("*.mcap"))
     if not fixtures:
-        print("FAIL: no fixture trajectories found")
+        print("FAIL: no golden logs found in fixtures/golden")
         return 1
     for path in fixtures:
         before = failures
-        record = json.loads(path.read_text())
-        got = evaluate_episode(record["steps"], record["episode"])
-        want = json.loads(path.with_name(path.stem + ".expected.json").read_text())
+        got = evaluate_log(path)
+        want = json.loads(path.with_suffix(".expected.json").read_text())
         for key, value in want.items():
             ok = got[key] == value or (isinstance(value, float) and math.isclose(got[key], value))
             if not ok:

@@ -185,6 +185,8 @@ class Agent:
         decision.graph = self.graph.to_dict()
         if cfg.ablation.dorsal_stream and self.embedder is not None:
             self.query_embedding = self.embedder.embed(self.task.text)
+            decision.query = {"text": self.task.text,
+                              "embedding": [float(v) for v in self.query_embedding]}
 
     def _sanitize(self, obs: Observation, flags: list[str]) -> Observation:
         depth = np.asarray(obs.depth, dtype=np.float32)
@@ -225,13 +227,14 @@ class Agent:
             return False
         assert self.embedder is not None and self.query_embedding is not None
         caption = self._ask("caption", caption_prompt(), obs, (obs.rgb,)).strip()
-        emb = self.embedder.embed(first_words(caption, cfg.caption_words) or "nothing")
+        text = first_words(caption, cfg.caption_words) or "nothing"
+        emb = self.embedder.embed(text)
         o_t = (1.0 + float(np.dot(emb.astype(np.float64), self.query_embedding))) / 2.0
         node = self.topo.add(MemoryNode(
             id=len(self.topo), step=obs.step, t_s=obs.t_ns / 1e9, x=obs.pose.x, y=obs.pose.y,
             yaw=obs.pose.yaw, caption=caption, keywords=caption_keywords(caption),
             embedding=emb, target_likelihood=o_t))
-        decision.memory_added = node.to_dict()
+        decision.memory_added = {**node.to_dict(), "embedded_text": text}
         due = (self.hierarchy is None
                or obs.step - self.hierarchy.built_at_step >= cfg.rebuild_interval)
         if due:

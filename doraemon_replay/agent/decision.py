@@ -34,6 +34,7 @@ class Decision:
     stop_votes: list[int] = field(default_factory=list)
     fallback: dict[str, Any] | None = None
     graph: dict[str, Any] | None = None
+    query: dict[str, Any] | None = None  # step 0: the retrieval query's text and embedding
     flags: list[str] = field(default_factory=list)
     stop_reason: str | None = None
 
@@ -41,6 +42,20 @@ class Decision:
         d = asdict(self)
         d["action"] = self.action.to_dict()
         return d
+
+    def as_logged(self) -> dict[str, Any]:
+        """The decision as a step record holds it: VLM records by key (they are on
+        /doraemon/vlm), embeddings on /doraemon/embedding, the hierarchy on /doraemon/memory.
+        Replay compares exactly this form."""
+        d = self.to_dict()
+        if d.get("memory_added"):
+            d["memory_added"] = {k: v for k, v in d["memory_added"].items() if k != "embedding"}
+        if d.get("query"):
+            d["query"] = {"text": d["query"]["text"]}
+        d["vlm"] = [v["key"] for v in d["vlm"]]
+        d.pop("rebuild", None)
+        # Through JSON and back: tuples become lists, exactly as a reader sees the record.
+        return json.loads(json.dumps(d, allow_nan=False))
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True, allow_nan=False)

@@ -26,6 +26,9 @@ VERBS: dict[str, str] = {
     "record": "record",
     "doctor": "doctor",
     "cache": "cache",
+    "replay": "replay",
+    "resim": "resim",
+    "sweep": "sweep",
 }
 
 

@@ -62,10 +62,15 @@ def dumps(payload: dict[str, Any]) -> bytes:
     return json.dumps(payload, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
 
 
-def embedding_payload(node: int, vector: np.ndarray) -> dict[str, Any]:
+def embedding_payload(node: int, vector: np.ndarray, text: str) -> dict[str, Any]:
+    """``node`` -1 is the retrieval query; ``text`` is exactly what was embedded."""
     v = np.ascontiguousarray(vector, dtype="<f4")
-    return {"node": int(node), "dim": int(v.size), "dtype": "float32",
+    return {"node": int(node), "dim": int(v.size), "dtype": "float32", "text": text,
             "data_b64": base64.b64encode(v.tobytes()).decode("ascii")}
+
+
+def embedding_from(payload: dict[str, Any]) -> np.ndarray:
+    return np.frombuffer(base64.b64decode(payload["data_b64"]), dtype="<f4").astype(np.float32)
 
 
 class LogWriter:
@@ -114,8 +119,8 @@ class LogWriter:
     def json(self, topic: str, t_ns: int, payload: dict[str, Any]) -> None:
         self._put(("json", topic, t_ns, payload))
 
-    def embedding(self, t_ns: int, node: int, vector: np.ndarray) -> None:
-        self._put(("json", EMBEDDING, t_ns, embedding_payload(node, vector)))
+    def embedding(self, t_ns: int, node: int, vector: np.ndarray, text: str) -> None:
+        self._put(("json", EMBEDDING, t_ns, embedding_payload(node, vector, text)))
 
     def end_step(self) -> None:
         """Finish the chunk and flush: everything queued so far becomes recoverable."""

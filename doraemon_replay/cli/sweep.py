@@ -1,0 +1,90 @@
+"""Run a grid of what-if overrides over many logs and write one Parquet table.
+
+Example:
+
+    doraemon sweep logs/*.mcap --grid retrieval.top_k=4,8,12 --grid stuck.window=5,10 \
+        --out sweep.parquet
+
+One row per log and setting (the columns of a what-if report: retrieval top-1
+changes, stuck steps, first stuck step, escapes, precision step, VLM answers
+needed, both AORIs); `doraemon eval sweep.parquet` summarises it per setting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from doraemon_replay.cli.common import add_debug_flag, positive_int
+from doraemon_replay.errors import DoraemonError, InputError, UsageError
+from doraemon_replay.executor import make_executor
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("logs", nargs="+", metavar="LOG")
+    p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                   help="a config key and the values to try (repeatable; the product is run)")
+    p.add_argument("--out", required=True, metavar="PARQUET")
+    p.add_argument("--force", action="store_true")
+    p.add_argument("--workers", type=positive_int, default=1, metavar="K")
+    add_debug_flag(p)
+
+
+def settings(grid: list[str]) -> list[list[str]]:
+    axes = []
+    for item in grid:
+        key, sep, values = item.partition("=")
+        if not sep or not values:
+            raise UsageError(f"--grid {item!r} is not KEY=V1,V2,...")
+        axes.append([f"{key}={v.strip()}" for v in values.split(",") if v.strip()])
+    return [list(combo) for combo in itertools.product(*axes)] if axes else [[]]
+
+
+def _one(job: tuple[str, list[str]]) -> dict[str, Any]:
+    from doraemon_replay.replay.whatif import whatif_log
+
+    path, overrides = job
+    try:
+        return whatif_log(path, overrides).row()
+    except DoraemonError as exc:
+        return {"log": Path(path).name, "overrides": " ".join(overrides), "error": str(exc)}
+
+
+def run(args: argparse.Namespace) -> int:
+    import pandas as pd
+
+    from doraemon_replay.config import Config, apply_overrides
+
+    combos = settings(args.grid)
+    for combo in combos:
+        apply_overrides(Config(), combo)
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise InputError(f"{out} exists; pass --force to overwrite it")
+    jobs = [(p, combo) for p in args.logs for combo in combos]
+    rows: list[dict[str, Any]] = []
+    with tqdm(total=len(jobs), desc="sweep", unit="run") as bar:
+        for _, row in make_executor(args.workers).run(_one, jobs):
+            rows.append(row)
+            bar.update(1)
+    errors = [r for r in rows if "error" in r]
+    for r in errors:
+        tqdm.write(f"{r['log']}: {r['error']}")
+    good = [r for r in rows if "error" not in r]
+    if not good:
+        raise InputError("no log could be swept")
+    table = pd.DataFrame(good).sort_values(["log", "overrides"]).reset_index(drop=True)
+    for combo in combos:
+        for key_value in combo:
+            key, _, _ = key_value.partition("=")
+            table[key] = [dict(kv.split("=", 1) for kv in o.split()).get(key)
+                          for o in table["overrides"]]
+    table.attrs["kind"] = "doraemon-sweep"
+    table.to_parquet(out, index=False)
+    print(table.drop(columns=["overrides"]).to_string(index=False, max_colwidth=40))
+    print(f"wrote {len(table)} rows ({len(args.logs)} logs x {len(combos)} settings) to {out}")
+    return 0

@@ -1,0 +1,129 @@
+"""Rebuilding an agent from a log: its config, task, seeds, cached answers and embeddings."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from doraemon_replay.agent.core import Agent
+from doraemon_replay.config import Config, apply_overrides
+from doraemon_replay.embedders import TextEmbedder
+from doraemon_replay.errors import CheckFailed, InputError
+from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.log.schema import EMBEDDING
+from doraemon_replay.log.writer import embedding_from
+from doraemon_replay.types import Task
+from doraemon_replay.vlm.cache import CachedVlm, ResponseCache
+from doraemon_replay.vlm.keys import base_payload, canonical, request_key
+from doraemon_replay.vlm.types import VlmRequest, VlmResponse
+
+
+class EmbeddingMiss(CheckFailed):
+    """Replay asked to embed a text the log never embedded."""
+
+
+class LoggedEmbedder:
+    """Embeddings served from the log, by the exact text embedded; no model is loaded."""
+
+    def __init__(self, vectors: dict[str, np.ndarray], name: str,
+                 fallback: TextEmbedder | None = None) -> None:
+        self.vectors = vectors
+        self.name = name
+        self.fallback = fallback
+        self.stand_in = False
+        self.dim = next(iter(vectors.values())).size if vectors else 0
+        self.misses: list[str] = []
+
+    def embed(self, text: str) -> np.ndarray:
+        if text in self.vectors:
+            return self.vectors[text].copy()
+        self.misses.append(text)
+        if self.fallback is not None:
+            return self.fallback.embed(text)
+        if self.stand_in and self.vectors:
+            # What-if runs continue on the last logged embedding and count the miss.
+            return next(reversed(self.vectors.values())).copy()
+        raise EmbeddingMiss(f"embedding miss: the log never embedded {text[:60]!r} (a caption "
+                            "or query changed; resim with --vlm-cache fallback --vlm NAME "
+                            "computes new ones)")
+
+
+class WhatIfVlm:
+    """For what-if runs: a changed request gets the logged answer of the same step and role
+    (in call order) and is counted as needing a new VLM answer."""
+
+    name = "what-if"
+    source = "cache"
+
+    def __init__(self, records: Iterable[dict[str, Any]]) -> None:
+        self.records = list(records)
+        self.by_key = {r["key"]: r for r in self.records}
+        self.by_step: dict[tuple[Any, str], list[dict[str, Any]]] = defaultdict(list)
+        for r in self.records:
+            self.by_step[(r.get("step"), r["role"])].append(r)
+        self._used: dict[tuple[Any, str], int] = defaultdict(int)
+        self._seen: dict[str, int] = defaultdict(int)
+        self.misses: list[dict[str, Any]] = []
+
+    def new_episode(self) -> None:
+        self._used.clear()
+        self._seen.clear()
+
+    def generate(self, request: VlmRequest) -> VlmResponse:
+        base = canonical(base_payload(request))
+        key = request_key(request, self._seen[base])
+        self._seen[base] += 1
+        slot = (request.step, request.role)
+        n = self._used[slot]
+        self._used[slot] += 1
+        hit = self.by_key.get(key)
+        if hit is None:
+            same = self.by_step.get(slot, [])
+            hit = same[n] if n < len(same) else (same[-1] if same else None)
+            self.misses.append({"step": request.step, "role": request.role, "key": key,
+                                "prompt": request.prompt, "answered": hit is not None,
+                                "logged_prompt": hit["prompt"] if hit is not None else None})
+        text = str(hit["answer"]) if hit is not None else ""
+        return VlmResponse(text=text, source="cache", model=request.model, key=key)
+
+
+@dataclass
+class Rebuilt:
+    config: Config
+    task: Task
+    seed: int
+    model: str
+    embedder: LoggedEmbedder | None
+    vlm_records: list[dict[str, Any]]
+
+
+def rebuild(log: EpisodeLog, overrides: Iterable[str] = ()) -> Rebuilt:
+    meta = log.metadata
+    if "config" not in meta or not isinstance(meta["config"], dict):
+        raise InputError(f"{log.path}: the log holds no agent config, so there is no agent to replay")
+    config = apply_overrides(Config.from_dict(meta["config"]), overrides)
+    task_d = meta.get("task") or {}
+    task = Task(task_d.get("category", ""), task_d.get("instruction"))
+    seeds = meta.get("seeds") or {}
+    seed = int(seeds.get("episode_seed", 0))
+    model = str((meta.get("vlm") or {}).get("model", ""))
+    vectors = {m.data["text"]: embedding_from(m.data) for m in log.messages([EMBEDDING])
+               if "text" in m.data}
+    name = str(meta.get("embedder", "logged"))
+    emb = LoggedEmbedder(vectors, name) if config.ablation.dorsal_stream else None
+    return Rebuilt(config, task, seed, model, emb, list(log.vlm_records()))
+
+
+def replay_agent(rb: Rebuilt) -> tuple[Agent, WhatIfVlm]:
+    """An agent answered from the log: cache hits by key; a miss (a changed request) gets the
+    logged answer of the same step and role and is recorded, so the step completes and the
+    replay can name the decision field that changed first."""
+    standin = WhatIfVlm(rb.vlm_records)
+    vlm = CachedVlm(standin, ResponseCache(rb.vlm_records), mode="fallback")
+    if rb.embedder is not None:
+        rb.embedder.stand_in = True
+    return Agent(rb.config, vlm, rb.embedder, model=rb.model), standin

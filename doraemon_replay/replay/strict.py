@@ -1,0 +1,122 @@
+"""Strict replay: the logged observations through today's agent, every decision compared.
+
+The first divergent step is reported with the field, the logged and the
+replayed value, and the inputs that differ (a changed prompt is shown as the
+section and line that changed). A cache miss caused by a divergence is
+reported as that divergence.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from doraemon_replay.errors import InputError
+from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.replay.compare import first_difference, prompt_difference
+from doraemon_replay.replay.session import rebuild, replay_agent
+
+
+@dataclass
+class Divergence:
+    step: int
+    field: str
+    logged: Any
+    replayed: Any
+    detail: str = ""
+
+    def describe(self) -> str:
+        text = (f"step {self.step}: {self.field} differs: logged {_short(self.logged)}, "
+                f"replayed {_short(self.replayed)}")
+        return text + (f"\n  {self.detail}" if self.detail else "")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"step": self.step, "field": self.field, "logged": self.logged,
+                "replayed": self.replayed, "detail": self.detail}
+
+
+def _short(value: Any, n: int = 120) -> str:
+    text = repr(value)
+    return text if len(text) <= n else text[: n - 3] + "..."
+
+
+@dataclass
+class ReplayReport:
+    path: Path
+    steps: int = 0
+    matched: int = 0
+    first: Divergence | None = None
+    per_step: list[dict[str, Any]] = field(default_factory=list)
+    tolerance: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return self.first is None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"log": str(self.path), "steps": self.steps, "matched": self.matched,
+                "ok": self.ok, "tolerance": self.tolerance,
+                "first_divergence": self.first.to_dict() if self.first else None,
+                "steps_detail": self.per_step}
+
+
+def _vlm_detail(misses: list[dict[str, Any]]) -> str:
+    if not misses:
+        return ""
+    m = misses[0]
+    if m["logged_prompt"] is None:
+        return (f"the log has no cached answer for step {m['step']}, role {m['role']}, key "
+                f"{m['key']} (a damaged or edited log, or a question the logged run never asked)")
+    return f"and so the {m['role']} request changed: " + prompt_difference(
+        str(m["logged_prompt"]), str(m["prompt"]))
+
+
+def replay_log(path: str | Path, *, overrides: Iterable[str] = (), tolerance: float = 0.0,
+               keep_going: bool = False) -> ReplayReport:
+    """Strictly replay one log. ``keep_going`` compares every step even after a divergence."""
+    path = Path(path)
+    report = ReplayReport(path, tolerance=tolerance)
+    with EpisodeLog(path) as log:
+        if log.source != "sim" and not any(True for _ in log.messages(["/doraemon/vlm"])):
+            raise InputError(f"{path}: a {log.source} log without agent decisions; use "
+                             "'doraemon replay --agent-pass' instead")
+        rb = rebuild(log, overrides)
+        agent, standin = replay_agent(rb)
+        agent.reset(rb.task, seed=rb.seed)
+        for step, obs in log.frames():
+            report.steps += 1
+            logged = step.get("decision")
+            if logged is None:
+                raise InputError(f"{path}: step {step['step']} has no decision to compare")
+            seen = len(standin.misses)
+            embed_seen = len(rb.embedder.misses) if rb.embedder else 0
+            replayed = agent.step(obs, rb.task).as_logged()
+            misses = standin.misses[seen:]
+            diff = first_difference(logged, replayed, tolerance=tolerance)
+            if diff is None and not misses:
+                report.matched += 1
+                report.per_step.append({"step": obs.step, "ok": True})
+                continue
+            unanswered = [m for m in misses if m["logged_prompt"] is None]
+            if unanswered:  # nothing logged for this request: a missing cache entry
+                m = unanswered[0]
+                diff_field, a, b = f"vlm[{m['role']}] cache entry", "<none logged>", m["key"][:16]
+            elif diff is None:  # only possible with a tolerance: the prompts still differ
+                m = misses[0]
+                diff_field, a, b = f"vlm[{m['role']}] request", "logged prompt", "changed prompt"
+            else:
+                diff_field, a, b = diff.path, diff.logged, diff.replayed
+            detail = _vlm_detail(misses)
+            if rb.embedder and len(rb.embedder.misses) > embed_seen:
+                detail += ("\n  " if detail else "") + (
+                    f"the embedded text changed: {rb.embedder.misses[embed_seen][:60]!r} "
+                    "was never embedded in the log")
+            div = Divergence(obs.step, diff_field, a, b, detail)
+            report.per_step.append({"step": obs.step, "ok": False, "divergence": div.to_dict()})
+            if report.first is None:
+                report.first = div
+            if not keep_going:
+                break
+    return report

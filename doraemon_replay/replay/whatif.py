@@ -1,0 +1,134 @@
+"""What-if re-evaluation: the logged trajectory (open loop) under changed parameters.
+
+The parts that need no new VLM answer run again: memory, hierarchy,
+retrieval, stuck detection, escape choice, the precision trigger, and AORI.
+Where a changed decision would need an answer the cache lacks, the step is
+counted and reported, and the logged answer of the same step and role stands
+in for it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from doraemon_replay.config import Config
+from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.metrics import AoriPaper, AoriPosition, visible_cells
+from doraemon_replay.replay.session import rebuild, replay_agent
+
+
+def _top1(decision: dict[str, Any]) -> str | None:
+    r = decision.get("retrieval")
+    return r["ranked"][0]["id"] if r and r.get("ranked") else None
+
+
+def _flag(decision: dict[str, Any]) -> bool:
+    s = decision.get("stuck")
+    return bool(s and s.get("flag"))
+
+
+def spans(steps: list[int]) -> str:
+    """``[18, 19, 20, 21, 30]`` -> ``"18-21, 30"``."""
+    if not steps:
+        return "none"
+    out, start, prev = [], steps[0], steps[0]
+    for s in [*steps[1:], None]:
+        if s is not None and s == prev + 1:
+            prev = s
+            continue
+        out.append(f"{start}-{prev}" if prev != start else f"{start}")
+        if s is not None:
+            start = prev = s
+    return ", ".join(out)
+
+
+@dataclass
+class WhatIfReport:
+    path: Path
+    overrides: list[str]
+    steps: int = 0
+    top1_changed: list[int] = field(default_factory=list)
+    stuck_logged: list[int] = field(default_factory=list)
+    stuck_whatif: list[int] = field(default_factory=list)
+    escapes_logged: list[int] = field(default_factory=list)
+    escapes_whatif: list[int] = field(default_factory=list)
+    precision_logged: int | None = None
+    precision_whatif: int | None = None
+    chosen_changed: list[int] = field(default_factory=list)
+    needs_vlm: list[dict[str, Any]] = field(default_factory=list)
+    aori: dict[str, float | None] = field(default_factory=dict)
+
+    def lines(self) -> list[str]:
+        n = self.steps
+        vlm_steps = sorted({int(m["step"]) for m in self.needs_vlm if m["step"] is not None})
+        return [
+            f"{self.path.name} with {' '.join(self.overrides) or '(no overrides)'}:",
+            f"  retrieval top-1 changed on {len(self.top1_changed)} of {n} steps"
+            + (f" ({spans(self.top1_changed)})" if self.top1_changed else ""),
+            f"  stuck flagged on steps {spans(self.stuck_whatif)} instead of "
+            f"{spans(self.stuck_logged)}",
+            f"  escapes at steps {spans(self.escapes_whatif)} instead of "
+            f"{spans(self.escapes_logged)}",
+            f"  precision mode from step {self.precision_whatif} instead of {self.precision_logged}",
+            f"  chosen arrow changed on {len(self.chosen_changed)} steps (with the logged answers)",
+            f"  needs a new VLM answer at {len(vlm_steps)} steps: {spans(vlm_steps)}"
+            + (" (the logged answer stood in)" if vlm_steps else ""),
+            "  AORI " + ", ".join(f"{k} {v:.3f}" for k, v in self.aori.items() if v is not None),
+        ]
+
+    def row(self) -> dict[str, Any]:
+        return {"log": self.path.name, "overrides": " ".join(self.overrides), "steps": self.steps,
+                "retrieval_top1_changed": len(self.top1_changed),
+                "stuck_steps": len(self.stuck_whatif), "stuck_steps_logged": len(self.stuck_logged),
+                "first_stuck_step": self.stuck_whatif[0] if self.stuck_whatif else None,
+                "escapes": len(self.escapes_whatif), "precision_step": self.precision_whatif,
+                "chosen_changed": len(self.chosen_changed),
+                "vlm_answers_needed": len(self.needs_vlm), **{f"{k}": v for k, v in self.aori.items()}}
+
+
+def whatif_log(path: str | Path, overrides: Iterable[str]) -> WhatIfReport:
+    path = Path(path)
+    overrides = list(overrides)
+    report = WhatIfReport(path, overrides)
+    with EpisodeLog(path) as log:
+        rb = rebuild(log, overrides)
+        agent, backend = replay_agent(rb)
+        agent.reset(rb.task, seed=rb.seed)
+        cfg: Config = rb.config
+        a = cfg.aori
+        paper = AoriPaper(grid=a.grid, explore_threshold=a.explore_threshold,
+                          density_eta=a.density_eta, map_size_m=a.map_size_m, w_c=a.w_c, w_d=a.w_d)
+        position = AoriPosition(grid=a.position_grid, radius=a.position_radius, w_c=a.w_c, w_d=a.w_d)
+        aori_paper = aori_pos = None
+        for step, obs in log.frames(segmentation=False):
+            report.steps += 1
+            logged = step.get("decision") or {}
+            new = agent.step(obs, rb.task).as_logged()
+            k = obs.step
+            if _top1(logged) != _top1(new):
+                report.top1_changed.append(k)
+            if _flag(logged):
+                report.stuck_logged.append(k)
+            if _flag(new):
+                report.stuck_whatif.append(k)
+            if logged.get("escape"):
+                report.escapes_logged.append(k)
+            if new.get("escape"):
+                report.escapes_whatif.append(k)
+            if report.precision_logged is None and (logged.get("precision") or {}).get("active"):
+                report.precision_logged = k
+            if report.precision_whatif is None and new["precision"]["active"]:
+                report.precision_whatif = k
+            if logged.get("chosen") != new.get("chosen"):
+                report.chosen_changed.append(k)
+            cells = visible_cells(obs.depth, obs.intrinsics.matrix(), obs.t_world_camera,
+                                  grid=a.grid, stride=a.pixel_stride, max_depth=a.max_depth)
+            aori_paper = paper.update(cells)
+            pose = step.get("pose_after") or step["pose"]
+            aori_pos = position.update(float(pose["x"]), float(pose["y"]))
+        report.needs_vlm = backend.misses
+        report.aori = {"aori_paper": aori_paper, "aori_position": aori_pos}
+    return report

@@ -1,0 +1,72 @@
+"""Closed-loop re-simulation of a sim log: the house rebuilt from the log's spec, the episode
+run again in MuJoCo, VLM answers from the log's cache, a new log written."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+from doraemon_replay.agent.core import Agent
+from doraemon_replay.errors import InputError
+from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.replay.session import rebuild
+from doraemon_replay.sim.build import compile_house
+from doraemon_replay.sim.env import NavEnv
+from doraemon_replay.vlm.backends import make_backend
+from doraemon_replay.vlm.cache import CachedVlm, ResponseCache
+from doraemon_replay.world.episodes import Episode
+from doraemon_replay.world.spec import HouseSpec
+from recorders.mcap_recorder import McapRecorder, log_name
+from recorders.runner import EpisodeResult, run_episode
+from recorders.sim_record import embedder as load_embedder
+
+
+def resim(path: str | Path, out_dir: str | Path, *, overrides: Iterable[str] = (),
+          cache_mode: str = "replay", vlm: str | None = None, vlm_model: str | None = None,
+          vlm_base_url: str | None = None, force: bool = False) -> tuple[Path, EpisodeResult]:
+    path, out_dir = Path(path), Path(out_dir)
+    with EpisodeLog(path) as log:
+        meta: dict[str, Any] = log.metadata
+        if log.source != "sim" or not isinstance(meta.get("house"), dict):
+            raise InputError(f"{path}: a {log.source} log has no house to rebuild; resim takes "
+                             "sim logs only")
+        rb = rebuild(log, overrides)
+    spec = HouseSpec.from_dict(meta["house"])
+    episode = Episode.from_dict(meta["episode"])
+    target = out_dir / log_name(episode)
+    if target.resolve() == path.resolve():
+        raise InputError(f"{target} is the input log; choose another --out folder")
+    if target.exists() and not force:
+        raise InputError(f"{target} exists; pass --force to overwrite it")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    backend = None
+    if cache_mode == "fallback":
+        if vlm is None:
+            raise InputError("--vlm-cache fallback needs --vlm naming the backend for misses")
+        backend = make_backend(vlm, rb.config.vlm, model=vlm_model, base_url=vlm_base_url)
+        if rb.embedder is not None:
+            rb.embedder.fallback = load_embedder("minilm")
+    env = NavEnv(compile_house(spec, rb.config.sim), rb.config)
+    vlm_meta = meta.get("vlm") or {}
+    recorder = McapRecorder(out_dir, config=rb.config, house=env.house,
+                            vlm_backend=str(vlm_meta.get("backend", "oracle")),
+                            vlm_model=rb.model, embedder=str(meta.get("embedder", "none")),
+                            overwrite=force)
+    cached = CachedVlm(backend, ResponseCache(rb.vlm_records), mode=cache_mode,  # type: ignore[arg-type]
+                       sink=recorder.vlm_sink)
+    gt = {o.id: o.category for o in spec.objects} if backend is not None else None
+    agent = Agent(rb.config, cached, rb.embedder, model=rb.model, ground_truth=gt,
+                  doors=[(d.x, d.y) for d in spec.doors] if gt else None)
+    try:
+        result = run_episode(env, agent, episode.index, observers=[recorder], keep_records=False,
+                             episode=episode)
+    except BaseException:
+        # A cache miss or any other failure: remove the unfinished output this command made.
+        if recorder.writer is not None:
+            recorder.writer.abandon()
+            target.unlink(missing_ok=True)
+        raise
+    finally:
+        env.close()
+    return target, result
