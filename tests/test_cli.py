@@ -122,15 +122,16 @@ def test_bad_mjcf_and_bad_targets_exit_3(tmp_path):
     assert res.returncode == 3 and "no such" in _one_line(res.stderr)
 
 
-def test_demo_replaces_only_its_own_output(tmp_path):
+def test_demo_replaces_only_its_own_output(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--episodes", "1", "--set", "sim.width=160",
-                 "--set", "sim.height=90"]) == 0
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["episodes"][0]["success"] in (True, False)
-    assert (out / "map.png").exists()
-    assert main(["demo", "--out", str(out), "--episodes", "1", "--set", "sim.width=160",
-                 "--set", "sim.height=90"]) == 0
+    small = ["--set", "sim.width=160", "--set", "sim.height=90", "--set", "sim.max_steps=8"]
+    assert main(["demo", "--out", str(out), "--episodes", "2", *small]) == 0
+    text = capsys.readouterr().out
+    logs = sorted((out / "logs").glob("*.mcap"))
+    assert len(logs) == 2 and (out / "house.png").exists()
+    assert text.count("steps match") == 2 and "not a VLM" in text and "next:" in text
+    assert main(["demo", "--out", str(out), "--episodes", "1", *small]) == 0
+    assert len(list((out / "logs").glob("*.mcap"))) == 1  # its own previous output replaced
     mine = tmp_path / "mine"
     mine.mkdir()
     (mine / "precious.txt").write_text("keep")

@@ -5,41 +5,38 @@ Example:
     doraemon demo
     doraemon demo --out demo-output --house-seed 3 --episodes 3
 
-Today the demo generates a house, drives the ground-truth shortest-path
-follower (a baseline that uses the simulator's knowledge, not the DORAEMON
-agent) through a few episodes, and writes the map with the paths, the first
-and last camera frames and a summary. It replaces its own previous output in
-``--out`` and nothing else: a folder it did not make is never emptied.
+It generates a house, records episodes with the oracle stand-in VLM (answers
+from the simulator's ground truth: not a VLM) and the offline embedder,
+replays them strictly (all must match), runs a what-if with a changed
+retrieval TopK, evaluates the logs, and writes a Rerun recording. It prints
+where each file went and what to run next. It replaces its own previous
+output in --out and nothing else: a folder it did not make is never emptied.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 from pathlib import Path
 
 import cv2
-import numpy as np
-from tqdm import tqdm
 
 from doraemon_replay.cli.common import (
     add_config_flags,
     add_debug_flag,
-    add_house_flags,
     config_from,
+    non_negative_int,
     positive_int,
 )
-from doraemon_replay.errors import InputError
-from doraemon_replay.metrics import discrete_steps, path_length, spl
+from doraemon_replay.errors import CheckFailed, InputError
 
 MARKER = ".doraemon-demo"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_house_flags(p, default_seed=3)
+    p.add_argument("--house-seed", type=non_negative_int, default=3, metavar="S")
     p.add_argument("--episodes", type=positive_int, default=3, metavar="N",
-                   help="episodes to run (default: 3)")
+                   help="episodes to record (default: 3)")
     p.add_argument("--out", default="demo-output", metavar="DIR",
                    help="output folder (default: demo-output)")
     add_config_flags(p)
@@ -59,73 +56,62 @@ def prepare_out(out: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from doraemon_replay.sim.env import NavEnv
-    from doraemon_replay.sim.follower import ShortestPathFollower
+    from tqdm import tqdm
+
+    from doraemon_replay.replay.strict import replay_log
+    from doraemon_replay.replay.whatif import whatif_log
     from doraemon_replay.sim.houses import open_house
     from doraemon_replay.world.topdown import render_topdown
+    from recorders.sim_record import RecordJob, record_episode
 
     config = config_from(args)
     out = Path(args.out)
-    house = open_house(config, house_seed=args.house_seed, mjcf=args.mjcf, targets=args.targets)
+    house = open_house(config, house_seed=args.house_seed)  # a bad seed fails before any write
     prepare_out(out)
-    env = NavEnv(house, config)
+    logs_dir = out / "logs"
+    logs_dir.mkdir()
+    cv2.imwrite(str(out / "house.png"), render_topdown(house.spec, goal_ids=()))
+    print(f"[1/5] house {args.house_seed}: {len(house.spec.rooms)} rooms, "
+          f"{len(house.spec.objects)} objects -> {out / 'house.png'}")
+    logs = []
     rows = []
-    paths = []
-    goals: set[int] = set()
-    for index in tqdm(range(args.episodes), desc="episodes", unit="ep"):
-        obs, info = env.reset(seed=index)
-        episode = info["episode"]
-        goals.update(episode.goal_ids)
-        follower = ShortestPathFollower(env.world, episode.task.category)
-        xy = [env.pose.xy()]
-        first = obs.rgb
-        steps = 0
-        converted = 0
-        walked = 0.0
-        while True:
-            action = follower.act(env.pose)
-            obs, _, terminated, truncated, info = env.step(action)
-            steps += 1
-            walked += info["moved"]
-            converted += discrete_steps(action.type, info["moved"], action.theta,
-                                        forward_step=config.steps.forward_step,
-                                        delta_theta_deg=config.steps.delta_theta_deg)
-            xy.append(env.pose.xy())
-            if terminated or truncated:
-                break
-        stem = f"house{house.spec.seed}_ep{index:03d}"
-        cv2.imwrite(str(out / f"{stem}_first.png"), first[..., ::-1])
-        cv2.imwrite(str(out / f"{stem}_last.png"), obs.rgb[..., ::-1])
-        path = np.array(xy)
-        paths.append(path)
-        rows.append({
-            "episode": index, "target": episode.task.category, "steps": steps,
-            "discrete_steps": converted, "success": bool(info["success"]),
-            "geodesic_distance": round(episode.geodesic_distance, 4),
-            "path_length": round(walked, 4), "net_displacement": round(float(
-                np.hypot(*(path[-1] - path[0]))), 4),
-            "spl": round(spl(bool(info["success"]), episode.geodesic_distance, walked) or 0.0, 4),
-            "polyline_length": round(path_length(path), 4),
-        })
-    env.close()
-    image = render_topdown(house.spec, parts=house.parts(), goal_ids=tuple(sorted(goals)))
-    for path in paths:
-        overlay = render_topdown(house.spec, parts=house.parts(), path=path, labels=False)
-        mask = np.any(overlay != render_topdown(house.spec, parts=house.parts(), labels=False),
-                      axis=2)
-        image[mask] = overlay[mask]
-    cv2.imwrite(str(out / "map.png"), image)
-    summary = {"house_seed": house.spec.seed, "policy": "shortest_path_follower (ground truth)",
-               "config_hash": config.hash(), "episodes": rows}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
-    print(f"{'ep':>3} {'target':<11} {'steps':>5} {'conv':>5} {'success':>7} {'SPL':>5} "
-          f"{'path m':>7} {'geo m':>6}")
+    for index in tqdm(range(args.episodes), desc="[2/5] record", unit="ep"):
+        res = record_episode(RecordJob(args.house_seed, index, str(logs_dir), config.to_dict()))
+        if "error" in res:
+            raise InputError(res["error"])
+        logs.append(Path(res["path"]))
+        rows.append(res)
     for r in rows:
-        print(f"{r['episode']:>3} {r['target']:<11} {r['steps']:>5} {r['discrete_steps']:>5} "
-              f"{r['success']!s:>7} {r['spl']:>5.2f} {r['path_length']:>7.2f} "
-              f"{r['geodesic_distance']:>6.2f}")
-    sr = sum(r["success"] for r in rows) / len(rows)
-    print(f"policy: ground-truth shortest-path follower (a baseline, not DORAEMON); SR {sr:.2f}")
-    print(f"wrote {out}/map.png, {out}/summary.json and first/last frames of each episode")
-    print(f"next: doraemon sim --house-seed {house.spec.seed} --out house.png --episodes 3")
+        spl = "-" if r["spl"] is None else f"{r['spl']:.2f}"
+        print(f"      episode {r['index']}: find {r['target']:<11} success={r['success']!s:<5} "
+              f"spl={spl} steps={r['steps']:>2} ({r['stop_reason']})")
+    print("      vlm = oracle: answers from simulator ground truth, not a VLM")
+    reports = [replay_log(p) for p in tqdm(logs, desc="[3/5] replay", unit="log")]
+    for rep in reports:
+        print(f"      {rep.path.name}: " + ("all " + str(rep.steps) + " steps match" if rep.ok
+                                            else "DIVERGED: " + rep.first.describe()))
+    print("[4/5] what-if: retrieval.top_k=12 along the logged trajectories")
+    for p in logs:
+        lines = whatif_log(p, ["retrieval.top_k=12"]).lines()
+        print("\n".join("      " + ln for ln in lines))
+    print("[5/5] evaluate: see below")
+    _evaluate(logs, out)
+    print(f"\nwrote {out}/house.png, {out}/logs/*.mcap")
+    print("next:")
+    print(f"  doraemon replay {logs_dir}/*.mcap")
+    print(f"  doraemon doctor {logs[0]}")
+    print(f"  doraemon sweep {logs_dir}/*.mcap --grid retrieval.top_k=4,8,12 --out sweep.parquet")
+    print(f"  rerun {logs[0]}     # the camera and poses through the standard schemas")
+    if not all(r.ok for r in reports):
+        raise CheckFailed("a demo log did not replay exactly")
     return 0
+
+
+def _evaluate(logs: list[Path], out: Path) -> None:
+    from evaluators.logs import evaluate_log
+
+    for p in logs:
+        m = evaluate_log(p)
+        spl = "-" if m["spl"] is None else f"{m['spl']:.2f}"
+        print(f"      {p.name}: success={m['success']} spl={spl} path={m['path_length']:.2f} m "
+              f"discrete_steps={m['discrete_steps']} aori_position={m['aori_position']:.3f}")
