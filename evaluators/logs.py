@@ -1,20 +1,138 @@
-"""Evaluating logs: the measures over a log's step and episode records, streamed."""
+"""Evaluating logs: one streamed pass over a log feeds every measure.
+
+Images are decoded only for the measures that need them (the paper AORI
+reads depth, the first-visible step reads segmentation), so a summary-only
+evaluation stays cheap.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from doraemon_replay.config import Config
-from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.log import schema as topics
+from doraemon_replay.log.reader import EpisodeLog, decode_png, intrinsics_from
+from doraemon_replay.quantize import mm_to_depth
 
-from evaluators.measures import evaluate_episode
+from evaluators.measures import DEFAULT_MEASURES, EvalStep, Measure, evaluate_episode
 
 
-def evaluate_log(path: str | Path, config: Config | None = None) -> dict[str, Any]:
-    """The default measures of one log (the log's own config unless one is given)."""
+def _lazy(fn: Any) -> Any:
+    cache: dict[str, Any] = {}
+
+    def get() -> Any:
+        if "v" not in cache:
+            cache["v"] = fn()
+        return cache["v"]
+
+    return get
+
+
+def eval_steps(log: EpisodeLog, needs: set[str]) -> Iterator[EvalStep]:
+    wanted = [topics.STEP, topics.VLM, topics.MEMORY]
+    if "depth" in needs:
+        wanted += [topics.DEPTH, topics.CALIBRATION]
+    if "segmentation" in needs:
+        wanted.append(topics.SEGMENTATION)
+    vlm: list[Any] = []
+    memory: list[Any] = []
+    images: dict[str, Any] = {}
+    for m in log.messages(wanted):
+        if m.topic == topics.VLM:
+            vlm.append(m.data)
+        elif m.topic == topics.MEMORY:
+            memory.append(m.data)
+        elif m.topic != topics.STEP:
+            images[m.topic] = m.data
+        else:
+            depth_msg = images.get(topics.DEPTH)
+            seg_msg = images.get(topics.SEGMENTATION)
+            cal = images.get(topics.CALIBRATION)
+            yield EvalStep(
+                m.data, vlm, memory,
+                _lazy(lambda d=depth_msg: mm_to_depth(decode_png(d.data, rgb=False))
+                      if d is not None else None),
+                _lazy(lambda s=seg_msg: decode_png(s.data, rgb=False).astype(np.int32)
+                      if s is not None else None),
+                intrinsics_from(cal).matrix() if cal is not None else None)
+            vlm, memory, images = [], [], {}
+
+
+def log_config(log: EpisodeLog) -> Config:
+    cfg = log.metadata.get("config")
+    return Config.from_dict(cfg) if isinstance(cfg, dict) else Config()
+
+
+def metadata_columns(log: EpisodeLog) -> dict[str, Any]:
+    meta = log.metadata
+    ep = meta.get("episode") if isinstance(meta.get("episode"), dict) else {}
+    vlm = meta.get("vlm") if isinstance(meta.get("vlm"), dict) else {}
+    seeds = meta.get("seeds") if isinstance(meta.get("seeds"), dict) else {}
+    task = meta.get("task") if isinstance(meta.get("task"), dict) else {}
+    abl = meta.get("ablation") if isinstance(meta.get("ablation"), dict) else {}
+    return {
+        "log": log.path.name, "source": log.source,
+        "house_seed": seeds.get("house_seed", ep.get("house_seed")),
+        "episode": seeds.get("episode_index", ep.get("index")),
+        "target": task.get("category"), "vlm_backend": vlm.get("backend"),
+        "vlm_model": vlm.get("model"), "embedder": meta.get("embedder"),
+        "config_hash": meta.get("config_hash"), "preset": meta.get("preset"),
+        "recovered": log.recovered,
+        **{f"ablation_{k}": v for k, v in abl.items()},
+    }
+
+
+def evaluate_log(path: str | Path, config: Config | None = None, *,
+                 measures: Iterable[type[Measure]] = DEFAULT_MEASURES) -> dict[str, Any]:
+    """Every measure of one log (with the log's own config unless one is given)."""
+    measures = list(measures)
+    needs = set().union(*(m.needs for m in measures)) if measures else set()
     with EpisodeLog(path) as log:
-        cfg = config
-        if cfg is None and isinstance(log.metadata.get("config"), dict):
-            cfg = Config.from_dict(log.metadata["config"])
-        return evaluate_episode(log.steps(), log.episode(), cfg)
+        cfg = config or log_config(log)
+        episode = log.episode()
+        return evaluate_episode(eval_steps(log, needs), episode, cfg, measures,
+                                context=log.metadata)
+
+
+def episode_row(path: str | Path, *, paper_aori: bool = True) -> dict[str, Any]:
+    """The flat table row of one log: stable metric names plus metadata columns."""
+    return evaluate_row(path, paper_aori=paper_aori)[0]
+
+
+def evaluate_row(path: str | Path, *,
+                 paper_aori: bool = True) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+    """(table row, full measure results, the metadata plots need) of one log."""
+    measures = DEFAULT_MEASURES if paper_aori else tuple(
+        m for m in DEFAULT_MEASURES if m.name != "aori_paper")
+    with EpisodeLog(path) as log:
+        cfg = log_config(log)
+        needs = set().union(*(m.needs for m in measures))
+        episode = log.episode()
+        res = evaluate_episode(eval_steps(log, needs), episode, cfg, measures,
+                               context=log.metadata)
+        row = metadata_columns(log)
+        ep_meta = log.metadata.get("episode") if isinstance(log.metadata.get("episode"), dict) \
+            else {}
+        plot_meta = {"house": log.metadata.get("house") if isinstance(log.metadata.get("house"),
+                                                                       dict) else None,
+                     "goal_ids": list(ep_meta.get("goal_ids", [])),
+                     "stuck_threshold": cfg.stuck.score_threshold}
+    stuck, vlm, ret = res["stuck"], res["vlm"], res["retrieval"]
+    row.update({
+        "success": res["success"], "spl": res["spl"], "path_length": res["path_length"],
+        "geodesic_distance": (episode or {}).get("geodesic_distance"), "steps": res["steps"],
+        "discrete_steps": res["discrete_steps"], "aori_paper": res.get("aori_paper"),
+        "aori_position": res["aori_position"], "net_displacement": res["net_displacement"],
+        "stop_reason": (episode or {}).get("stop_reason"),
+        "first_target_visible_step": res.get("first_target_visible_step"),
+        "stuck_steps": sum(stuck["flags"]), "stuck_spells": len(stuck["spells"]),
+        "vlm_calls": vlm["total"], "vlm_cache_hits": vlm["cache_hits"],
+        "vlm_tokens_in": vlm["tokens_in"], "vlm_tokens_out": vlm["tokens_out"],
+        "vlm_cost_estimate": vlm["cost_estimate"], "vlm_latency_ms_mean": vlm["latency_ms_mean"],
+        "retrieval_found_rate": ret["found_rate"], "retrieval_followed_rate": ret["followed_rate"],
+        "delta_theta_deg": cfg.steps.delta_theta_deg,
+    })
+    return row, res, plot_meta

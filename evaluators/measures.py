@@ -1,57 +1,105 @@
-"""Measures in habitat-lab's style: ``reset`` / ``update(step record)`` / ``result``.
+"""Measures in habitat-lab's style: ``reset`` / ``update(step)`` / ``result``.
 
-A step record is a dict with at least ``pose`` and ``pose_after`` (``x``,
-``y``, ``yaw``), ``moved`` (metres) and ``action`` (``type``, ``r``,
-``theta``); the episode record holds ``success`` and ``geodesic_distance``.
-Each measure names the measures it depends on; :func:`evaluate_episode`
-runs them in that order.
+Each measure reads one :class:`EvalStep` at a time (the log's step record,
+the VLM and memory records written with it, and, decoded only when a measure
+asks, the depth and segmentation images), names the measures it depends on,
+and runs in dependency order. The formulas are the shared core's
+(``doraemon_replay.metrics``), so evaluators never import the agent or the
+simulator and run on sim, replayed and robot logs alike. A value that does
+not apply (SPL of a robot log without a goal) is ``None``.
 """
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
-from collections.abc import Iterable, Mapping
+from collections import Counter
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
 from doraemon_replay.config import Config
-from doraemon_replay.metrics import AoriPosition, discrete_steps, spl, stuck_window
+from doraemon_replay.metrics import (
+    AoriPaper,
+    AoriPosition,
+    discrete_steps,
+    spl,
+    stuck_flags_consecutive,
+    stuck_flags_rolling,
+    stuck_window,
+    visible_cells,
+)
 
 Record = Mapping[str, Any]
 
 
-class Measure(ABC):
-    """One metric over an episode's steps."""
+@dataclass
+class EvalStep:
+    """One step as the evaluators see it; images are decoded on first use."""
 
+    record: Record
+    vlm: list[Record] = field(default_factory=list)
+    memory: list[Record] = field(default_factory=list)
+    _depth: Callable[[], np.ndarray | None] | None = None
+    _segmentation: Callable[[], np.ndarray | None] | None = None
+    intrinsics: np.ndarray | None = None  # 3x3 K
+
+    def depth(self) -> np.ndarray | None:
+        return self._depth() if self._depth else None
+
+    def segmentation(self) -> np.ndarray | None:
+        return self._segmentation() if self._segmentation else None
+
+    @property
+    def pose(self) -> Record:
+        return self.record["pose"]
+
+    @property
+    def pose_after(self) -> Record:
+        return self.record.get("pose_after") or self.record["pose"]
+
+
+def as_steps(records: Iterable[Record]) -> Iterable[EvalStep]:
+    """Plain step records (no images) as evaluation steps."""
+    for r in records:
+        yield EvalStep(r)
+
+
+class Measure(ABC):
     name: ClassVar[str]
     depends_on: ClassVar[tuple[str, ...]] = ()
+    needs: ClassVar[frozenset[str]] = frozenset()  # "depth", "segmentation"
 
     def __init__(self, config: Config) -> None:
         self.config = config
 
-    def reset(self, episode: Record | None) -> None:
+    def reset(self, episode: Record | None, context: Record) -> None:
+        """``episode`` is the /doraemon/episode record; ``context`` the log's metadata."""
         self.episode = episode
+        self.context = context
 
-    def update(self, step: Record, results: Mapping[str, Any]) -> None:  # noqa: B027
-        """Fold in one step; ``results`` holds the current values of the dependencies.
-
-        Measures that only read the episode record keep this no-op.
-        """
+    def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:  # noqa: B027
+        """Fold in one step; measures that only read the episode record keep this no-op."""
 
     @abstractmethod
     def result(self, results: Mapping[str, Any]) -> Any:
         """The measure's value for the episode."""
 
+    def extras(self) -> dict[str, Any]:
+        """Per-step series and other by-products, for plots (default: none)."""
+        return {}
+
 
 class PathLength(Measure):
     name = "path_length"
 
-    def reset(self, episode: Record | None) -> None:
-        super().reset(episode)
+    def reset(self, episode: Record | None, context: Record) -> None:
+        super().reset(episode, context)
         self.total = 0.0
 
-    def update(self, step: Record, results: Mapping[str, Any]) -> None:
-        self.total += float(step["moved"] or 0.0)
+    def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
+        self.total += float(step.record.get("moved") or 0.0)
 
     def result(self, results: Mapping[str, Any]) -> float:
         return self.total
@@ -60,35 +108,58 @@ class PathLength(Measure):
 class Steps(Measure):
     name = "steps"
 
-    def reset(self, episode: Record | None) -> None:
-        super().reset(episode)
+    def reset(self, episode: Record | None, context: Record) -> None:
+        super().reset(episode, context)
         self.count = 0
 
-    def update(self, step: Record, results: Mapping[str, Any]) -> None:
+    def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
         self.count += 1
 
     def result(self, results: Mapping[str, Any]) -> int:
         return self.count
 
 
+class NetDisplacement(Measure):
+    name = "net_displacement"
+
+    def reset(self, episode: Record | None, context: Record) -> None:
+        super().reset(episode, context)
+        self.first: Record | None = None
+        self.last: Record | None = None
+
+    def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
+        self.first = self.first or step.pose
+        self.last = step.pose_after
+
+    def result(self, results: Mapping[str, Any]) -> float | None:
+        if self.first is None or self.last is None:
+            return None
+        return math.hypot(float(self.last["x"]) - float(self.first["x"]),
+                          float(self.last["y"]) - float(self.first["y"]))
+
+
 class DiscreteSteps(Measure):
+    """Each polar action as discrete-action steps (delta_theta 30 deg; 25 reproduces the paper)."""
+
     name = "discrete_steps"
 
-    def reset(self, episode: Record | None) -> None:
-        super().reset(episode)
+    def reset(self, episode: Record | None, context: Record) -> None:
+        super().reset(episode, context)
         self.count = 0
+        self.seen = False
 
-    def update(self, step: Record, results: Mapping[str, Any]) -> None:
-        action = step.get("action")
+    def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
+        action = step.record.get("action")
         if action is None:
             return
+        self.seen = True
         self.count += discrete_steps(str(action["type"]), float(action["r"]),
                                      float(action["theta"]),
                                      forward_step=self.config.steps.forward_step,
                                      delta_theta_deg=self.config.steps.delta_theta_deg)
 
-    def result(self, results: Mapping[str, Any]) -> int:
-        return self.count
+    def result(self, results: Mapping[str, Any]) -> int | None:
+        return self.count if self.seen else None
 
 
 class Success(Measure):
@@ -113,46 +184,90 @@ class Spl(Measure):
 
 
 class AoriPositionMeasure(Measure):
-    """The authors' code's AORI on positions; the value after the last step."""
+    """The authors' code's AORI over a disk around the position (odometry is enough)."""
 
     name = "aori_position"
 
-    def reset(self, episode: Record | None) -> None:
-        super().reset(episode)
+    def reset(self, episode: Record | None, context: Record) -> None:
+        super().reset(episode, context)
         a = self.config.aori
-        self.acc = AoriPosition(grid=a.position_grid, radius=a.position_radius, w_c=a.w_c, w_d=a.w_d)
-        self.value: float | None = None
+        self.acc = AoriPosition(grid=a.position_grid, radius=a.position_radius, w_c=a.w_c,
+                                w_d=a.w_d)
+        self.series: list[float] = []
 
-    def update(self, step: Record, results: Mapping[str, Any]) -> None:
-        pose = step["pose_after"] or step["pose"]
-        self.value = self.acc.update(float(pose["x"]), float(pose["y"]))
+    def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
+        p = step.pose_after
+        self.series.append(self.acc.update(float(p["x"]), float(p["y"])))
 
     def result(self, results: Mapping[str, Any]) -> float | None:
-        return self.value
+        return self.series[-1] if self.series else None
+
+    def extras(self) -> dict[str, Any]:
+        return {"aori_position_series": list(self.series)}
 
 
-class StuckScores(Measure):
-    """Per-step stuck score over the last ``stuck.window`` poses (None until it fills)."""
+class AoriPaperMeasure(Measure):
+    """The paper's AORI over the camera's visible region (needs depth, intrinsics, camera pose)."""
 
-    name = "stuck_scores"
+    name = "aori_paper"
+    needs = frozenset({"depth"})
 
-    def reset(self, episode: Record | None) -> None:
-        super().reset(episode)
+    def reset(self, episode: Record | None, context: Record) -> None:
+        super().reset(episode, context)
+        a = self.config.aori
+        self.acc = AoriPaper(grid=a.grid, explore_threshold=a.explore_threshold,
+                             density_eta=a.density_eta, map_size_m=a.map_size_m, w_c=a.w_c,
+                             w_d=a.w_d)
+        self.series: list[float] = []
+        self.missing = False
+
+    def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
+        depth = step.depth()
+        cam = step.record.get("camera_pose")
+        if depth is None or cam is None or step.intrinsics is None:
+            self.missing = True
+            return
+        a = self.config.aori
+        cells = visible_cells(depth, step.intrinsics, np.asarray(cam, np.float64).reshape(4, 4),
+                              grid=a.grid, stride=a.pixel_stride, max_depth=a.max_depth)
+        self.series.append(self.acc.update(cells))
+
+    def result(self, results: Mapping[str, Any]) -> float | None:
+        return None if self.missing or not self.series else self.series[-1]
+
+    def extras(self) -> dict[str, Any]:
+        return {"aori_paper_series": None if self.missing else list(self.series)}
+
+
+class StuckAnalysis(Measure):
+    """Per-step eta, rho and score over the last ``stuck.window`` poses; stuck spells."""
+
+    name = "stuck"
+
+    def reset(self, episode: Record | None, context: Record) -> None:
+        super().reset(episode, context)
         self.xy: list[tuple[float, float]] = []
+        self.path: list[tuple[float, float]] = []
         self.yaw: list[float] = []
         self.scores: list[float | None] = []
+        self.eta: list[float | None] = []
+        self.rho: list[float | None] = []
+        self.escapes: list[bool] = []
 
-    def update(self, step: Record, results: Mapping[str, Any]) -> None:
-        if not self.xy:
-            p = step["pose"]
-            self.xy.append((float(p["x"]), float(p["y"])))
-            self.yaw.append(float(p["yaw"]))
-        p = step["pose_after"] or step["pose"]
+    def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
+        p = step.pose
         self.xy.append((float(p["x"]), float(p["y"])))
         self.yaw.append(float(p["yaw"]))
+        if not self.path:
+            self.path.append(self.xy[-1])
+        self.path.append((float(step.pose_after["x"]), float(step.pose_after["y"])))
+        action = step.record.get("action") or {}
+        self.escapes.append(action.get("type") == "escape")
         s = self.config.stuck
         if len(self.xy) < s.window:
             self.scores.append(None)
+            self.eta.append(None)
+            self.rho.append(None)
             return
         xy = np.array(self.xy)
         w = stuck_window(xy[-s.window:], np.array(self.yaw[-s.window:]), xy[:-s.window],
@@ -161,17 +276,149 @@ class StuckScores(Measure):
                          area_cell=s.area_cell, rho_threshold=s.rho_threshold,
                          rho_path_max=s.rho_path_max, rho_points=s.rho_points)
         self.scores.append(w.score)
+        self.eta.append(w.eta)
+        self.rho.append(None if math.isinf(w.rho) else w.rho)
 
-    def result(self, results: Mapping[str, Any]) -> list[float | None]:
-        return list(self.scores)
+    def result(self, results: Mapping[str, Any]) -> dict[str, Any]:
+        s = self.config.stuck
+        flags = (stuck_flags_consecutive(self.scores, s.score_threshold, s.consecutive)
+                 if s.rule == "consecutive"
+                 else stuck_flags_rolling(self.scores, s.score_threshold, s.rolling_windows))
+        spells = []
+        k = 0
+        while k < len(flags):
+            if not flags[k]:
+                k += 1
+                continue
+            start = k
+            while k < len(flags) and flags[k]:
+                k += 1
+            end = k - 1
+            escape = any(self.escapes[start:min(len(self.escapes), end + 2)])
+            after = self.xy[end:min(len(self.xy), end + s.window + 1)]
+            progress = (math.hypot(after[-1][0] - after[0][0], after[-1][1] - after[0][1]) > 0.5
+                        if len(after) > 1 else None)
+            spells.append({"start": start, "end": end, "escape": escape, "progress": progress})
+        return {"scores": self.scores, "eta": self.eta, "rho": self.rho, "flags": flags,
+                "spells": spells}
+
+    def extras(self) -> dict[str, Any]:
+        return {"path_xy": list(self.path)}
+
+
+class VlmAccounting(Measure):
+    name = "vlm"
+
+    def reset(self, episode: Record | None, context: Record) -> None:
+        super().reset(episode, context)
+        self.calls: Counter[str] = Counter()
+        self.sources: Counter[str] = Counter()
+        self.tokens_in = self.tokens_out = 0
+        self.latency: list[float] = []
+
+    def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
+        for r in step.vlm:
+            self.calls[str(r["role"])] += 1
+            self.sources[str(r["source"])] += 1
+            tokens = r.get("tokens") or {}
+            self.tokens_in += int(tokens.get("input", 0))
+            self.tokens_out += int(tokens.get("output", 0))
+            if r.get("latency_ms") is not None:
+                self.latency.append(float(r["latency_ms"]))
+
+    def result(self, results: Mapping[str, Any]) -> dict[str, Any]:
+        v = self.config.vlm
+        cost = (self.tokens_in * v.price_in_per_mtok + self.tokens_out * v.price_out_per_mtok) / 1e6
+        return {"calls": dict(sorted(self.calls.items())), "total": sum(self.calls.values()),
+                "cache_hits": self.sources.get("cache", 0), "live": self.sources.get("live", 0),
+                "oracle": self.sources.get("oracle", 0), "tokens_in": self.tokens_in,
+                "tokens_out": self.tokens_out, "cost_estimate": cost,
+                "latency_ms_mean": float(np.mean(self.latency)) if self.latency else None}
+
+
+class RetrievalStats(Measure):
+    """How often retrieval found nodes above its threshold, and how often the chosen arrow
+    pointed toward (within 45 degrees of) the best-ranked node at least 0.5 m away."""
+
+    name = "retrieval"
+
+    def reset(self, episode: Record | None, context: Record) -> None:
+        super().reset(episode, context)
+        self.nodes: dict[str, tuple[float, float]] = {}
+        self.asked = self.found = self.followed = self.followable = 0
+
+    def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
+        for m in step.memory:
+            if m.get("kind") == "node":
+                n = m["node"]
+                self.nodes[f"L3:{n['id']}"] = (float(n["x"]), float(n["y"]))
+        r = step.record.get("retrieval")
+        if not r:
+            return
+        self.asked += 1
+        if r.get("failed") or not r.get("ranked"):
+            return
+        self.found += 1
+        chosen = step.record.get("chosen")
+        cands = {c["id"]: c for c in step.record.get("candidates") or []}
+        pose = step.pose
+        if chosen not in cands or cands[chosen].get("kind") != "arrow":
+            return
+        # The best-ranked node not underfoot: a node the agent stands on gives no direction.
+        top = next((xy for s in r["ranked"] if (xy := self.nodes.get(s["id"])) is not None
+                    and math.hypot(xy[0] - float(pose["x"]), xy[1] - float(pose["y"])) >= 0.5),
+                   None)
+        if top is None:
+            return
+        self.followable += 1
+        to_node = math.atan2(top[1] - float(pose["y"]), top[0] - float(pose["x"]))
+        heading = float(pose["yaw"]) + float(cands[chosen]["theta"])
+        diff = abs((heading - to_node + math.pi) % (2 * math.pi) - math.pi)
+        self.followed += diff <= math.radians(45)
+
+    def result(self, results: Mapping[str, Any]) -> dict[str, Any]:
+        return {"asked": self.asked,
+                "found_rate": self.found / self.asked if self.asked else None,
+                "followed_rate": self.followed / self.followable if self.followable else None}
+
+
+class FirstTargetVisible(Measure):
+    """The first step whose logged segmentation shows a goal object (sim logs only)."""
+
+    name = "first_target_visible_step"
+    needs = frozenset({"segmentation"})
+
+    def reset(self, episode: Record | None, context: Record) -> None:
+        super().reset(episode, context)
+        ep = context.get("episode") if isinstance(context, Mapping) else None
+        self.goals = set(ep.get("goal_ids", [])) if isinstance(ep, Mapping) else set()
+        self.first: int | None = None
+        self.available = bool(self.goals)
+
+    def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
+        if self.first is not None or not self.goals:
+            return
+        seg = step.segmentation()
+        if seg is None:
+            self.available = False
+            return
+        ids, counts = np.unique(seg, return_counts=True)
+        if any(int(i) in self.goals and int(c) >= 50 for i, c in zip(ids, counts, strict=True)):
+            self.first = int(step.record["step"])
+
+    def result(self, results: Mapping[str, Any]) -> int | None:
+        return self.first if self.available else None
 
 
 DEFAULT_MEASURES: tuple[type[Measure], ...] = (
-    PathLength, Steps, DiscreteSteps, Success, Spl, AoriPositionMeasure, StuckScores,
+    PathLength, Steps, NetDisplacement, DiscreteSteps, Success, Spl, AoriPositionMeasure,
+    AoriPaperMeasure, StuckAnalysis, VlmAccounting, RetrievalStats, FirstTargetVisible,
 )
+LIGHT_MEASURES: tuple[type[Measure], ...] = tuple(
+    m for m in DEFAULT_MEASURES if not m.needs)
 
 
-def _ordered(measures: Iterable[type[Measure]]) -> list[type[Measure]]:
+def ordered(measures: Iterable[type[Measure]]) -> list[type[Measure]]:
     """Dependencies first (a small topological sort); a missing dependency is an error."""
     by_name = {m.name: m for m in measures}
     done: list[type[Measure]] = []
@@ -194,17 +441,22 @@ def _ordered(measures: Iterable[type[Measure]]) -> list[type[Measure]]:
     return done
 
 
-def evaluate_episode(steps: Iterable[Record], episode: Record | None, config: Config | None = None,
-                     measures: Iterable[type[Measure]] = DEFAULT_MEASURES) -> dict[str, Any]:
-    """Run the measures over one episode's step records, streaming; return their results."""
+def evaluate_episode(steps: Iterable[EvalStep | Record], episode: Record | None,
+                     config: Config | None = None,
+                     measures: Iterable[type[Measure]] = LIGHT_MEASURES,
+                     context: Record | None = None) -> dict[str, Any]:
+    """Run the measures over one episode's steps, streaming; return their results."""
     cfg = config or Config()
-    instances = [m(cfg) for m in _ordered(measures)]
+    instances = [m(cfg) for m in ordered(measures)]
     for m in instances:
-        m.reset(episode)
+        m.reset(episode, context or {})
     results: dict[str, Any] = {}
     for step in steps:
+        es = step if isinstance(step, EvalStep) else EvalStep(step)
         for m in instances:
-            m.update(step, results)
+            m.update(es, results)
     for m in instances:
         results[m.name] = m.result(results)
+    for m in instances:
+        results.update(m.extras())
     return results

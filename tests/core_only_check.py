@@ -35,7 +35,7 @@ def main() -> int:
         return 1
     for path in fixtures:
         before = failures
-        got = evaluate_log(path)
+        got = json.loads(json.dumps(evaluate_log(path)))  # tuples as lists, as in the file
         want = json.loads(path.with_suffix(".expected.json").read_text())
         for key, value in want.items():
             ok = got[key] == value or (isinstance(value, float) and math.isclose(got[key], value))

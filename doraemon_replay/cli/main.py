@@ -29,6 +29,7 @@ VERBS: dict[str, str] = {
     "replay": "replay",
     "resim": "resim",
     "sweep": "sweep",
+    "eval": "eval",
 }
 
 
