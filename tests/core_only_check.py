@@ -9,6 +9,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import subprocess
 import sys
 from pathlib import Path
 
@@ -47,6 +48,20 @@ def main() -> int:
         passed += 1
         print(f"ok: {path.name}: success={got['success']} spl={got['spl']:.3f} "
               f"path={got['path_length']:.2f} m aori_position={got['aori_position']:.3f}")
+    cli = Path(sys.executable).parent / "doraemon"
+    res = subprocess.run([str(cli), "eval", *map(str, fixtures), "--json"], capture_output=True,
+                         text=True, timeout=600)
+    try:
+        rows = json.loads(res.stdout) if res.returncode == 0 else None
+    except json.JSONDecodeError:
+        rows = None
+    if rows is None or [r["log"] for r in rows] != [p.name for p in fixtures]:
+        print(f"FAIL: 'doraemon eval --json' in the core venv (exit {res.returncode}): "
+              f"{res.stderr.strip()[-300:]}")
+        failures += 1
+    else:
+        passed += 1
+        print(f"ok: doraemon eval --json gave {len(rows)} rows without torch or mujoco")
     for mod in ("mujoco", "torch"):
         if mod in sys.modules:
             print(f"FAIL: evaluating a fixture imported {mod}")

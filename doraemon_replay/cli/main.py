@@ -30,6 +30,7 @@ VERBS: dict[str, str] = {
     "resim": "resim",
     "sweep": "sweep",
     "eval": "eval",
+    "view": "view",
 }
 
 

@@ -60,6 +60,7 @@ class WhatIfReport:
     chosen_changed: list[int] = field(default_factory=list)
     needs_vlm: list[dict[str, Any]] = field(default_factory=list)
     aori: dict[str, float | None] = field(default_factory=dict)
+    decisions: list[dict[str, Any]] = field(default_factory=list)  # the what-if decisions
 
     def lines(self) -> list[str]:
         n = self.steps
@@ -107,6 +108,7 @@ def whatif_log(path: str | Path, overrides: Iterable[str]) -> WhatIfReport:
             report.steps += 1
             logged = step.get("decision") or {}
             new = agent.step(obs, rb.task).as_logged()
+            report.decisions.append(new)
             k = obs.step
             if _top1(logged) != _top1(new):
                 report.top1_changed.append(k)

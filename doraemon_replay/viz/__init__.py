@@ -1,0 +1,1 @@
+"""The Rerun view: what the agent saw, remembered and decided. Imported lazily (the viz extra)."""
