@@ -21,7 +21,6 @@ from doraemon_replay.quantize import as_logged
 from doraemon_replay.sim.env import NavEnv
 from doraemon_replay.types import Action
 from doraemon_replay.world.generator import generate_house
-from evaluators.logs import evaluate_log
 
 DISTINCT = 10  # distinct logs; the rest of the 1 000 are hard links to them
 STEPS = 40
@@ -74,6 +73,30 @@ def _cli(args: list[str]) -> float:
     return time.perf_counter() - t0
 
 
+def paper_aori_costs(path: Path) -> dict[str, tuple[float, str]]:
+    """The paper AORI's own cost per step, and the depth decode it needs, measured apart."""
+    from doraemon_replay.log.reader import EpisodeLog, decode_png, intrinsics_from
+    from doraemon_replay.metrics import AoriPaper, visible_cells
+    from doraemon_replay.quantize import mm_to_depth
+
+    with EpisodeLog(path) as log:
+        msgs = list(log.messages(["/camera/depth", "/camera/calibration", "/doraemon/step"]))
+    depth_msgs = [m for m in msgs if m.topic == "/camera/depth"]
+    cal = next(m for m in msgs if m.topic == "/camera/calibration").data
+    steps = [m.data for m in msgs if m.topic == "/doraemon/step"]
+    t0 = time.perf_counter()
+    depths = [mm_to_depth(decode_png(m.data.data, rgb=False)) for m in depth_msgs]
+    decode = (time.perf_counter() - t0) / len(depths) * 1000
+    k = intrinsics_from(cal).matrix()
+    acc = AoriPaper()
+    t0 = time.perf_counter()
+    for d, s in zip(depths, steps, strict=True):
+        acc.update(visible_cells(d, k, np.asarray(s["camera_pose"]).reshape(4, 4), grid=0.1))
+    compute = (time.perf_counter() - t0) / len(depths) * 1000
+    return {"aori_paper_compute_ms_per_step": (compute, "ms"),
+            "depth_decode_ms_per_step_640x360": (decode, "ms")}
+
+
 def run() -> dict[str, tuple[float, str]]:
     figs: dict[str, tuple[float, str]] = {}
     tmp = Path(tempfile.mkdtemp())
@@ -84,17 +107,8 @@ def run() -> dict[str, tuple[float, str]]:
         figs["eval_1000_logs_paper_aori_s"] = (_cli(["eval", *names]), "s")
         figs["eval_1000_logs_paper_aori_workers2_s"] = (_cli(["eval", *names, "--workers", "2"]),
                                                         "s")
-        t0 = time.perf_counter()
-        evaluate_log(logs[0])
-        with_aori = time.perf_counter() - t0
-        from evaluators.measures import DEFAULT_MEASURES
-
-        light = [m for m in DEFAULT_MEASURES if m.name != "aori_paper"]
-        t0 = time.perf_counter()
-        evaluate_log(logs[0], measures=light)
-        without = time.perf_counter() - t0
-        figs["aori_paper_ms_per_step"] = (max(0.0, with_aori - without) / STEPS * 1000, "ms")
+        figs.update(paper_aori_costs(logs[0]))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    assert math.isfinite(figs["aori_paper_ms_per_step"][0])
+    assert math.isfinite(figs["aori_paper_compute_ms_per_step"][0])
     return figs

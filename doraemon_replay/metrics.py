@@ -8,6 +8,7 @@ Formulas and their sources are in ``SPEC.md`` section 3.
 from __future__ import annotations
 
 import itertools
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -84,23 +85,26 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
-def covered_cells(xy: np.ndarray, cell: float) -> set[tuple[int, int]]:
-    """Grid cells touched by a polyline, sampled at a quarter cell."""
-    xy = np.asarray(xy, dtype=np.float64)
+def covered_keys(xy: np.ndarray, cell: float) -> np.ndarray:
+    """Unique int64 keys of the grid cells a polyline touches, sampled at a quarter cell."""
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
     if len(xy) == 0:
-        return set()
-    pts = [xy[:1]]
-    for a, b in itertools.pairwise(xy):
-        n = max(1, math.ceil(float(np.hypot(*(b - a))) / (cell / 4.0)))
-        t = np.arange(1, n + 1, dtype=np.float64)[:, None] / n
-        pts.append(a + t * (b - a))
-    idx = np.floor(np.concatenate(pts) / cell).astype(np.int64)
-    return set(map(tuple, np.unique(idx, axis=0).tolist()))
+        return np.zeros(0, dtype=np.int64)
+    a, b = xy[:-1], xy[1:]
+    n = np.maximum(1, np.ceil(np.hypot(*(b - a).T) / (cell / 4.0)).astype(np.int64))
+    seg = np.repeat(np.arange(len(a)), n)
+    # sample k of segment i at t = k / n_i, k = 1..n_i (vectorised over all segments)
+    k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n) + 1
+    t = (k / np.repeat(n, n))[:, None]
+    pts = np.concatenate([xy[:1], a[seg] + t * (b[seg] - a[seg])]) if len(a) else xy[:1]
+    idx = np.floor(pts / cell).astype(np.int64)
+    return np.unique((idx[:, 0] << 32) + (idx[:, 1] & 0xFFFFFFFF))
 
 
 def area_gain(window_xy: np.ndarray, history_xy: np.ndarray, cell: float) -> float:
     """Area (m^2) of cells the window's path covers that the earlier path had not."""
-    new = covered_cells(window_xy, cell) - covered_cells(history_xy, cell)
+    new = np.setdiff1d(covered_keys(window_xy, cell), covered_keys(history_xy, cell),
+                       assume_unique=True)
     return len(new) * cell * cell
 
 
@@ -169,6 +173,16 @@ def aori(r_overlap: float, d_norm: float, *, w_c: float = 0.8, w_d: float = 0.2)
     return 1.0 - (w_c * (1.0 - r_overlap) ** 2 + w_d * (1.0 - d_norm))
 
 
+@functools.lru_cache(maxsize=16)
+def _pixel_rays(h: int, w: int, stride: int, fx: float, fy: float, cx: float,
+                cy: float) -> np.ndarray:
+    """Camera-frame rays (z = 1) of the subsampled pixel grid, computed once per camera."""
+    v, u = np.mgrid[0:h:stride, 0:w:stride]
+    rays = np.stack([(u * 1.0 - cx) / fx, (v * 1.0 - cy) / fy, np.ones(u.shape)], axis=-1)
+    rays.setflags(write=False)
+    return rays.reshape(-1, 3)
+
+
 def visible_cells(
     depth: np.ndarray, k: np.ndarray, t_world_camera: np.ndarray, *, grid: float,
     stride: int = 4, max_depth: float = 5.0,
@@ -179,20 +193,19 @@ def visible_cells(
     (OpenCV axes). Pixels are subsampled by ``stride``; invalid or far depth is
     ignored. Each valid pixel is unprojected and dropped onto the floor plane.
     """
-    d = np.asarray(depth, dtype=np.float32)[::stride, ::stride]
+    d = np.asarray(depth, dtype=np.float32)
     h, w = d.shape
-    v, u = np.mgrid[0:h, 0:w]
-    u = u * stride
-    v = v * stride
-    ok = np.isfinite(d) & (d > 0) & (d <= max_depth)
+    rays = _pixel_rays(h, w, int(stride), float(k[0, 0]), float(k[1, 1]), float(k[0, 2]),
+                       float(k[1, 2]))
+    z = d[::stride, ::stride].reshape(-1).astype(np.float64)
+    ok = np.isfinite(z) & (z > 0) & (z <= max_depth)
     if not np.any(ok):
         return np.zeros((0, 2), dtype=np.int64)
-    z = d[ok].astype(np.float64)
-    x = (u[ok] - k[0, 2]) / k[0, 0] * z
-    y = (v[ok] - k[1, 2]) / k[1, 1] * z
-    pts = np.stack([x, y, z], axis=1) @ t_world_camera[:3, :3].T + t_world_camera[:3, 3]
-    cells = np.floor(pts[:, :2] / grid).astype(np.int64)
-    return np.unique(cells, axis=0)
+    r = t_world_camera[:3, :3]
+    world_xy = (rays[ok] * z[ok, None]) @ r[:2, :].T + t_world_camera[:2, 3]
+    cells = np.floor(world_xy / grid).astype(np.int64)
+    keys = np.unique((cells[:, 0] << 32) + (cells[:, 1] & 0xFFFFFFFF))
+    return np.stack([keys >> 32, (keys & 0xFFFFFFFF) - ((keys & 0x80000000) << 1)], axis=1)
 
 
 class AoriPaper:

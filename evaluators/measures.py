@@ -398,6 +398,11 @@ class FirstTargetVisible(Measure):
     def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
         if self.first is not None or not self.goals:
             return
+        listed = step.record.get("visible_objects")
+        if listed is not None:  # the recorder listed them: no image to decode
+            if self.goals & set(listed):
+                self.first = int(step.record["step"])
+            return
         seg = step.segmentation()
         if seg is None:
             self.available = False

@@ -49,14 +49,20 @@ def log_name(episode: Episode) -> str:
     return f"house{episode.house_seed}_ep{episode.index:03d}_seed{episode.seed}.mcap"
 
 
-def step_payload(record: StepRecord) -> dict[str, Any]:
-    """The ``/doraemon/step`` record of one step."""
+def step_payload(record: StepRecord, *, min_pixels: int = 50) -> dict[str, Any]:
+    """The ``/doraemon/step`` record of one step (``visible_objects``: object ids covering at
+    least ``min_pixels`` of the frame's segmentation; null without one)."""
     d = record.decision.as_logged()
     obs = record.observation
     stuck = dict(d["stuck"]) if d.get("stuck") else None
     if stuck is not None:
         stuck["escape"] = d["escape"]["kind"] if d.get("escape") else None
     info = record.info
+    visible = None
+    if obs.segmentation is not None:
+        ids, counts = np.unique(obs.segmentation, return_counts=True)
+        visible = [int(i) for i, c in zip(ids, counts, strict=True)
+                   if i != 0 and c >= min_pixels]
     return {
         "step": obs.step, "t_ns": obs.t_ns, "pose": obs.pose.to_dict(),
         "pose_after": info["pose_after"].to_dict(), "moved": info["moved"],
@@ -65,6 +71,7 @@ def step_payload(record: StepRecord) -> dict[str, Any]:
         "precision_mode": bool(d["precision"]["active"]), "stuck": stuck,
         "retrieval": d["retrieval"], "camera_pose": [float(v) for v in
                                                      obs.t_world_camera.reshape(-1)],
+        "visible_objects": visible,
         "decision": d,
     }
 
@@ -123,7 +130,8 @@ class McapRecorder(EpisodeObserver):
                         str(node["embedded_text"]))
         if d.rebuild:
             w.json(MEMORY, t, {"kind": "rebuild", "step": d.step, "tree": d.rebuild})
-        w.json(STEP, t, step_payload(record))
+        w.json(STEP, t, step_payload(record,
+                                     min_pixels=self.config.success.min_visible_pixels))
         if self.timing:
             w.json(TIMING, t, {"step": d.step})
         w.end_step()
