@@ -29,7 +29,7 @@ test: $(STAMP)
 	$(PY) -m pytest -m "not clip"
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check doraemon_replay recorders evaluators tests bench fixtures
+	$(VENV)/bin/ruff check doraemon_replay recorders evaluators tests bench fixtures examples
 
 bench: $(STAMP)
 	$(PY) bench/run.py

@@ -7,7 +7,6 @@ Formulas and their sources are in ``SPEC.md`` section 3.
 
 from __future__ import annotations
 
-import itertools
 import functools
 import math
 from collections.abc import Sequence

@@ -29,7 +29,7 @@ def summarise(rows: pd.DataFrame, by: Sequence[str]) -> pd.DataFrame:
         rec["episodes"] = len(g)
         for col, head, scale in SUMMARY_METRICS:
             vals = pd.to_numeric(g[col], errors="coerce").dropna() if col in g else pd.Series([])
-            rec[head] = float(vals.mean() * scale) if len(vals) else None
+            rec[head] = float(vals.mean() * scale) if len(vals) else float("nan")
         out.append(rec)
     return pd.DataFrame(out)
 

@@ -170,6 +170,32 @@ class Agent:
             self.precision = {"active": True, "trigger": "exec_visible", "step": obs.step}
         return self._finish(decision, obs, _to_action(chosen), chosen, flags)
 
+    def perceive(self, obs: Observation, task: Task) -> Decision:
+        """The open-loop agent pass over someone else's run (a robot's): the dorsal stream
+        (captions, embeddings, map, hierarchy, retrieval for the task) and the stuck detector,
+        no stop check, no proposer and no action."""
+        if self.task is None or task != self.task:
+            raise AgentError("call reset(task, seed=...) with this task before perceive()")
+        self._records = []
+        flags: list[str] = []
+        obs = self._sanitize(obs, flags)
+        decision = Decision(step=obs.step, t_ns=obs.t_ns, pose=obs.pose.to_dict(), action=None,
+                            chosen=None, candidates=[])
+        if self.proposer is None:
+            self._start(obs, decision)
+        node_added = False
+        if self.config.ablation.dorsal_stream:
+            node_added = self._remember(obs, decision)
+            result = self._retrieve(obs)
+            if result is not None:
+                decision.retrieval = result.to_dict()
+        state = self.stuck.update(obs.pose, node_added=node_added)
+        decision.stuck = state.to_dict()
+        decision.flags = flags
+        decision.vlm = list(self._records)
+        self.last_pose = obs.pose
+        return decision
+
     # -- parts ---------------------------------------------------------------------------
     def _start(self, obs: Observation, decision: Decision) -> None:
         cfg = self.config

@@ -20,7 +20,7 @@ class Decision:
     step: int
     t_ns: int
     pose: dict[str, float]
-    action: Action
+    action: Action | None  # None in a perception-only pass (no action was decided)
     chosen: int | None
     candidates: list[dict[str, Any]]
     vlm: list[dict[str, Any]] = field(default_factory=list)
@@ -40,7 +40,7 @@ class Decision:
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
-        d["action"] = self.action.to_dict()
+        d["action"] = self.action.to_dict() if self.action is not None else None
         return d
 
     def as_logged(self) -> dict[str, Any]:
@@ -63,5 +63,5 @@ class Decision:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Decision:
         data = dict(d)
-        data["action"] = Action.from_dict(d["action"])
+        data["action"] = Action.from_dict(d["action"]) if d.get("action") else None
         return cls(**data)

@@ -31,6 +31,7 @@ VERBS: dict[str, str] = {
     "sweep": "sweep",
     "eval": "eval",
     "view": "view",
+    "import-ros2": "import_ros2",
 }
 
 

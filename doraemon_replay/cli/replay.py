@@ -23,7 +23,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from doraemon_replay.cli.common import add_debug_flag, positive_int
+from doraemon_replay.cli.common import add_debug_flag, add_vlm_flags, positive_int
 from doraemon_replay.errors import EXIT_CHECK_FAILED, EXIT_INPUT, DoraemonError, UsageError
 from doraemon_replay.executor import make_executor
 
@@ -36,6 +36,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="compare floats within this absolute tolerance (default: exactly)")
     p.add_argument("--report", default=None, metavar="JSON", help="write the full comparison")
     p.add_argument("--workers", type=positive_int, default=1, metavar="K")
+    p.add_argument("--agent-pass", action="store_true",
+                   help="run the dorsal stream and the stuck detector along a robot's recorded "
+                        "path (needs --out); see also --task and --vlm")
+    p.add_argument("--out", default=None, metavar="LOG", help="with --agent-pass: the new log")
+    p.add_argument("--task", default=None, metavar="CATEGORY",
+                   help="with --agent-pass: the target the memory serves")
+    p.add_argument("--force", action="store_true")
+    add_vlm_flags(p, default_cache="record", cache_choices=("record",))
     add_debug_flag(p)
 
 
@@ -68,6 +76,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.tolerance < 0:
         raise UsageError("--tolerance must be >= 0")
+    if args.agent_pass:
+        return _agent_pass(args)
     if args.overrides:
         apply_overrides(Config(), args.overrides)  # refuse a bad key before reading any log
     jobs: list[Any]
@@ -111,3 +121,18 @@ def run(args: argparse.Namespace) -> int:
     if diverged:
         return EXIT_CHECK_FAILED
     return EXIT_INPUT if unreadable else 0
+
+
+def _agent_pass(args: argparse.Namespace) -> int:
+    from doraemon_replay.replay.agent_pass import agent_pass
+
+    if len(args.logs) != 1 or not args.out:
+        raise UsageError("--agent-pass takes one LOG and --out NEW.mcap")
+    res = agent_pass(args.logs[0], args.out, task=args.task, vlm=args.vlm,
+                     vlm_model=args.vlm_model, vlm_base_url=args.vlm_base_url,
+                     overrides=args.overrides, force=args.force)
+    if res["note"]:
+        print(f"note: {res['note']}")
+    print(f"agent pass over {args.logs[0]}: {res['steps']} steps, {res['nodes']} memory nodes "
+          f"(vlm {res['vlm']}) -> {res['out']}")
+    return 0

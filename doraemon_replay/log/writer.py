@@ -41,7 +41,7 @@ from doraemon_replay.log.schema import (
     schema_bytes,
 )
 from doraemon_replay.quantize import depth_to_mm
-from doraemon_replay.types import Observation
+from doraemon_replay.types import CameraIntrinsics, Observation, Pose
 from doraemon_replay.world.parts import Part
 
 PNG_LEVEL = 1  # lossless either way; level 1 is ~3x faster to encode than the default 3
@@ -109,6 +109,12 @@ class LogWriter:
     def frame(self, obs: Observation) -> None:
         """Queue one observation: images, calibration, transforms and pose at ``obs.t_ns``."""
         self._put(("frame", obs))
+
+    def robot_frame(self, t_ns: int, pose: Pose, *, rgb: np.ndarray | None = None,
+                    depth_mm: np.ndarray | None = None, intrinsics: CameraIntrinsics | None = None,
+                    t_world_camera: np.ndarray | None = None) -> None:
+        """Queue whatever a robot step has: the pose always, images and calibration if present."""
+        self._put(("robot", t_ns, pose, rgb, depth_mm, intrinsics, t_world_camera))
 
     def scene(self, t_ns: int, parts: list[Part], highlight: set[int]) -> None:
         self._put(("proto", SCENE, t_ns, fx.scene(t_ns, parts, highlight)))
@@ -196,6 +202,17 @@ class LogWriter:
             self._add(CALIBRATION, t, fx.calibration(t, obs.intrinsics).SerializeToString())
             self._add(TF, t, fx.transforms(t, obs.pose, obs.t_world_camera).SerializeToString())
             self._add(POSE, t, fx.pose_in_frame(t, obs.pose).SerializeToString())
+        elif kind == "robot":
+            _, t, pose, rgb, depth_mm, intr, t_wc = item
+            if rgb is not None:
+                self._add(RGB, t, fx.image(t, encode_png(rgb, rgb=True)).SerializeToString())
+            if depth_mm is not None:
+                self._add(DEPTH, t, fx.image(t, encode_png(depth_mm, rgb=False))
+                          .SerializeToString())
+            if intr is not None:
+                self._add(CALIBRATION, t, fx.calibration(t, intr).SerializeToString())
+            self._add(TF, t, fx.transforms(t, pose, t_wc).SerializeToString())
+            self._add(POSE, t, fx.pose_in_frame(t, pose).SerializeToString())
         elif kind == "proto":
             _, topic, t, msg = item
             self._add(topic, t, msg.SerializeToString())

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from doraemon_replay.config import Config
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.metrics import AoriPaper, AoriPosition, visible_cells
@@ -90,11 +92,52 @@ class WhatIfReport:
                 "vlm_answers_needed": len(self.needs_vlm), **{f"{k}": v for k, v in self.aori.items()}}
 
 
+def _pose_only(log: EpisodeLog, report: WhatIfReport, overrides: list[str]) -> WhatIfReport:
+    """A log without agent decisions (a robot's run): stuck detection and AORI on its poses."""
+    from doraemon_replay.config import apply_overrides
+    from doraemon_replay.metrics import stuck_flags_consecutive, stuck_flags_rolling, stuck_window
+
+    base = log.metadata.get("config")
+    cfg = apply_overrides(Config.from_dict(base) if isinstance(base, dict) else Config(),
+                          overrides)
+    s, a = cfg.stuck, cfg.aori
+    position = AoriPosition(grid=a.position_grid, radius=a.position_radius, w_c=a.w_c, w_d=a.w_d)
+    xy: list[tuple[float, float]] = []
+    yaw: list[float] = []
+    scores: list[float | None] = []
+    aori_pos = None
+    for step in log.steps():
+        report.steps += 1
+        p = step["pose"]
+        xy.append((float(p["x"]), float(p["y"])))
+        yaw.append(float(p["yaw"]))
+        after = step.get("pose_after") or p
+        aori_pos = position.update(float(after["x"]), float(after["y"]))
+        if len(xy) < s.window:
+            scores.append(None)
+            continue
+        arr = np.array(xy)
+        scores.append(stuck_window(arr[-s.window:], np.array(yaw[-s.window:]), arr[:-s.window],
+                                   eta_threshold=s.eta_threshold, eta_points=s.eta_points,
+                                   area_gain_threshold=s.area_gain_threshold,
+                                   area_points=s.area_points, area_cell=s.area_cell,
+                                   rho_threshold=s.rho_threshold, rho_path_max=s.rho_path_max,
+                                   rho_points=s.rho_points).score)
+    flags = (stuck_flags_consecutive(scores, s.score_threshold, s.consecutive)
+             if s.rule == "consecutive" else
+             stuck_flags_rolling(scores, s.score_threshold, s.rolling_windows))
+    report.stuck_whatif = [i for i, f in enumerate(flags) if f]
+    report.aori = {"aori_paper": None, "aori_position": aori_pos}
+    return report
+
+
 def whatif_log(path: str | Path, overrides: Iterable[str]) -> WhatIfReport:
     path = Path(path)
     overrides = list(overrides)
     report = WhatIfReport(path, overrides)
     with EpisodeLog(path) as log:
+        if log.source != "sim" and not any(True for _ in log.messages(["/doraemon/vlm"])):
+            return _pose_only(log, report, overrides)
         rb = rebuild(log, overrides)
         agent, backend = replay_agent(rb)
         agent.reset(rb.task, seed=rb.seed)

@@ -1,0 +1,78 @@
+"""Import a ROS 2 bag (MCAP) as a log of ours, so eval, view and replay --set work on it.
+
+Example:
+
+    doraemon import-ros2 ../shared/data/ros2/nav2_turtlebot.mcap --out nav2.mcap
+    doraemon import-ros2 my_bag/ --out run.mcap --every-meters 0.5 --task chair
+    doraemon import-ros2 bag.mcap --out run.mcap --on-image --rgb-topic /camera/color/image_raw
+
+Topics are chosen by message type (Odometry, else the TF chain map/odom ->
+base_link, else PoseStamped / PoseWithCovarianceStamped; Image or
+CompressedImage for RGB and 16UC1 / 32FC1 depth; CameraInfo), or named with
+the topic flags. Time is the header stamp by default (--time log for the
+bag's log time). Steps: every --every-seconds (default 1.0), every
+--every-meters / --every-radians, or --on-image; each step's `moved` integrates
+the full-rate poses, so the path length does not depend on the choice. No
+success or SPL unless you name a --goal X,Y.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from doraemon_replay.cli.common import add_debug_flag
+from doraemon_replay.errors import UsageError
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("bag", metavar="BAG", help="a .mcap bag or a split bag folder")
+    p.add_argument("--out", required=True, metavar="LOG")
+    p.add_argument("--pose-topic", default=None)
+    p.add_argument("--rgb-topic", default=None)
+    p.add_argument("--depth-topic", default=None)
+    p.add_argument("--camera-info-topic", default=None)
+    p.add_argument("--time", choices=["header", "log"], default="header",
+                   help="header stamps (default) or the bag's log time")
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--every-seconds", type=float, default=None, metavar="S")
+    group.add_argument("--every-meters", type=float, default=None, metavar="M")
+    group.add_argument("--on-image", action="store_true", help="a step per RGB image")
+    p.add_argument("--every-radians", type=float, default=0.5, metavar="R",
+                   help="with --every-meters: also step after turning this much (default 0.5)")
+    p.add_argument("--world-frame", default=None, help="TF world frame (default: map, else odom)")
+    p.add_argument("--base-frame", default="base_link")
+    p.add_argument("--task", default=None, metavar="CATEGORY", help="the target, if any")
+    p.add_argument("--goal", default=None, metavar="X,Y", help="a goal position for success/SPL")
+    p.add_argument("--goal-radius", type=float, default=0.5, metavar="M")
+    p.add_argument("--force", action="store_true")
+    add_debug_flag(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    from recorders.ros2_import import ImportOptions, import_bag
+
+    goal = None
+    if args.goal:
+        try:
+            gx, gy = (float(v) for v in args.goal.split(","))
+        except ValueError:
+            raise UsageError(f"--goal expects X,Y in metres, got {args.goal!r}") from None
+        goal = (gx, gy)
+    for name in ("every_seconds", "every_meters", "every_radians", "goal_radius"):
+        value = getattr(args, name)
+        if value is not None and value <= 0:
+            raise UsageError(f"--{name.replace('_', '-')} must be positive")
+    policy = "image" if args.on_image else "distance" if args.every_meters else "seconds"
+    opt = ImportOptions(pose_topic=args.pose_topic, rgb_topic=args.rgb_topic,
+                        depth_topic=args.depth_topic, info_topic=args.camera_info_topic,
+                        time_source=args.time, policy=policy, every_s=args.every_seconds or 1.0,
+                        every_m=args.every_meters or 0.5, every_rad=args.every_radians,
+                        world_frame=args.world_frame, base_frame=args.base_frame, task=args.task,
+                        goal=goal, goal_radius=args.goal_radius)
+    summary = import_bag(args.bag, args.out, opt, force=args.force)
+    for role, topic in summary.topics.items():
+        print(f"  {role:<12} {topic}")
+    skipped = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in summary.skipped.items() if v)
+    print(f"imported {summary.steps} steps, path {summary.path_length:.2f} m -> {summary.out}"
+          + (f" (skipped: {skipped})" if skipped else ""))
+    return 0
