@@ -120,8 +120,8 @@ def _optical_quaternion(pitch: float) -> dict:
 
 
 def floor_depth_mm(width: int, height: int, fx: float) -> np.ndarray:
-    cx, cy = (width - 1) / 2, (height - 1) / 2
-    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
+    cy = (height - 1) / 2
+    v = np.mgrid[0:height, 0:width][0].astype(np.float64)
     down = (v - cy) / fx * math.cos(CAM_PITCH) - math.sin(CAM_PITCH)
     z = np.where(down > 1e-6, CAM_HEIGHT / np.maximum(down, 1e-6), 0.0)
     return np.clip(np.rint(np.minimum(z, 8.0) * 1000), 0, 65535).astype(np.uint16)
@@ -148,12 +148,15 @@ def write_image_bag(path: Path, *, seconds: float = 6.0, hz: float = 5.0, width:
                                                                 "z": CAM_HEIGHT},
                                                 "rotation": _optical_quaternion(CAM_PITCH)}}]}
         w.write_message("/tf_static", s_tf, static, log_time=0, publish_time=0)
-        n = int(seconds * 50)
+        rate = 60  # odometry and tf at 60 Hz; images every rate / hz ticks
+        every = max(1, round(rate / hz))
+        n = int(seconds * rate)
         path_len = 0.0
         prev = None
-        for i in range(n + 1):  # odometry and tf at 50 Hz
-            t = int(i * 20_000_000)
-            ang = 0.25 * i * 0.02
+        images = 0
+        for i in range(n + 1):
+            t = int(round(i * 1e9 / rate))
+            ang = 0.25 * i / rate
             x, y, yaw = 2 * math.sin(ang), 2 - 2 * math.cos(ang), ang
             if prev is not None:
                 path_len += math.hypot(x - prev[0], y - prev[1])
@@ -174,7 +177,8 @@ def write_image_bag(path: Path, *, seconds: float = 6.0, hz: float = 5.0, width:
                     "child_frame_id": "base_link",
                     "transform": {"translation": {"x": x, "y": y, "z": 0.0},
                                   "rotation": _quat_yaw(yaw)}}]}, log_time=t, publish_time=t)
-            if i % int(50 / hz) == 0:
+            if i % every == 0:
+                images += 1
                 rgb = np.stack([(u * 255 // width), (v * 255 // height),
                                 np.full_like(u, (i * 7) % 255)], axis=-1).astype(np.uint8)
                 hdr = {"stamp": _stamp(t), "frame_id": "camera_optical"}
@@ -196,4 +200,4 @@ def write_image_bag(path: Path, *, seconds: float = 6.0, hz: float = 5.0, width:
                     "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0,
                             "do_rectify": False}}, log_time=t, publish_time=t)
         w.finish()
-    return {"path_length": path_len, "images": int(seconds * hz) + 1}
+    return {"path_length": path_len, "images": images}

@@ -130,6 +130,8 @@ def test_demo_replaces_only_its_own_output(tmp_path, capsys):
     logs = sorted((out / "logs").glob("*.mcap"))
     assert len(logs) == 2 and (out / "house.png").exists()
     assert text.count("steps match") == 2 and "not a VLM" in text and "next:" in text
+    assert (out / "results.parquet").exists() and (out / "plots" / "groups.png").exists()
+    assert len(list(out.glob("demo_*.rrd"))) == 2
     assert main(["demo", "--out", str(out), "--episodes", "1", *small]) == 0
     assert len(list((out / "logs").glob("*.mcap"))) == 1  # its own previous output replaced
     mine = tmp_path / "mine"

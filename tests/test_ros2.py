@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import subprocess
@@ -36,7 +37,7 @@ def odom_path_length(bag: Path) -> float:
         reader = make_reader(fh, decoder_factories=[DecoderFactory()])
         pts = [(m.pose.pose.position.x, m.pose.pose.position.y)
                for _, _, _, m in reader.iter_decoded_messages(topics=["/odom"])]
-    return sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(pts, pts[1:], strict=False))
+    return sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(pts))
 
 
 @needs_shared

@@ -28,7 +28,7 @@ from doraemon_replay.cli.common import (
     non_negative_int,
     positive_int,
 )
-from doraemon_replay.errors import CheckFailed, InputError
+from doraemon_replay.errors import CheckFailed, InputError, UsageError
 
 MARKER = ".doraemon-demo"
 
@@ -94,24 +94,52 @@ def run(args: argparse.Namespace) -> int:
     for p in logs:
         lines = whatif_log(p, ["retrieval.top_k=12"]).lines()
         print("\n".join("      " + ln for ln in lines))
-    print("[5/5] evaluate: see below")
-    _evaluate(logs, out)
-    print(f"\nwrote {out}/house.png, {out}/logs/*.mcap")
+    print("[5/5] evaluate and view")
+    written = _evaluate(logs, out)
+    print(f"\nwrote {out}/house.png, {out}/logs/*.mcap, " + ", ".join(written))
     print("next:")
     print(f"  doraemon replay {logs_dir}/*.mcap")
     print(f"  doraemon doctor {logs[0]}")
     print(f"  doraemon sweep {logs_dir}/*.mcap --grid retrieval.top_k=4,8,12 --out sweep.parquet")
-    print(f"  rerun {logs[0]}     # the camera and poses through the standard schemas")
+    print(f"  doraemon eval {logs_dir}/*.mcap --plots plots/")
+    print(f"  rerun {out}/demo_0.rrd    # or: rerun {logs[0]} (the standard schemas alone)")
     if not all(r.ok for r in reports):
         raise CheckFailed("a demo log did not replay exactly")
     return 0
 
 
-def _evaluate(logs: list[Path], out: Path) -> None:
-    from evaluators.logs import evaluate_log
+def _evaluate(logs: list[Path], out: Path) -> list[str]:
+    """The eval table, its Parquet file and plots, and the Rerun recording; the files written."""
+    import pandas as pd
 
-    for p in logs:
-        m = evaluate_log(p)
-        spl = "-" if m["spl"] is None else f"{m['spl']:.2f}"
-        print(f"      {p.name}: success={m['success']} spl={spl} path={m['path_length']:.2f} m "
-              f"discrete_steps={m['discrete_steps']} aori_position={m['aori_position']:.3f}")
+    from evaluators.logs import evaluate_row
+    from evaluators.table import format_summary, summarise
+
+    evaluated = [evaluate_row(p) for p in logs]
+    rows = pd.DataFrame([r for r, _, _ in evaluated])
+    rows.to_parquet(out / "results.parquet", index=False)
+    summary = summarise(rows, ["vlm_backend", "config_hash"])
+    print("\n".join("      " + ln for ln in format_summary(summary, None, [
+        "AORI paper: visible-region variant (grid 0.1 m); AORI position: the authors' code's "
+        "variant (0.2 m grid, 0.6 m disk). vlm = oracle: not a VLM's success rate."]).splitlines()))
+    written = [f"{out}/results.parquet"]
+    try:
+        from evaluators import plots
+
+        (out / "plots").mkdir()
+        for path, (row, res, meta) in zip(logs, evaluated, strict=True):
+            plots.trajectory(out / "plots", path.name, {**res, "success": row["success"]},
+                             meta["house"], meta["goal_ids"])
+            plots.series(out / "plots", path.name, res, meta["stuck_threshold"])
+        plots.group_bars(out / "plots", summary, ["vlm_backend", "config_hash"])
+        written.append(f"{out}/plots/*.png")
+    except UsageError as exc:
+        print(f"      (plots skipped: {exc})")
+    try:
+        from doraemon_replay.viz.rerun_view import build
+
+        build(logs, save=out / "demo.rrd", spawn=False, compare=False)
+        written.append(f"{out}/demo_*.rrd" if len(logs) > 1 else f"{out}/demo.rrd")
+    except UsageError as exc:
+        print(f"      (Rerun recording skipped: {exc})")
+    return written
