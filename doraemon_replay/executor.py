@@ -47,3 +47,25 @@ class ProcessExecutor:
 
 def make_executor(workers: int) -> Executor:
     return SerialExecutor() if workers <= 1 else ProcessExecutor(workers)
+
+
+def prefetch(fn: Callable[[T], R], items: Iterator[T] | Sequence[T], *, ahead: int = 4,
+             threads: int = 2) -> Iterator[R]:
+    """``map(fn, items)`` in order, computed up to ``ahead`` items early on a few threads.
+
+    For work that releases the GIL (PNG decoding): it overlaps the caller's own
+    work without changing any result or its order. Memory stays bounded by
+    ``ahead``.
+    """
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="doraemon-prefetch") as pool:
+        queue: deque[Any] = deque()
+        source = iter(items)
+        for item in source:
+            queue.append(pool.submit(fn, item))
+            if len(queue) >= ahead:
+                yield queue.popleft().result()
+        while queue:
+            yield queue.popleft().result()

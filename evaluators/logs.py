@@ -32,33 +32,43 @@ def _lazy(fn: Any) -> Any:
 
 
 def eval_steps(log: EpisodeLog, needs: set[str]) -> Iterator[EvalStep]:
+    """Evaluation steps in order; depth (when needed) is decoded a few steps ahead on threads."""
+    from doraemon_replay.executor import prefetch
+
     wanted = [topics.STEP, topics.VLM, topics.MEMORY]
     if "depth" in needs:
         wanted += [topics.DEPTH, topics.CALIBRATION]
     if "segmentation" in needs:
         wanted.append(topics.SEGMENTATION)
-    vlm: list[Any] = []
-    memory: list[Any] = []
-    images: dict[str, Any] = {}
-    for m in log.messages(wanted):
-        if m.topic == topics.VLM:
-            vlm.append(m.data)
-        elif m.topic == topics.MEMORY:
-            memory.append(m.data)
-        elif m.topic != topics.STEP:
-            images[m.topic] = m.data
-        else:
-            depth_msg = images.get(topics.DEPTH)
-            seg_msg = images.get(topics.SEGMENTATION)
-            cal = images.get(topics.CALIBRATION)
-            yield EvalStep(
-                m.data, vlm, memory,
-                _lazy(lambda d=depth_msg: mm_to_depth(decode_png(d.data, rgb=False))
-                      if d is not None else None),
-                _lazy(lambda s=seg_msg: decode_png(s.data, rgb=False).astype(np.int32)
-                      if s is not None else None),
-                intrinsics_from(cal).matrix() if cal is not None else None)
-            vlm, memory, images = [], [], {}
+
+    def bundles() -> Iterator[tuple[Any, list[Any], list[Any], dict[str, Any]]]:
+        vlm: list[Any] = []
+        memory: list[Any] = []
+        images: dict[str, Any] = {}
+        for m in log.messages(wanted):
+            if m.topic == topics.VLM:
+                vlm.append(m.data)
+            elif m.topic == topics.MEMORY:
+                memory.append(m.data)
+            elif m.topic != topics.STEP:
+                images[m.topic] = m.data
+            else:
+                yield m.data, vlm, memory, images
+                vlm, memory, images = [], [], {}
+
+    def build(bundle: tuple[Any, list[Any], list[Any], dict[str, Any]]) -> EvalStep:
+        record, vlm, memory, images = bundle
+        depth_msg = images.get(topics.DEPTH)
+        seg_msg = images.get(topics.SEGMENTATION)
+        cal = images.get(topics.CALIBRATION)
+        depth = mm_to_depth(decode_png(depth_msg.data, rgb=False)) if depth_msg is not None \
+            else None
+        return EvalStep(record, vlm, memory, lambda: depth,
+                        _lazy(lambda: decode_png(seg_msg.data, rgb=False).astype(np.int32)
+                              if seg_msg is not None else None),
+                        intrinsics_from(cal).matrix() if cal is not None else None)
+
+    yield from prefetch(build, bundles())
 
 
 def log_config(log: EpisodeLog) -> Config:

@@ -185,19 +185,25 @@ class EpisodeLog:
         return last
 
     def frames(self, *, segmentation: bool = True) -> Iterator[tuple[dict[str, Any], Observation]]:
-        """Each step record with its observation as the agent saw it (pixels exact)."""
-        topics = [RGB, DEPTH, CALIBRATION, STEP] + ([SEGMENTATION] if segmentation else [])
-        pending: dict[str, Any] = {}
-        for m in self.messages(topics):
-            if m.topic != STEP:
-                pending[m.topic] = m.data
-                continue
-            step = m.data
-            if RGB not in pending or DEPTH not in pending:
-                pending.clear()
-                continue
-            yield step, observation_from(step, pending)
-            pending.clear()
+        """Each step record with its observation as the agent saw it (pixels exact).
+
+        Images are decoded a few steps ahead on worker threads (PNG decoding
+        releases the GIL), in order, so the caller's work overlaps the decoding.
+        """
+        from doraemon_replay.executor import prefetch
+
+        def bundles() -> Iterator[tuple[dict[str, Any], dict[str, Any]]]:
+            topics = [RGB, DEPTH, CALIBRATION, STEP] + ([SEGMENTATION] if segmentation else [])
+            pending: dict[str, Any] = {}
+            for m in self.messages(topics):
+                if m.topic != STEP:
+                    pending[m.topic] = m.data
+                    continue
+                if RGB in pending and DEPTH in pending:
+                    yield m.data, pending
+                pending = {}
+
+        yield from prefetch(lambda b: (b[0], observation_from(*b)), bundles())
 
 
 def decode_png(data: bytes, *, rgb: bool) -> np.ndarray:

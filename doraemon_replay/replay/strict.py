@@ -85,7 +85,7 @@ def replay_log(path: str | Path, *, overrides: Iterable[str] = (), tolerance: fl
         rb = rebuild(log, overrides)
         agent, standin = replay_agent(rb)
         agent.reset(rb.task, seed=rb.seed)
-        for step, obs in log.frames():
+        for step, obs in log.frames(segmentation=False):  # replay needs no ground truth
             report.steps += 1
             logged = step.get("decision")
             if logged is None:

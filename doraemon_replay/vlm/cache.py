@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from doraemon_replay.errors import CheckFailed, InputError, ServiceError, UsageError
-from doraemon_replay.vlm.keys import base_payload, canonical, image_hash, request_key
+from doraemon_replay.vlm.keys import base_payload, canonical, key_from_payload
 from doraemon_replay.vlm.types import VlmBackend, VlmRequest, VlmResponse
 
 CacheMode = Literal["record", "replay", "fallback", "off"]
@@ -176,10 +176,11 @@ class CachedVlm:
                              self.budget.price_in_per_mtok, self.budget.price_out_per_mtok)
 
     def generate(self, request: VlmRequest) -> VlmResponse:
-        base = canonical(base_payload(request))
+        payload = base_payload(request)  # hashes each image once for key and record alike
+        base = canonical(payload)
         ordinal = self._seen[base]
         self._seen[base] += 1
-        key = request_key(request, ordinal)
+        key = key_from_payload(payload, ordinal)
         if self.mode in ("replay", "fallback"):
             hit = self.cache.get(key)
             if hit is not None:
@@ -187,7 +188,8 @@ class CachedVlm:
                                        model=str(hit["model"]),
                                        input_tokens=int(hit["tokens"]["input"]),
                                        output_tokens=int(hit["tokens"]["output"]), key=key)
-                self._emit(request, response, ordinal, cached_source=str(hit["source"]))
+                self._emit(request, response, ordinal, payload["images"],
+                           cached_source=str(hit["source"]))
                 return response
             if self.mode == "replay":
                 raise CacheMiss(request, key, self.cache.nearest(request))
@@ -202,16 +204,16 @@ class CachedVlm:
                                output_tokens=response.output_tokens,
                                latency_ms=response.latency_ms if response.source == "live" else None,
                                key=key)
-        record = self._emit(request, response, ordinal)
+        record = self._emit(request, response, ordinal, payload["images"])
         self.cache.add(record)
         return response
 
-    def _emit(self, request: VlmRequest, response: VlmResponse, ordinal: int, *,
-              cached_source: str | None = None) -> Record:
+    def _emit(self, request: VlmRequest, response: VlmResponse, ordinal: int,
+              image_hashes: list[str], *, cached_source: str | None = None) -> Record:
         record: Record = {
             "step": request.step, "role": request.role, "model": response.model,
             "key": response.key, "ordinal": ordinal, "prompt": request.prompt,
-            "images": [image_hash(im) for im in request.images],
+            "images": list(image_hashes),
             "generation": {"temperature": request.generation.temperature,
                            "top_p": request.generation.top_p,
                            "max_output_tokens": request.generation.max_output_tokens},

@@ -52,6 +52,9 @@ def canonical(payload: dict[str, object]) -> str:
     return json.dumps(payload, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
 
 
+def key_from_payload(payload: dict[str, object], ordinal: int) -> str:
+    return hashlib.sha256(canonical({**payload, "ordinal": int(ordinal)}).encode()).hexdigest()
+
+
 def request_key(request: VlmRequest, ordinal: int) -> str:
-    return hashlib.sha256(canonical({**base_payload(request), "ordinal": int(ordinal)})
-                          .encode()).hexdigest()
+    return key_from_payload(base_payload(request), ordinal)
