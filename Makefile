@@ -29,7 +29,7 @@ test: $(STAMP)
 	$(PY) -m pytest -m "not clip"
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check doraemon_replay recorders evaluators tests bench fixtures examples
+	$(VENV)/bin/ruff check doraemon_replay recorders evaluators tests bench fixtures examples docs
 
 bench: $(STAMP)
 	$(PY) bench/run.py

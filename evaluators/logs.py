@@ -68,7 +68,10 @@ def eval_steps(log: EpisodeLog, needs: set[str]) -> Iterator[EvalStep]:
                               if seg_msg is not None else None),
                         intrinsics_from(cal).matrix() if cal is not None else None)
 
-    yield from prefetch(build, bundles())
+    if "depth" in needs:  # decoding to overlap: worth the threads
+        yield from prefetch(build, bundles())
+    else:
+        yield from map(build, bundles())
 
 
 def log_config(log: EpisodeLog) -> Config:
