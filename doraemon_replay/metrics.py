@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from doraemon_replay.config import StuckConfig
+
 _EPS = 1e-12
 
 
@@ -137,6 +139,16 @@ def stuck_window(
     if length < rho_path_max and rho > rho_threshold:
         score += rho_points
     return StuckWindow(eta=eta, rho=rho, path=length, area_gain=gain, score=score)
+
+
+def score_window(cfg: StuckConfig, xy: np.ndarray, yaw: np.ndarray,
+                 history_xy: np.ndarray) -> StuckWindow:
+    """:func:`stuck_window` with the thresholds and points of a stuck config."""
+    return stuck_window(xy, yaw, history_xy, eta_threshold=cfg.eta_threshold,
+                        eta_points=cfg.eta_points, area_gain_threshold=cfg.area_gain_threshold,
+                        area_points=cfg.area_points, area_cell=cfg.area_cell,
+                        rho_threshold=cfg.rho_threshold, rho_path_max=cfg.rho_path_max,
+                        rho_points=cfg.rho_points)
 
 
 def stuck_flags_consecutive(scores: Sequence[float | None], threshold: float, k: int) -> list[bool]:

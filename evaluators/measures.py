@@ -24,10 +24,10 @@ from doraemon_replay.metrics import (
     AoriPaper,
     AoriPosition,
     discrete_steps,
+    score_window,
     spl,
     stuck_flags_consecutive,
     stuck_flags_rolling,
-    stuck_window,
     visible_cells,
 )
 
@@ -270,11 +270,7 @@ class StuckAnalysis(Measure):
             self.rho.append(None)
             return
         xy = np.array(self.xy)
-        w = stuck_window(xy[-s.window:], np.array(self.yaw[-s.window:]), xy[:-s.window],
-                         eta_threshold=s.eta_threshold, eta_points=s.eta_points,
-                         area_gain_threshold=s.area_gain_threshold, area_points=s.area_points,
-                         area_cell=s.area_cell, rho_threshold=s.rho_threshold,
-                         rho_path_max=s.rho_path_max, rho_points=s.rho_points)
+        w = score_window(s, xy[-s.window:], np.array(self.yaw[-s.window:]), xy[:-s.window])
         self.scores.append(w.score)
         self.eta.append(w.eta)
         self.rho.append(None if math.isinf(w.rho) else w.rho)

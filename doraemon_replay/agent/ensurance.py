@@ -19,7 +19,7 @@ import numpy as np
 
 from doraemon_replay.agent.proposer import Candidate
 from doraemon_replay.config import EscapeConfig, StuckConfig
-from doraemon_replay.metrics import stuck_window
+from doraemon_replay.metrics import score_window
 from doraemon_replay.types import Action, Pose, wrap_angle
 
 
@@ -63,11 +63,7 @@ class StuckDetector:
             self.last = StuckState(None, None, False, None, None, False)
             return self.last
         xy = np.array(self.xy)
-        w = stuck_window(xy[-cfg.window:], np.array(self.yaw[-cfg.window:]), xy[:-cfg.window],
-                         eta_threshold=cfg.eta_threshold, eta_points=cfg.eta_points,
-                         area_gain_threshold=cfg.area_gain_threshold, area_points=cfg.area_points,
-                         area_cell=cfg.area_cell, rho_threshold=cfg.rho_threshold,
-                         rho_path_max=cfg.rho_path_max, rho_points=cfg.rho_points)
+        w = score_window(cfg, xy[-cfg.window:], np.array(self.yaw[-cfg.window:]), xy[:-cfg.window])
         self.scores.append(w.score)
         if cfg.rule == "consecutive":
             self.run = self.run + 1 if w.score >= cfg.score_threshold else 0

@@ -95,7 +95,7 @@ class WhatIfReport:
 def _pose_only(log: EpisodeLog, report: WhatIfReport, overrides: list[str]) -> WhatIfReport:
     """A log without agent decisions (a robot's run): stuck detection and AORI on its poses."""
     from doraemon_replay.config import apply_overrides
-    from doraemon_replay.metrics import stuck_flags_consecutive, stuck_flags_rolling, stuck_window
+    from doraemon_replay.metrics import score_window, stuck_flags_consecutive, stuck_flags_rolling
 
     base = log.metadata.get("config")
     cfg = apply_overrides(Config.from_dict(base) if isinstance(base, dict) else Config(),
@@ -117,12 +117,7 @@ def _pose_only(log: EpisodeLog, report: WhatIfReport, overrides: list[str]) -> W
             scores.append(None)
             continue
         arr = np.array(xy)
-        scores.append(stuck_window(arr[-s.window:], np.array(yaw[-s.window:]), arr[:-s.window],
-                                   eta_threshold=s.eta_threshold, eta_points=s.eta_points,
-                                   area_gain_threshold=s.area_gain_threshold,
-                                   area_points=s.area_points, area_cell=s.area_cell,
-                                   rho_threshold=s.rho_threshold, rho_path_max=s.rho_path_max,
-                                   rho_points=s.rho_points).score)
+        scores.append(score_window(s, arr[-s.window:], np.array(yaw[-s.window:]), arr[:-s.window]).score)
     flags = (stuck_flags_consecutive(scores, s.score_threshold, s.consecutive)
              if s.rule == "consecutive" else
              stuck_flags_rolling(scores, s.score_threshold, s.rolling_windows))
