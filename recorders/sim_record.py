@@ -74,10 +74,8 @@ def record_episode(job: RecordJob) -> dict[str, Any]:
                                 vlm_backend=job.vlm, vlm_model=model,
                                 embedder=emb.name if emb else "none", overwrite=job.overwrite,
                                 timing=job.timing)
-        v = config.vlm
         vlm = CachedVlm(backend, mode=job.cache_mode, sink=recorder.vlm_sink,  # type: ignore[arg-type]
-                        budget=Budget(v.budget_calls, v.budget_tokens, v.budget_cost,
-                                      v.price_in_per_mtok, v.price_out_per_mtok))
+                        budget=Budget.from_config(config.vlm))
         spec = env.spec
         agent = Agent(config, vlm, emb, model=model,
                       ground_truth={o.id: o.category for o in spec.objects} if job.vlm == "oracle"

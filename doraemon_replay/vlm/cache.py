@@ -13,6 +13,7 @@ backend), ``off`` (always ask the backend, never read the cache).
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import json
 from collections import Counter
@@ -21,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+from doraemon_replay.config import VlmConfig
 from doraemon_replay.errors import CheckFailed, InputError, ServiceError, UsageError
 from doraemon_replay.vlm.keys import base_payload, canonical, key_from_payload
 from doraemon_replay.vlm.types import VlmBackend, VlmRequest, VlmResponse
@@ -73,6 +75,15 @@ class Budget:
     calls: int = 0
     tokens: int = 0
     cost: float = 0.0
+
+    @classmethod
+    def from_config(cls, v: VlmConfig) -> Budget:
+        return cls(v.budget_calls, v.budget_tokens, v.budget_cost, v.price_in_per_mtok,
+                   v.price_out_per_mtok)
+
+    def fresh(self) -> Budget:
+        """The same limits with nothing spent (a new episode)."""
+        return dataclasses.replace(self, calls=0, tokens=0, cost=0.0)
 
     def check(self) -> None:
         if self.max_calls and self.calls >= self.max_calls:
@@ -172,8 +183,7 @@ class CachedVlm:
 
     def new_episode(self) -> None:
         self._seen.clear()
-        self.budget = Budget(self.budget.max_calls, self.budget.max_tokens, self.budget.max_cost,
-                             self.budget.price_in_per_mtok, self.budget.price_out_per_mtok)
+        self.budget = self.budget.fresh()
 
     def generate(self, request: VlmRequest) -> VlmResponse:
         payload = base_payload(request)  # hashes each image once for key and record alike
