@@ -15,8 +15,9 @@ from doraemon_replay.config import Config, apply_overrides
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.sim.env import NavEnv
 from doraemon_replay.vlm.cache import CachedVlm
-from doraemon_replay.vlm.oracle import ORACLE_MODEL, OracleVlm
+from doraemon_replay.vlm.standin import StandinVlm
 from doraemon_replay.world.generator import generate_house
+from doraemon_replay.world.parts import detector_labels
 from recorders.mcap_recorder import McapRecorder
 from recorders.runner import run_episode
 from recorders.sim_record import embedder
@@ -28,12 +29,12 @@ def _episode(out: Path | None, overrides: list[str], index: int = 0) -> tuple[fl
     config = apply_overrides(Config(), overrides)
     env = NavEnv(generate_house(3), config)
     emb = embedder("minilm")
-    rec = (McapRecorder(out, config=config, house=env.house, vlm_backend="oracle",
-                        vlm_model=ORACLE_MODEL, embedder=emb.name, overwrite=True)
+    backend = StandinVlm(config.vlm)
+    rec = (McapRecorder(out, config=config, house=env.house, vlm_backend=backend.name,
+                        vlm_model=backend.model, embedder=emb.name, overwrite=True)
            if out else None)
-    vlm = CachedVlm(OracleVlm(), mode="record", sink=rec.vlm_sink if rec else None)
-    agent = Agent(config, vlm, emb, model=ORACLE_MODEL,
-                  ground_truth={o.id: o.category for o in env.spec.objects})
+    vlm = CachedVlm(backend, mode="record", sink=rec.vlm_sink if rec else None)
+    agent = Agent(config, vlm, emb, model=backend.model, labels=detector_labels(env.spec))
     t0 = time.perf_counter()
     result = run_episode(env, agent, index, observers=[rec] if rec else [], keep_records=False)
     dt = time.perf_counter() - t0

@@ -78,7 +78,12 @@ class ProposerConfig:
     explored_frac: float = 0.8  # a ray is explored up to min(explored_frac * r, max_action_dist)
     ray_thickness: float = 0.6  # m (60 px at 100 px/m)
     min_arrow_spacing_deg: float = 20.0
+    # An arrow's end keeps this distance (from the body's centre) to the nearest obstacle
+    # seen along its ray: length = min(clip_frac * r_free, max_action_dist, d_obstacle - this).
     min_obstacle_clearance: float = 0.5
+    # "free_distance" drops a ray whose free distance is <= min_arrow_length (the paper's
+    # reading); "length" drops an arrow whose drawn length is <= it (the authors' code).
+    short_arrow_rule: Literal["free_distance", "length"] = "free_distance"
 
 
 @dataclass(frozen=True)
@@ -164,6 +169,9 @@ class PrecisionConfig:
     # default: "exec_visible" also fires on a target seen from afar, and moves of
     # gamma_step * 1.7 m then crawl toward it for the rest of the episode.
     trigger: Literal["first_vote", "exec_visible", "either"] = "first_vote"
+    # Precision mode switches off after this many consecutive negative stop votes
+    # (0 keeps it on for the rest of the episode once triggered).
+    off_after_negative_votes: int = 3
 
 
 @dataclass(frozen=True)
@@ -194,8 +202,42 @@ class StepConversionConfig:
 
 
 @dataclass(frozen=True)
+class StandinConfig:
+    """The offline stand-in VLM and its seeded error model (``vlm.standin.*``).
+
+    ``profile`` names a set of the knobs below: ``perfect`` (no errors) or ``noisy``.
+    Setting ``vlm.standin.profile`` sets every knob to that profile's values; a knob set
+    after it makes the profile ``custom`` (its model string then carries a digest of the
+    knobs). The ``noisy`` rates are this project's assumptions about a real VLM, not
+    measurements of any model.
+    """
+
+    profile: Literal["perfect", "noisy", "custom"] = "perfect"
+    # Detection recall by pixel area: an instance of ``a`` pixels is seen with probability
+    # 1 - exp(-a / recall_scale_px); 0 means every instance is seen.
+    recall_scale_px: float = 0.0
+    confusion_rate: float = 0.0  # a seen instance is named as a similar category
+    false_stop_rate: float = 0.0  # a negative stop vote turns positive
+    wrong_arrow_rate: float = 0.0  # the chosen arrow is replaced by another one
+    malformed_rate: float = 0.0  # the answer's format is broken (the parser falls back)
+
+
+STANDIN_PROFILES: dict[str, dict[str, float]] = {
+    "perfect": {"recall_scale_px": 0.0, "confusion_rate": 0.0, "false_stop_rate": 0.0,
+                "wrong_arrow_rate": 0.0, "malformed_rate": 0.0},
+    # Assumed rates (not measured on any model): small objects are often missed (half
+    # of the instances of ~140 px, nearly all above 1 500 px are seen), one in ten seen
+    # objects is named as a look-alike, a few premature stop votes, a wrong arrow one time
+    # in ten and a broken answer one time in twenty.
+    "noisy": {"recall_scale_px": 200.0, "confusion_rate": 0.1, "false_stop_rate": 0.05,
+              "wrong_arrow_rate": 0.1, "malformed_rate": 0.05},
+}
+
+
+@dataclass(frozen=True)
 class VlmConfig:
-    backend: Literal["oracle", "gemini", "openai"] = "oracle"
+    # "oracle" is the old name of "standin" (logs recorded before keep it).
+    backend: Literal["standin", "oracle", "gemini", "openai"] = "standin"
     model: str = ""
     temperature: float = 1.0
     top_p: float = 0.8
@@ -208,6 +250,7 @@ class VlmConfig:
     budget_cost: float = 0.0  # per episode, in the currency of the prices below
     price_in_per_mtok: float = 0.0  # cost estimate per million input tokens
     price_out_per_mtok: float = 0.0
+    standin: StandinConfig = field(default_factory=StandinConfig)
 
 
 @dataclass(frozen=True)
@@ -272,6 +315,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "stuck.unit": "memory_nodes",
         "precision.min_step": 0.2,
         "proposer.min_obstacle_clearance": 0.6,
+        "proposer.short_arrow_rule": "length",
         "aori.grid": 0.2,
     },
 }
@@ -286,14 +330,29 @@ def preset(name: str = "paper") -> Config:
 
 
 def all_keys(cfg: Config | None = None) -> list[str]:
-    """Every dotted key that an override can set."""
+    """Every dotted key that an override can set (nested sections such as
+    ``vlm.standin.profile`` included)."""
     cfg = cfg or Config()
     keys: list[str] = []
-    for section in dataclasses.fields(cfg):
-        value = getattr(cfg, section.name)
-        if dataclasses.is_dataclass(value):
-            keys.extend(f"{section.name}.{f.name}" for f in dataclasses.fields(value))
+
+    def walk(obj: Any, prefix: str) -> None:
+        for f in dataclasses.fields(obj):
+            value = getattr(obj, f.name)
+            if dataclasses.is_dataclass(value):
+                walk(value, f"{prefix}{f.name}.")
+            elif prefix:
+                keys.append(f"{prefix}{f.name}")
+
+    walk(cfg, "")
     return keys
+
+
+def get_value(cfg: Config, key: str) -> Any:
+    """The value of a dotted key."""
+    obj: Any = cfg
+    for part in key.split("."):
+        obj = getattr(obj, part)
+    return obj
 
 
 def apply_overrides(cfg: Config, overrides: Iterable[str]) -> Config:
@@ -309,19 +368,42 @@ def apply_overrides(cfg: Config, overrides: Iterable[str]) -> Config:
 
 def _apply_pairs(cfg: Config, pairs: Iterable[tuple[str, Any]]) -> Config:
     valid = all_keys(cfg)
-    sections: dict[str, dict[str, Any]] = {}
     for key, raw in pairs:
         if key not in valid:
             near = difflib.get_close_matches(key, valid, n=3, cutoff=0.5)
             sections_list = ", ".join(f.name for f in dataclasses.fields(cfg) if f.name != "preset")
             hint = f"; did you mean {', '.join(near)}?" if near else f"; sections: {sections_list}"
             raise ConfigError(f"unknown config key {key!r}{hint}")
-        section, name = key.split(".", 1)
-        sub = getattr(cfg, section)
-        hint_type = typing.get_type_hints(type(sub))[name]
-        sections.setdefault(section, {})[name] = _coerce(key, raw, hint_type)
-    changes = {s: dataclasses.replace(getattr(cfg, s), **v) for s, v in sections.items()}
-    return dataclasses.replace(cfg, **changes)
+        *path, name = key.split(".")
+        holder: Any = cfg
+        for part in path:
+            holder = getattr(holder, part)
+        value = _coerce(key, raw, typing.get_type_hints(type(holder))[name])
+        changes: dict[str, Any] = {name: value}
+        if key == "vlm.standin.profile":
+            changes.update(STANDIN_PROFILES.get(value, {}))
+        elif path == ["vlm", "standin"] and getattr(holder, name) != value:
+            changes["profile"] = "custom"
+        cfg = _replace_at(cfg, path, changes)
+    return cfg
+
+
+def _replace_at(obj: Any, path: list[str], changes: dict[str, Any]) -> Any:
+    if not path:
+        return dataclasses.replace(obj, **changes)
+    head = path[0]
+    return dataclasses.replace(obj, **{head: _replace_at(getattr(obj, head), path[1:], changes)})
+
+
+def standin_label(cfg: VlmConfig) -> str:
+    """The stand-in's profile as tables show it: ``perfect``, ``noisy`` or ``custom-<digest>``
+    (a profile whose knobs were changed after it was named)."""
+    s = cfg.standin
+    knobs = {k: getattr(s, k) for k in STANDIN_PROFILES["perfect"]}
+    if s.profile != "custom" and STANDIN_PROFILES.get(s.profile) == knobs:
+        return s.profile
+    digest = hashlib.sha256(json.dumps(knobs, sort_keys=True).encode()).hexdigest()[:8]
+    return f"custom-{digest}"
 
 
 def _coerce(key: str, raw: Any, hint: Any) -> Any:

@@ -39,12 +39,13 @@ def discrete_steps(
     """Discrete-action steps equivalent to one polar action (SPEC.md section 3).
 
     ``stop -> 1``; otherwise ``max(ceil(r / forward_step) + ceil(|theta| / delta_theta), 1)``.
-    A tiny tolerance keeps exact multiples (0.5 m / 0.25 m) from rounding up.
+    A small tolerance keeps exact multiples (0.5 m / 0.25 m, a 30 deg bin stored as
+    radians) from rounding up to one more step.
     """
     if action_type == "stop":
         return 1
-    moves = math.ceil(r / forward_step - 1e-9) if r > 0 else 0
-    turns = math.ceil(abs(math.degrees(theta)) / delta_theta_deg - 1e-9) if theta else 0
+    moves = math.ceil(r / forward_step - 1e-6) if r > 0 else 0
+    turns = math.ceil(abs(math.degrees(theta)) / delta_theta_deg - 1e-6) if theta else 0
     return max(moves + turns, 1)
 
 

@@ -147,5 +147,24 @@ def evaluate_row(path: str | Path, *,
         "vlm_cost_estimate": vlm["cost_estimate"], "vlm_latency_ms_mean": vlm["latency_ms_mean"],
         "retrieval_found_rate": ret["found_rate"], "retrieval_followed_rate": ret["followed_rate"],
         "delta_theta_deg": cfg.steps.delta_theta_deg,
+        **{f"vlm_injected_{kind}": vlm["injected"].get(kind, 0) for kind in INJECTED_KINDS},
+        **overridden_keys(cfg),
     })
     return row, res, plot_meta
+
+
+# The stand-in's error kinds (doraemon_replay.vlm.standin); every row has each column.
+INJECTED_KINDS = ("missed_detection", "confusion", "false_stop", "wrong_arrow", "malformed")
+
+
+def overridden_keys(cfg: Config) -> dict[str, Any]:
+    """The config keys whose value differs from the config's own preset, by dotted name
+    (``ablation.dorsal_stream``), so ``eval --by`` can group by any setting a grid varied.
+    The backend is its own column (vlm_backend) and stays out."""
+    from doraemon_replay.config import PRESETS, all_keys, get_value, preset
+
+    if cfg.preset not in PRESETS:
+        return {}
+    base = preset(cfg.preset)
+    return {k: get_value(cfg, k) for k in all_keys(cfg)
+            if k != "vlm.backend" and get_value(cfg, k) != get_value(base, k)}

@@ -311,11 +311,14 @@ class VlmAccounting(Measure):
         self.sources: Counter[str] = Counter()
         self.tokens_in = self.tokens_out = 0
         self.latency: list[float] = []
+        self.injected: Counter[str] = Counter()
 
     def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
         for r in step.vlm:
             self.calls[str(r["role"])] += 1
             self.sources[str(r["source"])] += 1
+            for e in r.get("injected") or ():
+                self.injected[str(e.get("kind") if isinstance(e, Mapping) else e)] += 1
             tokens = r.get("tokens") or {}
             self.tokens_in += int(tokens.get("input", 0))
             self.tokens_out += int(tokens.get("output", 0))
@@ -327,7 +330,8 @@ class VlmAccounting(Measure):
         cost = (self.tokens_in * v.price_in_per_mtok + self.tokens_out * v.price_out_per_mtok) / 1e6
         return {"calls": dict(sorted(self.calls.items())), "total": sum(self.calls.values()),
                 "cache_hits": self.sources.get("cache", 0), "live": self.sources.get("live", 0),
-                "oracle": self.sources.get("oracle", 0), "tokens_in": self.tokens_in,
+                "oracle": self.sources.get("oracle", 0), "standin": self.sources.get("standin", 0),
+                "injected": dict(sorted(self.injected.items())), "tokens_in": self.tokens_in,
                 "tokens_out": self.tokens_out, "cost_estimate": cost,
                 "latency_ms_mean": float(np.mean(self.latency)) if self.latency else None}
 

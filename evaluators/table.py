@@ -1,5 +1,6 @@
-"""Tables: per-episode rows to a grouped summary laid out like the paper's, with a seeded
-bootstrap confidence interval of the difference when exactly two groups are compared."""
+"""Tables: per-episode rows to a grouped summary laid out like the paper's, with seeded
+bootstrap confidence intervals: of each group's SR and SPL, and of the difference of every
+metric between each group and the first one (the baseline of an ablation table)."""
 
 from __future__ import annotations
 
@@ -30,8 +31,23 @@ def summarise(rows: pd.DataFrame, by: Sequence[str]) -> pd.DataFrame:
         for col, head, scale in SUMMARY_METRICS:
             vals = pd.to_numeric(g[col], errors="coerce").dropna() if col in g else pd.Series([])
             rec[head] = float(vals.mean() * scale) if len(vals) else float("nan")
+        for col, head in (("success", "SR 95% CI"), ("spl", "SPL 95% CI")):
+            vals = pd.to_numeric(g[col], errors="coerce").dropna() if col in g else pd.Series([])
+            if len(vals):
+                lo, hi = bootstrap_mean(vals.to_numpy(dtype=float) * 100.0)
+                rec[head] = f"[{lo:.0f}, {hi:.0f}]"
         out.append(rec)
     return pd.DataFrame(out)
+
+
+def bootstrap_mean(a: np.ndarray, *, seed: int = BOOTSTRAP_SEED,
+                   samples: int = BOOTSTRAP_SAMPLES) -> tuple[float, float]:
+    """The 95% percentile interval of the mean of ``a`` (seeded resampling)."""
+    rng = np.random.default_rng(seed)
+    a = np.asarray(a, float)
+    means = a[rng.integers(0, len(a), size=(samples, len(a)))].mean(axis=1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return float(lo), float(hi)
 
 
 def bootstrap_difference(a: np.ndarray, b: np.ndarray, *, seed: int = BOOTSTRAP_SEED,
@@ -51,20 +67,21 @@ def differences(rows: pd.DataFrame, by: Sequence[str]) -> list[dict[str, Any]] |
     if not present:
         return None
     groups = list(rows.groupby(present, dropna=False))
-    if len(groups) != 2:
+    if len(groups) < 2:
         return None
-    (ka, ga), (kb, gb) = groups
+    (ka, ga), others = groups[0], groups[1:]
     out = []
-    for col, head, scale in SUMMARY_METRICS:
-        if col not in rows:
-            continue
-        a = pd.to_numeric(ga[col], errors="coerce").dropna().to_numpy() * scale
-        b = pd.to_numeric(gb[col], errors="coerce").dropna().to_numpy() * scale
-        if len(a) == 0 or len(b) == 0:
-            continue
-        d, lo, hi = bootstrap_difference(a, b)
-        out.append({"metric": head, "difference": d, "ci_low": lo, "ci_high": hi,
-                    "from": ka, "to": kb})
+    for kb, gb in others:
+        for col, head, scale in SUMMARY_METRICS:
+            if col not in rows:
+                continue
+            a = pd.to_numeric(ga[col], errors="coerce").dropna().to_numpy() * scale
+            b = pd.to_numeric(gb[col], errors="coerce").dropna().to_numpy() * scale
+            if len(a) == 0 or len(b) == 0:
+                continue
+            d, lo, hi = bootstrap_difference(a, b)
+            out.append({"metric": head, "difference": d, "ci_low": lo, "ci_high": hi,
+                        "from": ka, "to": kb})
     return out
 
 
@@ -72,12 +89,14 @@ def format_summary(summary: pd.DataFrame, diffs: list[dict[str, Any]] | None,
                    notes: Sequence[str] = ()) -> str:
     lines = [summary.to_string(index=False, float_format=lambda v: f"{v:.1f}",
                                na_rep="-")]
-    if diffs:
-        lines.append(f"\ndifference ({_label(diffs[0]['to'])} minus {_label(diffs[0]['from'])}), "
-                     f"95% bootstrap CI (seed {BOOTSTRAP_SEED}, {BOOTSTRAP_SAMPLES} resamples):")
-        for d in diffs:
-            lines.append(f"  {d['metric']:<18} {d['difference']:+7.1f}  "
-                         f"[{d['ci_low']:+.1f}, {d['ci_high']:+.1f}]")
+    shown = None
+    for d in diffs or ():
+        if d["to"] != shown:
+            shown = d["to"]
+            lines.append(f"\ndifference ({_label(d['to'])} minus {_label(d['from'])}), "
+                         f"95% bootstrap CI (seed {BOOTSTRAP_SEED}, {BOOTSTRAP_SAMPLES} resamples):")
+        lines.append(f"  {d['metric']:<18} {d['difference']:+7.1f}  "
+                     f"[{d['ci_low']:+.1f}, {d['ci_high']:+.1f}]")
     lines.extend(notes)
     return "\n".join(lines)
 

@@ -30,8 +30,9 @@ def _json(value: Any) -> str:
 def episode_metadata(*, config: Config, house: CompiledHouse, episode: Episode, vlm_backend: str,
                      vlm_model: str, embedder: str, intrinsics: CameraIntrinsics) -> dict[str, str]:
     """The ``doraemon.episode`` metadata record: everything needed to rebuild the run."""
-    note = ("oracle stand-in: answers from simulator ground truth, not a VLM"
-            if vlm_backend == "oracle" else "live VLM")
+    note = ("stand-in VLM: answers from the request alone (prompt, images and what a detector "
+            "sees in them), with the profile's seeded error model; not a VLM"
+            if vlm_backend.startswith("standin") else "live VLM")
     return {
         "schema_version": SCHEMA_VERSION, "toolkit_version": __version__, "source": "sim",
         "config": config.to_json(), "config_hash": config.hash(), "preset": config.preset,
@@ -45,8 +46,19 @@ def episode_metadata(*, config: Config, house: CompiledHouse, episode: Episode, 
     }
 
 
-def log_name(episode: Episode) -> str:
-    return f"house{episode.house_seed}_ep{episode.index:03d}_seed{episode.seed}.mcap"
+def log_name(episode: Episode, config: Config | None = None) -> str:
+    """``house<S>_ep<NNN>_seed<seed>.mcap``, with ``_cfg<digest>`` before the extension when
+    the config differs from its preset, so logs of different settings never collide."""
+    suffix = ""
+    if config is not None and config != preset_or_none(config.preset):
+        suffix = f"_cfg{config.hash()[:8]}"
+    return f"house{episode.house_seed}_ep{episode.index:03d}_seed{episode.seed}{suffix}.mcap"
+
+
+def preset_or_none(name: str) -> Config | None:
+    from doraemon_replay.config import PRESETS, preset
+
+    return preset(name) if name in PRESETS else None
 
 
 def step_payload(record: StepRecord, *, min_pixels: int = 50) -> dict[str, Any]:
@@ -99,7 +111,7 @@ class McapRecorder(EpisodeObserver):
             self.writer.json(VLM, self._t_ns, record)
 
     def on_start(self, episode: Episode) -> None:
-        self.path = self.out_dir / log_name(episode)
+        self.path = self.out_dir / log_name(episode, self.config)
         sim = self.config.sim
         intr = CameraIntrinsics.from_hfov(sim.width, sim.height, sim.hfov_deg)
         meta = episode_metadata(config=self.config, house=self.house, episode=episode,
@@ -130,6 +142,10 @@ class McapRecorder(EpisodeObserver):
                         str(node["embedded_text"]))
         if d.rebuild:
             w.json(MEMORY, t, {"kind": "rebuild", "step": d.step, "tree": d.rebuild})
+        if d.precision_event:
+            w.log(t, f"step {d.step}: precision mode {d.precision_event}"
+                  + (f" ({d.precision.get('trigger')})" if d.precision_event == "on"
+                     else f" ({d.precision.get('off_reason')})"))
         w.json(STEP, t, step_payload(record,
                                      min_pixels=self.config.success.min_visible_pixels))
         if self.timing:

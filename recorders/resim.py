@@ -16,6 +16,7 @@ from doraemon_replay.sim.env import NavEnv
 from doraemon_replay.vlm.backends import make_backend
 from doraemon_replay.vlm.cache import CachedVlm, ResponseCache
 from doraemon_replay.world.episodes import Episode
+from doraemon_replay.world.parts import detector_labels
 from doraemon_replay.world.spec import HouseSpec
 from recorders.mcap_recorder import McapRecorder, log_name
 from recorders.runner import EpisodeResult, run_episode
@@ -34,7 +35,7 @@ def resim(path: str | Path, out_dir: str | Path, *, overrides: Iterable[str] = (
         rb = rebuild(log, overrides)
     spec = HouseSpec.from_dict(meta["house"])
     episode = Episode.from_dict(meta["episode"])
-    target = out_dir / log_name(episode)
+    target = out_dir / log_name(episode, rb.config)
     if target.resolve() == path.resolve():
         raise InputError(f"{target} is the input log; choose another --out folder")
     if target.exists() and not force:
@@ -50,14 +51,12 @@ def resim(path: str | Path, out_dir: str | Path, *, overrides: Iterable[str] = (
     env = NavEnv(compile_house(spec, rb.config.sim), rb.config)
     vlm_meta = meta.get("vlm") or {}
     recorder = McapRecorder(out_dir, config=rb.config, house=env.house,
-                            vlm_backend=str(vlm_meta.get("backend", "oracle")),
+                            vlm_backend=str(vlm_meta.get("backend", "standin")),
                             vlm_model=rb.model, embedder=str(meta.get("embedder", "none")),
                             overwrite=force)
     cached = CachedVlm(backend, ResponseCache(rb.vlm_records), mode=cache_mode,  # type: ignore[arg-type]
                        sink=recorder.vlm_sink)
-    gt = {o.id: o.category for o in spec.objects} if backend is not None else None
-    agent = Agent(rb.config, cached, rb.embedder, model=rb.model, ground_truth=gt,
-                  doors=[(d.x, d.y) for d in spec.doors] if gt else None)
+    agent = Agent(rb.config, cached, rb.embedder, model=rb.model, labels=detector_labels(spec))
     try:
         result = run_episode(env, agent, episode.index, observers=[recorder], keep_records=False,
                              episode=episode)

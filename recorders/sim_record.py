@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from doraemon_replay.agent.core import Agent
-from doraemon_replay.config import Config
+from doraemon_replay.config import Config, standin_label
 from doraemon_replay.embedders import TextEmbedder, make_embedder
 from doraemon_replay.errors import DoraemonError
 from doraemon_replay.sim.env import NavEnv
@@ -20,6 +20,7 @@ from doraemon_replay.sim.houses import open_house
 from doraemon_replay.vlm.backends import make_backend
 from doraemon_replay.vlm.cache import Budget, CachedVlm
 from doraemon_replay.world.episodes import make_episode
+from doraemon_replay.world.parts import detector_labels
 from recorders.mcap_recorder import McapRecorder, log_name
 from recorders.runner import run_episode
 
@@ -30,7 +31,7 @@ class RecordJob:
     index: int
     out_dir: str
     config: dict[str, Any]
-    vlm: str = "oracle"
+    vlm: str = "standin"
     vlm_model: str | None = None
     vlm_base_url: str | None = None
     cache_mode: str = "record"
@@ -59,7 +60,14 @@ def embedder(name: str) -> TextEmbedder:
 def planned_path(job: RecordJob) -> Path:
     config = Config.from_dict(job.config)
     env = _env(job.house_seed, config)
-    return Path(job.out_dir) / log_name(make_episode(env.world, job.index))
+    return Path(job.out_dir) / log_name(make_episode(env.world, job.index), config)
+
+
+def backend_label(config: Config) -> str:
+    """The ``vlm_backend`` of the metadata and the eval table: ``standin:<profile>`` for the
+    stand-in, else the backend's name."""
+    backend = "standin" if config.vlm.backend == "oracle" else config.vlm.backend
+    return f"standin:{standin_label(config.vlm)}" if backend == "standin" else backend
 
 
 def record_episode(job: RecordJob) -> dict[str, Any]:
@@ -68,22 +76,21 @@ def record_episode(job: RecordJob) -> dict[str, Any]:
         config = Config.from_dict(job.config)
         env = _env(job.house_seed, config)
         backend = make_backend(job.vlm, config.vlm, model=job.vlm_model, base_url=job.vlm_base_url)
-        model = getattr(backend, "model", None) or "oracle-gt-v1"
+        model = str(getattr(backend, "model", "") or job.vlm)
         emb = embedder(job.embedder) if config.ablation.dorsal_stream else None
         recorder = McapRecorder(Path(job.out_dir), config=config, house=env.house,
-                                vlm_backend=job.vlm, vlm_model=model,
+                                vlm_backend=backend_label(config), vlm_model=model,
                                 embedder=emb.name if emb else "none", overwrite=job.overwrite,
                                 timing=job.timing)
         vlm = CachedVlm(backend, mode=job.cache_mode, sink=recorder.vlm_sink,  # type: ignore[arg-type]
                         budget=Budget.from_config(config.vlm))
-        spec = env.spec
-        agent = Agent(config, vlm, emb, model=model,
-                      ground_truth={o.id: o.category for o in spec.objects} if job.vlm == "oracle"
-                      else None,
-                      doors=[(d.x, d.y) for d in spec.doors] if job.vlm == "oracle" else None)
+        # Every sim frame carries its perception (what a detector sees); only the stand-in
+        # reads it, and it lets a later what-if answer changed requests with the stand-in.
+        agent = Agent(config, vlm, emb, model=model, labels=detector_labels(env.spec))
         result = run_episode(env, agent, job.index, observers=[recorder], keep_records=False)
     except DoraemonError as exc:
         return {"index": job.index, "error": str(exc), "exit_code": exc.exit_code}
-    return {"index": job.index, "path": str(recorder.path), "target": result.episode.task.category,
+    return {"index": job.index, "house_seed": job.house_seed, "path": str(recorder.path),
+            "target": result.episode.task.category,
             "success": result.success, "spl": result.spl, "steps": result.steps,
             "path_length": result.path_length, "stop_reason": result.stop_reason}

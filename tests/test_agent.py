@@ -1,4 +1,4 @@
-"""The agent end to end in MuJoCo with the oracle and the default embedder; bad inputs."""
+"""The agent end to end in MuJoCo with the stand-in VLM and the default embedder; bad inputs."""
 
 from __future__ import annotations
 
@@ -16,8 +16,9 @@ from doraemon_replay.quantize import as_logged
 from doraemon_replay.sim.env import NavEnv
 from doraemon_replay.types import Task
 from doraemon_replay.vlm.cache import CachedVlm
-from doraemon_replay.vlm.oracle import ORACLE_MODEL, OracleVlm
+from doraemon_replay.vlm.standin import StandinVlm
 from doraemon_replay.world.generator import generate_house
+from doraemon_replay.world.parts import detector_labels
 from recorders.runner import run_episode
 
 SMALL = ["sim.width=320", "sim.height=180"]
@@ -31,10 +32,9 @@ def embedder():
 
 
 def make_agent(env, config, embedder, vlm=None):
-    vlm = vlm or CachedVlm(OracleVlm(), mode="record")
-    return Agent(config, vlm, embedder, model=ORACLE_MODEL,
-                 ground_truth={o.id: o.category for o in env.spec.objects},
-                 doors=[(d.x, d.y) for d in env.spec.doors])
+    backend = StandinVlm(config.vlm)
+    vlm = vlm or CachedVlm(backend, mode="record")
+    return Agent(config, vlm, embedder, model=backend.model, labels=detector_labels(env.spec))
 
 
 def test_agent_reaches_targets_in_a_clear_majority_of_easy_episodes(embedder):
@@ -47,7 +47,8 @@ def test_agent_reaches_targets_in_a_clear_majority_of_easy_episodes(embedder):
             wins += result.success
             total += 1
         env.close()
-    # Measured here: 16 of 20 (the oracle stand-in, not a VLM).
+    # Measured with the perfect stand-in (not a VLM): 17 of 20; the README's command
+    # (doraemon record --house-seeds 0-4 --episodes 4 at 320x180, then eval) reproduces it.
     assert wins / total >= 0.65, f"{wins}/{total}"
 
 
@@ -121,7 +122,7 @@ def test_bad_frames_give_recorded_decisions_not_crashes(embedder):
 
 
 def test_malformed_answers_become_recorded_fallbacks(embedder):
-    class Garbled(OracleVlm):
+    class Garbled(StandinVlm):
         def generate(self, request):
             response = super().generate(request)
             if request.role == "exec":

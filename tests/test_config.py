@@ -2,7 +2,15 @@ from __future__ import annotations
 
 import pytest
 
-from doraemon_replay.config import Config, all_keys, apply_overrides, preset
+from doraemon_replay.config import (
+    STANDIN_PROFILES,
+    Config,
+    all_keys,
+    apply_overrides,
+    get_value,
+    preset,
+    standin_label,
+)
 from doraemon_replay.errors import EXIT_USAGE, ConfigError
 
 
@@ -56,6 +64,22 @@ def test_round_trip_and_stable_hash():
 def test_every_key_is_overridable_with_its_own_value():
     cfg = Config()
     for key in all_keys(cfg):
-        section, name = key.split(".")
-        value = getattr(getattr(cfg, section), name)
+        value = get_value(cfg, key)
         assert apply_overrides(cfg, [f"{key}={value}"]) == cfg, key
+
+
+def test_nested_standin_section_in_set_files_and_validation():
+    cfg = apply_overrides(Config(), ["vlm.standin.profile=noisy"])
+    assert cfg.vlm.standin.profile == "noisy"
+    assert cfg.vlm.standin.wrong_arrow_rate == STANDIN_PROFILES["noisy"]["wrong_arrow_rate"] > 0
+    assert standin_label(cfg.vlm) == "noisy"
+    assert Config.from_dict(cfg.to_dict()) == cfg  # a stored (config file) form round-trips
+    tweaked = apply_overrides(cfg, ["vlm.standin.malformed_rate=0.5"])
+    assert tweaked.vlm.standin.profile == "custom"
+    assert standin_label(tweaked.vlm).startswith("custom-")
+    with pytest.raises(ConfigError) as exc:
+        apply_overrides(Config(), ["vlm.standin.profil=noisy"])
+    assert "vlm.standin.profile" in str(exc.value)
+    with pytest.raises(ConfigError):
+        apply_overrides(Config(), ["vlm.standin.profile=great"])
+    assert "vlm.standin.profile" in all_keys()

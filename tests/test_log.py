@@ -34,17 +34,17 @@ SMALL = ["sim.width=160", "sim.height=90"]
 def record(out: Path, *, index: int = 1, overrides=(), observers=(), house_seed: int = 3):
     from doraemon_replay.agent.core import Agent
     from doraemon_replay.vlm.cache import CachedVlm
-    from doraemon_replay.vlm.oracle import ORACLE_MODEL, OracleVlm
+    from doraemon_replay.vlm.standin import StandinVlm
+    from doraemon_replay.world.parts import detector_labels
 
     config = apply_overrides(Config(), [*SMALL, *overrides])
     env = NavEnv(generate_house(house_seed), config)
     emb = embedder("minilm")
-    rec = McapRecorder(out, config=config, house=env.house, vlm_backend="oracle",
-                       vlm_model=ORACLE_MODEL, embedder=emb.name)
-    vlm = CachedVlm(OracleVlm(), mode="record", sink=rec.vlm_sink)
-    agent = Agent(config, vlm, emb, model=ORACLE_MODEL,
-                  ground_truth={o.id: o.category for o in env.spec.objects},
-                  doors=[(d.x, d.y) for d in env.spec.doors])
+    backend = StandinVlm(config.vlm)
+    rec = McapRecorder(out, config=config, house=env.house, vlm_backend=backend.name,
+                       vlm_model=backend.model, embedder=emb.name)
+    vlm = CachedVlm(backend, mode="record", sink=rec.vlm_sink)
+    agent = Agent(config, vlm, emb, model=backend.model, labels=detector_labels(env.spec))
     result = run_episode(env, agent, index, observers=[rec, *observers])
     env.close()
     return rec.path, result
@@ -62,7 +62,7 @@ def test_round_trip_every_field(recorded):
     with EpisodeLog(path) as log:
         meta = log.metadata
         assert meta["schema_version"] == topics.SCHEMA_VERSION and meta["source"] == "sim"
-        assert meta["vlm"]["backend"] == "oracle" and "not a VLM" in meta["vlm"]["note"]
+        assert meta["vlm"]["backend"] == "standin:perfect" and "not a VLM" in meta["vlm"]["note"]
         assert meta["episode"]["index"] == result.episode.index
         assert Config.from_dict(meta["config"]).hash() == meta["config_hash"]
         frames = list(log.frames())

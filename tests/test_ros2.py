@@ -106,7 +106,7 @@ def test_image_bag_gives_the_paper_aori_and_the_agent_pass_runs(tmp_path):
     row = episode_row(log)
     assert row["aori_paper"] is not None and 0.0 <= row["aori_paper"] <= 1.0
     passed = tmp_path / "pass.mcap"
-    res = cli("replay", str(log), "--agent-pass", "--task", "chair", "--vlm", "oracle",
+    res = cli("replay", str(log), "--agent-pass", "--task", "chair", "--vlm", "standin",
               "--out", str(passed))
     assert res.returncode == 0, res.stderr
     assert "cannot caption" in res.stdout

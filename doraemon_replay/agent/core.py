@@ -7,20 +7,20 @@ rebuilds the hierarchy on its step schedule and retrieves what is relevant;
 (4) Nav-Ensurance scores the recent path and, when stuck, escapes instead of
 asking; (5) otherwise Exec-VLM chooses an arrow, and an answer that names none
 becomes a recorded fallback. The agent never touches the simulator: the
-optional ground truth (object categories, doors) only feeds the oracle's
-request context.
+optional detector label table (segmentation id -> category) only turns each
+frame into the perception that requests carry for the stand-in VLM.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
-from doraemon_replay.agent.annotate import annotate
+from doraemon_replay.agent.annotate import annotate, label_positions
 from doraemon_replay.agent.decision import Decision
 from doraemon_replay.agent.ensurance import StuckDetector, choose_escape
 from doraemon_replay.agent.exploration import ExplorationMap
@@ -33,9 +33,9 @@ from doraemon_replay.embedders import TextEmbedder, first_words
 from doraemon_replay.errors import InputError
 from doraemon_replay.types import Action, Observation, Pose, Task
 from doraemon_replay.vlm.cache import CachedVlm
-from doraemon_replay.vlm.context import frame_objects
 from doraemon_replay.vlm.knowledge import KnowledgeGraph, category_graph, graph_from_answer
 from doraemon_replay.vlm.parsing import parse_action, parse_done, parse_json_object
+from doraemon_replay.vlm.perception import perceive, with_arrows
 from doraemon_replay.vlm.prompts import (
     caption_prompt,
     decompose_prompt,
@@ -56,14 +56,15 @@ class AgentError(InputError):
 
 class Agent:
     def __init__(self, config: Config, vlm: CachedVlm, embedder: TextEmbedder | None, *,
-                 model: str, ground_truth: dict[int, str] | None = None,
-                 doors: Sequence[tuple[float, float]] | None = None) -> None:
+                 model: str, labels: Mapping[int, str] | None = None) -> None:
+        """``labels`` names the segmentation's ids (a detector's classes) so requests carry
+        each image's perception; without it (or on frames without segmentation) they carry
+        none."""
         self.config = config
         self.vlm = vlm
         self.embedder = embedder
         self.model = model
-        self.ground_truth = ground_truth
-        self.doors = [list(d) for d in doors] if doors else None
+        self.labels = dict(labels) if labels is not None else None
         if config.ablation.dorsal_stream and embedder is None:
             raise AgentError("the dorsal stream needs an embedder (or turn it off with "
                              "--set ablation.dorsal_stream=false)")
@@ -86,6 +87,7 @@ class Agent:
         self.stuck = StuckDetector(self.config.stuck)
         self.votes: list[int] = []
         self.precision: dict[str, Any] = {"active": False, "trigger": None}
+        self._negatives = 0  # consecutive negative stop votes while precision mode is on
         self.graph: KnowledgeGraph | None = None
         self.query_embedding: np.ndarray | None = None
         self.proposer: ActionProposer | None = None
@@ -93,21 +95,29 @@ class Agent:
         self.last_action: Action | None = None
         self.blocked: list[tuple[float, float, float]] = []  # x, y, world heading
         self.n_steps = 0
+        self._seen_step: int | None = None
+        self._seen: dict[str, Any] | None = None
 
     def _collect(self, record: dict[str, Any]) -> None:
         self._records.append(record)
         if self._outer_sink is not None:
             self._outer_sink(record)
 
+    def _perception(self, obs: Observation) -> dict[str, Any] | None:
+        """What a detector sees in this frame (computed once per frame)."""
+        if self.labels is None or obs.segmentation is None:
+            return None
+        if self._seen_step != obs.step:
+            self._seen_step = obs.step
+            self._seen = perceive(obs.rgb, obs.depth, obs.segmentation, self.labels)
+        return self._seen
+
     def _ask(self, role: str, prompt: str, obs: Observation, images: tuple[np.ndarray, ...],
-             extra: dict[str, Any] | None = None) -> str:
-        context: dict[str, Any] | None = None
-        if self.ground_truth is not None:
-            context = {"target": self.task.category if self.task else None,
-                       "objects": frame_objects(obs, self.ground_truth), "doors": self.doors,
-                       **(extra or {})}
+             perception: tuple[dict[str, Any] | None, ...] | None = None) -> str:
+        if perception is None and self.labels is not None:
+            perception = tuple(self._perception(obs) for _ in images)
         request = VlmRequest(role=role, model=self.model, prompt=prompt, images=images,  # type: ignore[arg-type]
-                             generation=self.generation, context=context, step=obs.step)
+                             generation=self.generation, perception=perception, step=obs.step)
         return self.vlm.generate(request).text
 
     # -- the step ------------------------------------------------------------------------
@@ -135,7 +145,14 @@ class Agent:
             return self._finish(decision, obs, Action.stop(), None, flags)
         if vote == 1 and cfg.ablation.nav_ensurance and not self.precision["active"] \
                 and cfg.precision.trigger in ("first_vote", "either"):
-            self.precision = {"active": True, "trigger": "first_vote", "step": obs.step}
+            self._precision_on("first_vote", obs.step, decision)
+        elif self.precision["active"]:
+            self._negatives = self._negatives + 1 if vote == 0 else 0
+            off = cfg.precision.off_after_negative_votes
+            if off and self._negatives >= off:
+                self.precision = {"active": False, "trigger": None, "off_step": obs.step,
+                                  "off_reason": f"{self._negatives} negative stop votes"}
+                decision.precision_event = "off"
 
         scale = cfg.precision.gamma_step if self.precision["active"] else 1.0
         cands, cloud = self.proposer.propose(obs, scale=scale, min_step=cfg.precision.min_step,
@@ -167,8 +184,13 @@ class Agent:
         chosen, visible = self._exec(obs, task, cands, memory_lines, decision)
         if visible and cfg.ablation.nav_ensurance and not self.precision["active"] \
                 and cfg.precision.trigger in ("exec_visible", "either"):
-            self.precision = {"active": True, "trigger": "exec_visible", "step": obs.step}
+            self._precision_on("exec_visible", obs.step, decision)
         return self._finish(decision, obs, _to_action(chosen), chosen, flags)
+
+    def _precision_on(self, trigger: str, step: int, decision: Decision) -> None:
+        self.precision = {"active": True, "trigger": trigger, "step": step}
+        self._negatives = 0
+        decision.precision_event = "on"
 
     def perceive(self, obs: Observation, task: Task) -> Decision:
         """The open-loop agent pass over someone else's run (a robot's): the dorsal stream
@@ -280,13 +302,17 @@ class Agent:
         if result.failed:
             return lines
         by_id = {f"L3:{n.id}": n for n in self.topo.nodes}
-        for s in result.ranked[:3]:
+        for s in result.ranked[: self.config.retrieval.top_k]:
             n = by_id.get(s.id)
             if n is None:
                 continue
             d = math.hypot(n.x - obs.pose.x, n.y - obs.pose.y)
-            lines.append(f"{first_words(n.caption, 20)} ({num(d, 1)} m away, "
-                         f"{obs.step - n.step} steps ago, relevance {num(s.score)})")
+            # Bearing of the node's place relative to the current heading (left positive).
+            bearing = (math.degrees(math.atan2(n.y - obs.pose.y, n.x - obs.pose.x) - obs.pose.yaw)
+                       + 180.0) % 360.0 - 180.0 if d > 1e-6 else 0.0
+            lines.append(f"{first_words(n.caption, 20)} ({num(d, 1)} m away, bearing "
+                         f"{num(bearing, 0)} deg, {obs.step - n.step} steps ago, "
+                         f"relevance {num(s.score)})")
         return lines
 
     def _exec(self, obs: Observation, task: Task, cands: list[Candidate], memory: list[str],
@@ -302,7 +328,10 @@ class Agent:
                                             >= cfg.stuck.score_threshold))
         else:
             prompt = plain_exec_prompt(task.text, cand_dicts)
-        answer = self._ask("exec", prompt, obs, (image,), {"candidates": cand_dicts})
+        perception = None
+        if self.labels is not None:
+            perception = (with_arrows(self._perception(obs), label_positions(cands, image.shape)),)
+        answer = self._ask("exec", prompt, obs, (image,), perception)
         parsed = parse_action(answer, [c.id for c in cands])
         obj, _ = parse_json_object(answer)
         visible = bool(obj is not None and obj.get("target_visible") is True)

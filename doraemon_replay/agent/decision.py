@@ -30,6 +30,7 @@ class Decision:
     stuck: dict[str, Any] | None = None
     escape: dict[str, Any] | None = None
     precision: dict[str, Any] = field(default_factory=lambda: {"active": False, "trigger": None})
+    precision_event: str | None = None  # "on" or "off" at the step precision mode switched
     stop_vote: int | None = None
     stop_votes: list[int] = field(default_factory=list)
     fallback: dict[str, Any] | None = None

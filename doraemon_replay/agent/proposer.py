@@ -90,10 +90,17 @@ def ground_points(obs: Observation, sim: SimConfig, tol: float) -> PointCloud:
 
 def free_distances(cloud: PointCloud, thetas: np.ndarray, radius: float) -> np.ndarray:
     """Free distance along each direction: min(nearest obstacle - radius, farthest floor)."""
+    return ray_distances(cloud, thetas, radius)[0]
+
+
+def ray_distances(cloud: PointCloud, thetas: np.ndarray, radius: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """``(free distance, distance to the nearest obstacle)`` along each direction, in a
+    corridor as wide as the body; the obstacle distance is ``inf`` where none was seen."""
     d = np.stack([np.cos(thetas), np.sin(thetas)], axis=0)  # (2, K)
-    out = np.zeros(len(thetas))
+    nearest = np.full(len(thetas), np.inf)
     if len(cloud.floor) == 0:
-        return out
+        return np.zeros(len(thetas)), nearest
     along_f = cloud.floor @ d
     perp_f = np.abs(cloud.floor[:, :1] * d[1] - cloud.floor[:, 1:] * d[0])
     floor_reach = np.where((perp_f < radius) & (along_f > 0), along_f, 0.0).max(axis=0)
@@ -105,7 +112,7 @@ def free_distances(cloud: PointCloud, thetas: np.ndarray, radius: float) -> np.n
         out = np.minimum(floor_reach, nearest - radius)
     else:
         out = floor_reach
-    return np.maximum(out, 0.0)
+    return np.maximum(out, 0.0), nearest
 
 
 def project(obs: Observation, xy: tuple[float, float]) -> tuple[float, float] | None:
@@ -143,10 +150,13 @@ class ActionProposer:
         """
         cfg, pose = self.cfg, obs.pose
         cloud = ground_points(obs, self.sim, cfg.navigable_height_tol)
-        r_free = free_distances(cloud, self.thetas, self.sim.agent_radius)
+        r_free, obstacle = ray_distances(cloud, self.thetas, self.sim.agent_radius)
         self.last_r_free = r_free
-        length = np.minimum(cfg.clip_frac * r_free, cfg.max_action_dist)
-        viable = (r_free > cfg.min_arrow_length) & (length >= cfg.min_action_dist)
+        # The arrow's end keeps min_obstacle_clearance to the nearest obstacle on its ray.
+        length = np.minimum(np.minimum(cfg.clip_frac * r_free, cfg.max_action_dist),
+                            obstacle - cfg.min_obstacle_clearance)
+        short = length if cfg.short_arrow_rule == "length" else r_free
+        viable = (short > cfg.min_arrow_length) & (length >= cfg.min_action_dist)
         for heading in blocked:
             off = np.abs((pose.yaw + self.thetas - heading + np.pi) % (2 * np.pi) - np.pi)
             viable &= off >= BLOCKED_CONE
@@ -171,19 +181,21 @@ class ActionProposer:
             r_step = min(r_step, r)
             yaw = pose.yaw + theta
             end = (round(pose.x + r_step * math.cos(yaw), 4), round(pose.y + r_step * math.sin(yaw), 4))
-            cands.append(Candidate(i, round(r_step, 4), round(theta, 6), round(rf, 4), end,
+            # theta stays the exact bin angle (k * 2 pi / bins): rounding it would make a
+            # 30 deg bin 30.0000129 deg and cost an extra turn in the discrete step count.
+            cands.append(Candidate(i, round(r_step, 4), theta, round(rf, 4), end,
                                    project(obs, end), explored))
         if not cands:  # nothing viable: rotate in place to look elsewhere
             for i, theta in enumerate((DEFAULT_TURN, -DEFAULT_TURN), start=1):
                 yaw = pose.yaw + theta
                 mark = (pose.x + math.cos(yaw), pose.y + math.sin(yaw))
-                cands.append(Candidate(i, 0.0, round(theta, 6), 0.0,
+                cands.append(Candidate(i, 0.0, theta, 0.0,
                                        (round(pose.x, 4), round(pose.y, 4)), project(obs, mark),
                                        False, "rotate"))
         cooled = (self.last_turn_around is None
                   or obs.step - self.last_turn_around > cfg.turn_around_cooldown)
         if cooled or all(c.kind == "rotate" for c in cands):
-            cands.insert(0, Candidate(0, 0.0, round(math.pi, 6), 0.0,
+            cands.insert(0, Candidate(0, 0.0, math.pi, 0.0,
                                       (round(pose.x, 4), round(pose.y, 4)), None, False,
                                       "turn_around"))
         seen = [(pose.x + min(cfg.explored_frac * float(rf), cfg.max_action_dist)

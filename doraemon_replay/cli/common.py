@@ -56,15 +56,42 @@ def add_debug_flag(p: argparse.ArgumentParser) -> None:
 
 
 def config_from(args: argparse.Namespace) -> Config:
-    return apply_overrides(preset(args.preset), args.overrides)
+    """The preset with ``--set`` overrides; ``--vlm`` (when the verb has it) becomes
+    ``vlm.backend``, so a log's config names the backend that answered."""
+    overrides = list(args.overrides)
+    vlm = vlm_name(args)
+    if vlm is not None:
+        overrides.insert(0, f"vlm.backend={vlm}")
+    return apply_overrides(preset(args.preset), overrides)
+
+
+_NOTICED: set[str] = set()
+
+
+def vlm_name(args: argparse.Namespace) -> str | None:
+    """``--vlm`` with old names mapped (``oracle`` -> ``standin``, said once on stderr)."""
+    from doraemon_replay.vlm.backends import OLD_NAMES
+
+    name = getattr(args, "vlm", None)
+    if name in OLD_NAMES:
+        if name not in _NOTICED:
+            _NOTICED.add(name)
+            sys.stderr.write(f"note: --vlm {name} is the old name of --vlm {OLD_NAMES[name]} "
+                             "(the stand-in, profile from vlm.standin.profile, default perfect)\n")
+        name = OLD_NAMES[name]
+        args.vlm = name
+    return name
 
 
 def add_vlm_flags(p: argparse.ArgumentParser, *, default_cache: str,
-                  cache_choices: tuple[str, ...] = ("record", "replay", "fallback", "off")) -> None:
+                  cache_choices: tuple[str, ...] = ("record", "replay", "fallback", "off"),
+                  default_vlm: str | None = "standin") -> None:
     """``--vlm``, ``--vlm-model``, ``--vlm-base-url`` and ``--vlm-cache``; keys come from the
     environment only (GEMINI_API_KEY / GOOGLE_API_KEY, OPENAI_API_KEY), never from flags."""
-    p.add_argument("--vlm", default="oracle", choices=["oracle", "gemini", "openai"],
-                   help="the VLM backend (default: oracle, the ground-truth stand-in)")
+    p.add_argument("--vlm", default=default_vlm, choices=["standin", "oracle", "gemini", "openai"],
+                   help="the VLM backend (default: %(default)s; standin is the offline stand-in, "
+                        "profile by --set vlm.standin.profile=perfect|noisy; oracle is its old "
+                        "name)")
     p.add_argument("--vlm-model", default=None, metavar="NAME", help="model name for the backend")
     p.add_argument("--vlm-base-url", default=None, metavar="URL",
                    help="endpoint (proxies, self-hosted servers, tests)")

@@ -5,10 +5,12 @@ Example:
     doraemon demo
     doraemon demo --out demo-output --house-seed 3 --episodes 3
 
-It generates a house, records episodes with the oracle stand-in VLM (answers
-from the simulator's ground truth: not a VLM) and the offline embedder,
-replays them strictly (all must match), runs a what-if with a changed
-retrieval TopK, evaluates the logs, and writes a Rerun recording. It prints
+It generates a house, records episodes with the offline stand-in VLM (it
+answers from each request alone: the prompt, the images and what a detector
+sees in them; not a VLM) and the offline embedder, replays them strictly (all
+must match), runs a what-if with a smaller retrieval TopK whose changed
+requests the stand-in answers, evaluates the logs, and writes a Rerun
+recording. It prints
 where each file went and what to run next. It replaces its own previous
 output in --out and nothing else: a folder it did not make is never emptied.
 """
@@ -58,6 +60,7 @@ def prepare_out(out: Path) -> None:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from doraemon_replay.config import standin_label
     from doraemon_replay.replay.strict import replay_log
     from doraemon_replay.replay.whatif import whatif_log
     from doraemon_replay.sim.houses import open_house
@@ -85,14 +88,15 @@ def run(args: argparse.Namespace) -> int:
         spl = "-" if r["spl"] is None else f"{r['spl']:.2f}"
         print(f"      episode {r['index']}: find {r['target']:<11} success={r['success']!s:<5} "
               f"spl={spl} steps={r['steps']:>2} ({r['stop_reason']})")
-    print("      vlm = oracle: answers from simulator ground truth, not a VLM")
+    print(f"      vlm = standin:{standin_label(config.vlm)}: the offline stand-in, not a VLM")
     reports = [replay_log(p) for p in tqdm(logs, desc="[3/5] replay", unit="log")]
     for rep in reports:
         print(f"      {rep.path.name}: " + ("all " + str(rep.steps) + " steps match" if rep.ok
                                             else "DIVERGED: " + rep.first.describe()))
-    print("[4/5] what-if: retrieval.top_k=12 along the logged trajectories")
+    print("[4/5] what-if: retrieval.top_k=2 along the logged trajectories (changed requests "
+          "answered by the stand-in)")
     for p in logs:
-        lines = whatif_log(p, ["retrieval.top_k=12"]).lines()
+        lines = whatif_log(p, ["retrieval.top_k=2"], vlm="standin").lines()
         print("\n".join("      " + ln for ln in lines))
     print("[5/5] evaluate and view")
     written = _evaluate(logs, out)
@@ -121,7 +125,8 @@ def _evaluate(logs: list[Path], out: Path) -> list[str]:
     summary = summarise(rows, ["vlm_backend", "config_hash"])
     print("\n".join("      " + ln for ln in format_summary(summary, None, [
         "AORI paper: visible-region variant (grid 0.1 m); AORI position: the authors' code's "
-        "variant (0.2 m grid, 0.6 m disk). vlm = oracle: not a VLM's success rate."]).splitlines()))
+        "variant (0.2 m grid, 0.6 m disk). vlm = standin: a stand-in's numbers on MuJoCo "
+        "houses, not a VLM's."]).splitlines()))
     written = [f"{out}/results.parquet"]
     try:
         from evaluators import plots

@@ -7,11 +7,16 @@ Example:
     doraemon eval logs/*.mcap --out results.parquet --csv results.csv --plots plots/
     doraemon eval logs/*.mcap --by preset --json > rows.json
     doraemon eval sweep.parquet                      # a table from `doraemon sweep`
+    doraemon eval ablation/*.mcap --by vlm_backend,ablation.dorsal_stream --action-changes
 
 Columns with stable names: success, spl, path_length, geodesic_distance,
 steps, discrete_steps, aori_paper, aori_position, log, plus source,
-house_seed, episode, target, vlm_backend, vlm_model, embedder, config_hash
-and ablation flags. A value that does not apply is null. Unreadable logs are
+house_seed, episode, target, vlm_backend (standin:<profile> for the stand-in),
+vlm_model, embedder, config_hash, ablation flags, vlm_injected_<kind> (the
+stand-in's injected errors per kind) and one column per config key that any
+log overrides, named by its dotted key (ablation.dorsal_stream,
+retrieval.top_k), so --by turns a record --grid folder into an ablation
+table. A value that does not apply is null. Unreadable logs are
 listed and skipped; the command exits 3 only if nothing could be read (or on
 any unreadable log with --strict). Every table names its AORI variants.
 """
@@ -47,6 +52,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-paper-aori", action="store_true",
                    help="skip the paper AORI (it decodes every depth image)")
     p.add_argument("--strict", action="store_true", help="exit 3 on any unreadable log")
+    p.add_argument("--action-changes", action="store_true",
+                   help="also count, per setting, the episodes whose actions (and Exec prompts) "
+                        "differ from the baseline setting's run of the same episode")
     p.add_argument("--workers", type=positive_int, default=1, metavar="K")
     p.add_argument("--force", action="store_true", help="overwrite --out / --csv files")
     add_debug_flag(p)
@@ -100,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
     if not good:
         raise InputError(f"none of the {len(jobs)} logs could be read")
     rows = pd.DataFrame([d["row"] for d in good])
+    rows = _fill_setting_columns(rows, [d["path"] for d in good])
     if args.json:
         records = [{k: _clean(v) for k, v in r.items()} for r in rows.to_dict(orient="records")]
         print(json.dumps(records, indent=1, default=str))
@@ -111,14 +120,23 @@ def run(args: argparse.Namespace) -> int:
     a = cfg.aori
     notes = [AORI_NOTE.format(grid=a.grid, thr=a.explore_threshold, pgrid=a.position_grid,
                               prad=a.position_radius)]
-    if (rows["vlm_backend"] == "oracle").any():
-        notes.append("vlm = oracle: the stand-in answers from simulator ground truth; its success "
-                     "rate is not a VLM's.")
+    backends = {str(b) for b in rows["vlm_backend"].dropna().unique()}
+    if any(b.startswith("standin") for b in backends):
+        notes.append("vlm = standin:<profile>: the offline stand-in answers from each request "
+                     "alone (prompt, images, what a detector sees) with the profile's assumed "
+                     "error rates; these are a stand-in's numbers on MuJoCo houses, not a VLM's.")
+    if "oracle" in backends:
+        notes.append("vlm = oracle: logs recorded before the stand-in; the oracle answered from "
+                     "simulator ground truth; its success rate is not a VLM's.")
     notes.append("discrete steps: delta_theta "
                  + ", ".join(f"{v:g}" for v in sorted(rows["delta_theta_deg"].unique()))
                  + " deg, 0.25 m per forward step.")
     summary = summarise(rows, by)
     say(format_summary(summary, differences(rows, by), notes))
+    if args.action_changes:
+        from evaluators.changes import action_changes, format_changes
+
+        say(format_changes(action_changes([d["path"] for d in good])))
     if args.plots:
         from evaluators import plots
 
@@ -139,6 +157,28 @@ def run(args: argparse.Namespace) -> int:
     if bad and args.strict:
         raise InputError(f"{len(bad)} of {len(jobs)} logs could not be read (--strict)")
     return 0
+
+
+def _fill_setting_columns(rows: Any, paths: list[str]) -> Any:
+    """A config key one log overrides is a column of every row: the other logs get their own
+    value of it (their preset's), so ``--by KEY`` groups them all."""
+    from doraemon_replay.config import Config, all_keys, get_value
+    from doraemon_replay.log.reader import EpisodeLog
+
+    keys = [c for c in rows.columns if "." in c and c in set(all_keys(Config()))]
+    missing = [k for k in keys if rows[k].isna().any()]
+    if not missing:
+        return rows
+    for i, path in enumerate(paths):
+        if not rows.loc[i, missing].isna().any():
+            continue
+        with EpisodeLog(path) as log:
+            cfg = Config.from_dict(log.metadata["config"]) if isinstance(
+                log.metadata.get("config"), dict) else Config()
+        for k in missing:
+            if rows.at[i, k] is None or rows.at[i, k] != rows.at[i, k]:
+                rows.at[i, k] = get_value(cfg, k)
+    return rows
 
 
 def _sweep_summary(path: str, say: Any) -> None:

@@ -2,16 +2,21 @@
 
 Example:
 
-    doraemon record --house-seed 3 --episodes 5 --vlm oracle --out logs/
+    doraemon record --house-seed 3 --episodes 5 --vlm standin --out logs/
     doraemon record --house-seed 3 --episodes 20 --workers 2 --out logs/ --set retrieval.top_k=12
+    doraemon record --house-seeds 20-29 --episodes 2 --out ablation/ \
+        --grid ablation.dorsal_stream=true,false --grid ablation.code_vlm=true,false
     GEMINI_API_KEY=... doraemon record --house-seed 3 --episodes 2 --vlm gemini --out logs/
 
-Files are named house<S>_ep<NNN>_seed<episode seed>.mcap and written in place
-from the first step, so a killed recorder leaves its file where you look
-(`doraemon doctor FILE --recover OUT` salvages it). An existing log is never
-overwritten without --force: it is skipped, and the skip is reported. The
-files are the same whatever --workers is. With --vlm oracle the answers come
-from the simulator's ground truth and every log says so.
+Files are named house<S>_ep<NNN>_seed<episode seed>.mcap, with _cfg<digest>
+before the extension when the config differs from its preset (so the settings
+of a --grid never collide), and written in place from the first step, so a
+killed recorder leaves its file where you look (`doraemon doctor FILE
+--recover OUT` salvages it). An existing log is never overwritten without
+--force: it is skipped, and the skip is reported. The files are the same
+whatever --workers is. The default --vlm standin answers from each request
+alone (prompt, images and what a detector sees in them) with the profile of
+vlm.standin.profile (perfect or noisy); every log and table says so.
 """
 
 from __future__ import annotations
@@ -33,8 +38,30 @@ from doraemon_replay.errors import InputError
 from doraemon_replay.executor import make_executor
 
 
+def house_seeds(text: str) -> list[int]:
+    """``3``, ``0-19`` or ``0,4,10-12`` -> sorted distinct seeds."""
+    seeds: set[int] = set()
+    for part in text.split(","):
+        lo, sep, hi = part.strip().partition("-")
+        try:
+            a = non_negative_int(lo)
+            b = non_negative_int(hi) if sep else a
+        except argparse.ArgumentTypeError:
+            raise argparse.ArgumentTypeError(f"expected seeds like 3, 0-19 or 0,4,10-12, got "
+                                             f"{text!r}") from None
+        if b < a:
+            raise argparse.ArgumentTypeError(f"empty seed range {part.strip()!r}")
+        if b - a > 100_000:
+            raise argparse.ArgumentTypeError(f"seed range {part.strip()!r} is too large")
+        seeds.update(range(a, b + 1))
+    return sorted(seeds)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--house-seed", type=non_negative_int, required=True, metavar="S")
+    seeds = p.add_mutually_exclusive_group(required=True)
+    seeds.add_argument("--house-seed", type=non_negative_int, metavar="S")
+    seeds.add_argument("--house-seeds", type=house_seeds, metavar="LIST",
+                       help="several houses: 0-19 or 0,4,10-12")
     p.add_argument("--episodes", type=positive_int, default=1, metavar="N")
     p.add_argument("--first-episode", type=non_negative_int, default=0, metavar="I",
                    help="index of the first episode (default 0)")
@@ -46,36 +73,45 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timing", action="store_true",
                    help="also write wall-clock timings to /doraemon/timing (off: byte-identical logs)")
     p.add_argument("--embedder", default="minilm", choices=["minilm", "clip"])
+    p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                   help="record every combination of these settings (repeatable), each on top "
+                        "of --set; logs of different settings get different names")
     add_vlm_flags(p, default_cache="record", cache_choices=("record", "off"))
     add_config_flags(p)
     add_debug_flag(p)
 
 
 def run(args: argparse.Namespace) -> int:
+    from doraemon_replay.cli.sweep import settings
     from recorders.sim_record import RecordJob, planned_path, record_episode
 
-    overrides = list(args.overrides)
+    base = list(args.overrides)
     if args.max_steps is not None:
-        overrides.append(f"sim.max_steps={args.max_steps}")
-    args.overrides = overrides
-    config = config_from(args)
+        base.append(f"sim.max_steps={args.max_steps}")
+    configs = []
+    for setting in settings(args.grid):
+        args.overrides = base + setting
+        configs.append(config_from(args))
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"{out} exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
+    seeds = args.house_seeds if args.house_seeds is not None else [args.house_seed]
     jobs = []
-    for index in range(args.first_episode, args.first_episode + args.episodes):
-        job = RecordJob(args.house_seed, index, str(out), config.to_dict(), vlm=args.vlm,
-                        vlm_model=args.vlm_model, vlm_base_url=args.vlm_base_url,
-                        cache_mode=args.vlm_cache, embedder=args.embedder, overwrite=args.force,
-                        timing=args.timing)
-        path = planned_path(job)
-        if path.exists() and not args.force:
-            print(f"skip {path}: it exists (pass --force to overwrite it)")
-            continue
-        jobs.append(job)
+    for config in configs:
+        for seed in seeds:
+            for index in range(args.first_episode, args.first_episode + args.episodes):
+                job = RecordJob(seed, index, str(out), config.to_dict(), vlm=args.vlm,
+                                vlm_model=args.vlm_model, vlm_base_url=args.vlm_base_url,
+                                cache_mode=args.vlm_cache, embedder=args.embedder,
+                                overwrite=args.force, timing=args.timing)
+                path = planned_path(job)
+                if path.exists() and not args.force:
+                    print(f"skip {path}: it exists (pass --force to overwrite it)")
+                    continue
+                jobs.append(job)
     failures = []
-    note = " (oracle stand-in, not a VLM)" if args.vlm == "oracle" else ""
+    note = " (stand-in, not a VLM)" if args.vlm == "standin" else ""
     with tqdm(total=len(jobs), desc="record", unit="ep") as bar:
         for _, res in make_executor(args.workers).run(record_episode, jobs):
             bar.update(1)
@@ -84,7 +120,8 @@ def run(args: argparse.Namespace) -> int:
                 tqdm.write(f"episode {res['index']}: error: {res['error']}")
                 continue
             spl = "-" if res["spl"] is None else f"{res['spl']:.2f}"
-            tqdm.write(f"episode {res['index']:>3} {res['target']:<11} success={res['success']!s:<5}"
+            tqdm.write(f"house {res['house_seed']} episode {res['index']:>3} {res['target']:<11} "
+                       f"success={res['success']!s:<5}"
                        f" spl={spl} steps={res['steps']:>2} {res['stop_reason']:<10}"
                        f" -> {res['path']}{note}")
     if failures:

@@ -6,12 +6,15 @@ Example:
     doraemon replay logs/*.mcap                                   # CI: every decision compared
     doraemon replay logs/*.mcap --report replay.json --workers 2
     doraemon replay logs/a.mcap --set retrieval.top_k=12 --set stuck.window=5   # what-if
+    doraemon replay logs/a.mcap --set retrieval.top_k=4 --vlm standin  # changed requests answered
 
 Strict replay serves every VLM request from the log's /doraemon/vlm stream
 and every embedding from /doraemon/embedding (no model is loaded) and
 compares candidates, prompts (by cache key), the chosen action, memory,
 retrieval, stuck metrics, escapes, precision mode and stop votes, floats
-exactly unless --tolerance. With --set it re-evaluates instead and exits 0.
+exactly unless --tolerance. With --set it re-evaluates instead and exits 0; a
+request that the change alters gets the logged answer of the same step and
+role, or with --vlm standin the stand-in's answer, so changed decisions show.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from doraemon_replay.cli.common import add_debug_flag, add_vlm_flags, positive_int
+from doraemon_replay.cli.common import add_debug_flag, add_vlm_flags, positive_int, vlm_name
 from doraemon_replay.errors import EXIT_CHECK_FAILED, EXIT_INPUT, DoraemonError, UsageError
 from doraemon_replay.executor import make_executor
 
@@ -43,7 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", default=None, metavar="CATEGORY",
                    help="with --agent-pass: the target the memory serves")
     p.add_argument("--force", action="store_true")
-    add_vlm_flags(p, default_cache="record", cache_choices=("record",))
+    add_vlm_flags(p, default_cache="record", cache_choices=("record",), default_vlm=None)
     add_debug_flag(p)
 
 
@@ -60,12 +63,12 @@ def _strict(job: tuple[str, float]) -> dict[str, Any]:
     return out
 
 
-def _whatif(job: tuple[str, list[str]]) -> dict[str, Any]:
+def _whatif(job: tuple[str, list[str], str | None]) -> dict[str, Any]:
     from doraemon_replay.replay.whatif import whatif_log
 
-    path, overrides = job
+    path, overrides, vlm = job
     try:
-        report = whatif_log(path, overrides)
+        report = whatif_log(path, overrides, vlm=vlm)
     except DoraemonError as exc:
         return {"log": path, "unreadable": str(exc)}
     return {"log": path, "lines": report.lines(), "row": report.row()}
@@ -82,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         apply_overrides(Config(), args.overrides)  # refuse a bad key before reading any log
     jobs: list[Any]
     if args.overrides:
-        jobs = [(p, list(args.overrides)) for p in args.logs]
+        jobs = [(p, list(args.overrides), vlm_name(args)) for p in args.logs]
         fn: Any = _whatif
     else:
         jobs = [(p, args.tolerance) for p in args.logs]
@@ -128,7 +131,7 @@ def _agent_pass(args: argparse.Namespace) -> int:
 
     if len(args.logs) != 1 or not args.out:
         raise UsageError("--agent-pass takes one LOG and --out NEW.mcap")
-    res = agent_pass(args.logs[0], args.out, task=args.task, vlm=args.vlm,
+    res = agent_pass(args.logs[0], args.out, task=args.task, vlm=vlm_name(args) or "standin",
                      vlm_model=args.vlm_model, vlm_base_url=args.vlm_base_url,
                      overrides=args.overrides, force=args.force)
     if res["note"]:

@@ -4,7 +4,7 @@ with VLM answers from the log's cache, and write the new log flat into --out.
 Example:
 
     doraemon resim logs/house3_ep000_seed2276155542799778241.mcap --out resim/
-    doraemon resim LOG --out resim/ --set stuck.window=5 --vlm-cache fallback --vlm oracle
+    doraemon resim LOG --out resim/ --set stuck.window=5 --vlm-cache fallback --vlm standin
 
 With no overrides the new log matches the old one in every decision. On a
 cache miss it stops with the miss (--vlm-cache replay, the default) or asks

@@ -31,6 +31,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="PARQUET")
     p.add_argument("--force", action="store_true")
     p.add_argument("--workers", type=positive_int, default=1, metavar="K")
+    p.add_argument("--vlm", default=None, choices=["standin", "oracle"],
+                   help="answer the requests a setting changes with the stand-in (default: the "
+                        "logged answer of the same step and role stands in)")
     add_debug_flag(p)
 
 
@@ -44,12 +47,12 @@ def settings(grid: list[str]) -> list[list[str]]:
     return [list(combo) for combo in itertools.product(*axes)] if axes else [[]]
 
 
-def _one(job: tuple[str, list[str]]) -> dict[str, Any]:
+def _one(job: tuple[str, list[str], str | None]) -> dict[str, Any]:
     from doraemon_replay.replay.whatif import whatif_log
 
-    path, overrides = job
+    path, overrides, vlm = job
     try:
-        return whatif_log(path, overrides).row()
+        return whatif_log(path, overrides, vlm=vlm).row()
     except DoraemonError as exc:
         return {"log": Path(path).name, "overrides": " ".join(overrides), "error": str(exc)}
 
@@ -65,7 +68,8 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not args.force:
         raise InputError(f"{out} exists; pass --force to overwrite it")
-    jobs = [(p, combo) for p in args.logs for combo in combos]
+    vlm = "standin" if args.vlm in ("standin", "oracle") else None
+    jobs = [(p, combo, vlm) for p in args.logs for combo in combos]
     rows: list[dict[str, Any]] = []
     with tqdm(total=len(jobs), desc="sweep", unit="run") as bar:
         for _, row in make_executor(args.workers).run(_one, jobs):

@@ -74,7 +74,9 @@ JSON_SCHEMAS: dict[str, dict[str, Any]] = {
                          "model": {"type": "string"}, "key": {"type": "string"},
                          "prompt": {"type": "string"}, "answer": {"type": "string"},
                          "tokens": {"type": "object"}, "latency_ms": {"type": ["number", "null"]},
-                         "source": {"enum": ["live", "cache", "oracle"]}},
+                         "source": {"enum": ["live", "cache", "standin", "oracle"]},
+                         "injected": {"type": "array", "description": "errors the stand-in's "
+                                      "error model injected into this answer (kind, detail)"}},
           "required": ["role", "model", "key", "prompt", "answer", "source"]},
     MEMORY: {"title": "doraemon.Memory", "type": "object",
              "description": "A memory node added (kind=node) or a hierarchy rebuild (kind=rebuild)",

@@ -23,15 +23,15 @@ from doraemon_replay.log.schema import EPISODE, MEMORY, STEP, VLM
 from doraemon_replay.log.writer import LogWriter
 from doraemon_replay.quantize import depth_to_mm
 from doraemon_replay.types import Task
-from doraemon_replay.vlm.backends import make_backend
+from doraemon_replay.vlm.backends import OLD_NAMES, make_backend
 from doraemon_replay.vlm.cache import CachedVlm
 
-ORACLE_NOTE = ("the oracle stand-in cannot caption robot frames: it answers from simulator "
-               "ground truth, which a robot log does not have; its captions say so. Use "
-               "--vlm gemini or --vlm openai for real captions")
+STANDIN_NOTE = ("the stand-in cannot caption robot frames: it reads what a detector sees in "
+                "an image, and a robot frame has no segmentation; its captions say so. Use "
+                "--vlm gemini or --vlm openai for real captions")
 
 
-def agent_pass(path: str | Path, out: str | Path, *, task: str | None, vlm: str = "oracle",
+def agent_pass(path: str | Path, out: str | Path, *, task: str | None, vlm: str = "standin",
                vlm_model: str | None = None, vlm_base_url: str | None = None,
                overrides: list[str] | None = None, embedder: str = "minilm",
                force: bool = False) -> dict[str, Any]:
@@ -50,13 +50,16 @@ def agent_pass(path: str | Path, out: str | Path, *, task: str | None, vlm: str 
         base = log.metadata.get("config")
         config = apply_overrides(Config.from_dict(base) if isinstance(base, dict) else Config(),
                                  overrides or [])
+        vlm = OLD_NAMES.get(vlm, vlm)
+        config = apply_overrides(config, [f"vlm.backend={vlm}"])
         backend = make_backend(vlm, config.vlm, model=vlm_model, base_url=vlm_base_url)
-        model = getattr(backend, "model", None) or "oracle-gt-v1"
+        model = str(getattr(backend, "model", "") or vlm)
+        label = str(getattr(backend, "name", vlm)) if vlm == "standin" else vlm
         emb = make_embedder(embedder)
         meta.update({"config": config.to_json(), "config_hash": config.hash(),
                      "task": json.dumps({"category": category, "instruction": None}),
-                     "vlm": json.dumps({"backend": vlm, "model": model,
-                                        "note": ORACLE_NOTE if vlm == "oracle" else "live VLM"}),
+                     "vlm": json.dumps({"backend": label, "model": model,
+                                        "note": STANDIN_NOTE if vlm == "standin" else "live VLM"}),
                      "embedder": emb.name, "agent_pass": "true", "agent_pass_of": path.name})
         writer = LogWriter(out, meta, overwrite=force)
         t_now = [0]
@@ -101,4 +104,4 @@ def agent_pass(path: str | Path, out: str | Path, *, task: str | None, vlm: str 
             raise
         writer.close()
     return {"out": str(out), "steps": steps, "nodes": len(agent.topo), "vlm": vlm,
-            "note": ORACLE_NOTE if vlm == "oracle" else None}
+            "note": STANDIN_NOTE if vlm == "standin" else None}

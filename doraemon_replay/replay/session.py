@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections import defaultdict
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -19,7 +20,9 @@ from doraemon_replay.log.writer import embedding_from
 from doraemon_replay.types import Task
 from doraemon_replay.vlm.cache import CachedVlm, ResponseCache
 from doraemon_replay.vlm.keys import base_payload, canonical, request_key
-from doraemon_replay.vlm.types import VlmRequest, VlmResponse
+from doraemon_replay.vlm.types import VlmBackend, VlmRequest, VlmResponse
+from doraemon_replay.world.parts import detector_labels
+from doraemon_replay.world.spec import HouseSpec
 
 
 class EmbeddingMiss(CheckFailed):
@@ -54,12 +57,15 @@ class LoggedEmbedder:
 
 class WhatIfVlm:
     """For what-if runs: a changed request gets the logged answer of the same step and role
-    (in call order) and is counted as needing a new VLM answer."""
+    (in call order) and is counted as needing a new VLM answer; with an ``answerer`` (the
+    stand-in) the changed request is answered by it instead, so the decision can change."""
 
     name = "what-if"
     source = "cache"
 
-    def __init__(self, records: Iterable[dict[str, Any]]) -> None:
+    def __init__(self, records: Iterable[dict[str, Any]], answerer: VlmBackend | None = None
+                 ) -> None:
+        self.answerer = answerer
         self.records = list(records)
         self.by_key = {r["key"]: r for r in self.records}
         self.by_step: dict[tuple[Any, str], list[dict[str, Any]]] = defaultdict(list)
@@ -86,7 +92,11 @@ class WhatIfVlm:
             hit = same[n] if n < len(same) else (same[-1] if same else None)
             self.misses.append({"step": request.step, "role": request.role, "key": key,
                                 "prompt": request.prompt, "answered": hit is not None,
-                                "logged_prompt": hit["prompt"] if hit is not None else None})
+                                "logged_prompt": hit["prompt"] if hit is not None else None,
+                                "answered_by": self.answerer.name if self.answerer else "log"})
+            if self.answerer is not None:
+                answer = self.answerer.generate(dataclasses.replace(request, cache_key=key))
+                return dataclasses.replace(answer, key=key)
         text = str(hit["answer"]) if hit is not None else ""
         return VlmResponse(text=text, source="cache", model=request.model, key=key)
 
@@ -99,6 +109,7 @@ class Rebuilt:
     model: str
     embedder: LoggedEmbedder | None
     vlm_records: list[dict[str, Any]]
+    labels: dict[int, str] | None = None  # the detector's classes (sim logs: from the house)
 
 
 def rebuild(log: EpisodeLog, overrides: Iterable[str] = ()) -> Rebuilt:
@@ -115,15 +126,20 @@ def rebuild(log: EpisodeLog, overrides: Iterable[str] = ()) -> Rebuilt:
                if "text" in m.data}
     name = str(meta.get("embedder", "logged"))
     emb = LoggedEmbedder(vectors, name) if config.ablation.dorsal_stream else None
-    return Rebuilt(config, task, seed, model, emb, list(log.vlm_records()))
+    labels = None
+    if isinstance(meta.get("house"), dict):
+        labels = detector_labels(HouseSpec.from_dict(meta["house"]))
+    return Rebuilt(config, task, seed, model, emb, list(log.vlm_records()), labels)
 
 
-def replay_agent(rb: Rebuilt) -> tuple[Agent, WhatIfVlm]:
+def replay_agent(rb: Rebuilt, answerer: VlmBackend | None = None) -> tuple[Agent, WhatIfVlm]:
     """An agent answered from the log: cache hits by key; a miss (a changed request) gets the
     logged answer of the same step and role and is recorded, so the step completes and the
-    replay can name the decision field that changed first."""
-    standin = WhatIfVlm(rb.vlm_records)
+    replay can name the decision field that changed first. With an ``answerer`` (what-ifs
+    with ``--vlm standin``) misses are answered by it, from each frame's perception."""
+    standin = WhatIfVlm(rb.vlm_records, answerer)
     vlm = CachedVlm(standin, ResponseCache(rb.vlm_records), mode="fallback")
     if rb.embedder is not None:
         rb.embedder.stand_in = True
-    return Agent(rb.config, vlm, rb.embedder, model=rb.model), standin
+    labels = rb.labels if answerer is not None else None
+    return Agent(rb.config, vlm, rb.embedder, model=rb.model, labels=labels), standin

@@ -8,6 +8,7 @@ reported as that divergence.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,6 +16,7 @@ from typing import Any
 
 from doraemon_replay.errors import InputError
 from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.log.schema import MEMORY
 from doraemon_replay.replay.compare import first_difference, prompt_difference
 from doraemon_replay.replay.session import rebuild, replay_agent
 
@@ -85,6 +87,9 @@ def replay_log(path: str | Path, *, overrides: Iterable[str] = (), tolerance: fl
         rb = rebuild(log, overrides)
         agent, standin = replay_agent(rb)
         agent.reset(rb.task, seed=rb.seed)
+        # Hierarchy rebuilds live on /doraemon/memory, not in the step record: compare them too.
+        rebuilds = {m.data.get("step"): m.data.get("tree") for m in log.messages([MEMORY])
+                    if isinstance(m.data, dict) and m.data.get("kind") == "rebuild"}
         for step, obs in log.frames(segmentation=False):  # replay needs no ground truth
             report.steps += 1
             logged = step.get("decision")
@@ -92,9 +97,14 @@ def replay_log(path: str | Path, *, overrides: Iterable[str] = (), tolerance: fl
                 raise InputError(f"{path}: step {step['step']} has no decision to compare")
             seen = len(standin.misses)
             embed_seen = len(rb.embedder.misses) if rb.embedder else 0
-            replayed = agent.step(obs, rb.task).as_logged()
+            decision = agent.step(obs, rb.task)
+            replayed = decision.as_logged()
             misses = standin.misses[seen:]
             diff = first_difference(logged, replayed, tolerance=tolerance)
+            if diff is None:
+                tree = json.loads(json.dumps(decision.rebuild)) if decision.rebuild else None
+                diff = first_difference({"rebuild": rebuilds.get(obs.step)}, {"rebuild": tree},
+                                        tolerance=tolerance)
             if diff is None and not misses:
                 report.matched += 1
                 report.per_step.append({"step": obs.step, "ok": True})

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from doraemon_replay.config import Config
+from doraemon_replay.errors import UsageError
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.metrics import AoriPaper, AoriPosition, visible_cells
 from doraemon_replay.replay.session import rebuild, replay_agent
@@ -63,6 +64,7 @@ class WhatIfReport:
     needs_vlm: list[dict[str, Any]] = field(default_factory=list)
     aori: dict[str, float | None] = field(default_factory=dict)
     decisions: list[dict[str, Any]] = field(default_factory=list)  # the what-if decisions
+    answered_by: str = "log"  # who answered the changed requests: the log or the stand-in
 
     def lines(self) -> list[str]:
         n = self.steps
@@ -76,9 +78,13 @@ class WhatIfReport:
             f"  escapes at steps {spans(self.escapes_whatif)} instead of "
             f"{spans(self.escapes_logged)}",
             f"  precision mode from step {self.precision_whatif} instead of {self.precision_logged}",
-            f"  chosen arrow changed on {len(self.chosen_changed)} steps (with the logged answers)",
+            f"  chosen arrow changed on {len(self.chosen_changed)} steps"
+            + (" (with the logged answers)" if self.answered_by == "log"
+               else f" (changed requests answered by {self.answered_by})")
+            + (f" ({spans(self.chosen_changed)})" if self.chosen_changed else ""),
             f"  needs a new VLM answer at {len(vlm_steps)} steps: {spans(vlm_steps)}"
-            + (" (the logged answer stood in)" if vlm_steps else ""),
+            + ((" (the logged answer stood in)" if self.answered_by == "log"
+                else f" ({self.answered_by} answered)") if vlm_steps else ""),
             "  AORI " + ", ".join(f"{k} {v:.3f}" for k, v in self.aori.items() if v is not None),
         ]
 
@@ -89,7 +95,8 @@ class WhatIfReport:
                 "first_stuck_step": self.stuck_whatif[0] if self.stuck_whatif else None,
                 "escapes": len(self.escapes_whatif), "precision_step": self.precision_whatif,
                 "chosen_changed": len(self.chosen_changed),
-                "vlm_answers_needed": len(self.needs_vlm), **{f"{k}": v for k, v in self.aori.items()}}
+                "vlm_answers_needed": len(self.needs_vlm), "answered_by": self.answered_by,
+                **{f"{k}": v for k, v in self.aori.items()}}
 
 
 def _pose_only(log: EpisodeLog, report: WhatIfReport, overrides: list[str]) -> WhatIfReport:
@@ -126,7 +133,11 @@ def _pose_only(log: EpisodeLog, report: WhatIfReport, overrides: list[str]) -> W
     return report
 
 
-def whatif_log(path: str | Path, overrides: Iterable[str]) -> WhatIfReport:
+def whatif_log(path: str | Path, overrides: Iterable[str], *, vlm: str | None = None
+               ) -> WhatIfReport:
+    """Re-evaluate one log along its trajectory. ``vlm="standin"`` answers the requests that
+    changed with the stand-in (from each frame's perception) instead of the logged answer of
+    the same step and role, so the decisions that would change show."""
     path = Path(path)
     overrides = list(overrides)
     report = WhatIfReport(path, overrides)
@@ -134,7 +145,17 @@ def whatif_log(path: str | Path, overrides: Iterable[str]) -> WhatIfReport:
         if log.source != "sim" and not any(True for _ in log.messages(["/doraemon/vlm"])):
             return _pose_only(log, report, overrides)
         rb = rebuild(log, overrides)
-        agent, backend = replay_agent(rb)
+        answerer = None
+        if vlm is not None:
+            from doraemon_replay.vlm.backends import OLD_NAMES
+            from doraemon_replay.vlm.standin import StandinVlm
+
+            if OLD_NAMES.get(vlm, vlm) != "standin":
+                raise UsageError(f"what-ifs answer changed requests with --vlm standin only "
+                                 f"(got {vlm!r}); a live model belongs in 'doraemon resim'")
+            answerer = StandinVlm(rb.config.vlm)
+        report.answered_by = answerer.name if answerer else "log"
+        agent, backend = replay_agent(rb, answerer)
         agent.reset(rb.task, seed=rb.seed)
         cfg: Config = rb.config
         a = cfg.aori
@@ -142,7 +163,7 @@ def whatif_log(path: str | Path, overrides: Iterable[str]) -> WhatIfReport:
                           density_eta=a.density_eta, map_size_m=a.map_size_m, w_c=a.w_c, w_d=a.w_d)
         position = AoriPosition(grid=a.position_grid, radius=a.position_radius, w_c=a.w_c, w_d=a.w_d)
         aori_paper = aori_pos = None
-        for step, obs in log.frames(segmentation=False):
+        for step, obs in log.frames(segmentation=answerer is not None):
             report.steps += 1
             logged = step.get("decision") or {}
             new = agent.step(obs, rb.task).as_logged()

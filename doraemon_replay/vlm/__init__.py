@@ -1,4 +1,4 @@
-"""The VLM layer: one ``generate(request) -> response`` interface, real backends, the oracle
+"""The VLM layer: one ``generate(request) -> response`` interface, real backends, the offline
 stand-in, the response cache that makes replay deterministic, answer parsing and prompts.
 
 Import the backends you need from their modules; the heavy client libraries

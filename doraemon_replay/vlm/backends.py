@@ -6,15 +6,17 @@ from doraemon_replay.config import VlmConfig
 from doraemon_replay.errors import UsageError
 from doraemon_replay.vlm.types import VlmBackend
 
-BACKENDS: tuple[str, ...] = ("oracle", "gemini", "openai")
+BACKENDS: tuple[str, ...] = ("standin", "gemini", "openai")
+OLD_NAMES: dict[str, str] = {"oracle": "standin"}  # accepted, with a notice (cli.common)
 
 
 def make_backend(name: str, config: VlmConfig, *, model: str | None = None,
                  base_url: str | None = None) -> VlmBackend:
-    if name == "oracle":
-        from doraemon_replay.vlm.oracle import OracleVlm
+    name = OLD_NAMES.get(name, name)
+    if name == "standin":
+        from doraemon_replay.vlm.standin import StandinVlm
 
-        return OracleVlm()
+        return StandinVlm(config)
     if name == "gemini":
         from doraemon_replay.vlm.gemini import DEFAULT_MODEL, GeminiBackend
 

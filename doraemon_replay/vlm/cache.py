@@ -197,7 +197,8 @@ class CachedVlm:
                 response = VlmResponse(text=str(hit["answer"]), source="cache",
                                        model=str(hit["model"]),
                                        input_tokens=int(hit["tokens"]["input"]),
-                                       output_tokens=int(hit["tokens"]["output"]), key=key)
+                                       output_tokens=int(hit["tokens"]["output"]), key=key,
+                                       injected=tuple(hit.get("injected") or ()))
                 self._emit(request, response, ordinal, payload["images"],
                            cached_source=str(hit["source"]))
                 return response
@@ -206,14 +207,14 @@ class CachedVlm:
         assert self.backend is not None
         if self.backend.source == "live":
             self.budget.check()
-        response = self.backend.generate(request)
+        response = self.backend.generate(dataclasses.replace(request, cache_key=key))
         if response.source == "live":
             self.budget.charge(response)
         response = VlmResponse(text=response.text, source=response.source, model=response.model,
                                input_tokens=response.input_tokens,
                                output_tokens=response.output_tokens,
                                latency_ms=response.latency_ms if response.source == "live" else None,
-                               key=key)
+                               key=key, injected=response.injected)
         record = self._emit(request, response, ordinal, payload["images"])
         self.cache.add(record)
         return response
@@ -231,6 +232,7 @@ class CachedVlm:
             "tokens": {"input": response.input_tokens, "output": response.output_tokens},
             "latency_ms": response.latency_ms, "source": response.source,
             "origin": cached_source or response.source,
+            "injected": [dict(e) for e in response.injected],
         }
         if self.sink is not None:
             self.sink(record)

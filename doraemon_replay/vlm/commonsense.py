@@ -1,6 +1,6 @@
 """A small commonsense table: where objects usually are and what they look like.
 
-The oracle stand-in answers from it; it is common knowledge, not ground truth.
+The stand-in VLM answers from it; it is common knowledge, not ground truth.
 """
 
 from __future__ import annotations

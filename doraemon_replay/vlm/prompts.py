@@ -64,13 +64,19 @@ def exec_prompt(task_text: str, candidates: Sequence[dict[str, Any]], memory: Se
         f"The numbered arrows drawn on the image are the moves you can make:\n"
         + "\n".join(arrows) + "\n\n" + ("\n".join(flags) + "\n\n" if flags else "")
         + "Think in six stages, one line each:\n"
-        "1. State: where am I and what do I see?\n"
-        "2. Memory: what do the memories say about where the target may be?\n"
+        "1. State: where am I and what do I see? Look for the target, even partly visible "
+        "or far away.\n"
+        "2. Memory: what do the memories say about where the target may be? Prefer recent "
+        "ones; a memory's bearing is relative to where I face now (left positive).\n"
         "3. Goal: does anything in view match the target's description or related objects?\n"
-        "4. Scene: which directions are open, which are explored?\n"
-        "5. Path: which arrow brings me closer to the target or to unexplored space?\n"
+        "4. Scene: could the target be in a room like this? If this is clearly a room where "
+        "it cannot be, choose action 0 to turn around (or an arrow to a doorway in view).\n"
+        "5. Path: which arrow brings me closer to the target or to unexplored space? Avoid "
+        "explored areas unless needed.\n"
         '6. Decision: answer with one JSON object {"action": k, "target_visible": true|false} '
-        "naming one arrow number."
+        "naming one arrow number. I cannot go through closed doors, windows or mirrors; I "
+        "need not take stairs; I avoid dead ends unless the target is right there; if I see "
+        "the target, I choose the arrow that gets closest to it."
     )
 
 

@@ -9,7 +9,7 @@ import numpy as np
 
 Role = Literal["decompose", "exec", "stop", "caption"]
 ROLES: tuple[str, ...] = ("decompose", "exec", "stop", "caption")
-Source = Literal["live", "cache", "oracle"]
+Source = Literal["live", "cache", "standin", "oracle"]  # "oracle": logs made before the stand-in
 
 
 @dataclass(frozen=True, slots=True)
@@ -23,10 +23,12 @@ class GenerationConfig:
 class VlmRequest:
     """One question to a VLM.
 
-    ``images`` are decoded pixel arrays (RGB ``uint8``). ``context`` is
-    structured side information: the candidate arrows with their endpoints,
-    and (simulator only) the frame's ground-truth objects. Real backends
-    ignore it; the oracle answers from it.
+    ``images`` are decoded pixel arrays (RGB ``uint8``). ``perception`` holds, per
+    image, what a detector would see in it (:func:`doraemon_replay.vlm.perception.perceive`;
+    ``None`` for an image without segmentation, a robot's): real backends ignore it, the
+    stand-in answers from it and the prompt alone. ``cache_key`` is set by the response
+    cache before a backend is asked (the stand-in seeds its error draws from it); like
+    ``step``, neither enters the key.
     """
 
     role: Role
@@ -34,8 +36,9 @@ class VlmRequest:
     prompt: str
     images: tuple[np.ndarray, ...] = ()
     generation: GenerationConfig = field(default_factory=GenerationConfig)
-    context: dict[str, Any] | None = None
+    perception: tuple[dict[str, Any] | None, ...] | None = None
     step: int | None = None
+    cache_key: str | None = None
 
     def __post_init__(self) -> None:
         if self.role not in ROLES:
@@ -53,10 +56,11 @@ class VlmResponse:
     output_tokens: int = 0
     latency_ms: float | None = None
     key: str | None = None
+    injected: tuple[dict[str, str], ...] = ()  # errors the stand-in's error model injected
 
 
 class VlmBackend(Protocol):
-    """Anything that answers requests: the oracle, Gemini, an OpenAI-compatible endpoint."""
+    """Anything that answers requests: the stand-in, Gemini, an OpenAI-compatible endpoint."""
 
     name: str
     source: Source

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from doraemon_replay.world.spec import HouseSpec, ObjectSpec, Wall
+from doraemon_replay.world.spec import Door, HouseSpec, ObjectSpec, Wall
 
 ROOM_FLOOR_COLORS: dict[str, tuple[float, float, float]] = {
     "bedroom": (0.78, 0.70, 0.60),
@@ -22,6 +22,11 @@ ROOM_FLOOR_COLORS: dict[str, tuple[float, float, float]] = {
     "hallway": (0.72, 0.72, 0.68),
 }
 WALL_COLOR = (0.92, 0.91, 0.88)
+DOOR_FRAME_COLOR = (0.45, 0.30, 0.18)
+# Door frames (the lintel over each opening) get segmentation ids from here on, so a
+# detector can see a doorway in the image; furniture ids stay below.
+DOOR_ID_BASE = 1000
+DOOR_LINTEL_BOTTOM = 2.1  # m, above the body (1.5 m): it never blocks a move
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,8 +43,8 @@ class Part:
     half: tuple[float, float, float]
     yaw: float
     rgba: tuple[float, float, float, float]
-    owner: int  # object id; 0 for walls and floors
-    kind: str  # "wall" | "floor" | "object"
+    owner: int  # object id (DOOR_ID_BASE + i for door i's frame); 0 for walls and floors
+    kind: str  # "wall" | "floor" | "object" | "door"
 
 
 def _shade(color: tuple[float, float, float], f: float) -> tuple[float, float, float, float]:
@@ -125,4 +130,24 @@ def house_parts(spec: HouseSpec) -> list[Part]:
     parts.extend(wall_part(w) for w in spec.walls)
     for obj in sorted(spec.objects, key=lambda o: o.id):
         parts.extend(object_parts(obj))
+    thickness = spec.walls[0].thickness if spec.walls else 0.1
+    for i, door in enumerate(spec.doors):
+        parts.append(door_lintel(door, i, thickness, spec.wall_height))
     return parts
+
+
+def door_lintel(door: Door, index: int, thickness: float, wall_height: float) -> Part:
+    """The frame over door ``index``'s opening: what makes a doorway visible to a detector."""
+    hz = (wall_height - DOOR_LINTEL_BOTTOM) / 2
+    half = ((thickness / 2, door.width / 2, hz) if door.axis == "y"
+            else (door.width / 2, thickness / 2, hz))
+    return Part("box", door.x, door.y, DOOR_LINTEL_BOTTOM + hz, half, 0.0,
+                (*DOOR_FRAME_COLOR, 1.0), DOOR_ID_BASE + index, "door")
+
+
+def detector_labels(spec: HouseSpec) -> dict[int, str]:
+    """The detector's classes for this house's segmentation ids: every object's category and
+    ``doorway`` for each door frame."""
+    labels = {o.id: o.category for o in spec.objects}
+    labels.update({DOOR_ID_BASE + i: "doorway" for i in range(len(spec.doors))})
+    return labels

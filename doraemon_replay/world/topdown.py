@@ -43,7 +43,9 @@ def render_topdown(spec: HouseSpec, *, parts: list[Part] | None = None, scale: f
     img = np.full((height, width, 3), 255, dtype=np.uint8)
     parts = house_parts(spec) if parts is None else parts
     order = {"floor": 0, "object": 1, "wall": 2}
-    for p in sorted(parts, key=lambda q: (order[q.kind], q.z + q.half[2])):
+    # Door frames hang over the openings: seen from above, a doorway stays open.
+    for p in sorted((q for q in parts if q.kind in order), key=lambda q: (order[q.kind],
+                                                                            q.z + q.half[2])):
         color = _bgr(p.rgba)
         if p.shape == "box":
             poly = _part_polygon(p, b, scale, height)

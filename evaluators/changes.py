@@ -1,0 +1,87 @@
+"""How much a setting changes what the agent does: per setting, in how many episodes the action
+sequence (and the Exec prompts) differ from the baseline's run of the same episode.
+
+Logs are paired by house seed and episode index; a log's setting is its value of every config
+key that differs between the logs (``record --grid`` makes such folders). The baseline is the
+setting equal to the preset on every such key (else the first setting in sorted order).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from doraemon_replay.config import PRESETS, Config, all_keys, get_value, preset
+from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.log.schema import VLM
+
+
+@dataclass(frozen=True)
+class Run:
+    path: Path
+    episode: tuple[Any, Any]
+    config: Config
+    actions: tuple[str, ...]
+    exec_prompts: tuple[str, ...]
+
+
+def read_run(path: str | Path) -> Run:
+    with EpisodeLog(path) as log:
+        meta = log.metadata
+        cfg = Config.from_dict(meta["config"]) if isinstance(meta.get("config"), dict) else Config()
+        seeds = meta.get("seeds") if isinstance(meta.get("seeds"), dict) else {}
+        actions = tuple(json.dumps(s.get("action"), sort_keys=True) for s in log.steps())
+        prompts = tuple(str(m.data.get("prompt")) for m in log.messages([VLM])
+                        if isinstance(m.data, dict) and m.data.get("role") == "exec")
+    return Run(Path(path), (seeds.get("house_seed"), seeds.get("episode_index")), cfg, actions,
+               prompts)
+
+
+def action_changes(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
+    """One row per non-baseline setting: ``setting``, ``episodes`` (paired with the baseline),
+    ``actions_changed`` and ``exec_prompts_changed`` (counts of episodes)."""
+    runs = [read_run(p) for p in paths]
+    if not runs:
+        return []
+    keys = [k for k in all_keys(runs[0].config) if k != "vlm.backend"
+            and len({json.dumps(get_value(r.config, k)) for r in runs}) > 1]
+
+    def setting(r: Run) -> tuple[Any, ...]:
+        return tuple(get_value(r.config, k) for k in keys)
+
+    by_setting: dict[tuple[Any, ...], dict[tuple[Any, Any], Run]] = {}
+    for r in runs:
+        by_setting.setdefault(setting(r), {})[r.episode] = r
+    name = runs[0].config.preset
+    ref = preset(name) if name in PRESETS else Config()
+    default = tuple(get_value(ref, k) for k in keys)
+    ordered = sorted(by_setting, key=lambda s: json.dumps(s))
+    base_key = default if default in by_setting else ordered[0]
+    base = by_setting[base_key]
+    rows = []
+    for s in ordered:
+        if s == base_key:
+            continue
+        pairs = [(base[e], r) for e, r in by_setting[s].items() if e in base]
+        rows.append({
+            "setting": " ".join(f"{k}={v}" for k, v in zip(keys, s, strict=True)
+                                if v != get_value(ref, k)) or "(preset)",
+            "baseline": " ".join(f"{k}={v}" for k, v in zip(keys, base_key, strict=True)),
+            "episodes": len(pairs),
+            "actions_changed": sum(a.actions != b.actions for a, b in pairs),
+            "exec_prompts_changed": sum(a.exec_prompts != b.exec_prompts for a, b in pairs),
+        })
+    return rows
+
+
+def format_changes(rows: list[dict[str, Any]]) -> str:
+    if not rows:
+        return "action changes: every log has the same setting; nothing to compare"
+    lines = [f"action changes against {rows[0]['baseline']} (episodes paired by house and index):"]
+    for r in rows:
+        lines.append(f"  {r['setting']}: actions differ in {r['actions_changed']} of "
+                     f"{r['episodes']} episodes, Exec prompts in {r['exec_prompts_changed']}")
+    return "\n".join(lines)
