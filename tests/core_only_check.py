@@ -31,9 +31,11 @@ def main() -> int:
     from evaluators.logs import evaluate_log
 
     fixtures = sorted((ROOT / "fixtures" / "golden").glob("*.mcap"))
-    if not fixtures:
-        print("FAIL: no golden logs found in fixtures/golden")
+    frozen = sorted((ROOT / "fixtures" / "golden-1.0").glob("*.mcap"))
+    if not fixtures or not frozen:
+        print("FAIL: no golden logs found in fixtures/golden or fixtures/golden-1.0")
         return 1
+    fixtures += frozen  # format 1.0 logs keep evaluating
     for path in fixtures:
         before = failures
         got = json.loads(json.dumps(evaluate_log(path)))  # tuples as lists, as in the file

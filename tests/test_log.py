@@ -99,6 +99,23 @@ def test_two_recordings_are_byte_identical(tmp_path, recorded):
     assert again.read_bytes() == path.read_bytes()
 
 
+def test_noisy_profile_recordings_are_byte_identical_and_list_their_errors(tmp_path):
+    noisy = ["vlm.standin.profile=noisy", "sim.max_steps=12"]
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    a, _ = record(tmp_path / "a", index=2, overrides=noisy)
+    b, _ = record(tmp_path / "b", index=2, overrides=noisy)
+    assert a.name == b.name and "_cfg" in a.name  # not the preset: a config suffix
+    assert a.read_bytes() == b.read_bytes()
+    with EpisodeLog(a) as log:
+        assert log.metadata["vlm"]["backend"] == "standin:noisy"
+        assert log.metadata["config"]["vlm"]["standin"]["profile"] == "noisy"
+        records = list(log.vlm_records())
+    assert all(r["source"] == "standin" and r["model"] == "standin-1:noisy" for r in records)
+    assert all(isinstance(r["injected"], list) for r in records)
+    assert any(r["injected"] for r in records)
+
+
 def test_doctor_and_cli_on_a_healthy_log(recorded, capsys):
     path, result = recorded
     v = check(path)

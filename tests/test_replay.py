@@ -59,7 +59,7 @@ def test_a_changed_retrieval_weight_is_named_at_the_first_divergent_step(monkeyp
 
 def test_cli_exit_codes_and_report(tmp_path):
     res = cli("replay", *map(str, GOLDEN), "--report", str(tmp_path / "r.json"))
-    assert res.returncode == 0 and "3 matched, 0 diverged, 0 unreadable" in res.stdout
+    assert res.returncode == 0 and f"{len(GOLDEN)} matched, 0 diverged, 0 unreadable" in res.stdout
     assert (tmp_path / "r.json").exists()
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"junk")
