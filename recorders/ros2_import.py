@@ -1,15 +1,26 @@
-"""Importing a ROS 2 bag (MCAP, profile ros2, cdr) into a log of ours (``source = "ros2"``).
+"""Importing a ROS 2 bag (sqlite3 ``.db3`` or ``.mcap``) into a log of ours (``source = "ros2"``).
 
-Topics are picked by message type (overridable): the pose from
-``nav_msgs/msg/Odometry`` when present, else the TF chain (map or odom ->
-base_link, resolved at each time), else ``PoseStamped`` /
-``PoseWithCovarianceStamped``; RGB and depth from ``sensor_msgs/msg/Image``
-or ``CompressedImage`` (16UC1 millimetres, 32FC1 metres); intrinsics from
-``CameraInfo``. Time is the header stamp by default (the measurement's own
-time; the log time of a bag is when it was written) or the log time. Steps
-are resampled by a policy (every N seconds, every M metres or R radians, or
-on each image); each step's ``moved`` integrates the full-rate pose stream
-up to the next step, so the path length does not depend on the policy.
+The import runs in named stages, one code path for both storages:
+
+1. **open** (:mod:`recorders.ros2_bag`): a bare file or a bag folder, by its
+   first bytes; the type store of the bag's definitions over its
+   distribution's standard types.
+2. **choose topics** by message type (overridable): pose candidates in order
+   (``nav_msgs/msg/Odometry``, the TF chain map or odom -> base_link or
+   base_footprint, ``PoseStamped`` / ``PoseWithCovarianceStamped``), RGB and
+   depth (``Image`` / ``CompressedImage``: 16UC1 millimetres, 32FC1 metres),
+   ``CameraInfo``. Custom types are skipped with a count.
+3. **read** the chosen topics once; **poses**: each candidate's track, the
+   first that moves wins (a topic whose positions are all zero does not win
+   over a moving one). Time is the header stamp by default (the
+   measurement's own time; a stamp of zero falls back to the log time, with a
+   note) or the log time.
+4. **images**: RGB, depth and intrinsics, and each image's camera pose from
+   TF (static transforms latched for the whole bag).
+5. **resample** by a policy (every N seconds, every M metres or R radians,
+   or on each image); each step's ``moved`` integrates the full-rate pose
+   stream up to the next step, so the path length does not depend on it.
+6. **write** the log.
 """
 
 from __future__ import annotations
@@ -17,7 +28,7 @@ from __future__ import annotations
 import bisect
 import json
 import math
-from collections.abc import Iterator
+import statistics
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,6 +43,8 @@ from doraemon_replay.log.schema import EPISODE, SCHEMA_VERSION, STEP
 from doraemon_replay.log.writer import LogWriter
 from doraemon_replay.metrics import spl
 from doraemon_replay.types import CameraIntrinsics, Pose, wrap_angle
+from recorders.ros2_bag import Bag, open_bag
+from recorders.ros2_tf import Edge, TfBuffer, edges, planar, pose_matrix, yaw_of
 
 ODOM = "nav_msgs/msg/Odometry"
 TFM = "tf2_msgs/msg/TFMessage"
@@ -39,8 +52,10 @@ POSES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceS
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
 INFO = "sensor_msgs/msg/CameraInfo"
-MAGIC = b"\x89MCAP0\r\n"
+WORLDS = ("map", "odom")  # searched in this order when --world-frame is not given
+BASES = ("base_link", "base_footprint")  # searched in this order when --base-frame is not given
 MAX_POSE_AGE_NS = 500_000_000  # a step whose latest pose is older than this has no transform
+OTHER_CLOCK_NS = 1_000_000_000  # header stamps this far from the log time are another clock
 
 
 @dataclass
@@ -55,7 +70,8 @@ class ImportOptions:
     every_m: float = 0.5
     every_rad: float = 0.5
     world_frame: str | None = None  # default: map if the TF tree has it, else odom
-    base_frame: str = "base_link"
+    base_frame: str | None = None  # default: base_link, else base_footprint
+    ros_distro: str | None = None  # default: the bag's own, else humble
     task: str | None = None
     goal: tuple[float, float] | None = None
     goal_radius: float = 0.5
@@ -68,70 +84,156 @@ class ImportSummary:
     path_length: float
     topics: dict[str, str]
     skipped: dict[str, int] = field(default_factory=dict)
+    frames: tuple[str, str | None] = ("odom", None)  # world, base (None: the pose names none)
+    storage: str = ""
+    distro: str = ""
+    notes: list[str] = field(default_factory=list)
 
 
-def bag_files(path: Path) -> list[Path]:
-    """A bag file, or the .mcap files of a split bag folder (in metadata.yaml's order)."""
-    if path.is_dir():
-        meta = path / "metadata.yaml"
-        files: list[Path] = []
-        if meta.exists():
-            import yaml
+@dataclass
+class Choice:
+    """Stage 2's result: pose candidates in order of preference and the camera topics."""
 
-            try:
-                info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
-                files = [path / f for f in info.get("relative_file_paths", [])]
-            except (yaml.YAMLError, KeyError, TypeError) as exc:
-                raise InputError(f"{meta}: not a rosbag2 metadata.yaml ({exc})") from None
-        files = files or sorted(path.glob("*.mcap"))
-        if not files:
-            raise InputError(f"{path}: a folder with no .mcap files, not a ROS 2 bag")
-        return files
-    if not path.exists():
-        raise InputError(f"{path}: no such bag")
-    return [path]
+    candidates: list[tuple[str, str]]  # (kind, topic): kind is "odometry", "tf" or "pose"
+    tf: list[str]  # dynamic TF topics
+    tf_static: list[str]
+    rgb: str | None
+    depth: str | None
+    info: str | None
+    types: dict[str, str]  # topic -> message type, of the whole bag
+
+    def topics(self) -> set[str]:
+        named = {t for k, t in self.candidates if k != "tf"} | set(self.tf) | set(self.tf_static)
+        return named | {t for t in (self.rgb, self.depth, self.info) if t}
 
 
-def _open(path: Path) -> tuple[Any, Any, Any]:
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
-    with path.open("rb") as fh:
-        if fh.read(8) != MAGIC:
-            raise InputError(f"{path}: not an MCAP file, so not a ROS 2 bag")
-    fh = path.open("rb")
-    try:
-        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
-        header = reader.get_header()
-        summary = reader.get_summary()
-    except Exception as exc:  # the mcap reader's damage errors are of several types
-        fh.close()
-        raise InputError(f"{path}: a damaged or truncated bag ({type(exc).__name__}); "
-                         "try 'mcap recover' from the mcap CLI") from None
-    if summary is None:
-        fh.close()
-        raise InputError(f"{path}: the bag has no summary (truncated); try 'mcap recover'")
-    if header.profile != "ros2":
-        fh.close()
-        hint = " (it is one of our own logs already)" if any(
-            m.name == "doraemon.episode" for m in reader.iter_metadata()) else ""
-        raise InputError(f"{path}: MCAP profile {header.profile!r}, not a ROS 2 bag{hint}")
-    return fh, reader, summary
+Stamped = tuple[int, Any]  # time in ns, message
 
 
-def _channels(summary: Any) -> dict[str, tuple[str, str]]:
-    return {c.topic: (summary.schemas[c.schema_id].name if c.schema_id in summary.schemas else "",
-                      c.message_encoding) for c in summary.channels.values()}
+@dataclass
+class Track:
+    """Stage 3's result: the chosen pose source, its frames and its full-rate poses."""
+
+    kind: str
+    topic: str
+    world: str
+    base: str | None
+    poses: list[tuple[int, Pose]]
 
 
-def _pick(channels: dict[str, tuple[str, str]], types: tuple[str, ...], *,
-          prefer: tuple[str, ...] = (), override: str | None = None) -> str | None:
+@dataclass
+class Camera:
+    """Stage 4's result: time-sorted images, intrinsics, and a camera pose per RGB image."""
+
+    rgb: list[tuple[int, Any, str]]
+    depth: list[tuple[int, Any, str]]
+    infos: list[Stamped]
+    poses: list[np.ndarray | None]
+
+
+def import_bag(bag: str | Path, out: str | Path, options: ImportOptions | None = None, *,
+               force: bool = False) -> ImportSummary:
+    opt = options or ImportOptions()
+    bag, out = Path(bag), Path(out)
+    if out.exists() and not force:
+        raise InputError(f"{out} exists; pass --force to overwrite it")
+    skipped = {"pose_without_transform": 0, "steps_without_pose": 0, "undecodable_images": 0}
+    with open_bag(bag, distro=opt.ros_distro) as b:
+        notes = list(b.notes)
+        choice = choose_topics(b, opt, skipped, notes)
+        raw = read(b, choice)
+        undecodable = dict(b.undecodable)
+    if undecodable:
+        skipped["undecodable_messages"] = sum(undecodable.values())
+        notes.append("messages that do not decode, left out: "
+                     + ", ".join(f"{t} x{n}" for t, n in sorted(undecodable.items())))
+    timed = stamp_times(raw, choice, opt, notes)
+    track = poses(timed, choice, opt, skipped, notes, bag)
+    camera = images(timed, choice, track)
+    steps = resample(track.poses, camera.rgb, opt, skipped)
+    used = {"pose": f"{track.topic} ({track.kind})", "rgb": choice.rgb or "-",
+            "depth": choice.depth or "-", "camera_info": choice.info or "-"}
+    summary = ImportSummary(out, len(steps), 0.0, used, skipped, (track.world, track.base),
+                            b.storage, f"{b.distro} ({b.distro_source})", notes)
+    summary.path_length = write(out, steps, track, camera, opt, summary, b.files, force=force)
+    return summary
+
+
+# -- stage 2: choose topics ---------------------------------------------------------------------
+
+def choose_topics(bag: Bag, opt: ImportOptions, skipped: dict[str, int],
+                  notes: list[str]) -> Choice:
+    types = {t: topic.msgtype for t, topic in bag.topics.items()}
+    bad = {t: topic.encoding for t, topic in bag.topics.items() if topic.encoding != "cdr"}
+    if bad and len(bad) == len(types):
+        t, enc = sorted(bad.items())[0]
+        raise InputError(f"{bag.path}: message encoding {enc!r} (topic {t}) is not cdr; only "
+                         "ROS 2 bags in cdr can be read")
+    custom = {t: topic for t, topic in bag.topics.items() if not topic.standard}
+    if custom:
+        skipped["custom_type_messages"] = sum(topic.count for topic in custom.values())
+        notes.append("custom types skipped: " + ", ".join(
+            f"{t} ({topic.msgtype}) x{topic.count}" for t, topic in custom.items()))
+    for flag, name in (("--pose-topic", opt.pose_topic), ("--rgb-topic", opt.rgb_topic),
+                       ("--depth-topic", opt.depth_topic),
+                       ("--camera-info-topic", opt.info_topic)):
+        if name and name not in types:
+            raise InputError(f"{flag} {name} is not in the bag (it has: {', '.join(types)})")
+    tf_all = [t for t, ty in types.items() if ty == TFM]
+    tf_static = [t for t in tf_all if t.endswith("tf_static")]
+    tf = [t for t in tf_all if t not in tf_static]
+    if opt.pose_topic:
+        candidates = [_pose_override(bag, opt.pose_topic)]
+        if candidates[0][0] == "tf" and opt.pose_topic not in tf_static:
+            tf = [opt.pose_topic]
+    else:
+        odoms = [t for t, ty in types.items() if ty == ODOM]
+        odoms.sort(key=lambda t: "odom" not in t)  # stable: an "odom" name first, then by name
+        candidates = ([("odometry", t) for t in odoms] + ([("tf", ",".join(tf_all))] if tf else [])
+                      + [("pose", t) for t, ty in types.items() if ty in POSES])
+    if not candidates:
+        have = ", ".join(f"{t} ({ty})" for t, ty in types.items())
+        raise InputError(f"{bag.path}: none of the needed topics: a pose needs {ODOM}, {TFM} "
+                         f"({' or '.join(WORLDS)} -> {' or '.join(BASES)}) or "
+                         f"{' / '.join(POSES)}; the bag has: {have}")
+    rgb = _camera_topic(opt.rgb_topic, "--rgb-topic", types, (IMAGE, COMPRESSED),
+                        lambda t: "depth" not in t, ("rgb", "color", "image_raw"))
+    depth = _camera_topic(opt.depth_topic, "--depth-topic", types, (IMAGE, COMPRESSED),
+                          lambda t: "depth" in t, ())
+    info = _camera_topic(opt.info_topic, "--camera-info-topic", types, (INFO,), lambda t: True,
+                         ("color", "rgb"))
+    choice = Choice(candidates, tf, tf_static, rgb, depth, info, types)
+    for t in sorted(choice.topics()):
+        topic = bag.topics[t]
+        if topic.encoding != "cdr":
+            raise InputError(f"{bag.path}: topic {t} uses message encoding {topic.encoding!r}; "
+                             "only cdr (ROS 2) messages can be read")
+        if not topic.decodable:
+            raise InputError(f"{bag.path}: topic {t} ({topic.msgtype}) has no definition in the "
+                             f"bag nor in the standard types of {bag.distro}; try --ros-distro")
+    return choice
+
+
+def _pose_override(bag: Bag, name: str) -> tuple[str, str]:
+    topic = bag.topics[name]
+    if topic.msgtype == ODOM:
+        return "odometry", name
+    if topic.msgtype in POSES:
+        return "pose", name
+    if topic.msgtype == TFM:
+        return "tf", name
+    what = "a custom type" if not topic.standard else "not a pose type"
+    raise InputError(f"--pose-topic {name} is {topic.msgtype}, {what}: a pose needs {ODOM}, "
+                     f"{TFM} or {' / '.join(POSES)}")
+
+
+def _camera_topic(override: str | None, flag: str, types: dict[str, str], wanted: tuple[str, ...],
+                  fits: Any, prefer: tuple[str, ...]) -> str | None:
     if override:
-        if override not in channels:
-            raise InputError(f"topic {override} is not in the bag (it has: "
-                             f"{', '.join(sorted(channels))})")
+        if types[override] not in wanted:
+            raise InputError(f"{flag} {override} is {types[override]}, not {' / '.join(wanted)}")
         return override
-    found = sorted(t for t, (ty, _) in channels.items() if ty in types)
+    found = [t for t, ty in types.items() if ty in wanted and fits(t)]
     for word in prefer:
         for t in found:
             if word in t:
@@ -139,51 +241,182 @@ def _pick(channels: dict[str, tuple[str, str]], types: tuple[str, ...], *,
     return found[0] if found else None
 
 
-def _stamp(msg: Any, log_time: int, source: str) -> int:
+# -- stage 3: read once, then poses -------------------------------------------------------------
+
+def read(bag: Bag, choice: Choice) -> dict[str, list[tuple[int, int, Any]]]:
+    """(log time, header stamp or 0, message) per chosen topic, in the bag's order."""
+    from tqdm import tqdm
+
+    wanted = choice.topics()
+    out: dict[str, list[tuple[int, int, Any]]] = {t: [] for t in sorted(wanted)}
+    total = sum(bag.topics[t].count for t in wanted)
+    with tqdm(total=total, desc="import", unit="msg", disable=None, leave=False) as bar:
+        for topic, log_time, msg in bag.messages(wanted):
+            out[topic].append((log_time, _header_stamp(msg), msg))
+            bar.update()
+    return out
+
+
+def _header_stamp(msg: Any) -> int:
     h = getattr(msg, "header", None)
-    if source == "header" and h is not None:
-        return int(h.stamp.sec) * 1_000_000_000 + int(h.stamp.nanosec)
-    return int(log_time)
+    if h is None and getattr(msg, "transforms", None) is not None and len(msg.transforms):
+        h = msg.transforms[0].header
+    if h is None:
+        return 0
+    return int(h.stamp.sec) * 1_000_000_000 + int(h.stamp.nanosec)
 
 
-def _yaw(q: Any) -> float:
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+def stamp_times(raw: dict[str, list[tuple[int, int, Any]]], choice: Choice, opt: ImportOptions,
+                notes: list[str]) -> dict[str, list[Stamped]]:
+    """Each message's time: its header stamp, or its log time (by choice, or for a stamp of zero).
+
+    When some topics have no stamps and the others' stamps are another clock
+    than the log time (sim time), every topic takes the log time, so that all
+    are on one clock.
+    """
+    timed = [t for t in raw if t not in choice.tf_static]  # a static transform holds at any time
+    use_log = opt.time_source == "log"
+    if not use_log:
+        # A stamp of zero at log time zero may be real; either way the log time is the same.
+        zeros = {t: sum(1 for lt, s, _ in raw[t] if s == 0 and lt != 0) for t in timed}
+        fallback = [t for t in timed if zeros[t]]
+        for t in fallback:
+            n = len(raw[t])
+            notes.append(f"stamps of zero on {t} ({zeros[t]} of {n}): log time used for "
+                         f"{'them' if zeros[t] < n else 'the topic'}")
+        offsets = [abs(s - lt) for t in timed for lt, s, _ in raw[t] if s]
+        if fallback and offsets and statistics.median(offsets) > OTHER_CLOCK_NS:
+            use_log = True
+            notes.append("the other topics' header stamps are another clock than the bag's log "
+                         "time (sim time?): log time used for every topic")
+    return {t: [(lt if use_log or s == 0 else s, msg) for lt, s, msg in items]
+            for t, items in raw.items()}
 
 
-def _matrix(t: Any, q: Any) -> np.ndarray:
-    x, y, z, w = q.x, q.y, q.z, q.w
-    m = np.eye(4)
-    m[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                 [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                 [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
-    m[:3, 3] = [t.x, t.y, t.z]
-    return m
+def poses(timed: dict[str, list[Stamped]], choice: Choice, opt: ImportOptions,
+          skipped: dict[str, int], notes: list[str], bag: Path) -> Track:
+    """The first candidate whose positions are not all zero (else the first with any pose)."""
+    tracks: list[Track] = []
+    misses: dict[int, int] = {}
+    for kind, topic in choice.candidates:
+        if kind == "tf":
+            found, missed = _tf_tracks(timed, choice, opt, topic)
+            for tr, n in zip(found, missed, strict=True):
+                misses[id(tr)] = n
+            tracks.extend(found)
+        else:
+            tracks.append(_message_track(kind, topic, timed[topic]))
+    with_poses = [t for t in tracks if t.poses]
+    if not with_poses:
+        tf_frames = sorted(_static(timed, choice).keys() | _dynamic_frames(timed, choice))
+        hint = (f"; the TF tree has frames {', '.join(tf_frames)}: name them with --world-frame "
+                "/ --base-frame") if tf_frames else ""
+        tried = ", ".join(f"{t.topic} ({t.kind}, {t.world} -> {t.base})" if t.kind == "tf"
+                          else f"{t.topic} ({t.kind})" for t in tracks)
+        raise InputError(f"{bag}: no pose could be resolved from {tried}{hint}")
+    moving = [t for t in with_poses if any(p.x or p.y or p.z for _, p in t.poses)]
+    track = moving[0] if moving else with_poses[0]
+    for t in with_poses:
+        if t is track:
+            break
+        if t not in moving and t.kind != "tf":
+            notes.append(f"pose topic {t.topic} has positions all zero; {track.topic} used")
+        elif t not in moving:
+            notes.append(f"TF {t.world} -> {t.base} has positions all zero; "
+                         f"{track.topic} ({track.world} -> {track.base}) used")
+    if not moving:
+        notes.append(f"every pose candidate has positions all zero; {track.topic} used")
+    skipped["pose_without_transform"] = misses.get(id(track), 0)
+    track.poses.sort(key=lambda p: p[0])
+    return track
 
 
-class TfBuffer:
-    """Latest transform per child frame (dynamic and static), and chain lookups."""
+def _message_track(kind: str, topic: str, items: list[Stamped]) -> Track:
+    out: list[tuple[int, Pose]] = []
+    for t, msg in items:
+        p = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
+        out.append((t, Pose(float(p.position.x), float(p.position.y), float(p.position.z),
+                            yaw_of(p.orientation))))
+    world = str(items[0][1].header.frame_id).lstrip("/") if items else "odom"
+    base = str(items[0][1].child_frame_id).lstrip("/") if items and kind == "odometry" else None
+    return Track(kind, topic, world or "odom", base or None, out)
 
-    def __init__(self) -> None:
-        self.parent: dict[str, tuple[str, np.ndarray]] = {}
 
-    def add(self, msg: Any) -> None:
-        for tr in msg.transforms:
-            self.parent[tr.child_frame_id] = (tr.header.frame_id,
-                                              _matrix(tr.transform.translation,
-                                                      tr.transform.rotation))
+def _static(timed: dict[str, list[Stamped]], choice: Choice) -> dict[str, Edge]:
+    static: dict[str, Edge] = {}
+    for topic in choice.tf_static:
+        for _, msg in timed.get(topic, []):
+            static.update(edges(msg))
+    return static
 
-    def lookup(self, world: str, frame: str) -> np.ndarray | None:
-        """world-from-frame, or None if the chain is broken."""
-        m = np.eye(4)
-        seen = 0
-        while frame != world:
-            if frame not in self.parent or seen > 64:
-                return None
-            parent, tf = self.parent[frame]
-            m = tf @ m
-            frame = parent
-            seen += 1
-        return m
+
+def _dynamic(timed: dict[str, list[Stamped]], choice: Choice) -> list[Stamped]:
+    events = [(t, msg) for topic in choice.tf for t, msg in timed.get(topic, [])]
+    events.sort(key=lambda e: e[0])
+    return events
+
+
+def _dynamic_frames(timed: dict[str, list[Stamped]], choice: Choice) -> set[str]:
+    return {f for _, msg in _dynamic(timed, choice) for c, (p, _) in edges(msg) for f in (c, p)}
+
+
+def _tf_tracks(timed: dict[str, list[Stamped]], choice: Choice, opt: ImportOptions,
+               topic: str) -> tuple[list[Track], list[int]]:
+    """A track per (world, base) pair to search, in order; and how often each did not resolve."""
+    worlds = [opt.world_frame.lstrip("/")] if opt.world_frame else list(WORLDS)
+    bases = [opt.base_frame.lstrip("/")] if opt.base_frame else list(BASES)
+    pairs = [(w, b) for w in worlds for b in bases]
+    found: list[list[tuple[int, Pose]]] = [[] for _ in pairs]
+    missed = [0] * len(pairs)
+    buf = TfBuffer(_static(timed, choice))
+    for t, msg in _dynamic(timed, choice):
+        buf.add(edges(msg))
+        for k, (w, b) in enumerate(pairs):
+            m = buf.lookup(w, b)
+            if m is None:
+                missed[k] += 1
+            else:
+                found[k].append((t, planar(m)))
+    return [Track("tf", topic, w, b, p) for (w, b), p in zip(pairs, found, strict=True)], missed
+
+
+# -- stage 4: images ----------------------------------------------------------------------------
+
+def images(timed: dict[str, list[Stamped]], choice: Choice, track: Track) -> Camera:
+    def typed(topic: str | None) -> list[tuple[int, Any, str]]:
+        if not topic:
+            return []
+        return sorted(((t, m, choice.types[topic]) for t, m in timed[topic]), key=lambda i: i[0])
+
+    rgb, depth = typed(choice.rgb), typed(choice.depth)
+    infos = sorted(timed.get(choice.info, []) if choice.info else [], key=lambda i: i[0])
+    return Camera(rgb, depth, infos, _camera_poses(rgb, timed, choice, track))
+
+
+def _camera_poses(rgb: list[tuple[int, Any, str]], timed: dict[str, list[Stamped]],
+                  choice: Choice, track: Track) -> list[np.ndarray | None]:
+    """world-from-camera at each RGB image: the TF chain from the world, else the pose composed
+    with the TF chain from the base (an odometry pose in a world the TF tree lacks)."""
+    if not rgb:
+        return []
+    buf = TfBuffer(_static(timed, choice))
+    events = _dynamic(timed, choice)
+    times = [t for t, _ in track.poses]
+    k = 0
+    out: list[np.ndarray | None] = []
+    for t, msg, _ in rgb:
+        while k < len(events) and events[k][0] <= t:
+            buf.add(edges(events[k][1]))
+            k += 1
+        frame = str(msg.header.frame_id).lstrip("/")
+        m = buf.lookup(track.world, frame)
+        if m is None and track.base:
+            j = bisect.bisect_right(times, t) - 1
+            mount = buf.lookup(track.base, frame)
+            if j >= 0 and mount is not None and t - times[j] <= MAX_POSE_AGE_NS:
+                m = pose_matrix(track.poses[j][1]) @ mount
+        out.append(m)
+    return out
 
 
 def _rgb(msg: Any, ty: str) -> np.ndarray | None:
@@ -193,7 +426,7 @@ def _rgb(msg: Any, ty: str) -> np.ndarray | None:
     h, w, enc = int(msg.height), int(msg.width), str(msg.encoding).lower()
     buf = np.frombuffer(bytes(msg.data), np.uint8)
     chans = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}.get(enc)
-    if chans is None:
+    if chans is None or buf.size < h * int(msg.step):
         return None
     img = buf[: h * int(msg.step)].reshape(h, int(msg.step))[:, : w * chans].reshape(h, w, chans)
     if enc == "mono8":
@@ -208,9 +441,9 @@ def _depth_mm(msg: Any, ty: str) -> np.ndarray | None:
         return None if img is None or img.dtype != np.uint16 else img
     h, w, enc = int(msg.height), int(msg.width), str(msg.encoding).upper()
     raw = bytes(msg.data)
-    if enc in ("16UC1", "MONO16"):
+    if enc in ("16UC1", "MONO16") and len(raw) >= 2 * h * w:
         return np.frombuffer(raw, "<u2")[: h * w].reshape(h, w).copy()
-    if enc == "32FC1":
+    if enc == "32FC1" and len(raw) >= 4 * h * w:
         m = np.frombuffer(raw, "<f4")[: h * w].reshape(h, w).astype(np.float64)
         return np.clip(np.where(np.isfinite(m) & (m > 0), np.rint(m * 1000), 0), 0,
                        65535).astype(np.uint16)
@@ -218,221 +451,15 @@ def _depth_mm(msg: Any, ty: str) -> np.ndarray | None:
 
 
 def _intrinsics(msg: Any) -> CameraIntrinsics:
-    k = list(msg.k)
+    k = [float(v) for v in msg.k]
     return CameraIntrinsics(int(msg.width), int(msg.height), k[0], k[4], k[2], k[5])
 
 
-def _messages(files: list[Path], topics: list[str]) -> Iterator[tuple[str, Any, int]]:
-    for f in files:
-        fh, reader, summary = _open(f)
-        chans = _channels(summary)
-        for t in topics:
-            if t in chans and chans[t][1] != "cdr":
-                fh.close()
-                raise InputError(f"{f}: topic {t} uses message encoding {chans[t][1]!r}; only "
-                                 "cdr (ROS 2) messages can be read")
-        try:
-            for _, channel, msg, decoded in reader.iter_decoded_messages(
-                    topics=[t for t in topics if t in chans], log_time_order=True):
-                yield channel.topic, decoded, int(msg.log_time)
-        except InputError:
-            raise
-        except Exception as exc:
-            raise InputError(f"{f}: cannot decode the bag ({type(exc).__name__}: "
-                             f"{str(exc)[:120]})") from None
-        finally:
-            fh.close()
+# -- stage 5: resample --------------------------------------------------------------------------
 
-
-def import_bag(bag: str | Path, out: str | Path, options: ImportOptions | None = None, *,
-               force: bool = False) -> ImportSummary:
-    opt = options or ImportOptions()
-    bag, out = Path(bag), Path(out)
-    if out.exists() and not force:
-        raise InputError(f"{out} exists; pass --force to overwrite it")
-    files = bag_files(bag)
-    channels: dict[str, tuple[str, str]] = {}
-    for f in files:
-        fh, _, summary = _open(f)
-        fh.close()
-        channels.update(_channels(summary))
-    bad = {t: enc for t, (_, enc) in channels.items() if enc != "cdr"}
-    if bad and len(bad) == len(channels):
-        t, enc = sorted(bad.items())[0]
-        raise InputError(f"{bag}: message encoding {enc!r} (topic {t}) is not cdr; only ROS 2 "
-                         "bags in cdr can be read")
-    odom = _pick(channels, (ODOM,), prefer=("odom",), override=opt.pose_topic
-                 if opt.pose_topic and channels.get(opt.pose_topic, ("",))[0] == ODOM else None)
-    tf_topics = sorted(t for t, (ty, _) in channels.items() if ty == TFM)
-    pose_topic = _pick(channels, POSES, override=opt.pose_topic
-                       if opt.pose_topic and channels.get(opt.pose_topic, ("",))[0] in POSES
-                       else None)
-    rgb = _pick(channels, (IMAGE, COMPRESSED), prefer=("rgb", "color", "image_raw"),
-                override=opt.rgb_topic)
-    if rgb and "depth" in rgb and not opt.rgb_topic:
-        rgb = next((t for t, (ty, _) in sorted(channels.items()) if ty in (IMAGE, COMPRESSED)
-                    and "depth" not in t), None)
-    depth = opt.depth_topic or next((t for t, (ty, _) in sorted(channels.items())
-                                     if ty in (IMAGE, COMPRESSED) and "depth" in t), None)
-    info = _pick(channels, (INFO,), prefer=("color", "rgb"), override=opt.info_topic)
-    if odom:
-        source = ("odometry", odom)
-    elif tf_topics:
-        source = ("tf", ",".join(tf_topics))
-    elif pose_topic:
-        source = ("pose", pose_topic)
-    else:
-        have = ", ".join(f"{t} ({ty})" for t, (ty, _) in sorted(channels.items()))
-        raise InputError(f"{bag}: none of the needed topics: a pose needs {ODOM}, {TFM} (map or "
-                         f"odom -> {opt.base_frame}) or {' / '.join(POSES)}; the bag has: {have}")
-    wanted = sorted({*([odom] if odom else []), *tf_topics, *([pose_topic] if pose_topic else []),
-                     *([rgb] if rgb else []), *([depth] if depth else []),
-                     *([info] if info else [])})
-    poses: list[tuple[int, Pose]] = []
-    rgbs: list[tuple[int, Any, str]] = []
-    depths: list[tuple[int, Any, str]] = []
-    infos: list[tuple[int, Any]] = []
-    tf = TfBuffer()
-    world = opt.world_frame
-    skipped = {"pose_without_transform": 0, "steps_without_pose": 0, "undecodable_images": 0}
-    cam_frames: list[tuple[int, str]] = []
-    tf_snapshots: list[tuple[int, dict[str, tuple[str, np.ndarray]]]] = []
-    for topic, msg, log_time in _messages(files, wanted):
-        t = _stamp(msg, log_time, opt.time_source)
-        ty = channels[topic][0]
-        if ty == TFM:
-            if opt.time_source == "header" and msg.transforms:
-                t = _stamp(msg.transforms[0], log_time, "header")
-            tf.add(msg)
-            if world is None and any(p == "map" for p, _ in tf.parent.values()):
-                world = "map"
-            if source[0] == "tf":
-                w = world or "odom"
-                m = tf.lookup(w, opt.base_frame)
-                if m is None:
-                    skipped["pose_without_transform"] += 1
-                else:
-                    poses.append((t, Pose(float(m[0, 3]), float(m[1, 3]), float(m[2, 3]),
-                                          math.atan2(m[1, 0], m[0, 0]))))
-            if rgb:
-                tf_snapshots.append((t, dict(tf.parent)))
-        elif ty == ODOM and source[0] == "odometry":
-            p = msg.pose.pose
-            poses.append((t, Pose(float(p.position.x), float(p.position.y), float(p.position.z),
-                                  _yaw(p.orientation))))
-        elif ty in POSES and source[0] == "pose":
-            p = msg.pose.pose if ty.endswith("WithCovarianceStamped") else msg.pose
-            poses.append((t, Pose(float(p.position.x), float(p.position.y), float(p.position.z),
-                                  _yaw(p.orientation))))
-        elif topic == rgb:
-            rgbs.append((t, msg, ty))
-            cam_frames.append((t, msg.header.frame_id))
-        elif topic == depth:
-            depths.append((t, msg, ty))
-        elif topic == info:
-            infos.append((t, msg))
-    if not poses:
-        raise InputError(f"{bag}: no pose could be resolved ({source[0]} from {source[1]}; "
-                         f"{skipped['pose_without_transform']} transforms missing)")
-    poses.sort(key=lambda p: p[0])
-    times = [t for t, _ in poses]
-    steps = _resample(poses, rgbs, opt, skipped)
-    used = {"pose": f"{source[1]} ({source[0]})", "rgb": rgb or "-", "depth": depth or "-",
-            "camera_info": info or "-"}
-    config = Config()
-    t0 = poses[0][0]
-    meta = {"schema_version": SCHEMA_VERSION, "toolkit_version": __version__, "source": "ros2",
-            "config": config.to_json(), "config_hash": config.hash(), "preset": config.preset,
-            "task": json.dumps({"category": opt.task, "instruction": None}),
-            "robot": json.dumps({"base_frame": opt.base_frame, "world_frame": world or "odom"}),
-            "provenance": json.dumps({"bag": [str(f) for f in files], "topics": used,
-                                      "time_source": opt.time_source, "policy": opt.policy,
-                                      "first_stamp_ns": t0, "skipped": skipped}, sort_keys=True),
-            "vlm": json.dumps(None), "embedder": "none"}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    total = 0.0
-    with LogWriter(out, meta, overwrite=force) as w:
-        for k, (ts, pose) in enumerate(steps):
-            t_next = steps[k + 1][0] if k + 1 < len(steps) else ts
-            moved = _path_between(poses, times, ts, t_next)
-            total += moved
-            after = steps[k + 1][1] if k + 1 < len(steps) else pose
-            rgb_img = depth_mm = None
-            intr = None
-            t_wc = None
-            if rgb:
-                m = _nearest(rgbs, ts)
-                if m is not None:
-                    rgb_img = _rgb(m[1], m[2])
-                    if rgb_img is None:
-                        skipped["undecodable_images"] += 1
-                    t_wc = _camera_pose(tf_snapshots, m[0], m[1].header.frame_id,
-                                        world or "odom")
-            if depth:
-                d = _nearest(depths, ts)
-                if d is not None:
-                    depth_mm = _depth_mm(d[1], d[2])
-            if infos:
-                intr = _intrinsics(_latest(infos, ts) or infos[0][1])
-            rel = ts - t0
-            w.robot_frame(rel, pose, rgb=rgb_img, depth_mm=depth_mm, intrinsics=intr,
-                          t_world_camera=t_wc)
-            w.json(STEP, rel, {
-                "step": k, "t_ns": rel, "pose": pose.to_dict(), "pose_after": after.to_dict(),
-                "moved": moved, "collided": None, "action": None, "candidates": None,
-                "chosen": None, "stop_votes": None, "precision_mode": None, "stuck": None,
-                "retrieval": None, "camera_pose": [float(v) for v in t_wc.reshape(-1)]
-                if t_wc is not None else None, "visible_objects": None, "decision": None,
-                "stamp_ns": ts})
-            w.end_step()
-        final = steps[-1][1]
-        success = None
-        geo = None
-        if opt.goal is not None:
-            success = math.hypot(final.x - opt.goal[0], final.y - opt.goal[1]) <= opt.goal_radius
-            geo = max(0.0, math.hypot(steps[0][1].x - opt.goal[0], steps[0][1].y - opt.goal[1])
-                      - opt.goal_radius)
-        w.json(EPISODE, steps[-1][0] - t0, {
-            "success": success, "spl": spl(bool(success), geo, total) if success is not None
-            else None, "path_length": total, "geodesic_distance": geo, "steps": len(steps),
-            "stop_reason": "end_of_bag", "target": opt.task, "final_pose": final.to_dict(),
-            "found_object": None, "interrupted": False})
-    return ImportSummary(out, len(steps), total, used, skipped)
-
-
-def _latest(items: list[tuple[int, Any]], t: int) -> Any:
-    best = None
-    for ts, msg in items:
-        if ts <= t:
-            best = msg
-        else:
-            break
-    return best
-
-
-def _nearest(items: list[tuple[int, Any, str]], t: int, tol_ns: int = 500_000_000
-             ) -> tuple[int, Any, str] | None:
-    if not items:
-        return None
-    keys = [i[0] for i in items]
-    j = bisect.bisect_left(keys, t)
-    best = min((c for c in (j - 1, j) if 0 <= c < len(items)), key=lambda c: abs(keys[c] - t))
-    return items[best] if abs(keys[best] - t) <= tol_ns else None
-
-
-def _camera_pose(snapshots: list[tuple[int, dict[str, Any]]], t: int, frame: str,
-                 world: str) -> np.ndarray | None:
-    keys = [s[0] for s in snapshots]
-    j = bisect.bisect_right(keys, t) - 1
-    if j < 0:
-        return None
-    buf = TfBuffer()
-    buf.parent = snapshots[j][1]
-    return buf.lookup(world, frame)
-
-
-def _resample(poses: list[tuple[int, Pose]], rgbs: list[tuple[int, Any, str]],
-              opt: ImportOptions, skipped: dict[str, int]) -> list[tuple[int, Pose]]:
+def resample(poses: list[tuple[int, Pose]], rgbs: list[tuple[int, Any, str]],
+             opt: ImportOptions, skipped: dict[str, int]) -> list[tuple[int, Pose]]:
+    """The steps' (time, pose): every N seconds, every M metres or R radians, or on each image."""
     times = [t for t, _ in poses]
 
     def pose_at(t: int) -> Pose | None:
@@ -470,7 +497,9 @@ def _resample(poses: list[tuple[int, Pose]], rgbs: list[tuple[int, Any, str]],
                 out.append((t, p))
             t += step
     if not out:
-        raise InputError("no step could be placed: the images come before any pose")
+        what = "the bag has no RGB images" if opt.policy == "image" and not rgbs else \
+            "the images come before any pose"
+        raise InputError(f"no step could be placed: {what}")
     if out[-1][0] != times[-1] and opt.policy != "image":
         out.append((times[-1], poses[-1][1]))  # end where the bag ends: nothing of the path is cut
     return out
@@ -485,4 +514,85 @@ def _path_between(poses: list[tuple[int, Pose]], times: list[int], t0: int, t1: 
     total = 0.0
     for a, b in zip(poses[j0:j1], poses[j0 + 1:j1 + 1], strict=False):
         total += math.hypot(b[1].x - a[1].x, b[1].y - a[1].y)
+    return total
+
+
+def _nearest(items: list[tuple[int, Any, str]], t: int, tol_ns: int = 500_000_000) -> int | None:
+    if not items:
+        return None
+    keys = [i[0] for i in items]
+    j = bisect.bisect_left(keys, t)
+    best = min((c for c in (j - 1, j) if 0 <= c < len(items)), key=lambda c: abs(keys[c] - t))
+    return best if abs(keys[best] - t) <= tol_ns else None
+
+
+def _latest(items: list[Stamped], t: int) -> Any:
+    j = bisect.bisect_right([i[0] for i in items], t) - 1
+    return items[j][1] if j >= 0 else None
+
+
+# -- stage 6: write -----------------------------------------------------------------------------
+
+def write(out: Path, steps: list[tuple[int, Pose]], track: Track, camera: Camera,
+          opt: ImportOptions, summary: ImportSummary, files: list[Path], *,
+          force: bool) -> float:
+    """Write the log; returns its path length."""
+    poses_, times = track.poses, [t for t, _ in track.poses]
+    config = Config()
+    t0 = poses_[0][0]
+    skipped = summary.skipped
+    meta = {"schema_version": SCHEMA_VERSION, "toolkit_version": __version__, "source": "ros2",
+            "config": config.to_json(), "config_hash": config.hash(), "preset": config.preset,
+            "task": json.dumps({"category": opt.task, "instruction": None}),
+            "robot": json.dumps({"base_frame": track.base, "world_frame": track.world}),
+            "provenance": json.dumps({"bag": [str(f) for f in files], "topics": summary.topics,
+                                      "frames": {"world": track.world, "base": track.base},
+                                      "storage": summary.storage, "distro": summary.distro,
+                                      "time_source": opt.time_source, "policy": opt.policy,
+                                      "first_stamp_ns": t0, "skipped": skipped,
+                                      "notes": summary.notes}, sort_keys=True),
+            "vlm": json.dumps(None), "embedder": "none"}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    total = 0.0
+    with LogWriter(out, meta, overwrite=force) as w:
+        for k, (ts, pose) in enumerate(steps):
+            t_next = steps[k + 1][0] if k + 1 < len(steps) else ts
+            moved = _path_between(poses_, times, ts, t_next)
+            total += moved
+            after = steps[k + 1][1] if k + 1 < len(steps) else pose
+            rgb_img = depth_mm = intr = t_wc = None
+            j = _nearest(camera.rgb, ts)
+            if j is not None:
+                rgb_img = _rgb(camera.rgb[j][1], camera.rgb[j][2])
+                if rgb_img is None:
+                    skipped["undecodable_images"] += 1
+                t_wc = camera.poses[j]
+            d = _nearest(camera.depth, ts)
+            if d is not None:
+                depth_mm = _depth_mm(camera.depth[d][1], camera.depth[d][2])
+            if camera.infos:
+                intr = _intrinsics(_latest(camera.infos, ts) or camera.infos[0][1])
+            rel = ts - t0
+            w.robot_frame(rel, pose, rgb=rgb_img, depth_mm=depth_mm, intrinsics=intr,
+                          t_world_camera=t_wc)
+            w.json(STEP, rel, {
+                "step": k, "t_ns": rel, "pose": pose.to_dict(), "pose_after": after.to_dict(),
+                "moved": moved, "collided": None, "action": None, "candidates": None,
+                "chosen": None, "stop_votes": None, "precision_mode": None, "stuck": None,
+                "retrieval": None, "camera_pose": [float(v) for v in t_wc.reshape(-1)]
+                if t_wc is not None else None, "visible_objects": None, "decision": None,
+                "stamp_ns": ts})
+            w.end_step()
+        final = steps[-1][1]
+        success = None
+        geo = None
+        if opt.goal is not None:
+            success = math.hypot(final.x - opt.goal[0], final.y - opt.goal[1]) <= opt.goal_radius
+            geo = max(0.0, math.hypot(steps[0][1].x - opt.goal[0], steps[0][1].y - opt.goal[1])
+                      - opt.goal_radius)
+        w.json(EPISODE, steps[-1][0] - t0, {
+            "success": success, "spl": spl(bool(success), geo, total) if success is not None
+            else None, "path_length": total, "geodesic_distance": geo, "steps": len(steps),
+            "stop_reason": "end_of_bag", "target": opt.task, "final_pose": final.to_dict(),
+            "found_object": None, "interrupted": False})
     return total

@@ -1,19 +1,26 @@
-"""Import a ROS 2 bag (MCAP) as a log of ours, so eval, view and replay --set work on it.
+"""Import a ROS 2 bag (sqlite3 .db3 or MCAP) as a log of ours, so eval, view and replay work on it.
 
 Example:
 
     doraemon import-ros2 ../shared/data/ros2/nav2_turtlebot.mcap --out nav2.mcap
+    doraemon import-ros2 robot.db3 --out robot.mcap                 # a bare .db3, no metadata.yaml
     doraemon import-ros2 my_bag/ --out run.mcap --every-meters 0.5 --task chair
     doraemon import-ros2 bag.mcap --out run.mcap --on-image --rgb-topic /camera/color/image_raw
 
+BAG is a .db3 or .mcap file or a bag folder (with metadata.yaml: its split
+files in its order; without: the folder's .db3 or .mcap splits by name).
 Topics are chosen by message type (Odometry, else the TF chain map/odom ->
-base_link, else PoseStamped / PoseWithCovarianceStamped; Image or
-CompressedImage for RGB and 16UC1 / 32FC1 depth; CameraInfo), or named with
-the topic flags. Time is the header stamp by default (--time log for the
-bag's log time). Steps: every --every-seconds (default 1.0), every
---every-meters / --every-radians, or --on-image; each step's `moved` integrates
-the full-rate poses, so the path length does not depend on the choice. No
-success or SPL unless you name a --goal X,Y.
+base_link/base_footprint with /tf_static latched for the whole bag, else
+PoseStamped / PoseWithCovarianceStamped; Image or CompressedImage for RGB and
+16UC1 / 32FC1 depth; CameraInfo), or named with the topic flags; the frames
+with --world-frame / --base-frame. Custom message types are skipped with a
+count. Bags that carry no message definitions (Humble) are decoded with the
+standard types of the distribution the bag names (else Humble; --ros-distro).
+Time is the header stamp by default (a stamp of zero takes the log time;
+--time log for the bag's log time throughout). Steps: every --every-seconds
+(default 1.0), every --every-meters / --every-radians, or --on-image; each
+step's `moved` integrates the full-rate poses, so the path length does not
+depend on the choice. No success or SPL unless you name a --goal X,Y.
 """
 
 from __future__ import annotations
@@ -22,10 +29,11 @@ import argparse
 
 from doraemon_replay.cli.common import add_debug_flag
 from doraemon_replay.errors import UsageError
+from recorders.ros2_bag import DISTROS
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("bag", metavar="BAG", help="a .mcap bag or a split bag folder")
+    p.add_argument("bag", metavar="BAG", help="a .db3 or .mcap bag file, or a bag folder")
     p.add_argument("--out", required=True, metavar="LOG")
     p.add_argument("--pose-topic", default=None)
     p.add_argument("--rgb-topic", default=None)
@@ -40,7 +48,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--every-radians", type=float, default=0.5, metavar="R",
                    help="with --every-meters: also step after turning this much (default 0.5)")
     p.add_argument("--world-frame", default=None, help="TF world frame (default: map, else odom)")
-    p.add_argument("--base-frame", default="base_link")
+    p.add_argument("--base-frame", default=None,
+                   help="TF base frame (default: base_link, else base_footprint)")
+    p.add_argument("--ros-distro", default=None, choices=list(DISTROS),
+                   help="standard message types for a bag without definitions (default: the "
+                        "bag's own distribution, else humble)")
     p.add_argument("--task", default=None, metavar="CATEGORY", help="the target, if any")
     p.add_argument("--goal", default=None, metavar="X,Y", help="a goal position for success/SPL")
     p.add_argument("--goal-radius", type=float, default=0.5, metavar="M")
@@ -67,11 +79,17 @@ def run(args: argparse.Namespace) -> int:
                         depth_topic=args.depth_topic, info_topic=args.camera_info_topic,
                         time_source=args.time, policy=policy, every_s=args.every_seconds or 1.0,
                         every_m=args.every_meters or 0.5, every_rad=args.every_radians,
-                        world_frame=args.world_frame, base_frame=args.base_frame, task=args.task,
-                        goal=goal, goal_radius=args.goal_radius)
+                        world_frame=args.world_frame, base_frame=args.base_frame,
+                        ros_distro=args.ros_distro, task=args.task, goal=goal,
+                        goal_radius=args.goal_radius)
     summary = import_bag(args.bag, args.out, opt, force=args.force)
+    print(f"  {'storage':<12} {summary.storage}, types of {summary.distro}")
     for role, topic in summary.topics.items():
         print(f"  {role:<12} {topic}")
+    world, base = summary.frames
+    print(f"  {'frames':<12} {world} -> {base or '(the pose names no base frame)'}")
+    for note in summary.notes:
+        print(f"note: {note}")
     skipped = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in summary.skipped.items() if v)
     print(f"imported {summary.steps} steps, path {summary.path_length:.2f} m -> {summary.out}"
           + (f" (skipped: {skipped})" if skipped else ""))
