@@ -42,7 +42,7 @@ class Topic:
     msgtype: str
     encoding: str  # the serialization format: "cdr" for every ROS 2 bag we can read
     count: int
-    decodable: bool  # the bag defines the type, or the distribution's standard store has it
+    decodable: bool  # the bag defines the type (parsably), or the standard store has it
     standard: bool  # a type of the distribution's standard store (not a custom one)
 
 
@@ -253,8 +253,9 @@ def _readers(path: Path, files: list[Path], storage: str) -> list[Any]:
             for r in opened:
                 r.close()
             where = getattr(reader, "path", path)
-            hint = "; try 'mcap recover' from the mcap CLI" if storage == "mcap" else ""
-            raise InputError(f"{where}: a damaged or truncated bag ({type(exc).__name__}: "
+            hint = ("; if it is truncated, try 'mcap recover' from the mcap CLI"
+                    if storage == "mcap" else "")
+            raise InputError(f"{where}: cannot be read as a ROS 2 bag ({type(exc).__name__}: "
                              f"{str(exc)[:160]}){hint}") from None
         opened.append(reader)
     return opened
@@ -299,6 +300,6 @@ def _types(readers: list[Any], distro: str, notes: list[str]) -> tuple[Any, dict
         have = topics.get(conn.topic)
         count = conn.msgcount + (have.count if have else 0)
         topics[conn.topic] = Topic(conn.topic, conn.msgtype, conn.ext.serialization_format, count,
-                                   conn.msgtype in store.fielddefs and conn.msgtype not in broken,
+                                   conn.msgtype in store.fielddefs,
                                    conn.msgtype in standard.fielddefs)
     return store, dict(sorted(topics.items()))

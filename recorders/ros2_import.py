@@ -189,8 +189,11 @@ def choose_topics(bag: Bag, opt: ImportOptions, skipped: dict[str, int],
     else:
         odoms = [t for t, ty in types.items() if ty == ODOM]
         odoms.sort(key=lambda t: "odom" not in t)  # stable: an "odom" name first, then by name
-        candidates = ([("odometry", t) for t in odoms] + ([("tf", ",".join(tf_all))] if tf else [])
-                      + [("pose", t) for t, ty in types.items() if ty in POSES])
+        by_tf = [("tf", ",".join(tf_all))] if tf else []
+        by_odom = [("odometry", t) for t in odoms]
+        # Naming a frame asks for the TF chain in it, before any Odometry topic.
+        first, then = (by_tf, by_odom) if opt.world_frame or opt.base_frame else (by_odom, by_tf)
+        candidates = first + then + [("pose", t) for t, ty in types.items() if ty in POSES]
     if not candidates:
         have = ", ".join(f"{t} ({ty})" for t, ty in types.items())
         raise InputError(f"{bag.path}: none of the needed topics: a pose needs {ODOM}, {TFM} "
@@ -316,12 +319,13 @@ def poses(timed: dict[str, list[Stamped]], choice: Choice, opt: ImportOptions,
         raise InputError(f"{bag}: no pose could be resolved from {tried}{hint}")
     moving = [t for t in with_poses if any(p.x or p.y or p.z for _, p in t.poses)]
     track = moving[0] if moving else with_poses[0]
+    still = {id(t) for t in with_poses} - {id(t) for t in moving}
     for t in with_poses:
         if t is track:
             break
-        if t not in moving and t.kind != "tf":
+        if id(t) in still and t.kind != "tf":
             notes.append(f"pose topic {t.topic} has positions all zero; {track.topic} used")
-        elif t not in moving:
+        elif id(t) in still:
             notes.append(f"TF {t.world} -> {t.base} has positions all zero; "
                          f"{track.topic} ({track.world} -> {track.base}) used")
     if not moving:

@@ -66,9 +66,6 @@ class TfBuffer:
         for child, edge in items:
             self.dynamic[child] = edge
 
-    def frames(self) -> set[str]:
-        return {f for d in (self.static, self.dynamic) for c, (p, _) in d.items() for f in (c, p)}
-
     def lookup(self, world: str, frame: str) -> np.ndarray | None:
         """world-from-frame, or None while the chain is broken."""
         m = np.eye(4)

@@ -193,6 +193,7 @@ def test_a_tf_only_bag_folder_latches_the_static_transform_for_the_whole_bag(tmp
     # base_link is 0.3 m ahead of base_footprint: its circle is longer, from the first step on
     assert abs(total - truth["path_length"]) < 1e-6 * truth["path_length"]
     assert prov["frames"] == {"world": "odom", "base": truth["base"]}
+    assert prov["distro"] == "jazzy (metadata.yaml)"
     assert prov["topics"]["pose"] == ("/tf,/tf_static (tf)" if base_link else "/tf (tf)")
     assert steps[0]["t_ns"] == 0 and len(steps) == 9
 
@@ -329,3 +330,24 @@ def test_a_file_that_is_neither_storage_says_what_it_is(tmp_path, capsys):
         assert len(lines) == 1 and what in lines[0], (path, lines)
         assert "accepted: a rosbag2 .db3 (sqlite3) or .mcap file, or a bag folder" in lines[0]
     assert not (tmp_path / "x.mcap").exists()
+
+
+def test_a_custom_definition_that_does_not_parse_is_noted_not_fatal(tmp_path):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    events, truth = odometry_scene(seconds=3.0)
+    folder = write_db3(tmp_path / "odo", events)
+    odd = tmp_path / "odd"
+    with Writer(odd, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
+        conn = w.add_connection("/weird", "weird_msgs/msg/Odd", msgdef="float64[ x\n%%%",
+                              rihs01="RIHS01_" + "0" * 64)
+        for k in range(3):
+            w.write(conn, 1_000_000_000 + k, b"\x00\x01\x00\x00garbage")
+    bare = tmp_path / "split"
+    bare.mkdir()
+    (folder / "odo.db3").rename(bare / "run_0.db3")
+    (odd / "odd.db3").rename(bare / "run_1.db3")
+    s = import_bag(bare, tmp_path / "odd.mcap")
+    assert s.skipped["custom_type_messages"] == 3
+    assert any("cannot be parsed: weird_msgs/msg/Odd" in n for n in s.notes)
+    assert s.path_length == pytest.approx(truth["path_length"], rel=1e-6)
