@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import re
 import sqlite3
+import struct
 from collections.abc import Collection, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,10 +62,13 @@ class Bag:
     _readers: list[Any] = field(default_factory=list, repr=False)
     _store: Any = field(default=None, repr=False)
 
-    def messages(self, topics: Collection[str]) -> Iterator[tuple[str, int, Any]]:
+    def messages(self, topics: Collection[str], *, raw: Collection[str] = ()
+                 ) -> Iterator[tuple[str, int, Any]]:
         """(topic, log time in ns, decoded message) of the named topics, file after file.
 
-        A message that does not decode is counted in ``undecodable`` and left out.
+        Topics in ``raw`` come as their CDR bytes (:meth:`decode` them later, or
+        not at all). A message that does not decode is counted in ``undecodable``
+        and left out.
         """
         for reader in self._readers:
             conns = [c for c in reader.connections if c.topic in topics
@@ -72,18 +76,26 @@ class Bag:
             if not conns:
                 continue
             try:
-                for conn, log_time, raw in reader.messages(conns):
-                    try:
-                        msg = self._store.deserialize_cdr(raw, conn.msgtype)
-                    except Exception:  # a damaged message or a definition that does not fit
-                        self.undecodable[conn.topic] = self.undecodable.get(conn.topic, 0) + 1
+                for conn, log_time, data in reader.messages(conns):
+                    if conn.topic in raw:
+                        yield conn.topic, int(log_time), data
                         continue
-                    yield conn.topic, int(log_time), msg
+                    msg = self.decode(conn.topic, data)
+                    if msg is not None:
+                        yield conn.topic, int(log_time), msg
             except InputError:
                 raise
             except Exception as exc:  # storage errors (sqlite, mcap chunks) are of several types
                 raise InputError(f"{self.path}: a damaged bag, reading stopped "
                                  f"({type(exc).__name__}: {str(exc)[:120]})") from None
+
+    def decode(self, topic: str, data: bytes) -> Any | None:
+        """A message of the topic from its CDR bytes; None (and counted) if it does not decode."""
+        try:
+            return self._store.deserialize_cdr(data, self.topics[topic].msgtype)
+        except Exception:  # a damaged message or a definition that does not fit
+            self.undecodable[topic] = self.undecodable.get(topic, 0) + 1
+            return None
 
     def close(self) -> None:
         for reader in self._readers:
@@ -130,6 +142,18 @@ def open_bag(path: str | Path, *, distro: str | None = None) -> Bag:
         bag.notes.append(f"the bag names no ROS distribution ({named or 'none'}): standard types "
                          f"of {chosen} (--ros-distro to choose)")
     return bag
+
+
+def cdr_header(data: bytes) -> tuple[int, str] | None:
+    """(stamp in ns, frame_id) of a message that starts with a ``std_msgs/Header``, read from its
+    CDR bytes without decoding the rest (an image's pixels); None if the bytes are too short."""
+    if len(data) < 16:
+        return None
+    order = "<" if data[1] & 1 else ">"  # the encapsulation kind's low bit: little-endian
+    sec, nanosec, n = struct.unpack_from(order + "iII", data, 4)
+    if n == 0 or 16 + n > len(data):
+        return None
+    return sec * 1_000_000_000 + nanosec, bytes(data[16:16 + n - 1]).decode("utf-8", "replace")
 
 
 def bag_kind(path: Path) -> str:

@@ -29,6 +29,8 @@ import bisect
 import json
 import math
 import statistics
+from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,7 +45,7 @@ from doraemon_replay.log.schema import EPISODE, SCHEMA_VERSION, STEP
 from doraemon_replay.log.writer import LogWriter
 from doraemon_replay.metrics import spl
 from doraemon_replay.types import CameraIntrinsics, Pose, wrap_angle
-from recorders.ros2_bag import Bag, open_bag
+from recorders.ros2_bag import Bag, cdr_header, open_bag
 from recorders.ros2_tf import Edge, TfBuffer, edges, planar, pose_matrix, yaw_of
 
 ODOM = "nav_msgs/msg/Odometry"
@@ -121,12 +123,20 @@ class Track:
     poses: list[tuple[int, Pose]]
 
 
+@dataclass(frozen=True)
+class ImageRef:
+    """An image as the first pass saw it: its place in its topic and its frame, no pixels."""
+
+    index: int  # position among its topic's messages, in the bag's order
+    frame_id: str
+
+
 @dataclass
 class Camera:
-    """Stage 4's result: time-sorted images, intrinsics, and a camera pose per RGB image."""
+    """Stage 4's result: time-sorted image references, intrinsics, a camera pose per RGB image."""
 
-    rgb: list[tuple[int, Any, str]]
-    depth: list[tuple[int, Any, str]]
+    rgb: list[tuple[int, ImageRef, str]]
+    depth: list[tuple[int, ImageRef, str]]
     infos: list[Stamped]
     poses: list[np.ndarray | None]
 
@@ -142,20 +152,20 @@ def import_bag(bag: str | Path, out: str | Path, options: ImportOptions | None =
         notes = list(b.notes)
         choice = choose_topics(b, opt, skipped, notes)
         raw = read(b, choice)
-        undecodable = dict(b.undecodable)
-    if undecodable:
-        skipped["undecodable_messages"] = sum(undecodable.values())
-        notes.append("messages that do not decode, left out: "
-                     + ", ".join(f"{t} x{n}" for t, n in sorted(undecodable.items())))
-    timed = stamp_times(raw, choice, opt, notes)
-    track = poses(timed, choice, opt, skipped, notes, bag)
-    camera = images(timed, choice, track)
-    steps = resample(track.poses, camera.rgb, opt, skipped)
-    used = {"pose": f"{track.topic} ({track.kind})", "rgb": choice.rgb or "-",
-            "depth": choice.depth or "-", "camera_info": choice.info or "-"}
-    summary = ImportSummary(out, len(steps), 0.0, used, skipped, (track.world, track.base),
-                            b.storage, f"{b.distro} ({b.distro_source})", notes)
-    summary.path_length = write(out, steps, track, camera, opt, summary, b.files, force=force)
+        if b.undecodable:
+            skipped["undecodable_messages"] = sum(b.undecodable.values())
+            notes.append("messages that do not decode, left out: "
+                         + ", ".join(f"{t} x{n}" for t, n in sorted(b.undecodable.items())))
+        timed = stamp_times(raw, choice, opt, notes)
+        track = poses(timed, choice, opt, skipped, notes, bag)
+        camera = images(timed, choice, track)
+        steps = resample(track.poses, camera.rgb, opt, skipped)
+        used = {"pose": f"{track.topic} ({track.kind})", "rgb": choice.rgb or "-",
+                "depth": choice.depth or "-", "camera_info": choice.info or "-"}
+        summary = ImportSummary(out, len(steps), 0.0, used, skipped, (track.world, track.base),
+                                b.storage, f"{b.distro} ({b.distro_source})", notes)
+        summary.path_length = write(out, steps, track, camera, opt, summary,
+                                    Pixels(b, choice, camera, steps), b.files, force=force)
     return summary
 
 
@@ -247,16 +257,32 @@ def _camera_topic(override: str | None, flag: str, types: dict[str, str], wanted
 # -- stage 3: read once, then poses -------------------------------------------------------------
 
 def read(bag: Bag, choice: Choice) -> dict[str, list[tuple[int, int, Any]]]:
-    """(log time, header stamp or 0, message) per chosen topic, in the bag's order."""
+    """(log time, header stamp or 0, message) per chosen topic, in the bag's order.
+
+    Images are not decoded here: only their headers are read (an :class:`ImageRef`
+    stands for each), so memory does not grow with the bag; the write stage
+    decodes the images its steps use, in a second pass.
+    """
     from tqdm import tqdm
 
     wanted = choice.topics()
+    pictures = {t for t in (choice.rgb, choice.depth) if t}
     out: dict[str, list[tuple[int, int, Any]]] = {t: [] for t in sorted(wanted)}
+    seen = Counter[str]()
     total = sum(bag.topics[t].count for t in wanted)
-    with tqdm(total=total, desc="import", unit="msg", disable=None, leave=False) as bar:
-        for topic, log_time, msg in bag.messages(wanted):
-            out[topic].append((log_time, _header_stamp(msg), msg))
+    with tqdm(total=total, desc="import: read", unit="msg", disable=None, leave=False) as bar:
+        for topic, log_time, msg in bag.messages(wanted, raw=pictures):
             bar.update()
+            if topic in pictures:
+                index = seen[topic]
+                seen[topic] += 1
+                header = cdr_header(msg)
+                if header is None:
+                    bag.undecodable[topic] = bag.undecodable.get(topic, 0) + 1
+                    continue
+                out[topic].append((log_time, header[0], ImageRef(index, header[1].lstrip("/"))))
+            else:
+                out[topic].append((log_time, _header_stamp(msg), msg))
     return out
 
 
@@ -387,7 +413,7 @@ def _tf_tracks(timed: dict[str, list[Stamped]], choice: Choice, opt: ImportOptio
 # -- stage 4: images ----------------------------------------------------------------------------
 
 def images(timed: dict[str, list[Stamped]], choice: Choice, track: Track) -> Camera:
-    def typed(topic: str | None) -> list[tuple[int, Any, str]]:
+    def typed(topic: str | None) -> list[tuple[int, ImageRef, str]]:
         if not topic:
             return []
         return sorted(((t, m, choice.types[topic]) for t, m in timed[topic]), key=lambda i: i[0])
@@ -397,7 +423,7 @@ def images(timed: dict[str, list[Stamped]], choice: Choice, track: Track) -> Cam
     return Camera(rgb, depth, infos, _camera_poses(rgb, timed, choice, track))
 
 
-def _camera_poses(rgb: list[tuple[int, Any, str]], timed: dict[str, list[Stamped]],
+def _camera_poses(rgb: list[tuple[int, ImageRef, str]], timed: dict[str, list[Stamped]],
                   choice: Choice, track: Track) -> list[np.ndarray | None]:
     """world-from-camera at each RGB image: the TF chain from the world, else the pose composed
     with the TF chain from the base (an odometry pose in a world the TF tree lacks)."""
@@ -408,11 +434,11 @@ def _camera_poses(rgb: list[tuple[int, Any, str]], timed: dict[str, list[Stamped
     times = [t for t, _ in track.poses]
     k = 0
     out: list[np.ndarray | None] = []
-    for t, msg, _ in rgb:
+    for t, ref, _ in rgb:
         while k < len(events) and events[k][0] <= t:
             buf.add(edges(events[k][1]))
             k += 1
-        frame = str(msg.header.frame_id).lstrip("/")
+        frame = ref.frame_id
         m = buf.lookup(track.world, frame)
         if m is None and track.base:
             j = bisect.bisect_right(times, t) - 1
@@ -421,6 +447,65 @@ def _camera_poses(rgb: list[tuple[int, Any, str]], timed: dict[str, list[Stamped
                 m = pose_matrix(track.poses[j][1]) @ mount
         out.append(m)
     return out
+
+
+class Pixels:
+    """The second pass: decodes the images the steps use, in the bag's order, as they are asked
+    for in the steps' order, holding only those read ahead and not yet used."""
+
+    def __init__(self, bag: Bag, choice: Choice, camera: Camera,
+                 steps: list[tuple[int, Pose]]) -> None:
+        self.bag, self.camera = bag, camera
+        self.rgb, self.depth = choice.rgb or "", choice.depth or ""
+        self.kinds = {t: (role, ty) for role, t, ty in (
+            ("rgb", self.rgb, camera.rgb[0][2] if camera.rgb else ""),
+            ("depth", self.depth, camera.depth[0][2] if camera.depth else "")) if t}
+        # per step: the nearest RGB and depth image (positions in the camera's time-sorted lists)
+        self.plan = [(_nearest(camera.rgb, ts), _nearest(camera.depth, ts)) for ts, _ in steps]
+        self.wanted = Counter[tuple[str, int]]()
+        for j, d in self.plan:
+            if j is not None:
+                self.wanted[self.rgb, camera.rgb[j][1].index] += 1
+            if d is not None:
+                self.wanted[self.depth, camera.depth[d][1].index] += 1
+        self.held: dict[tuple[str, int], np.ndarray | None] = {}
+        self.stream: Iterator[tuple[str, int, Any]] | None = None
+
+    def at(self, k: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Step k's RGB (uint8) and depth (uint16 mm) images; None where it has none, or where
+        the image does not decode."""
+        j, d = self.plan[k]
+        rgb = self._get(self.rgb, self.camera.rgb[j][1].index) if j is not None else None
+        depth = self._get(self.depth, self.camera.depth[d][1].index) if d is not None else None
+        return rgb, depth
+
+    def _get(self, topic: str, index: int) -> np.ndarray | None:
+        key = (topic, index)
+        if self.stream is None:
+            self.stream = self._read()
+        while key not in self.held:
+            item = next(self.stream, None)
+            if item is None:
+                return None
+            t, k, img = item
+            self.held[t, k] = img
+        img = self.held[key]
+        self.wanted[key] -= 1
+        if self.wanted[key] <= 0:
+            del self.held[key]
+        return img
+
+    def _read(self) -> Iterator[tuple[str, int, Any]]:
+        seen = Counter[str]()
+        for topic, _, data in self.bag.messages(set(self.kinds), raw=set(self.kinds)):
+            index = seen[topic]
+            seen[topic] += 1
+            if self.wanted[topic, index] <= 0:
+                continue
+            msg = self.bag.decode(topic, data)
+            role, ty = self.kinds[topic]
+            img = None if msg is None else _rgb(msg, ty) if role == "rgb" else _depth_mm(msg, ty)
+            yield topic, index, img
 
 
 def _rgb(msg: Any, ty: str) -> np.ndarray | None:
@@ -538,9 +623,11 @@ def _latest(items: list[Stamped], t: int) -> Any:
 # -- stage 6: write -----------------------------------------------------------------------------
 
 def write(out: Path, steps: list[tuple[int, Pose]], track: Track, camera: Camera,
-          opt: ImportOptions, summary: ImportSummary, files: list[Path], *,
+          opt: ImportOptions, summary: ImportSummary, pixels: Pixels, files: list[Path], *,
           force: bool) -> float:
     """Write the log; returns its path length."""
+    from tqdm import tqdm
+
     poses_, times = track.poses, [t for t, _ in track.poses]
     config = Config()
     t0 = poses_[0][0]
@@ -558,22 +645,21 @@ def write(out: Path, steps: list[tuple[int, Pose]], track: Track, camera: Camera
             "vlm": json.dumps(None), "embedder": "none"}
     out.parent.mkdir(parents=True, exist_ok=True)
     total = 0.0
-    with LogWriter(out, meta, overwrite=force) as w:
+    with LogWriter(out, meta, overwrite=force) as w, \
+            tqdm(total=len(steps), desc="import: write", unit="step", disable=None,
+                 leave=False) as bar:
         for k, (ts, pose) in enumerate(steps):
             t_next = steps[k + 1][0] if k + 1 < len(steps) else ts
             moved = _path_between(poses_, times, ts, t_next)
             total += moved
             after = steps[k + 1][1] if k + 1 < len(steps) else pose
             rgb_img = depth_mm = intr = t_wc = None
-            j = _nearest(camera.rgb, ts)
+            j = pixels.plan[k][0]
+            rgb_img, depth_mm = pixels.at(k)
             if j is not None:
-                rgb_img = _rgb(camera.rgb[j][1], camera.rgb[j][2])
                 if rgb_img is None:
                     skipped["undecodable_images"] += 1
                 t_wc = camera.poses[j]
-            d = _nearest(camera.depth, ts)
-            if d is not None:
-                depth_mm = _depth_mm(camera.depth[d][1], camera.depth[d][2])
             if camera.infos:
                 intr = _intrinsics(_latest(camera.infos, ts) or camera.infos[0][1])
             rel = ts - t0
@@ -587,6 +673,7 @@ def write(out: Path, steps: list[tuple[int, Pose]], track: Track, camera: Camera
                 if t_wc is not None else None, "visible_objects": None, "decision": None,
                 "stamp_ns": ts})
             w.end_step()
+            bar.update()
         final = steps[-1][1]
         success = None
         geo = None
