@@ -357,6 +357,12 @@ def poses(timed: dict[str, list[Stamped]], choice: Choice, opt: ImportOptions,
     if not moving:
         notes.append(f"every pose candidate has positions all zero; {track.topic} used")
     skipped["pose_without_transform"] = misses.get(id(track), 0)
+    fuller = [t for t in with_poses if t.kind == "tf" and track.kind == "tf"
+              and t.base == track.base and len(t.poses) > len(track.poses)]
+    if fuller:
+        notes.append(f"{track.world} -> {track.base} resolves at {len(track.poses)} TF messages, "
+                     f"{fuller[0].world} -> {track.base} at {len(fuller[0].poses)}: "
+                     f"--world-frame {fuller[0].world} for more of the path")
     track.poses.sort(key=lambda p: p[0])
     return track
 

@@ -20,7 +20,7 @@ from doraemon_replay.log.reader import EpisodeLog
 from evaluators.logs import episode_row
 from recorders.ros2_import import ImportOptions, import_bag
 from tests.conftest import SHARED
-from tests.ros2_bags import image_scene, write_image_bag, write_mcap
+from tests.ros2_bags import image_scene, transform, write_image_bag, write_mcap
 from tests.ros2_db3 import ACKERMANN_T, ackermann, odometry_scene, tf_scene, write_db3
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -351,3 +351,18 @@ def test_a_custom_definition_that_does_not_parse_is_noted_not_fatal(tmp_path):
     assert s.skipped["custom_type_messages"] == 3
     assert any("cannot be parsed: weird_msgs/msg/Odd" in n for n in s.notes)
     assert s.path_length == pytest.approx(truth["path_length"], rel=1e-6)
+
+
+def test_a_map_frame_that_starts_late_is_used_and_the_note_names_the_fuller_world(tmp_path):
+    events, truth = tf_scene(seconds=8.0)
+    late = [("/tf", "tf2_msgs/msg/TFMessage", t, {"transforms": [transform(
+        t, "map", "odom", 1.0, 0.0, 0.0, {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0})]})
+        for topic, _, t, _ in events if topic == "/tf" and t >= 4_000_000_000]
+    events = sorted(events + late, key=lambda e: e[2])
+    folder = write_db3(tmp_path / "late_map", events)
+    s = import_bag(folder, tmp_path / "map.mcap")
+    assert s.frames == ("map", "base_link") and s.skipped["pose_without_transform"] > 0
+    assert any("--world-frame odom for more of the path" in n for n in s.notes)
+    full = import_bag(folder, tmp_path / "odom.mcap", ImportOptions(world_frame="odom"))
+    assert full.frames == ("odom", "base_link")
+    assert full.path_length == pytest.approx(truth["path_length"], rel=1e-6)
