@@ -10,13 +10,15 @@ The import runs in named stages, one code path for both storages:
    base_footprint, ``PoseStamped`` / ``PoseWithCovarianceStamped``), RGB and
    depth (``Image`` / ``CompressedImage``: 16UC1 millimetres, 32FC1 metres),
    ``CameraInfo``. Custom types are skipped with a count.
-3. **read** the chosen topics once; **poses**: each candidate's track, the
-   first that moves wins (a topic whose positions are all zero does not win
-   over a moving one). Time is the header stamp by default (the
-   measurement's own time; a stamp of zero falls back to the log time, with a
-   note) or the log time.
-4. **images**: RGB, depth and intrinsics, and each image's camera pose from
-   TF (static transforms latched for the whole bag).
+3. **read** the chosen topics once (images: their headers only). Time is the
+   header stamp by default (the measurement's own time; a stamp of zero
+   falls back to the log time, with a note) or the log time. **poses**
+   (:mod:`recorders.ros2_poses`): each candidate's track; the first that
+   moves wins (a topic whose positions are all zero does not win over a
+   moving one).
+4. **images** (:mod:`recorders.ros2_images`): RGB, depth and intrinsics, each
+   image's camera pose from TF (static transforms latched for the whole
+   bag); their pixels are decoded in a second pass, as the write needs them.
 5. **resample** by a policy (every N seconds, every M metres or R radians,
    or on each image); each step's ``moved`` integrates the full-rate pose
    stream up to the next step, so the path length does not depend on it.
@@ -30,13 +32,9 @@ import json
 import math
 import statistics
 from collections import Counter
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-import cv2
-import numpy as np
 
 from doraemon_replay import __version__
 from doraemon_replay.config import Config
@@ -44,19 +42,24 @@ from doraemon_replay.errors import InputError
 from doraemon_replay.log.schema import EPISODE, SCHEMA_VERSION, STEP
 from doraemon_replay.log.writer import LogWriter
 from doraemon_replay.metrics import spl
-from doraemon_replay.types import CameraIntrinsics, Pose, wrap_angle
+from doraemon_replay.types import Pose, wrap_angle
 from recorders.ros2_bag import Bag, cdr_header, open_bag
-from recorders.ros2_tf import Edge, TfBuffer, edges, planar, pose_matrix, yaw_of
+from recorders.ros2_images import (
+    COMPRESSED,
+    IMAGE,
+    INFO,
+    Camera,
+    ImageRef,
+    Pixels,
+    images,
+    intrinsics,
+    latest,
+)
+from recorders.ros2_poses import BASES, MAX_POSE_AGE_NS, WORLDS, Track, poses
 
 ODOM = "nav_msgs/msg/Odometry"
 TFM = "tf2_msgs/msg/TFMessage"
 POSES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped")
-IMAGE = "sensor_msgs/msg/Image"
-COMPRESSED = "sensor_msgs/msg/CompressedImage"
-INFO = "sensor_msgs/msg/CameraInfo"
-WORLDS = ("map", "odom")  # searched in this order when --world-frame is not given
-BASES = ("base_link", "base_footprint")  # searched in this order when --base-frame is not given
-MAX_POSE_AGE_NS = 500_000_000  # a step whose latest pose is older than this has no transform
 OTHER_CLOCK_NS = 1_000_000_000  # header stamps this far from the log time are another clock
 
 
@@ -110,35 +113,6 @@ class Choice:
 
 
 Stamped = tuple[int, Any]  # time in ns, message
-
-
-@dataclass
-class Track:
-    """Stage 3's result: the chosen pose source, its frames and its full-rate poses."""
-
-    kind: str
-    topic: str
-    world: str
-    base: str | None
-    poses: list[tuple[int, Pose]]
-
-
-@dataclass(frozen=True)
-class ImageRef:
-    """An image as the first pass saw it: its place in its topic and its frame, no pixels."""
-
-    index: int  # position among its topic's messages, in the bag's order
-    frame_id: str
-
-
-@dataclass
-class Camera:
-    """Stage 4's result: time-sorted image references, intrinsics, a camera pose per RGB image."""
-
-    rgb: list[tuple[int, ImageRef, str]]
-    depth: list[tuple[int, ImageRef, str]]
-    infos: list[Stamped]
-    poses: list[np.ndarray | None]
 
 
 def import_bag(bag: str | Path, out: str | Path, options: ImportOptions | None = None, *,
@@ -322,247 +296,20 @@ def stamp_times(raw: dict[str, list[tuple[int, int, Any]]], choice: Choice, opt:
             for t, items in raw.items()}
 
 
-def poses(timed: dict[str, list[Stamped]], choice: Choice, opt: ImportOptions,
-          skipped: dict[str, int], notes: list[str], bag: Path) -> Track:
-    """The first candidate whose positions are not all zero (else the first with any pose)."""
-    tracks: list[Track] = []
-    misses: dict[int, int] = {}
-    for kind, topic in choice.candidates:
-        if kind == "tf":
-            found, missed = _tf_tracks(timed, choice, opt, topic)
-            for tr, n in zip(found, missed, strict=True):
-                misses[id(tr)] = n
-            tracks.extend(found)
-        else:
-            tracks.append(_message_track(kind, topic, timed[topic]))
-    with_poses = [t for t in tracks if t.poses]
-    if not with_poses:
-        tf_frames = sorted(_static(timed, choice).keys() | _dynamic_frames(timed, choice))
-        hint = (f"; the TF tree has frames {', '.join(tf_frames)}: name them with --world-frame "
-                "/ --base-frame") if tf_frames else ""
-        tried = ", ".join(f"{t.topic} ({t.kind}, {t.world} -> {t.base})" if t.kind == "tf"
-                          else f"{t.topic} ({t.kind})" for t in tracks)
-        raise InputError(f"{bag}: no pose could be resolved from {tried}{hint}")
-    moving = [t for t in with_poses if any(p.x or p.y or p.z for _, p in t.poses)]
-    track = moving[0] if moving else with_poses[0]
-    still = {id(t) for t in with_poses} - {id(t) for t in moving}
-    for t in with_poses:
-        if t is track:
-            break
-        if id(t) in still and t.kind != "tf":
-            notes.append(f"pose topic {t.topic} has positions all zero; {track.topic} used")
-        elif id(t) in still:
-            notes.append(f"TF {t.world} -> {t.base} has positions all zero; "
-                         f"{track.topic} ({track.world} -> {track.base}) used")
-    if not moving:
-        notes.append(f"every pose candidate has positions all zero; {track.topic} used")
-    skipped["pose_without_transform"] = misses.get(id(track), 0)
-    fuller = [t for t in with_poses if t.kind == "tf" and track.kind == "tf"
-              and t.base == track.base and len(t.poses) > len(track.poses)]
-    if fuller:
-        notes.append(f"{track.world} -> {track.base} resolves at {len(track.poses)} TF messages, "
-                     f"{fuller[0].world} -> {track.base} at {len(fuller[0].poses)}: "
-                     f"--world-frame {fuller[0].world} for more of the path")
-    track.poses.sort(key=lambda p: p[0])
-    return track
-
-
-def _message_track(kind: str, topic: str, items: list[Stamped]) -> Track:
-    out: list[tuple[int, Pose]] = []
-    for t, msg in items:
-        p = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
-        out.append((t, Pose(float(p.position.x), float(p.position.y), float(p.position.z),
-                            yaw_of(p.orientation))))
-    world = str(items[0][1].header.frame_id).lstrip("/") if items else "odom"
-    base = str(items[0][1].child_frame_id).lstrip("/") if items and kind == "odometry" else None
-    return Track(kind, topic, world or "odom", base or None, out)
-
-
-def _static(timed: dict[str, list[Stamped]], choice: Choice) -> dict[str, Edge]:
-    static: dict[str, Edge] = {}
-    for topic in choice.tf_static:
-        for _, msg in timed.get(topic, []):
-            static.update(edges(msg))
-    return static
-
-
-def _dynamic(timed: dict[str, list[Stamped]], choice: Choice) -> list[Stamped]:
-    events = [(t, msg) for topic in choice.tf for t, msg in timed.get(topic, [])]
-    events.sort(key=lambda e: e[0])
-    return events
-
-
-def _dynamic_frames(timed: dict[str, list[Stamped]], choice: Choice) -> set[str]:
-    return {f for _, msg in _dynamic(timed, choice) for c, (p, _) in edges(msg) for f in (c, p)}
-
-
-def _tf_tracks(timed: dict[str, list[Stamped]], choice: Choice, opt: ImportOptions,
-               topic: str) -> tuple[list[Track], list[int]]:
-    """A track per (world, base) pair to search, in order; and how often each did not resolve."""
-    worlds = [opt.world_frame.lstrip("/")] if opt.world_frame else list(WORLDS)
-    bases = [opt.base_frame.lstrip("/")] if opt.base_frame else list(BASES)
-    pairs = [(w, b) for w in worlds for b in bases]
-    found: list[list[tuple[int, Pose]]] = [[] for _ in pairs]
-    missed = [0] * len(pairs)
-    buf = TfBuffer(_static(timed, choice))
-    for t, msg in _dynamic(timed, choice):
-        buf.add(edges(msg))
-        for k, (w, b) in enumerate(pairs):
-            m = buf.lookup(w, b)
-            if m is None:
-                missed[k] += 1
-            else:
-                found[k].append((t, planar(m)))
-    return [Track("tf", topic, w, b, p) for (w, b), p in zip(pairs, found, strict=True)], missed
-
-
-# -- stage 4: images ----------------------------------------------------------------------------
-
-def images(timed: dict[str, list[Stamped]], choice: Choice, track: Track) -> Camera:
-    def typed(topic: str | None) -> list[tuple[int, ImageRef, str]]:
-        if not topic:
-            return []
-        return sorted(((t, m, choice.types[topic]) for t, m in timed[topic]), key=lambda i: i[0])
-
-    rgb, depth = typed(choice.rgb), typed(choice.depth)
-    infos = sorted(timed.get(choice.info, []) if choice.info else [], key=lambda i: i[0])
-    return Camera(rgb, depth, infos, _camera_poses(rgb, timed, choice, track))
-
-
-def _camera_poses(rgb: list[tuple[int, ImageRef, str]], timed: dict[str, list[Stamped]],
-                  choice: Choice, track: Track) -> list[np.ndarray | None]:
-    """world-from-camera at each RGB image: the TF chain from the world, else the pose composed
-    with the TF chain from the base (an odometry pose in a world the TF tree lacks)."""
-    if not rgb:
-        return []
-    buf = TfBuffer(_static(timed, choice))
-    events = _dynamic(timed, choice)
-    times = [t for t, _ in track.poses]
-    k = 0
-    out: list[np.ndarray | None] = []
-    for t, ref, _ in rgb:
-        while k < len(events) and events[k][0] <= t:
-            buf.add(edges(events[k][1]))
-            k += 1
-        frame = ref.frame_id
-        m = buf.lookup(track.world, frame)
-        if m is None and track.base:
-            j = bisect.bisect_right(times, t) - 1
-            mount = buf.lookup(track.base, frame)
-            if j >= 0 and mount is not None and t - times[j] <= MAX_POSE_AGE_NS:
-                m = pose_matrix(track.poses[j][1]) @ mount
-        out.append(m)
-    return out
-
-
-class Pixels:
-    """The second pass: decodes the images the steps use, in the bag's order, as they are asked
-    for in the steps' order, holding only those read ahead and not yet used."""
-
-    def __init__(self, bag: Bag, choice: Choice, camera: Camera,
-                 steps: list[tuple[int, Pose]]) -> None:
-        self.bag, self.camera = bag, camera
-        self.rgb, self.depth = choice.rgb or "", choice.depth or ""
-        self.kinds = {t: (role, ty) for role, t, ty in (
-            ("rgb", self.rgb, camera.rgb[0][2] if camera.rgb else ""),
-            ("depth", self.depth, camera.depth[0][2] if camera.depth else "")) if t}
-        # per step: the nearest RGB and depth image (positions in the camera's time-sorted lists)
-        self.plan = [(_nearest(camera.rgb, ts), _nearest(camera.depth, ts)) for ts, _ in steps]
-        self.wanted = Counter[tuple[str, int]]()
-        for j, d in self.plan:
-            if j is not None:
-                self.wanted[self.rgb, camera.rgb[j][1].index] += 1
-            if d is not None:
-                self.wanted[self.depth, camera.depth[d][1].index] += 1
-        self.held: dict[tuple[str, int], np.ndarray | None] = {}
-        self.stream: Iterator[tuple[str, int, Any]] | None = None
-
-    def at(self, k: int) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """Step k's RGB (uint8) and depth (uint16 mm) images; None where it has none, or where
-        the image does not decode."""
-        j, d = self.plan[k]
-        rgb = self._get(self.rgb, self.camera.rgb[j][1].index) if j is not None else None
-        depth = self._get(self.depth, self.camera.depth[d][1].index) if d is not None else None
-        return rgb, depth
-
-    def _get(self, topic: str, index: int) -> np.ndarray | None:
-        key = (topic, index)
-        if self.stream is None:
-            self.stream = self._read()
-        while key not in self.held:
-            item = next(self.stream, None)
-            if item is None:
-                return None
-            t, k, img = item
-            self.held[t, k] = img
-        img = self.held[key]
-        self.wanted[key] -= 1
-        if self.wanted[key] <= 0:
-            del self.held[key]
-        return img
-
-    def _read(self) -> Iterator[tuple[str, int, Any]]:
-        seen = Counter[str]()
-        for topic, _, data in self.bag.messages(set(self.kinds), raw=set(self.kinds)):
-            index = seen[topic]
-            seen[topic] += 1
-            if self.wanted[topic, index] <= 0:
-                continue
-            msg = self.bag.decode(topic, data)
-            role, ty = self.kinds[topic]
-            img = None if msg is None else _rgb(msg, ty) if role == "rgb" else _depth_mm(msg, ty)
-            yield topic, index, img
-
-
-def _rgb(msg: Any, ty: str) -> np.ndarray | None:
-    if ty == COMPRESSED:
-        img = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_COLOR)
-        return None if img is None else np.ascontiguousarray(img[..., ::-1])
-    h, w, enc = int(msg.height), int(msg.width), str(msg.encoding).lower()
-    buf = np.frombuffer(bytes(msg.data), np.uint8)
-    chans = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}.get(enc)
-    if chans is None or buf.size < h * int(msg.step):
-        return None
-    img = buf[: h * int(msg.step)].reshape(h, int(msg.step))[:, : w * chans].reshape(h, w, chans)
-    if enc == "mono8":
-        return np.repeat(img, 3, axis=2)
-    img = img[..., :3]
-    return np.ascontiguousarray(img[..., ::-1] if enc.startswith("bgr") else img)
-
-
-def _depth_mm(msg: Any, ty: str) -> np.ndarray | None:
-    if ty == COMPRESSED:
-        img = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_UNCHANGED)
-        return None if img is None or img.dtype != np.uint16 else img
-    h, w, enc = int(msg.height), int(msg.width), str(msg.encoding).upper()
-    raw = bytes(msg.data)
-    if enc in ("16UC1", "MONO16") and len(raw) >= 2 * h * w:
-        return np.frombuffer(raw, "<u2")[: h * w].reshape(h, w).copy()
-    if enc == "32FC1" and len(raw) >= 4 * h * w:
-        m = np.frombuffer(raw, "<f4")[: h * w].reshape(h, w).astype(np.float64)
-        return np.clip(np.where(np.isfinite(m) & (m > 0), np.rint(m * 1000), 0), 0,
-                       65535).astype(np.uint16)
-    return None
-
-
-def _intrinsics(msg: Any) -> CameraIntrinsics:
-    k = [float(v) for v in msg.k]
-    return CameraIntrinsics(int(msg.width), int(msg.height), k[0], k[4], k[2], k[5])
-
 
 # -- stage 5: resample --------------------------------------------------------------------------
 
-def resample(poses: list[tuple[int, Pose]], rgbs: list[tuple[int, Any, str]],
+def resample(stream: list[tuple[int, Pose]], rgbs: list[tuple[int, Any, str]],
              opt: ImportOptions, skipped: dict[str, int]) -> list[tuple[int, Pose]]:
     """The steps' (time, pose): every N seconds, every M metres or R radians, or on each image."""
-    times = [t for t, _ in poses]
+    times = [t for t, _ in stream]
 
     def pose_at(t: int) -> Pose | None:
         """The latest pose at or before t, unless it is older than MAX_POSE_AGE_NS."""
         j = bisect.bisect_right(times, t) - 1
         if j < 0 or t - times[j] > MAX_POSE_AGE_NS:
             return None
-        return poses[j][1]
+        return stream[j][1]
 
     out: list[tuple[int, Pose]] = []
     if opt.policy == "image":
@@ -573,7 +320,7 @@ def resample(poses: list[tuple[int, Pose]], rgbs: list[tuple[int, Any, str]],
             elif not out or t > out[-1][0]:
                 out.append((t, p))
     elif opt.policy == "distance":
-        for t, p in poses:
+        for t, p in stream:
             if not out:
                 out.append((t, p))
                 continue
@@ -596,34 +343,21 @@ def resample(poses: list[tuple[int, Pose]], rgbs: list[tuple[int, Any, str]],
             "the images come before any pose"
         raise InputError(f"no step could be placed: {what}")
     if out[-1][0] != times[-1] and opt.policy != "image":
-        out.append((times[-1], poses[-1][1]))  # end where the bag ends: nothing of the path is cut
+        out.append((times[-1], stream[-1][1]))  # end where the bag ends: nothing of the path is cut
     return out
 
 
-def _path_between(poses: list[tuple[int, Pose]], times: list[int], t0: int, t1: int) -> float:
+def _path_between(stream: list[tuple[int, Pose]], times: list[int], t0: int, t1: int) -> float:
     """Length of the full-rate pose stream from t0 to t1 (both ends at the latest pose)."""
     if t1 <= t0:
         return 0.0
     j0 = max(0, bisect.bisect_right(times, t0) - 1)
     j1 = max(0, bisect.bisect_right(times, t1) - 1)
     total = 0.0
-    for a, b in zip(poses[j0:j1], poses[j0 + 1:j1 + 1], strict=False):
+    for a, b in zip(stream[j0:j1], stream[j0 + 1:j1 + 1], strict=False):
         total += math.hypot(b[1].x - a[1].x, b[1].y - a[1].y)
     return total
 
-
-def _nearest(items: list[tuple[int, Any, str]], t: int, tol_ns: int = 500_000_000) -> int | None:
-    if not items:
-        return None
-    keys = [i[0] for i in items]
-    j = bisect.bisect_left(keys, t)
-    best = min((c for c in (j - 1, j) if 0 <= c < len(items)), key=lambda c: abs(keys[c] - t))
-    return best if abs(keys[best] - t) <= tol_ns else None
-
-
-def _latest(items: list[Stamped], t: int) -> Any:
-    j = bisect.bisect_right([i[0] for i in items], t) - 1
-    return items[j][1] if j >= 0 else None
 
 
 # -- stage 6: write -----------------------------------------------------------------------------
@@ -667,7 +401,7 @@ def write(out: Path, steps: list[tuple[int, Pose]], track: Track, camera: Camera
                     skipped["undecodable_images"] += 1
                 t_wc = camera.poses[j]
             if camera.infos:
-                intr = _intrinsics(_latest(camera.infos, ts) or camera.infos[0][1])
+                intr = intrinsics(latest(camera.infos, ts) or camera.infos[0][1])
             rel = ts - t0
             w.robot_frame(rel, pose, rgb=rgb_img, depth_mm=depth_mm, intrinsics=intr,
                           t_world_camera=t_wc)
