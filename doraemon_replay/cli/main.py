@@ -32,6 +32,7 @@ VERBS: dict[str, str] = {
     "eval": "eval",
     "view": "view",
     "import-ros2": "import_ros2",
+    "golden": "golden",
 }
 
 

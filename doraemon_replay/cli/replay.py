@@ -5,6 +5,7 @@ Example:
 
     doraemon replay logs/*.mcap                                   # CI: every decision compared
     doraemon replay logs/*.mcap --report replay.json --workers 2
+    doraemon replay goldens/*.mcap --junit replay-junit.xml --format github   # CI reporters
     doraemon replay logs/a.mcap --set retrieval.top_k=12 --set stuck.window=5   # what-if
 
 Strict replay serves every VLM request from the log's /doraemon/vlm stream
@@ -12,12 +13,16 @@ and every embedding from /doraemon/embedding (no model is loaded) and
 compares candidates, prompts (by cache key), the chosen action, memory,
 retrieval, stuck metrics, escapes, precision mode and stop votes, floats
 exactly unless --tolerance. With --set it re-evaluates instead and exits 0.
+--junit writes one JUnit test case per log (GitLab, Jenkins and GitHub's
+test reporters read it); --format github prints a GitHub Actions ::error
+annotation per diverged or unreadable log.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +40,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tolerance", type=float, default=0.0, metavar="ABS",
                    help="compare floats within this absolute tolerance (default: exactly)")
     p.add_argument("--report", default=None, metavar="JSON", help="write the full comparison")
+    p.add_argument("--junit", default=None, metavar="XML",
+                   help="strict replay: write a JUnit report, one test case per log")
+    p.add_argument("--format", dest="output_format", default="text", choices=["text", "github"],
+                   help="strict replay: 'github' prints ::error annotations for GitHub Actions")
     p.add_argument("--workers", type=positive_int, default=1, metavar="K")
     p.add_argument("--agent-pass", action="store_true",
                    help="run the dorsal stream and the stuck detector along a robot's recorded "
@@ -51,13 +60,28 @@ def _strict(job: tuple[str, float]) -> dict[str, Any]:
     from doraemon_replay.replay.strict import replay_log
 
     path, tol = job
+    start = time.perf_counter()
     try:
         report = replay_log(path, tolerance=tol)
     except DoraemonError as exc:
-        return {"log": path, "unreadable": str(exc)}
+        return {"log": path, "unreadable": str(exc), "seconds": time.perf_counter() - start,
+                "classname": _classname(path)}
     out = report.to_dict()
+    out["seconds"] = time.perf_counter() - start  # the JUnit case's time: wall clock on purpose
     out["text"] = report.first.describe() if report.first else ""
+    out["classname"] = _classname(path)
     return out
+
+
+def _classname(path: str) -> str:
+    from doraemon_replay.log.reader import EpisodeLog
+    from doraemon_replay.replay.ci_output import classname_of
+
+    try:
+        with EpisodeLog(path) as log:
+            return str(classname_of(log.metadata))
+    except DoraemonError:
+        return "unreadable"
 
 
 def _whatif(job: tuple[str, list[str]]) -> dict[str, Any]:
@@ -73,9 +97,13 @@ def _whatif(job: tuple[str, list[str]]) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     from doraemon_replay.config import Config, apply_overrides
+    from doraemon_replay.replay.ci_output import github_annotation, write_junit
 
     if args.tolerance < 0:
         raise UsageError("--tolerance must be >= 0")
+    if (args.junit or args.output_format != "text") and (args.overrides or args.agent_pass):
+        raise UsageError("--junit and --format github report strict replay; drop --set and "
+                         "--agent-pass")
     if args.agent_pass:
         return _agent_pass(args)
     if args.overrides:
@@ -96,6 +124,8 @@ def run(args: argparse.Namespace) -> int:
     unreadable = [r for r in done if "unreadable" in r]
     for r in unreadable:
         tqdm.write(f"{r['log']}: unreadable: {r['unreadable']}")
+        if args.output_format == "github":
+            print(github_annotation(r))
     if args.overrides:
         for r in done:
             if "lines" in r:
@@ -106,12 +136,20 @@ def run(args: argparse.Namespace) -> int:
                 continue
             if r["ok"]:
                 print(f"{r['log']}: all {r['steps']} steps match")
+            elif args.output_format == "github":
+                print(github_annotation(r))
             else:
                 print(f"{r['log']}: DIVERGED at {r['text']}")
         if args.tolerance:
             print(f"(floats compared within {args.tolerance} absolute; prompts and keys exactly)")
     if args.report:
         Path(args.report).write_text(json.dumps(done, indent=1, sort_keys=True, default=str) + "\n")
+    if args.junit:
+        try:
+            write_junit(done, args.junit)
+        except OSError as exc:
+            raise UsageError(f"--junit {args.junit}: cannot write the report ({exc.strerror}); "
+                             "choose a writable path") from None
     diverged = [r for r in done if "ok" in r and not r["ok"]]
     matched = [r for r in done if r.get("ok")]
     if len(done) > 1:
