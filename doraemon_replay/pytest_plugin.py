@@ -49,7 +49,8 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 def _golden_dirs(config: pytest.Config) -> tuple[Path, ...]:
     invocation = config.invocation_params.dir
     given = [(invocation / d).resolve() for d in config.getoption(OPTION)]
-    if config.args_source != pytest.Config.ArgsSource.ARGS:  # no paths given: the ini's folders
+    source = getattr(config, "args_source", None)  # pytest >= 7.3
+    if source is not None and source != pytest.Config.ArgsSource.ARGS:  # no paths: the ini's
         given += [Path(p).resolve() for p in config.getini(OPTION)]
     dirs: list[Path] = []
     for d in given:
