@@ -1,4 +1,5 @@
-"""Replay: golden logs in CI, readable first divergences, resim, what-if by hand."""
+"""Replay: readable first divergences, resim, what-if by hand; the goldens replay in every
+full pytest run through the plugin (doraemon_replay.pytest_plugin, see pyproject.toml)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
@@ -31,11 +31,18 @@ def test_there_are_golden_logs():
     assert len(GOLDEN) >= 3
 
 
-@pytest.mark.parametrize("log", GOLDEN, ids=lambda p: p.name)
-def test_golden_logs_replay_exactly(log):
-    report = replay_log(log)
-    assert report.ok, report.first.describe()
-    assert report.matched == report.steps > 0
+def test_the_suite_replays_every_golden_through_the_plugin():
+    """pytest without path arguments (`make test`) collects each golden as a strict replay
+    (the doraemon_golden ini option); tests/data stands in for testpaths to keep this cheap."""
+    import os
+
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    res = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-p", "no:cacheprovider",
+                          "-o", "testpaths=tests/data"], cwd=ROOT, env=env, capture_output=True,
+                         text=True, timeout=300)
+    collected = {line for line in res.stdout.splitlines() if line.endswith("::strict_replay")}
+    assert collected == {f"fixtures/golden/{log.name}::strict_replay" for log in GOLDEN}, \
+        res.stdout + res.stderr
 
 
 def test_a_changed_retrieval_weight_is_named_at_the_first_divergent_step(monkeypatch):

@@ -81,7 +81,9 @@ def junit_tree(results: Iterable[Mapping[str, Any]], *, suite: str = SUITE_NAME)
 
 def write_junit(results: Iterable[Mapping[str, Any]], path: str | Path) -> Path:
     path = Path(path)
-    junit_tree(results).write(path, encoding="utf-8", xml_declaration=True)
+    with path.open("wb") as fh:
+        junit_tree(results).write(fh, encoding="utf-8", xml_declaration=True)
+        fh.write(b"\n")
     return path
 
 
