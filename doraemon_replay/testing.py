@@ -38,8 +38,10 @@ def divergence_text(report: ReplayReport) -> str:
     """The report a failing golden shows: where, what differs, and what to do."""
     if report.first is None:
         return f"{report.path}: all {report.steps} steps match"
-    return (f"{report.path}: replay diverged after {report.matched} matching steps\n"
-            f"{report.first.describe()}\n{REFRESH_HINT}")
+    n = report.matched
+    # The divergence first: pytest's short summary and CI reporters show the first line.
+    return (f"{report.first.describe()}\n{report.path}: {n} step{'' if n == 1 else 's'} matched "
+            f"before this one; {REFRESH_HINT}")
 
 
 def assert_replays(path: str | Path, *, tolerance: float = 0.0) -> ReplayReport:

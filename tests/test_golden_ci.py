@@ -108,6 +108,7 @@ def run_pytest(cwd: Path, *args: str, pythonpath: tuple[str, ...] = ()) -> subpr
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([*pythonpath, str(ROOT)])
     env.pop("PYTEST_ADDOPTS", None)
+    env["COLUMNS"] = "300"  # the short summary line uncut
     env.pop("PYTEST_XDIST_WORKER", None)
     return subprocess.run([sys.executable, "-m", "pytest", "-p", "no:cacheprovider", *args],
                           cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
@@ -206,7 +207,8 @@ def test_plugin_collects_passes_and_fails_an_edited_log(golden_dir, tmp_path):
     res = run_pytest(tmp_path, "-p", PLUGIN, "--doraemon-golden", "goldens")
     assert res.returncode == 1, res.stdout + res.stderr
     assert "1 failed, 2 passed" in res.stdout
-    assert f"{edited}: replay diverged after 1 matching steps" in res.stdout
+    assert f"{edited}: 1 step matched before this one" in res.stdout
+    assert "strict_replay - step 1: chosen differs" in res.stdout  # the short summary line
     assert "step 1: chosen differs: logged 'edited', replayed" in res.stdout
     assert "doraemon golden refresh" in res.stdout
     # The failure text is the report, not a traceback through the plugin.
@@ -355,9 +357,29 @@ def test_refresh_replays_a_robot_golden_and_refuses_bad_staging(tmp_path, capsys
     out = capsys.readouterr().out
     assert "robot.mcap" in out and "failed" in out and "--agent-pass" in out
     assert tree_digest(d) == before
+    assert main(["golden", "refresh", str(d), "--accept"]) == 3
+    assert "not accepting" in capsys.readouterr().out and tree_digest(d) == before
     assert main(["golden", "refresh", str(d), "--staging", str(d / "inside")]) == 2
     assert "outside" in capsys.readouterr().err
     (tmp_path / "foreign").mkdir()
     (tmp_path / "foreign" / "mine.txt").write_text("a user's file")
     assert main(["golden", "refresh", str(d), "--staging", str(tmp_path / "foreign")]) == 3
     assert (tmp_path / "foreign" / "mine.txt").read_text() == "a user's file"
+
+
+def test_before_after_table_shows_what_changed():
+    from recorders.golden import Metrics, Outcome, before_after_table
+
+    old = Metrics(12, True, 0.403, 0.676, 0.148)
+    new = Metrics(14, False, 0.0, 0.7, 0.148)
+    text = before_after_table([
+        Outcome("a.mcap", "re-recorded", "x", old, new, 3, "step 3: chosen differs"),
+        Outcome("b.mcap", "re-recorded", "y", old, old, None),
+        Outcome("c.mcap", "replayed", "z", old, None, None, note="a robot log"),
+    ])
+    lines = text.splitlines()
+    assert lines[1].split() == ["a.mcap", "re-recorded", "12", "->", "14", "yes", "->", "no",
+                                "40.3", "->", "0.0", "67.6", "->", "70.0", "14.8", "(same)", "3"]
+    assert lines[2].split()[-1] == "none" and "(same)" in lines[2]
+    assert lines[3].split()[:3] == ["c.mcap", "replayed", "12"]
+    assert "a.mcap: step 3: chosen differs" in text and "c.mcap: a robot log" in text

@@ -14,7 +14,8 @@ log shows steps, success, SPL, both AORIs and the first divergent step.
 Nothing in DIR changes until --accept, which moves the staged logs in and
 keeps every replaced golden as NAME.mcap.old (.old2, ...). --accept takes
 the logs staged by an earlier refresh when DIR has not changed since (what
-you reviewed is what goes in); otherwise it refreshes first. Robot and live
+you reviewed is what goes in); otherwise it refreshes first. It accepts
+nothing while a golden cannot be re-recorded. Robot and live
 goldens cannot be re-recorded: they are replayed and reported. Exit 1 when
 such a golden diverges, 3 when a golden cannot be read or re-recorded.
 """
@@ -52,6 +53,8 @@ def run(args: argparse.Namespace) -> int:
         manifest = read_manifest(staging) or {}
         print(f"accepting the logs staged in {staging} (DIR unchanged since that refresh):")
         print(manifest.get("table", ""))
+        if any(entry.get("how") == "failed" for entry in manifest.get("logs", [])):
+            return _refuse(golden_dir)
         return _accept(golden_dir, staging)
     result = refresh(golden_dir, staging, vlm=args.vlm, vlm_model=args.vlm_model,
                      vlm_base_url=args.vlm_base_url)
@@ -60,6 +63,8 @@ def run(args: argparse.Namespace) -> int:
     diverged = [o for o in result.outcomes if o.how == "replayed" and o.first_divergent_step
                 is not None]
     staged = [o for o in result.outcomes if o.staged]
+    if args.accept and failed:
+        return _refuse(golden_dir)
     if args.accept:
         code = _accept(golden_dir, staging)
     else:
@@ -69,6 +74,12 @@ def run(args: argparse.Namespace) -> int:
     if failed:
         return EXIT_INPUT
     return EXIT_CHECK_FAILED if diverged else code
+
+
+def _refuse(golden_dir: Path) -> int:
+    print(f"not accepting: a golden could not be re-recorded (see above); {golden_dir} is "
+          "unchanged")
+    return EXIT_INPUT
 
 
 def _accept(golden_dir: Path, staging: Path) -> int:
