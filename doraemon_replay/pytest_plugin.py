@@ -6,7 +6,8 @@ Example:
     pytest --doraemon-golden goldens/ -k house3 -n 2  # select by log name; pytest-xdist
 
 or, in ``pyproject.toml``, a folder collected whenever pytest runs without
-path arguments (like ``testpaths``; relative to the ini file)::
+path arguments (like ``testpaths``; relative to the ini file) or with a path
+that holds it::
 
     [tool.pytest.ini_options]
     doraemon_golden = ["goldens"]
@@ -46,41 +47,44 @@ def pytest_addoption(parser: pytest.Parser) -> None:
                   help="golden-log folders collected when pytest runs without path arguments")
 
 
-def _golden_dirs(config: pytest.Config) -> tuple[Path, ...]:
+def _check(folder: Path) -> None:
+    if not folder.is_dir():
+        raise pytest.UsageError(f"doraemon golden folder {folder} does not exist; pass an "
+                                "existing folder to --doraemon-golden (or fix the doraemon_golden "
+                                "ini option)")
+    if not any(folder.glob("*.mcap")):
+        raise pytest.UsageError(f"doraemon golden folder {folder} holds no .mcap log; record "
+                                "goldens into it or remove it from the options")
+
+
+def _golden_dirs(config: pytest.Config) -> tuple[list[Path], list[Path]]:
+    """The folders whose logs are goldens, and those of them to collect as if given as paths."""
     invocation = config.invocation_params.dir
     given = [(invocation / d).resolve() for d in config.getoption(OPTION)]
+    ini = [Path(p).resolve() for p in config.getini(OPTION)]
     source = getattr(config, "args_source", None)  # pytest >= 7.3
-    if source is not None and source != pytest.Config.ArgsSource.ARGS:  # no paths: the ini's
-        given += [Path(p).resolve() for p in config.getini(OPTION)]
-    dirs: list[Path] = []
-    for d in given:
-        if d in dirs:
-            continue
-        if not d.is_dir():
-            raise pytest.UsageError(f"doraemon golden folder {d} does not exist; pass an existing "
-                                    "folder to --doraemon-golden (or fix the doraemon_golden ini "
-                                    "option)")
-        if not any(d.glob("*.mcap")):
-            raise pytest.UsageError(f"doraemon golden folder {d} holds no .mcap log; record "
-                                    "goldens into it or remove it from the options")
-        dirs.append(d)
-    return tuple(dirs)
+    no_paths = source is not None and source != pytest.Config.ArgsSource.ARGS
+    asked = list(dict.fromkeys(given + (ini if no_paths else [])))
+    for folder in asked:  # asked for goldens: an empty or missing folder must not pass silently
+        _check(folder)
+    return list(dict.fromkeys(given + ini)), asked
 
 
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", f"{MARKER}: a golden log replayed strictly "
                                        "(doraemon-replay's pytest plugin)")
-    dirs = _golden_dirs(config)
-    config.stash[_DIRS] = dirs
+    dirs, asked = _golden_dirs(config)
+    config.stash[_DIRS] = tuple(dirs)
     known = {Path(a).resolve() for a in config.args}
-    for d in dirs:  # collected like a path given on the command line
-        if d not in known:
-            config.args.append(str(d))
+    for folder in asked:  # collected like a path given on the command line
+        if folder not in known:
+            config.args.append(str(folder))
 
 
 def pytest_report_header(config: pytest.Config) -> list[str]:
     dirs = config.stash.get(_DIRS, ())
-    return [f"doraemon golden logs: {d} ({len(list(d.glob('*.mcap')))} logs)" for d in dirs]
+    return [f"doraemon golden logs: {d} ({len(list(d.glob('*.mcap')))} logs)" for d in dirs
+            if d.is_dir()]
 
 
 def pytest_collect_file(file_path: Path, parent: pytest.Collector) -> pytest.Collector | None:

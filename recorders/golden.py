@@ -195,7 +195,10 @@ def refresh(golden_dir: str | Path, staging: str | Path | None = None, *, vlm: s
     logs = golden_logs(golden_dir)
     _check_staging(golden_dir, staging)
     staging.mkdir(parents=True, exist_ok=True)
-    (staging / MANIFEST).unlink(missing_ok=True)  # a stale manifest must not outlive this run
+    head = {"format": MANIFEST_FORMAT, "version": MANIFEST_VERSION,
+            "golden_dir": str(golden_dir.resolve())}
+    # Marked ours but incomplete at once: an interrupted refresh is neither accepted nor refused.
+    (staging / MANIFEST).write_text(json.dumps(head | {"complete": False, "logs": []}) + "\n")
     for leftover in staging.glob("*.mcap"):  # our own earlier staging: replaced, like demo-output
         leftover.unlink()
     result = Refresh(golden_dir, staging)
@@ -203,10 +206,8 @@ def refresh(golden_dir: str | Path, staging: str | Path | None = None, *, vlm: s
         result.outcomes.append(_refresh_one(old, staging, vlm=vlm, vlm_model=vlm_model,
                                             vlm_base_url=vlm_base_url))
     shutil.rmtree(staging / _WORK, ignore_errors=True)
-    manifest = {"format": MANIFEST_FORMAT, "version": MANIFEST_VERSION,
-                "golden_dir": str(golden_dir.resolve()),
-                "logs": [asdict(o) | {"staged": o.staged} for o in result.outcomes],
-                "table": result.table()}
+    manifest = head | {"complete": True, "table": result.table(),
+                       "logs": [asdict(o) | {"staged": o.staged} for o in result.outcomes]}
     (staging / MANIFEST).write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
     return result
 
@@ -224,7 +225,8 @@ def read_manifest(staging: Path) -> dict[str, Any] | None:
 def staging_is_current(golden_dir: Path, staging: Path) -> bool:
     """True when ``staging`` was refreshed from exactly the goldens DIR holds now."""
     manifest = read_manifest(staging)
-    if manifest is None or manifest.get("golden_dir") != str(golden_dir.resolve()):
+    if manifest is None or not manifest.get("complete") or \
+            manifest.get("golden_dir") != str(golden_dir.resolve()):
         return False
     logs = {p.name: p for p in golden_dir.glob("*.mcap")}
     listed = {e["name"]: e for e in manifest.get("logs", [])}

@@ -234,6 +234,8 @@ def test_plugin_ini_option_collects_only_without_path_arguments(golden_dir, tmp_
     assert res.returncode == 0 and "4 passed" in res.stdout, res.stdout + res.stderr
     res = run_pytest(tmp_path, "test_own.py")
     assert res.returncode == 0 and "1 passed" in res.stdout, res.stdout
+    res = run_pytest(tmp_path, ".")  # a path holding the golden folder collects it too
+    assert res.returncode == 0 and "4 passed" in res.stdout, res.stdout
 
 
 def test_plugin_refuses_a_golden_folder_without_logs(tmp_path):
@@ -361,6 +363,15 @@ def test_refresh_replays_a_robot_golden_and_refuses_bad_staging(tmp_path, capsys
     assert "not accepting" in capsys.readouterr().out and tree_digest(d) == before
     assert main(["golden", "refresh", str(d), "--staging", str(d / "inside")]) == 2
     assert "outside" in capsys.readouterr().err
+    interrupted = tmp_path / "interrupted"  # a refresh killed half-way: ours, so reused
+    interrupted.mkdir()
+    (interrupted / "doraemon-golden-refresh.json").write_text(json.dumps(
+        {"format": "doraemon-golden-refresh", "version": 1, "complete": False, "logs": []}))
+    (interrupted / "robot.mcap").write_bytes(b"half a log")
+    assert main(["golden", "refresh", str(d), "--staging", str(interrupted), "--accept"]) == 3
+    out = capsys.readouterr().out
+    assert "accepting the logs staged" not in out and "robot.mcap" in out
+    assert not (interrupted / "robot.mcap").exists() and tree_digest(d) == before
     (tmp_path / "foreign").mkdir()
     (tmp_path / "foreign" / "mine.txt").write_text("a user's file")
     assert main(["golden", "refresh", str(d), "--staging", str(tmp_path / "foreign")]) == 3
