@@ -146,6 +146,7 @@ def run(args: argparse.Namespace) -> int:
         Path(args.report).write_text(json.dumps(done, indent=1, sort_keys=True, default=str) + "\n")
     if args.junit:
         try:
+            Path(args.junit).parent.mkdir(parents=True, exist_ok=True)  # CI: reports/junit.xml
             write_junit(done, args.junit)
         except OSError as exc:
             raise UsageError(f"--junit {args.junit}: cannot write the report ({exc.strerror}); "
