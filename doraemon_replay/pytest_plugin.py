@@ -44,7 +44,8 @@ def pytest_addoption(parser: pytest.Parser) -> None:
                     default=0.0, metavar="ABS",
                     help="compare floats within this absolute tolerance (default: exactly)")
     parser.addini(OPTION, type="paths", default=[],
-                  help="golden-log folders collected when pytest runs without path arguments")
+                  help="golden-log folders, collected when pytest runs without path arguments "
+                       "or with a path that holds them")
 
 
 def _check(folder: Path) -> None:

@@ -35,7 +35,7 @@ _WORK = ".work"
 @dataclass
 class Metrics:
     steps: int
-    success: bool
+    success: bool | None  # None: a robot log without a goal
     spl: float | None
     aori_paper: float | None
     aori_position: float | None
@@ -112,7 +112,8 @@ def metrics_of(path: Path) -> Metrics:
     from evaluators.logs import evaluate_log
 
     row = evaluate_log(path)
-    return Metrics(int(row["steps"]), bool(row["success"]), row.get("spl"),
+    success = row.get("success")
+    return Metrics(int(row["steps"]), None if success is None else bool(success), row.get("spl"),
                    row.get("aori_paper"), row.get("aori_position"))
 
 
@@ -278,6 +279,10 @@ def accept(golden_dir: str | Path, staging: str | Path | None = None) -> list[tu
     return moved
 
 
+def _yes_no(value: bool | None) -> str:
+    return "-" if value is None else ("yes" if value else "no")
+
+
 def _pct(value: float | None) -> str:
     return "-" if value is None else f"{100 * value:.1f}"
 
@@ -302,8 +307,7 @@ def before_after_table(outcomes: list[Outcome]) -> str:
             rows.append([
                 o.name, o.how,
                 _pair(str(b.steps), None if a is None else str(a.steps)),
-                _pair("yes" if b.success else "no", None if a is None else
-                      ("yes" if a.success else "no")),
+                _pair(_yes_no(b.success), None if a is None else _yes_no(a.success)),
                 _pair(_pct(b.spl), None if a is None else _pct(a.spl)),
                 _pair(_pct(b.aori_paper), None if a is None else _pct(a.aori_paper)),
                 _pair(_pct(b.aori_position), None if a is None else _pct(a.aori_position)),
