@@ -73,8 +73,13 @@ def patch_retrieval_for(monkeypatch, category: str | None) -> None:
     monkeypatch.setattr(retrieval_module, "score", changed)
 
 
-def edit_one_decision(src: Path, dst: Path, step: int = 1) -> None:
-    """A copy of ``src`` whose logged choice at ``step`` is changed (an edited golden)."""
+def nudge_action(decision: dict) -> None:
+    decision["action"]["theta"] += 1e-9  # a float a hair off: only a tolerance lets it pass
+
+
+def edit_one_decision(src: Path, dst: Path, step: int = 1, edit=None) -> None:
+    """A copy of ``src`` whose logged decision at ``step`` is changed (an edited golden): the
+    choice, unless ``edit`` changes something else."""
     with src.open("rb") as fin, dst.open("wb") as fout:
         reader = make_reader(fin)
         w = Writer(fout)
@@ -88,7 +93,10 @@ def edit_one_decision(src: Path, dst: Path, step: int = 1) -> None:
             if channel.topic == "/doraemon/step":
                 rec = json.loads(data)
                 if rec["step"] == step:
-                    rec["decision"]["chosen"] = "edited"
+                    if edit is None:
+                        rec["decision"]["chosen"] = "edited"
+                    else:
+                        edit(rec["decision"])
                     data = json.dumps(rec).encode()
             if schema.id not in schema_ids:
                 schema_ids[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
@@ -236,6 +244,17 @@ def test_plugin_ini_option_collects_only_without_path_arguments(golden_dir, tmp_
     assert res.returncode == 0 and "1 passed" in res.stdout, res.stdout
     res = run_pytest(tmp_path, ".")  # a path holding the golden folder collects it too
     assert res.returncode == 0 and "4 passed" in res.stdout, res.stdout
+
+
+def test_plugin_tolerance_option(golden_dir, tmp_path):
+    log = sorted(golden_dir.glob("*.mcap"))[0]
+    edit_one_decision(log, tmp_path / "nudged.mcap", step=0, edit=nudge_action)
+    (tmp_path / "nudged.mcap").replace(log)
+    res = run_pytest(tmp_path, "-p", PLUGIN, "--doraemon-golden", "goldens")
+    assert res.returncode == 1 and "step 0: action.theta differs" in res.stdout, res.stdout
+    res = run_pytest(tmp_path, "-p", PLUGIN, "--doraemon-golden", "goldens",
+                     "--doraemon-golden-tolerance", "1e-6")
+    assert res.returncode == 0 and "3 passed" in res.stdout, res.stdout
 
 
 def test_plugin_refuses_a_golden_folder_without_logs(tmp_path):
