@@ -228,7 +228,7 @@ def test_an_images_db3_bag_imports_like_its_mcap_twin_and_the_agent_pass_runs(tm
     assert row["aori_paper"] is not None and 0.0 <= row["aori_paper"] <= 1.0
     assert main(["view", str(log), "--save", str(tmp_path / "cam.rrd")]) == 0
     passed = tmp_path / "pass.mcap"
-    res = cli("replay", str(log), "--agent-pass", "--task", "chair", "--vlm", "oracle",
+    res = cli("replay", str(log), "--agent-pass", "--task", "chair", "--vlm", "standin",
               "--out", str(passed))
     assert res.returncode == 0, res.stderr
     with EpisodeLog(passed) as out:
