@@ -8,8 +8,8 @@ Example:
 It generates a house, records episodes with the offline stand-in VLM (it
 answers from each request alone: the prompt, the images and what a detector
 sees in them; not a VLM) and the offline embedder, replays them strictly (all
-must match), runs a what-if with a smaller retrieval TopK whose changed
-requests the stand-in answers, evaluates the logs, and writes a Rerun
+must match), runs what-ifs (a smaller retrieval TopK, CoDe-VLM off) whose
+changed requests the stand-in answers, evaluates the logs, and writes a Rerun
 recording. It prints
 where each file went and what to run next. It replaces its own previous
 output in --out and nothing else: a folder it did not make is never emptied.
@@ -93,11 +93,12 @@ def run(args: argparse.Namespace) -> int:
     for rep in reports:
         print(f"      {rep.path.name}: " + ("all " + str(rep.steps) + " steps match" if rep.ok
                                             else "DIVERGED: " + rep.first.describe()))
-    print("[4/5] what-if: retrieval.top_k=2 along the logged trajectories (changed requests "
-          "answered by the stand-in)")
+    print("[4/5] what-ifs along the logged trajectories (changed requests answered by the "
+          "stand-in): a smaller retrieval TopK, and CoDe-VLM off")
     for p in logs:
-        lines = whatif_log(p, ["retrieval.top_k=2"], vlm="standin").lines()
-        print("\n".join("      " + ln for ln in lines))
+        for setting in (["retrieval.top_k=2"], ["ablation.code_vlm=false"]):
+            lines = whatif_log(p, setting, vlm="standin").lines()
+            print("\n".join("      " + ln for ln in lines))
     print("[5/5] evaluate and view")
     written = _evaluate(logs, out)
     print(f"\nwrote {out}/house.png, {out}/logs/*.mcap, " + ", ".join(written))
