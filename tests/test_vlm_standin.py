@@ -273,3 +273,21 @@ def test_answer_depends_only_on_the_request_in_another_process(env3, tmp_path, p
                          cwd=ROOT, check=True,
                          env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(ROOT)})
     assert out.stdout == here
+
+
+def test_vlm_flag_sets_the_configs_backend_and_oracle_is_the_old_name(capsys):
+    from doraemon_replay.cli import common
+    from doraemon_replay.cli.main import build_parser
+
+    common._NOTICED.clear()
+    args = build_parser().parse_args(["record", "--house-seed", "3", "--out", "x", "--vlm",
+                                      "gemini"])
+    assert common.config_from(args).vlm.backend == "gemini"
+    for _ in range(2):
+        args = build_parser().parse_args(["record", "--house-seed", "3", "--out", "x", "--vlm",
+                                          "oracle"])
+        assert common.config_from(args).vlm.backend == "standin" and args.vlm == "standin"
+    err = capsys.readouterr().err
+    assert err.count("old name") == 1  # said once
+    args = build_parser().parse_args(["record", "--house-seed", "3", "--out", "x"])
+    assert common.config_from(args).vlm.backend == "standin"
