@@ -65,7 +65,7 @@ def resim(path: str | Path, out_dir: str | Path, *, overrides: Iterable[str] = (
         # A cache miss or any other failure: remove the unfinished output this command made.
         if recorder.writer is not None:
             recorder.writer.abandon()
-            target.unlink(missing_ok=True)
+            recorder.writer.partial.unlink(missing_ok=True)
         raise
     finally:
         env.close()

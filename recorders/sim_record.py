@@ -15,6 +15,7 @@ from doraemon_replay.agent.core import Agent
 from doraemon_replay.config import Config
 from doraemon_replay.embedders import TextEmbedder, make_embedder
 from doraemon_replay.errors import DoraemonError
+from doraemon_replay.outputs import Holder, claim, partial_path
 from doraemon_replay.sim.env import NavEnv
 from doraemon_replay.sim.houses import open_house
 from doraemon_replay.vlm.backends import make_backend
@@ -63,7 +64,34 @@ def planned_path(job: RecordJob) -> Path:
 
 
 def record_episode(job: RecordJob) -> dict[str, Any]:
-    """Record one episode; a summary dict (``error`` and ``exit_code`` set on failure)."""
+    """Record one episode; a summary dict (``error`` and ``exit_code`` set on failure,
+    ``skipped`` when the log exists or another live run is recording it).
+
+    The episode is claimed first (an exclusive ``NAME.mcap.claim``), so concurrent
+    runs into one folder each record their own episodes; the log is written as
+    ``NAME.mcap.partial`` and renamed when finished, so a failed run leaves no
+    ``NAME.mcap`` and a re-run records the episode again.
+    """
+    try:
+        target = planned_path(job)
+        got = claim(target)
+    except DoraemonError as exc:
+        return {"index": job.index, "error": str(exc), "exit_code": exc.exit_code}
+    if isinstance(got, Holder):
+        return {"index": job.index, "skipped": f"{target}: being recorded by {got.describe()}"}
+    try:
+        if target.exists() and not job.overwrite:
+            return {"index": job.index,
+                    "skipped": f"{target}: it exists (pass --force to overwrite it)"}
+        # A run that died left this unfinished write; the episode is recorded again from scratch.
+        partial_path(target).unlink(missing_ok=True)
+        return _record_claimed(job)
+    finally:
+        got.release()
+
+
+def _record_claimed(job: RecordJob) -> dict[str, Any]:
+    recorder: McapRecorder | None = None
     try:
         config = Config.from_dict(job.config)
         env = _env(job.house_seed, config)
@@ -83,7 +111,18 @@ def record_episode(job: RecordJob) -> dict[str, Any]:
                       doors=[(d.x, d.y) for d in spec.doors] if job.vlm == "oracle" else None)
         result = run_episode(env, agent, job.index, observers=[recorder], keep_records=False)
     except DoraemonError as exc:
+        _abandon(recorder)
         return {"index": job.index, "error": str(exc), "exit_code": exc.exit_code}
+    except BaseException:
+        _abandon(recorder)
+        raise
     return {"index": job.index, "path": str(recorder.path), "target": result.episode.task.category,
             "success": result.success, "spl": result.spl, "steps": result.steps,
             "path_length": result.path_length, "stop_reason": result.stop_reason}
+
+
+def _abandon(recorder: McapRecorder | None) -> None:
+    """Leave a failed episode's log as ``NAME.mcap.partial`` (never under its final name)."""
+    if recorder is not None and recorder.writer is not None:
+        recorder.writer.abandon()
+        recorder.writer = None

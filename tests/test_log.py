@@ -202,7 +202,8 @@ def test_sigkill_mid_episode_leaves_every_completed_step(tmp_path):
                 break
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(timeout=60)
-    [log] = list(out.glob("*.mcap"))
+    assert list(out.glob("*.mcap")) == []  # an unfinished log never has the final name
+    [log] = list(out.glob("*.mcap.partial"))
     assert check(log).status == "damaged"
     salvaged = tmp_path / "salvaged.mcap"
     steps, _ = recover(log, salvaged)

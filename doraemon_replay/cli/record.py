@@ -6,10 +6,14 @@ Example:
     doraemon record --house-seed 3 --episodes 20 --workers 2 --out logs/ --set retrieval.top_k=12
     GEMINI_API_KEY=... doraemon record --house-seed 3 --episodes 2 --vlm gemini --out logs/
 
-Files are named house<S>_ep<NNN>_seed<episode seed>.mcap and written in place
-from the first step, so a killed recorder leaves its file where you look
-(`doraemon doctor FILE --recover OUT` salvages it). An existing log is never
-overwritten without --force: it is skipped, and the skip is reported. The
+Files are named house<S>_ep<NNN>_seed<episode seed>.mcap. Each is written as
+NAME.mcap.partial from the first step and renamed when the episode ends (an
+interrupted one too, marked so), so a failed or killed recorder leaves only the
+.partial (`doraemon doctor FILE.partial --recover OUT` salvages it) and a re-run
+records that episode again. An existing log is never overwritten without
+--force: it is skipped, and the skip is reported. Runs sharing one --out folder
+each claim their episodes (NAME.mcap.claim), so none records another's; the
+claim of a process that is gone is taken over. The
 files are the same whatever --workers is. With --vlm oracle the answers come
 from the simulator's ground truth and every log says so.
 """
@@ -17,7 +21,6 @@ from the simulator's ground truth and every log says so.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from tqdm import tqdm
 
@@ -31,6 +34,7 @@ from doraemon_replay.cli.common import (
 )
 from doraemon_replay.errors import InputError
 from doraemon_replay.executor import make_executor
+from doraemon_replay.outputs import make_folder
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -59,10 +63,7 @@ def run(args: argparse.Namespace) -> int:
         overrides.append(f"sim.max_steps={args.max_steps}")
     args.overrides = overrides
     config = config_from(args)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"{out} exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
+    out = make_folder(args.out)
     jobs = []
     for index in range(args.first_episode, args.first_episode + args.episodes):
         job = RecordJob(args.house_seed, index, str(out), config.to_dict(), vlm=args.vlm,
@@ -79,6 +80,9 @@ def run(args: argparse.Namespace) -> int:
     with tqdm(total=len(jobs), desc="record", unit="ep") as bar:
         for _, res in make_executor(args.workers).run(record_episode, jobs):
             bar.update(1)
+            if "skipped" in res:
+                tqdm.write(f"skip {res['skipped']}")
+                continue
             if "error" in res:
                 failures.append(res)
                 tqdm.write(f"episode {res['index']}: error: {res['error']}")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import base64
 import json
+import os
 import queue
 import threading
 from collections.abc import Iterable
@@ -39,6 +40,13 @@ from doraemon_replay.log.schema import (
     SEGMENTATION,
     TF,
     schema_bytes,
+)
+from doraemon_replay.outputs import (
+    OutputExists,
+    check_output,
+    output_error,
+    partial_path,
+    publish,
 )
 from doraemon_replay.quantize import depth_to_mm
 from doraemon_replay.types import CameraIntrinsics, Observation, Pose
@@ -73,13 +81,34 @@ def embedding_from(payload: dict[str, Any]) -> np.ndarray:
     return np.frombuffer(base64.b64decode(payload["data_b64"]), dtype="<f4").astype(np.float32)
 
 
+def _open_partial(path: Path, *, overwrite: bool) -> Path:
+    """Check ``path`` may be written and claim ``path.partial`` for writing."""
+    check_output(path, force=overwrite)
+    partial = partial_path(path)
+    if partial.exists() and not overwrite:
+        raise OutputExists(f"{partial} exists: an unfinished earlier write (salvage it with "
+                           f"'doraemon doctor {partial} --recover OUT.mcap', or remove it)")
+    try:
+        partial.touch()
+    except OSError as exc:
+        raise output_error(partial, exc) from None
+    return partial
+
+
+def _surfaced(partial: Path, exc: BaseException) -> BaseException:
+    """A writer-thread error as the caller sees it: an OS error is one input-error line."""
+    return output_error(partial, exc) if isinstance(exc, OSError) else exc
+
+
 class LogWriter:
     """One MCAP episode log. Use as a context manager or call :meth:`close`."""
 
     def __init__(self, path: str | Path, metadata: dict[str, str], *, overwrite: bool = False,
                  extra_topics: Iterable[str] = ()) -> None:
         self.path = Path(path)
-        self._fh: IO[bytes] = self.path.open("wb" if overwrite else "xb")
+        # Written as NAME.partial and renamed on close: NAME never holds an unfinished log.
+        self.partial = _open_partial(self.path, overwrite=overwrite)
+        self._fh: IO[bytes] = self.partial.open("wb")
         self._mcap = Writer(self._fh, compression=CompressionType.ZSTD, index_types=IndexType.ALL,
                             enable_crcs=True, enable_data_crcs=True)
         self._mcap.start(profile=PROFILE, library=LIBRARY)
@@ -142,10 +171,15 @@ class LogWriter:
         try:
             if self._error is None:
                 self._mcap.finish()
+                self._fh.flush()
+                os.fsync(self._fh.fileno())
+        except OSError as exc:
+            self._error = exc
         finally:
             self._fh.close()
         if self._error is not None:
-            raise self._error
+            raise _surfaced(self.partial, self._error)
+        publish(self.partial, self.path)
 
     def abandon(self) -> None:
         """Stop writing without a summary (the file stays as a crash would leave it)."""
@@ -163,7 +197,7 @@ class LogWriter:
 
     def _put(self, item: tuple[Any, ...]) -> None:
         if self._error is not None:
-            raise self._error
+            raise _surfaced(self.partial, self._error)
         if self._closed:
             raise RuntimeError(f"{self.path}: the log is closed")
         self._queue.put(item)

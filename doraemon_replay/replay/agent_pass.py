@@ -97,7 +97,7 @@ def agent_pass(path: str | Path, out: str | Path, *, task: str | None, vlm: str 
             writer.json(EPISODE, t_now[0], {**episode, "target": category})
         except BaseException:
             writer.abandon()
-            out.unlink(missing_ok=True)
+            writer.partial.unlink(missing_ok=True)
             raise
         writer.close()
     return {"out": str(out), "steps": steps, "nodes": len(agent.topo), "vlm": vlm,
