@@ -239,6 +239,12 @@ class Config:
     vlm: VlmConfig = field(default_factory=VlmConfig)
     ablation: AblationConfig = field(default_factory=AblationConfig)
 
+    def __post_init__(self) -> None:
+        # Every way of building a config (preset, stored config, --set) passes here.
+        from doraemon_replay.config_ranges import check
+
+        check(self)
+
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 

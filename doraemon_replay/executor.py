@@ -8,9 +8,14 @@ finishes while every output file stays independent of the worker count.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
+import os
+import signal
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
 T = TypeVar("T")
@@ -22,27 +27,125 @@ class Executor(Protocol):
 
 
 class SerialExecutor:
-    """In this process, in order (``--workers 1``)."""
+    """In this process, in order (``--workers 1``). SIGTERM stops it as Ctrl-C does."""
 
     def run(self, fn: Callable[[T], R], items: Sequence[T]) -> Iterator[tuple[int, R]]:
-        for i, item in enumerate(items):
-            yield i, fn(item)
+        with _handling((signal.SIGTERM,), _raise_interrupt):
+            for i, item in enumerate(items):
+                yield i, fn(item)
 
 
 class ProcessExecutor:
-    """A pool of ``workers`` fresh (spawned) processes: no GL context or RNG is inherited."""
+    """A pool of ``workers`` fresh (spawned) processes: no GL context or RNG is inherited.
+
+    Ctrl-C (SIGINT to the whole process group) and ``kill -INT`` / ``kill -TERM``
+    of this process alone stop the pool the same way: each worker finishes the
+    task in progress as interrupted (the task sees KeyboardInterrupt: a recorder
+    closes its log marked ``interrupted``), starts no other, and prints nothing;
+    then :meth:`run` raises KeyboardInterrupt (exit 130) once every worker is done.
+    """
 
     def __init__(self, workers: int) -> None:
         self.workers = workers
 
     def run(self, fn: Callable[[T], R], items: Sequence[T]) -> Iterator[tuple[int, R]]:
         ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx) as pool:
-            pending: dict[Any, int] = {pool.submit(fn, item): i for i, item in enumerate(items)}
-            while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in sorted(done, key=lambda f: pending[f]):
-                    yield pending.pop(fut), fut.result()
+        stop = _Stop()
+        with ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
+                                 initializer=_worker_init) as pool:
+            with _handling((signal.SIGINT, signal.SIGTERM), lambda *_: stop.request(pool)):
+                pending: dict[Any, int] = {pool.submit(_Task(fn), item): i
+                                           for i, item in enumerate(items)}
+                while pending:
+                    done, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                    for fut in sorted(done, key=lambda f: pending[f]):
+                        index = pending.pop(fut)
+                        if fut.cancelled():
+                            continue
+                        result = fut.result()
+                        if not isinstance(result, _Interrupted):
+                            yield index, result
+                    if stop.requested:
+                        for fut in pending:
+                            fut.cancel()
+        if stop.requested:
+            raise KeyboardInterrupt
+
+
+class _Stop:
+    """The parent's side of a stop: tell every worker once, remember it."""
+
+    def __init__(self) -> None:
+        self.requested = False
+
+    def request(self, pool: ProcessPoolExecutor) -> None:
+        if self.requested:
+            return
+        self.requested = True
+        for proc in list(getattr(pool, "_processes", {}).values()):
+            with contextlib.suppress(OSError, AttributeError, TypeError):
+                os.kill(proc.pid, signal.SIGTERM)
+
+
+@dataclass(frozen=True)
+class _Interrupted:
+    """What a worker returns for a task it stopped (or never started) on a stop request."""
+
+    started: bool
+
+
+class _Task:
+    """``fn`` as a worker runs it: marked busy, and a stop turns into a quiet result."""
+
+    def __init__(self, fn: Callable[[Any], Any]) -> None:
+        self.fn = fn
+
+    def __call__(self, item: Any) -> Any:
+        global _BUSY
+        if _STOPPING:
+            return _Interrupted(started=False)
+        _BUSY = True
+        try:
+            return self.fn(item)
+        except KeyboardInterrupt:
+            return _Interrupted(started=True)
+        finally:
+            _BUSY = False
+
+
+_BUSY = False
+_STOPPING = False
+
+
+def _worker_init() -> None:
+    """In each worker: Ctrl-C reaches the parent, which stops the workers with SIGTERM."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _worker_stop)
+
+
+def _worker_stop(signum: int, frame: Any) -> None:
+    global _STOPPING
+    _STOPPING = True
+    if _BUSY:
+        raise KeyboardInterrupt
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def _handling(signals: Sequence[int], handler: Callable[[int, Any], None]) -> Iterator[None]:
+    """Install ``handler`` for ``signals`` (main thread only) and restore the old ones."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {s: signal.signal(s, handler) for s in signals}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 def make_executor(workers: int) -> Executor:

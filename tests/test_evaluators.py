@@ -184,7 +184,7 @@ def test_eval_skips_unreadable_logs_and_compares_two_groups(tmp_path):
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"nope")
     res = cli("eval", str(GOLDEN[0]), str(junk), "--by", "house_seed")
-    assert res.returncode == 0 and "skipped" in res.stdout and "junk.mcap" in res.stdout
+    assert res.returncode == 0 and "skipped" in res.stderr and "junk.mcap" in res.stderr
     assert cli("eval", str(GOLDEN[0]), str(junk), "--strict").returncode == 3
     assert cli("eval", str(junk)).returncode == 3
     two = cli("eval", *map(str, GOLDEN), "--by", "house_seed")

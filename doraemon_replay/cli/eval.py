@@ -96,9 +96,10 @@ def run(args: argparse.Namespace) -> int:
     bad = [d for d in done if "error" in d]
     good = [d for d in done if "row" in d]
     for d in bad:
-        say(f"skipped {d['path']}: {d['error']}")
+        print(f"skipped {d['path']}: {d['error']}", file=sys.stderr)
     if not good:
-        raise InputError(f"none of the {len(jobs)} logs could be read")
+        raise InputError(f"none of the {len(jobs)} logs could be read"
+                         + (f"; {bad[0]['error']}" if len(bad) == 1 else ""))
     rows = pd.DataFrame([d["row"] for d in good])
     if args.json:
         records = [{k: _clean(v) for k, v in r.items()} for r in rows.to_dict(orient="records")]

@@ -8,10 +8,13 @@ interrupted; 70 an internal error (a bug: rerun with --debug and report it).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import os
 import sys
 import traceback
 from collections.abc import Sequence
+from typing import Any
 
 from doraemon_replay import __version__
 from doraemon_replay.cli.common import OneLineParser
@@ -57,6 +60,52 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return 2
     debug = bool(getattr(args, "debug", False))
+    stdout = sys.stdout
+    safe = PipeSafe(stdout)
+    sys.stdout = safe  # type: ignore[assignment]
+    try:
+        return _run(args, debug)
+    finally:
+        safe.flush()  # while a closed pipe is still caught here, not at interpreter exit
+        sys.stdout = stdout
+
+
+class PipeSafe:
+    """Standard output that a closed pipe (``doraemon doctor ... | head -1``) cannot break:
+    once the reader is gone, output is dropped and the verb finishes with its own exit code."""
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+        self.closed_pipe = False
+
+    def write(self, text: str) -> int:
+        if not self.closed_pipe:
+            try:
+                return int(self._stream.write(text) or 0)
+            except BrokenPipeError:
+                self._gone()
+        return len(text)
+
+    def flush(self) -> None:
+        if not self.closed_pipe:
+            try:
+                self._stream.flush()
+            except BrokenPipeError:
+                self._gone()
+
+    def _gone(self) -> None:
+        self.closed_pipe = True
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            # Point the descriptor at /dev/null so the interpreter's last flush succeeds too.
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, self._stream.fileno())
+            os.close(devnull)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
+def _run(args: argparse.Namespace, debug: bool) -> int:
     try:
         return int(args._run(args) or 0)
     except DoraemonError as exc:

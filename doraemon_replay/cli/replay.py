@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -95,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     done = [r for r in results if r is not None]
     unreadable = [r for r in done if "unreadable" in r]
     for r in unreadable:
-        tqdm.write(f"{r['log']}: unreadable: {r['unreadable']}")
+        tqdm.write(f"{r['log']}: unreadable: {r['unreadable']}", file=sys.stderr)
     if args.overrides:
         for r in done:
             if "lines" in r:

@@ -2,13 +2,17 @@
 
 :func:`check` returns a verdict: ``healthy`` (exit 0), ``damaged`` (exit 1)
 or ``foreign`` (exit 3, not a log of ours: random bytes, a ROS 2 bag). It
-checks the summary and indexes, CRCs, the schema version, a step sequence
-without gaps, that every image decodes and that the episode record exists.
+checks the summary and indexes, CRCs, the schema version, every JSON record
+and the metadata against the same rules the reader applies
+(:mod:`doraemon_replay.log.validate`, every bad record listed), a step
+sequence without gaps, that every image decodes and that the episode record
+exists. A log that does not open is counted as far as ``--recover`` could
+salvage it.
 
-:func:`recover` reads a damaged file record by record with the streaming
-reader (which yields every whole record before the damage), keeps the steps
-that were completed, and writes them to a new valid log marked
-``recovered``; the input is never touched.
+:func:`recover` reads a damaged file record by record, skipping any chunk that
+fails its CRC or does not decompress and any JSON record that fails
+validation, keeps every completed step before and after them, and writes
+them to a new valid log marked ``recovered``; the input is never touched.
 """
 
 from __future__ import annotations
@@ -18,20 +22,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mcap.records import Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Chunk, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, IndexType, Writer
 
-from doraemon_replay.errors import InputError
 from doraemon_replay.log.errors import DamagedLog, LogError, NotOurLog
 from doraemon_replay.log.reader import (
     READ_ERRORS,
     EpisodeLog,
     check_magic,
     decode_png,
+    json_record,
 )
 from doraemon_replay.log.schema import DEPTH, EPISODE, METADATA_NAME, RGB, SEGMENTATION, STEP
+from doraemon_replay.log.validate import RECORDS, BadRecord, metadata_problems, problem, where
 from doraemon_replay.log.writer import LIBRARY
+from doraemon_replay.outputs import atomic_output, check_output
 
 
 @dataclass
@@ -57,11 +63,11 @@ class Verdict:
 def check(path: str | Path) -> Verdict:
     path = Path(path)
     try:
-        log = EpisodeLog(path)
+        log = EpisodeLog(path, validate=False)
     except NotOurLog as exc:
         return Verdict(path, "foreign", [str(exc)])
     except DamagedLog as exc:
-        return Verdict(path, "damaged", [str(exc)])
+        return _damaged_verdict(path, exc)
     except LogError as exc:  # a newer schema: not damage, and not ours to read
         return Verdict(path, "foreign", [str(exc)])
     v = Verdict(path, "healthy")
@@ -70,16 +76,24 @@ def check(path: str | Path) -> Verdict:
             lacks = log.metadata.get("recovered_lacks", "")
             v.notes.append(f"recovered from {log.metadata.get('recovered_from', '?')}"
                            + (f"; lacks: {lacks}" if lacks else ""))
+        v.problems += [f"bad {p}" for p in metadata_problems(log.metadata)]
         expected = 0
         images = 0
         episode = None
         try:
             for m in log.messages():
+                if m.topic in RECORDS:
+                    what = problem(m.topic, m.data)
+                    if what is not None:
+                        v.problems.append(f"bad record on {where(m.topic, m.data, m.log_time)}: "
+                                          f"{what}")
+                        continue
                 if m.topic == STEP:
-                    if int(m.data["step"]) != expected:
-                        v.problems.append(f"step sequence jumps from {expected - 1} to "
-                                          f"{m.data['step']}")
-                    expected = int(m.data["step"]) + 1
+                    step = int(m.data["step"])
+                    if step != expected:
+                        jump = f"step sequence jumps from {expected - 1} to {step}"
+                        (v.notes if log.recovered else v.problems).append(jump)
+                    expected = step + 1
                     v.steps += 1
                 elif m.topic in (RGB, DEPTH, SEGMENTATION):
                     try:
@@ -90,6 +104,8 @@ def check(path: str | Path) -> Verdict:
                                           "not decode")
                 elif m.topic == EPISODE:
                     episode = m.data
+        except BadRecord as exc:  # a record that is not JSON ends what can be read
+            v.problems.append(str(exc))
         except DamagedLog as exc:
             v.problems.append(str(exc))
         if episode is None and not log.recovered:
@@ -101,34 +117,81 @@ def check(path: str | Path) -> Verdict:
     return v
 
 
-def recover(path: str | Path, out: str | Path) -> tuple[int, list[str]]:
-    """Salvage the completed steps of ``path`` into a new log ``out``; (steps, what it lacks)."""
-    path, out = Path(path), Path(out)
-    if out.resolve() == path.resolve():
-        raise InputError(f"{out}: --recover must name a new file, never the input")
-    if out.exists():
-        raise InputError(f"{out} exists; choose a new file name (nothing is overwritten)")
-    check_magic(path)
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    messages: list[Message] = []
+def _damaged_verdict(path: Path, exc: DamagedLog) -> Verdict:
+    """A log that does not open: say how many steps ``--recover`` would salvage."""
+    v = Verdict(path, "damaged", [str(exc)])
+    try:
+        scan = _scan(path)
+    except LogError:
+        return v
+    if scan.metadata is None:
+        v.notes.append("no doraemon.episode metadata survives: nothing to recover")
+        return v
+    topic_of = {cid: ch.topic for cid, ch in scan.channels.items()}
+    v.steps = sum(1 for m in scan.messages if topic_of.get(m.channel_id) == STEP)
+    if scan.bad_chunks:
+        v.problems.append(f"{scan.bad_chunks} chunk(s) fail their CRC or do not decompress")
+    v.notes.append(f"{v.steps} steps can be salvaged: doraemon doctor {path} --recover OUT.mcap")
+    return v
+
+
+@dataclass
+class _Scan:
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    messages: list[Message] = field(default_factory=list)
     metadata: dict[str, str] | None = None
+    bad_chunks: int = 0
+    bad_records: list[str] = field(default_factory=list)
+
+
+def _scan(path: Path) -> _Scan:
+    """Every whole record of ``path`` in file order; a chunk that fails its CRC or does not
+    decompress is skipped (and counted) and reading goes on after it."""
+    check_magic(path)
+    scan = _Scan()
+
+    def take(record: Any) -> None:
+        if isinstance(record, Schema):
+            scan.schemas[record.id] = record
+        elif isinstance(record, Channel):
+            scan.channels[record.id] = record
+        elif isinstance(record, Message):
+            scan.messages.append(record)
+        elif isinstance(record, Metadata) and record.name == METADATA_NAME:
+            scan.metadata = dict(record.metadata)
+
     with path.open("rb") as fh:
         try:
-            for record in StreamReader(fh, validate_crcs=True).records:
-                if isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                elif isinstance(record, Message):
-                    messages.append(record)
-                elif isinstance(record, Metadata) and record.name == METADATA_NAME:
-                    metadata = dict(record.metadata)
+            for record in StreamReader(fh, emit_chunks=True, validate_crcs=False).records:
+                if isinstance(record, Chunk):
+                    try:
+                        inner = breakup_chunk(record, validate_crc=True)
+                    except READ_ERRORS:
+                        scan.bad_chunks += 1
+                        continue
+                    for r in inner:
+                        take(r)
+                else:
+                    take(record)
         except READ_ERRORS:
-            pass  # everything whole before the damage has been read
-    if metadata is None:
+            pass  # everything whole before the truncation has been read
+    return scan
+
+
+def recover(path: str | Path, out: str | Path, *, force: bool = False) -> tuple[int, list[str]]:
+    """Salvage the completed steps of ``path`` into a new log ``out``; (steps, what it lacks).
+
+    Chunks that fail their CRC and JSON records that fail validation are
+    skipped; every intact step before and after them is kept.
+    """
+    path, out = Path(path), Path(out)
+    check_output(out, force=force, inputs=[path], flag="--recover")
+    scan = _scan(path)
+    if scan.metadata is None:
         raise NotOurLog(f"{path}: no doraemon.episode metadata survives: nothing to recover")
-    topic_of = {cid: ch.topic for cid, ch in channels.items()}
+    topic_of = {cid: ch.topic for cid, ch in scan.channels.items()}
+    messages, bad = _valid_messages(path, scan, topic_of)
     step_times = [m.log_time for m in messages if topic_of.get(m.channel_id) == STEP]
     has_episode = any(topic_of.get(m.channel_id) == EPISODE for m in messages)
     last = max(step_times) if step_times else -1
@@ -137,25 +200,50 @@ def recover(path: str | Path, out: str | Path) -> tuple[int, list[str]]:
             or (topic_of.get(m.channel_id) not in {STEP, RGB, DEPTH, SEGMENTATION}
             and m.log_time <= max(last, 0))]
     lacks = [] if has_episode else ["episode record"]
-    meta = dict(metadata)
+    if scan.bad_chunks:
+        lacks.append(f"{scan.bad_chunks} damaged chunk(s)")
+    if bad:
+        lacks.append(f"{bad} bad record(s)")
+    meta = dict(scan.metadata)
     meta.update({"recovered": "true", "recovered_from": path.name,
                  "recovered_lacks": ", ".join(lacks), "recovered_steps": str(len(step_times))})
-    with out.open("xb") as fh:
-        w = Writer(fh, compression=CompressionType.ZSTD, index_types=IndexType.ALL,
-                   enable_crcs=True, enable_data_crcs=True)
-        w.start(profile="", library=LIBRARY)
-        w.add_metadata(METADATA_NAME, dict(sorted(meta.items())))
-        sid_map = {sid: w.register_schema(s.name, s.encoding, s.data)
-                   for sid, s in sorted(schemas.items())}
-        cid_map = {cid: w.register_channel(ch.topic, ch.message_encoding,
-                                           sid_map.get(ch.schema_id, 0), dict(ch.metadata))
-                   for cid, ch in sorted(channels.items())}
-        for m in keep:
-            if m.channel_id in cid_map:
-                w.add_message(cid_map[m.channel_id], log_time=m.log_time, data=m.data,
-                              publish_time=m.publish_time, sequence=m.sequence)
-        w.finish()
+    with atomic_output(out, force=force, inputs=[path], flag="--recover") as part:
+        with part.open("wb") as fh:
+            w = Writer(fh, compression=CompressionType.ZSTD, index_types=IndexType.ALL,
+                       enable_crcs=True, enable_data_crcs=True)
+            w.start(profile="", library=LIBRARY)
+            w.add_metadata(METADATA_NAME, dict(sorted(meta.items())))
+            sid_map = {sid: w.register_schema(s.name, s.encoding, s.data)
+                       for sid, s in sorted(scan.schemas.items())}
+            cid_map = {cid: w.register_channel(ch.topic, ch.message_encoding,
+                                               sid_map.get(ch.schema_id, 0), dict(ch.metadata))
+                       for cid, ch in sorted(scan.channels.items())}
+            for m in keep:
+                if m.channel_id in cid_map:
+                    w.add_message(cid_map[m.channel_id], log_time=m.log_time, data=m.data,
+                                  publish_time=m.publish_time, sequence=m.sequence)
+            w.finish()
     return len(step_times), lacks
+
+
+def _valid_messages(path: Path, scan: _Scan,
+                    topic_of: dict[int, str]) -> tuple[list[Message], int]:
+    """The scanned messages without the JSON records that fail validation (and their count)."""
+    kept: list[Message] = []
+    bad = 0
+    for m in scan.messages:
+        topic = topic_of.get(m.channel_id)
+        if topic in RECORDS:
+            try:
+                data = json_record(path, topic, m.data, m.log_time)
+            except BadRecord:
+                bad += 1
+                continue
+            if problem(topic, data) is not None:
+                bad += 1
+                continue
+        kept.append(m)
+    return kept, bad
 
 
 def verdict_json(v: Verdict) -> dict[str, Any]:

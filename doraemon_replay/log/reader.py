@@ -37,6 +37,7 @@ from doraemon_replay.log.schema import (
     VLM,
     major_of,
 )
+from doraemon_replay.log.validate import BadRecord, check_metadata, check_record
 from doraemon_replay.quantize import mm_to_depth
 from doraemon_replay.types import CameraIntrinsics, Observation, Pose
 
@@ -86,8 +87,11 @@ def check_magic(path: Path) -> None:
 class EpisodeLog:
     """An opened, checked log. Iterate its messages, steps, VLM records and frames."""
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, *, validate: bool = True) -> None:
+        """Open and check ``path``; with ``validate`` (the default) the metadata and every
+        JSON record are checked as read (:mod:`doraemon_replay.log.validate`)."""
         self.path = Path(path)
+        self.validate = validate
         check_magic(self.path)
         self._fh = self.path.open("rb")
         try:
@@ -129,6 +133,12 @@ class EpisodeLog:
             else:
                 self.metadata[key] = value
         self._schemas = {sid: s.name for sid, s in summary.schemas.items()}
+        if validate:
+            try:
+                check_metadata(self.path, self.metadata)
+            except BaseException:
+                self._fh.close()
+                raise
 
     def close(self) -> None:
         self._fh.close()
@@ -161,7 +171,9 @@ class EpisodeLog:
                                                                    log_time_order=False):
                 name = schema.name if schema else ""
                 if channel.message_encoding == "json":
-                    data: Any = json.loads(msg.data)
+                    data: Any = json_record(self.path, channel.topic, msg.data, msg.log_time)
+                    if self.validate:
+                        check_record(self.path, channel.topic, data, msg.log_time)
                 elif name in fx.MESSAGE_TYPES:
                     data = fx.MESSAGE_TYPES[name].FromString(msg.data)
                 else:
@@ -204,6 +216,16 @@ class EpisodeLog:
                 pending = {}
 
         yield from prefetch(lambda b: (b[0], observation_from(*b)), bundles())
+
+
+def json_record(path: Path, topic: str, data: bytes, log_time: int) -> Any:
+    """A JSON message decoded; text that is not JSON is a :class:`BadRecord`."""
+    try:
+        return json.loads(data)
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise BadRecord(f"{path}: bad record on {topic} at t={log_time} ns: not JSON "
+                        f"({type(exc).__name__}); the log is damaged or was edited: "
+                        "'doraemon doctor' lists every bad record") from None
 
 
 def decode_png(data: bytes, *, rgb: bool) -> np.ndarray:
