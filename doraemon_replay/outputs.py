@@ -90,21 +90,22 @@ def check_output(path: str | Path, *, force: bool = False, inputs: Iterable[str 
                              "file in a folder you can write to")
         if not force:
             raise OutputExists(f"{out} exists; pass --force to overwrite it")
-    make_folder(out.parent)
+    make_folder(out.parent, purpose=f"cannot write {out}: ")
     return out
 
 
-def make_folder(folder: str | Path) -> Path:
-    """Create ``folder`` and its parents; a failure is an :class:`InputError`."""
+def make_folder(folder: str | Path, *, purpose: str = "") -> Path:
+    """Create ``folder`` and its parents; a failure is an :class:`InputError` (its message
+    starts with ``purpose``)."""
     d = Path(folder)
     if d.is_dir():
         return d
     if d.exists():
-        raise InputError(f"{d} exists and is not a folder; choose another location")
+        raise InputError(f"{purpose}{d} exists and is not a folder; choose another location")
     try:
         d.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise InputError(f"cannot create the folder {d}: {exc.strerror or exc}; "
+        raise InputError(f"{purpose}cannot create the folder {d}: {exc.strerror or exc}; "
                          f"{_HINTS.get(exc.errno or 0, 'choose another location')}") from None
     return d
 

@@ -14,9 +14,13 @@ Example:
             send_to_robot(decision.action)
 
 Each step's frame is written and flushed at once; its step record follows
-when the next pose arrives (it holds ``pose_after``) or on close, so a
-killed process leaves every step but the last recoverable with
-``doraemon doctor --recover``. Times are the robot's own clock, relative to the
+when the next pose arrives (it holds ``pose_after``) or on close, where the
+last step's outcome is what the caller reports (``close(final_pose=...,
+moved=...)``) or, unreported, recorded as unknown (null), never invented. The
+log is written as ``NAME.mcap.partial`` and renamed when closed, so a killed
+process leaves every step but the last recoverable with ``doraemon doctor
+NAME.mcap.partial --recover OUT.mcap``, and an existing log is never
+overwritten unless ``overwrite=True``. Times are the robot's own clock, relative to the
 first step. VLM records of the agent's cache reach the log through
 :meth:`vlm_sink`.
 """
@@ -62,6 +66,7 @@ class LiveRecorder:
         self._last_pose: Pose | None = None
         self._path = 0.0
         self._steps = 0
+        self._closed = False
         self.task = task
 
     def vlm_sink(self, record: dict[str, Any]) -> None:
@@ -115,24 +120,34 @@ class LiveRecorder:
         self._steps += 1
         self._writer.end_step()
 
-    def _flush_pending(self, after: Pose, moved: float | None) -> None:
+    def _flush_pending(self, after: Pose | None, moved: float | None) -> None:
+        """Write the pending step with what happened after it (``None``: not known)."""
         assert self._pending is not None and self._last_pose is not None
         step = self._pending
-        dist = moved if moved is not None else math.hypot(after.x - self._last_pose.x,
-                                                          after.y - self._last_pose.y)
-        step["pose_after"] = after.to_dict()
-        step["moved"] = float(dist)
-        self._path += float(dist)
+        dist = moved
+        if dist is None and after is not None:
+            dist = math.hypot(after.x - self._last_pose.x, after.y - self._last_pose.y)
+        step["pose_after"] = after.to_dict() if after is not None else None
+        step["moved"] = float(dist) if dist is not None else None
+        self._path += float(dist or 0.0)
         self._writer.json(STEP, step["t_ns"], step)
         self._pending = None
 
-    def close(self, *, success: bool | None = None, stop_reason: str = "closed") -> None:
+    def close(self, *, success: bool | None = None, stop_reason: str = "closed",
+              final_pose: Pose | None = None, moved: float | None = None) -> None:
+        """Finish the log. ``final_pose`` and ``moved`` are what the last step did (where the
+        robot ended up, how far it went); without them that step's outcome is recorded as
+        unknown, not guessed."""
+        if self._closed:
+            return
+        self._closed = True
         if self._pending is not None and self._last_pose is not None:
-            self._flush_pending(self._last_pose, 0.0)
+            self._flush_pending(final_pose, moved)
+        last = final_pose or self._last_pose
         self._writer.json(EPISODE, self._t, {
             "success": success, "spl": None, "path_length": self._path, "geodesic_distance": None,
             "steps": self._steps, "stop_reason": stop_reason, "target": self.task,
-            "final_pose": self._last_pose.to_dict() if self._last_pose else None,
+            "final_pose": last.to_dict() if last else None,
             "found_object": None, "interrupted": stop_reason == "interrupted"})
         self._writer.close()
 

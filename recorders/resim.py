@@ -10,6 +10,7 @@ from typing import Any
 from doraemon_replay.agent.core import Agent
 from doraemon_replay.errors import InputError
 from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.outputs import make_folder
 from doraemon_replay.replay.session import rebuild
 from doraemon_replay.sim.build import compile_house
 from doraemon_replay.sim.env import NavEnv
@@ -39,7 +40,7 @@ def resim(path: str | Path, out_dir: str | Path, *, overrides: Iterable[str] = (
         raise InputError(f"{target} is the input log; choose another --out folder")
     if target.exists() and not force:
         raise InputError(f"{target} exists; pass --force to overwrite it")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    make_folder(out_dir)
     backend = None
     if cache_mode == "fallback":
         if vlm is None:

@@ -17,7 +17,7 @@ import argparse
 from pathlib import Path
 
 from doraemon_replay.cli.common import add_debug_flag
-from doraemon_replay.errors import InputError
+from doraemon_replay.outputs import atomic_output, check_output
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -40,11 +40,9 @@ def run(args: argparse.Namespace) -> int:
     from doraemon_replay.log.reader import EpisodeLog
     from doraemon_replay.vlm.cache import ResponseCache
 
-    out = Path(args.out)
-    if out.exists() and not args.force:
-        raise InputError(f"{out} exists; pass --force to overwrite it")
-    cache = ResponseCache()
     sources = args.logs if args.action == "export" else args.caches
+    out = check_output(args.out, force=args.force, inputs=sources)
+    cache = ResponseCache()
     for src in sources:
         before = len(cache)
         if args.action == "export":
@@ -52,9 +50,37 @@ def run(args: argparse.Namespace) -> int:
                 for record in log.vlm_records():
                     cache.add(record)
         else:
+            _check_cache_file(Path(src))
             for record in ResponseCache.load(Path(src)).records():
                 cache.add(record)
         print(f"{src}: {len(cache) - before} new answers")
-    cache.save(out)
+    with atomic_output(out, force=args.force, inputs=sources) as part:
+        cache.save(part)
     print(f"wrote {len(cache)} answers to {out}")
     return 0
+
+
+def _check_cache_file(path: Path) -> None:
+    """Each record line of a cache file checked as a log's /doraemon/vlm record is."""
+    import json
+
+    from doraemon_replay.errors import InputError
+    from doraemon_replay.log.schema import VLM
+    from doraemon_replay.log.validate import problem
+
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError):
+        return  # ResponseCache.load names what is wrong with the file itself
+    for number, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except (json.JSONDecodeError, RecursionError):
+            raise InputError(f"{path}, line {number}: not JSON; the cache file is damaged "
+                             "or was edited") from None
+        what = problem(VLM, record)
+        if what is not None:
+            raise InputError(f"{path}, line {number}: bad cache record: {what}; the cache "
+                             "file is damaged or was edited")

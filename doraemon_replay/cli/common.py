@@ -28,6 +28,14 @@ def non_negative_int(text: str) -> int:
     return value
 
 
+def seed_int(text: str) -> int:
+    """A seed or an index: a non-negative integer below 2**63 (logs and tables hold int64)."""
+    value = non_negative_int(text)
+    if value >= 2**63:
+        raise argparse.ArgumentTypeError(f"expected an integer below 2**63, got {text!r}")
+    return value
+
+
 def positive_int(text: str) -> int:
     value = non_negative_int(text)
     if value == 0:
@@ -43,7 +51,7 @@ def add_config_flags(p: argparse.ArgumentParser) -> None:
 
 
 def add_house_flags(p: argparse.ArgumentParser, *, default_seed: int | None = 0) -> None:
-    p.add_argument("--house-seed", type=non_negative_int, default=default_seed, metavar="S",
+    p.add_argument("--house-seed", type=seed_int, default=default_seed, metavar="S",
                    help=f"seed of the generated house (default: {default_seed})")
     p.add_argument("--mjcf", default=None, metavar="FILE",
                    help="use your own MJCF scene instead of a generated house")

@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +31,13 @@ from tqdm import tqdm
 from doraemon_replay.cli.common import add_debug_flag, positive_int
 from doraemon_replay.errors import DoraemonError, InputError
 from doraemon_replay.executor import make_executor
+from doraemon_replay.outputs import (
+    atomic_output,
+    check_output,
+    make_folder,
+    output_error,
+    publish,
+)
 
 AORI_NOTE = ("AORI paper: the paper's variant over the camera's visible region (grid {grid} m, "
              "explore threshold {thr}); AORI position: the authors' code's variant (grid "
@@ -48,7 +57,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="skip the paper AORI (it decodes every depth image)")
     p.add_argument("--strict", action="store_true", help="exit 3 on any unreadable log")
     p.add_argument("--workers", type=positive_int, default=1, metavar="K")
-    p.add_argument("--force", action="store_true", help="overwrite --out / --csv files")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite --out / --csv files and existing figures in --plots")
     add_debug_flag(p)
 
 
@@ -75,13 +85,13 @@ def run(args: argparse.Namespace) -> int:
     from doraemon_replay.config import Config
     from evaluators.table import differences, format_summary, summarise
 
-    for target in (args.out, args.csv):
-        if target and Path(target).exists() and not args.force:
-            raise InputError(f"{target} exists; pass --force to overwrite it")
+    for target, flag in ((args.out, "--out"), (args.csv, "--csv")):
+        if target:
+            check_output(target, force=args.force, inputs=args.inputs, flag=flag)
     say = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
     by = [c.strip() for c in args.by.split(",") if c.strip()]
     tables = [p for p in args.inputs if p.endswith(".parquet")]
-    logs = [p for p in args.inputs if not p.endswith(".parquet")]
+    logs = _distinct([p for p in args.inputs if not p.endswith(".parquet")])
     for t in tables:
         _sweep_summary(t, say)
     if not logs:
@@ -105,9 +115,11 @@ def run(args: argparse.Namespace) -> int:
         records = [{k: _clean(v) for k, v in r.items()} for r in rows.to_dict(orient="records")]
         print(json.dumps(records, indent=1, default=str))
     if args.out:
-        rows.to_parquet(args.out, index=False)
+        with atomic_output(args.out, force=args.force, inputs=args.inputs) as part:
+            rows.to_parquet(part, index=False)
     if args.csv:
-        rows.to_csv(args.csv, index=False)
+        with atomic_output(args.csv, force=args.force, inputs=args.inputs, flag="--csv") as part:
+            rows.to_csv(part, index=False)
     cfg = Config()
     a = cfg.aori
     notes = [AORI_NOTE.format(grid=a.grid, thr=a.explore_threshold, pgrid=a.position_grid,
@@ -123,23 +135,47 @@ def run(args: argparse.Namespace) -> int:
     if args.plots:
         from evaluators import plots
 
-        out = Path(args.plots)
-        out.mkdir(parents=True, exist_ok=True)
-        written = 0
-        for d in good:
-            name = Path(d["path"]).name
-            plots.trajectory(out, name, {**d["result"], "success": d["row"]["success"]},
-                             d["meta"]["house"], d["meta"]["goal_ids"])
-            plots.series(out, name, d["result"], d["meta"]["stuck_threshold"])
-            written += 2
-        plots.group_bars(out, summary, by)
-        say(f"wrote {written + 1} figures to {out}")
+        out = make_folder(args.plots)
+        names = [Path(d["path"]).name for d in good]
+        figures = [*(out / f"{kind}_{Path(n).stem}.png" for n in names
+                     for kind in ("trajectory", "series")), out / "groups.png"]
+        for fig in figures:  # refuse before drawing anything: no figure is half replaced
+            check_output(fig, force=args.force, inputs=args.inputs, flag="--plots")
+        staging = Path(tempfile.mkdtemp(prefix=".plots-", dir=out))
+        try:
+            for d, name in zip(good, names, strict=True):
+                plots.trajectory(staging, name, {**d["result"], "success": d["row"]["success"]},
+                                 d["meta"]["house"], d["meta"]["goal_ids"])
+                plots.series(staging, name, d["result"], d["meta"]["stuck_threshold"])
+            plots.group_bars(staging, summary, by)
+            for fig in figures:
+                publish(staging / fig.name, fig)
+        except OSError as exc:
+            raise output_error(out, exc) from None
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
+        say(f"wrote {len(figures)} figures to {out}")
     for target, label in ((args.out, "table"), (args.csv, "CSV")):
         if target:
             say(f"wrote the {label} ({len(rows)} rows) to {target}")
     if bad and args.strict:
         raise InputError(f"{len(bad)} of {len(jobs)} logs could not be read (--strict)")
     return 0
+
+
+def _distinct(paths: list[str]) -> list[str]:
+    """Each log once (by its resolved path), saying so when one was given more than once."""
+    seen: dict[str, int] = {}
+    first: dict[str, str] = {}
+    for p in paths:
+        key = str(Path(p).resolve())
+        seen[key] = seen.get(key, 0) + 1
+        first.setdefault(key, p)
+    for key, n in seen.items():
+        if n > 1:
+            print(f"note: {first[key]} was given {n} times; it is one episode and counted once",
+                  file=sys.stderr)
+    return list(first.values())
 
 
 def _sweep_summary(path: str, say: Any) -> None:

@@ -21,7 +21,8 @@ from __future__ import annotations
 import argparse
 
 from doraemon_replay.cli.common import add_debug_flag
-from doraemon_replay.errors import UsageError
+from doraemon_replay.errors import InputError, UsageError
+from doraemon_replay.outputs import check_output
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -62,6 +63,8 @@ def run(args: argparse.Namespace) -> int:
         value = getattr(args, name)
         if value is not None and value <= 0:
             raise UsageError(f"--{name.replace('_', '-')} must be positive")
+    check_output(args.out, force=args.force, inputs=[args.bag])
+    _refuse_our_own_log(args.bag)
     policy = "image" if args.on_image else "distance" if args.every_meters else "seconds"
     opt = ImportOptions(pose_topic=args.pose_topic, rgb_topic=args.rgb_topic,
                         depth_topic=args.depth_topic, info_topic=args.camera_info_topic,
@@ -76,3 +79,20 @@ def run(args: argparse.Namespace) -> int:
     print(f"imported {summary.steps} steps, path {summary.path_length:.2f} m -> {summary.out}"
           + (f" (skipped: {skipped})" if skipped else ""))
     return 0
+
+
+def _refuse_our_own_log(bag: str) -> None:
+    """A log of ours is not a bag: say so instead of failing inside the bag reader."""
+    from pathlib import Path
+
+    from doraemon_replay.log.errors import LogError
+    from doraemon_replay.log.reader import EpisodeLog
+
+    if not Path(bag).is_file():
+        return
+    try:
+        EpisodeLog(bag, validate=False).close()
+    except LogError:
+        return  # not ours (a bag, or something the importer will name)
+    raise InputError(f"{bag} is already a doraemon-replay log, not a ROS 2 bag; use it "
+                     "directly with eval, view or replay")

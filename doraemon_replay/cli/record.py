@@ -29,8 +29,8 @@ from doraemon_replay.cli.common import (
     add_debug_flag,
     add_vlm_flags,
     config_from,
-    non_negative_int,
     positive_int,
+    seed_int,
 )
 from doraemon_replay.errors import InputError
 from doraemon_replay.executor import make_executor
@@ -38,9 +38,9 @@ from doraemon_replay.outputs import make_folder
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--house-seed", type=non_negative_int, required=True, metavar="S")
+    p.add_argument("--house-seed", type=seed_int, required=True, metavar="S")
     p.add_argument("--episodes", type=positive_int, default=1, metavar="N")
-    p.add_argument("--first-episode", type=non_negative_int, default=0, metavar="I",
+    p.add_argument("--first-episode", type=seed_int, default=0, metavar="I",
                    help="index of the first episode (default 0)")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the logs (created)")
     p.add_argument("--max-steps", type=positive_int, default=None, metavar="N",

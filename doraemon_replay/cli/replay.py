@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
@@ -27,6 +26,7 @@ from tqdm import tqdm
 from doraemon_replay.cli.common import add_debug_flag, add_vlm_flags, positive_int
 from doraemon_replay.errors import EXIT_CHECK_FAILED, EXIT_INPUT, DoraemonError, UsageError
 from doraemon_replay.executor import make_executor
+from doraemon_replay.outputs import check_output, write_bytes
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -43,7 +43,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None, metavar="LOG", help="with --agent-pass: the new log")
     p.add_argument("--task", default=None, metavar="CATEGORY",
                    help="with --agent-pass: the target the memory serves")
-    p.add_argument("--force", action="store_true")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite an existing --report or --out file")
     add_vlm_flags(p, default_cache="record", cache_choices=("record",))
     add_debug_flag(p)
 
@@ -81,6 +82,8 @@ def run(args: argparse.Namespace) -> int:
         return _agent_pass(args)
     if args.overrides:
         apply_overrides(Config(), args.overrides)  # refuse a bad key before reading any log
+    if args.report:
+        check_output(args.report, force=args.force, inputs=args.logs, flag="--report")
     jobs: list[Any]
     if args.overrides:
         jobs = [(p, list(args.overrides)) for p in args.logs]
@@ -112,7 +115,9 @@ def run(args: argparse.Namespace) -> int:
         if args.tolerance:
             print(f"(floats compared within {args.tolerance} absolute; prompts and keys exactly)")
     if args.report:
-        Path(args.report).write_text(json.dumps(done, indent=1, sort_keys=True, default=str) + "\n")
+        write_bytes(args.report, (json.dumps(done, indent=1, sort_keys=True, default=str)
+                                  + "\n").encode(), force=args.force, inputs=args.logs,
+                    flag="--report")
     diverged = [r for r in done if "ok" in r and not r["ok"]]
     matched = [r for r in done if r.get("ok")]
     if len(done) > 1:

@@ -26,6 +26,7 @@ from doraemon_replay.cli.common import (
     non_negative_int,
 )
 from doraemon_replay.errors import InputError, UsageError
+from doraemon_replay.outputs import check_output, write_bytes
 from doraemon_replay.world.spec import HouseSpec
 
 
@@ -55,13 +56,6 @@ def summary(spec: HouseSpec) -> dict[str, object]:
     }
 
 
-def _check_writable(path: Path, force: bool) -> None:
-    if path.exists() and not force:
-        raise InputError(f"{path} exists; pass --force to overwrite it")
-    if not path.parent.exists():
-        raise InputError(f"{path.parent}: no such directory")
-
-
 def run(args: argparse.Namespace) -> int:
     from doraemon_replay.sim.houses import open_house
     from doraemon_replay.world.episodes import make_episode
@@ -72,9 +66,9 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix.lower() != ".png":
         raise UsageError(f"--out must name a .png file, got {out}")
-    _check_writable(out, args.force)
+    check_output(out, force=args.force)
     if args.spec_out:
-        _check_writable(Path(args.spec_out), args.force)
+        check_output(args.spec_out, force=args.force, flag="--spec-out")
     house = open_house(config, house_seed=args.house_seed, mjcf=args.mjcf, targets=args.targets)
     spec = house.spec
     world = NavWorld(spec, house.obstacles, config)
@@ -83,9 +77,10 @@ def run(args: argparse.Namespace) -> int:
     ok, buf = cv2.imencode(".png", image)
     if not ok:
         raise InputError(f"could not encode {out}")
-    out.write_bytes(buf.tobytes())
+    write_bytes(out, buf.tobytes(), force=args.force)
     if args.spec_out:
-        Path(args.spec_out).write_text(spec.to_json() + "\n")
+        write_bytes(args.spec_out, (spec.to_json() + "\n").encode(), force=args.force,
+                    flag="--spec-out")
     info = summary(spec)
     info["episodes"] = [e.to_dict() for e in episodes]
     if args.json:

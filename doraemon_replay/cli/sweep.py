@@ -22,6 +22,7 @@ from tqdm import tqdm
 from doraemon_replay.cli.common import add_debug_flag, positive_int
 from doraemon_replay.errors import DoraemonError, InputError, UsageError
 from doraemon_replay.executor import make_executor
+from doraemon_replay.outputs import atomic_output, check_output
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -62,9 +63,7 @@ def run(args: argparse.Namespace) -> int:
     combos = settings(args.grid)
     for combo in combos:
         apply_overrides(Config(), combo)
-    out = Path(args.out)
-    if out.exists() and not args.force:
-        raise InputError(f"{out} exists; pass --force to overwrite it")
+    out = check_output(args.out, force=args.force, inputs=args.logs)
     jobs = [(p, combo) for p in args.logs for combo in combos]
     rows: list[dict[str, Any]] = []
     with tqdm(total=len(jobs), desc="sweep", unit="run") as bar:
@@ -84,7 +83,8 @@ def run(args: argparse.Namespace) -> int:
             table[key] = [dict(kv.split("=", 1) for kv in o.split()).get(key)
                           for o in table["overrides"]]
     table.attrs["kind"] = "doraemon-sweep"
-    table.to_parquet(out, index=False)
+    with atomic_output(out, force=args.force, inputs=args.logs) as part:
+        table.to_parquet(part, index=False)
     print(table.drop(columns=["overrides"]).to_string(index=False, max_colwidth=40))
     print(f"wrote {len(table)} rows ({len(args.logs)} logs x {len(combos)} settings) to {out}")
     return 0

@@ -21,6 +21,7 @@ from pathlib import Path
 
 from doraemon_replay.cli.common import add_debug_flag
 from doraemon_replay.errors import InputError, UsageError
+from doraemon_replay.outputs import check_output
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -46,8 +47,8 @@ def run(args: argparse.Namespace) -> int:
         if not p.exists():
             raise InputError(f"{p}: no such file")
     save = Path(args.save) if args.save else None
-    if save is not None and save.exists() and not args.force:
-        raise InputError(f"{save} exists; pass --force to overwrite it")
+    if save is not None:
+        check_output(save, force=args.force, inputs=logs, flag="--save")
     if save is None and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise UsageError("no display to open the viewer on; pass --save FILE.rrd and open it "
                          "with 'rerun FILE.rrd' where there is one")

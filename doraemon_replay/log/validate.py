@@ -261,9 +261,9 @@ RECORDS: dict[str, Rule] = {
     TIMING: obj(),
 }
 
-_SEEDS = obj(optional={"house_seed": nullable(integer(0, 2**64)),
+_SEEDS = obj(optional={"house_seed": nullable(integer(0, MAX_INT)),
                        "episode_index": nullable(integer(0, MAX_INT)),
-                       "episode_seed": nullable(integer(0, 2**64))})
+                       "episode_seed": nullable(integer(0, MAX_INT))})
 METADATA: dict[str, Rule] = {
     "config": obj(), "house": nullable(obj()), "episode": nullable(obj(optional={
         "goal_ids": array(integer(0, 2**31)), "geodesic_distance": nullable(number(0, 1e8)),
