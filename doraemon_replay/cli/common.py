@@ -78,3 +78,21 @@ def add_vlm_flags(p: argparse.ArgumentParser, *, default_cache: str,
                    help="endpoint (proxies, self-hosted servers, tests)")
     p.add_argument("--vlm-cache", default=default_cache, choices=list(cache_choices),
                    help=f"response cache mode (default: {default_cache})")
+
+
+def distinct_paths(paths: list[str]) -> list[str]:
+    """Each file once (by resolved path), saying so on standard error when one was given more
+    than once (a log is one episode, however often it is named)."""
+    from pathlib import Path
+
+    first: dict[str, str] = {}
+    seen: dict[str, int] = {}
+    for p in paths:
+        key = str(Path(p).resolve())
+        seen[key] = seen.get(key, 0) + 1
+        first.setdefault(key, p)
+    for key, n in seen.items():
+        if n > 1:
+            print(f"note: {first[key]} was given {n} times; it is one episode and counted once",
+                  file=sys.stderr)
+    return list(first.values())

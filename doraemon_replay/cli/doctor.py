@@ -14,6 +14,7 @@ touched, and doctor then accepts the output, noting what it lacks.
 from __future__ import annotations
 
 import argparse
+import sys
 
 from doraemon_replay.cli.common import add_debug_flag
 from doraemon_replay.errors import UsageError
@@ -42,6 +43,8 @@ def run(args: argparse.Namespace) -> int:
     worst = 0
     for path in args.logs:
         verdict = check(path)
-        print(dumps(verdict) if args.json else "\n".join(verdict.lines()))
+        # A file that is no log of ours is an input error: on standard error, as errors are.
+        stream = sys.stderr if verdict.status == "foreign" and not args.json else sys.stdout
+        print(dumps(verdict) if args.json else "\n".join(verdict.lines()), file=stream)
         worst = max(worst, verdict.exit_code)
     return worst

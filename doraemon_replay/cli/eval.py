@@ -28,7 +28,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from doraemon_replay.cli.common import add_debug_flag, positive_int
+from doraemon_replay.cli.common import add_debug_flag, distinct_paths, positive_int
 from doraemon_replay.errors import DoraemonError, InputError
 from doraemon_replay.executor import make_executor
 from doraemon_replay.outputs import (
@@ -91,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     say = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
     by = [c.strip() for c in args.by.split(",") if c.strip()]
     tables = [p for p in args.inputs if p.endswith(".parquet")]
-    logs = _distinct([p for p in args.inputs if not p.endswith(".parquet")])
+    logs = distinct_paths([p for p in args.inputs if not p.endswith(".parquet")])
     for t in tables:
         _sweep_summary(t, say)
     if not logs:
@@ -161,21 +161,6 @@ def run(args: argparse.Namespace) -> int:
     if bad and args.strict:
         raise InputError(f"{len(bad)} of {len(jobs)} logs could not be read (--strict)")
     return 0
-
-
-def _distinct(paths: list[str]) -> list[str]:
-    """Each log once (by its resolved path), saying so when one was given more than once."""
-    seen: dict[str, int] = {}
-    first: dict[str, str] = {}
-    for p in paths:
-        key = str(Path(p).resolve())
-        seen[key] = seen.get(key, 0) + 1
-        first.setdefault(key, p)
-    for key, n in seen.items():
-        if n > 1:
-            print(f"note: {first[key]} was given {n} times; it is one episode and counted once",
-                  file=sys.stderr)
-    return list(first.values())
 
 
 def _sweep_summary(path: str, say: Any) -> None:

@@ -23,7 +23,12 @@ from typing import Any
 
 from tqdm import tqdm
 
-from doraemon_replay.cli.common import add_debug_flag, add_vlm_flags, positive_int
+from doraemon_replay.cli.common import (
+    add_debug_flag,
+    add_vlm_flags,
+    distinct_paths,
+    positive_int,
+)
 from doraemon_replay.errors import EXIT_CHECK_FAILED, EXIT_INPUT, DoraemonError, UsageError
 from doraemon_replay.executor import make_executor
 from doraemon_replay.outputs import check_output, write_bytes
@@ -80,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--tolerance must be >= 0")
     if args.agent_pass:
         return _agent_pass(args)
+    args.logs = distinct_paths(args.logs)
     if args.overrides:
         apply_overrides(Config(), args.overrides)  # refuse a bad key before reading any log
     if args.report:
