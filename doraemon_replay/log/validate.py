@@ -181,7 +181,7 @@ def _embedding_data(v: Any, where: str) -> None:
 COORD = number(-MAX_COORD, MAX_COORD)
 ANGLE = number(-1e3, 1e3)  # radians; unwrapped yaw grows slowly, never to thousands
 UNIT = number(-MAX_NUMBER, MAX_NUMBER)
-POSE = obj({"x": COORD, "y": COORD, "yaw": ANGLE}, {"z": COORD})
+POSE = obj({"x": COORD, "y": COORD, "z": COORD, "yaw": ANGLE})
 POINT = array(COORD, length=2)
 STEP_NO = integer(0, MAX_STEP)
 TIME_NS = integer(0, MAX_INT)
