@@ -262,8 +262,8 @@ RECORDS: dict[str, Rule] = {
 }
 
 _SEEDS = obj(optional={"house_seed": nullable(integer(0, MAX_INT)),
-                       "episode_index": nullable(integer(0, MAX_INT)),
-                       "episode_seed": nullable(integer(0, MAX_INT))})
+                       "episode_index": integer(0, MAX_INT),
+                       "episode_seed": integer(0, MAX_INT)})
 METADATA: dict[str, Rule] = {
     "config": obj(), "house": nullable(obj()), "episode": nullable(obj(optional={
         "goal_ids": array(integer(0, 2**31)), "geodesic_distance": nullable(number(0, 1e8)),
