@@ -28,6 +28,14 @@ def non_negative_int(text: str) -> int:
     return value
 
 
+def seed_int(text: str) -> int:
+    """A seed or an index: a non-negative integer below 2**63 (logs and tables hold int64)."""
+    value = non_negative_int(text)
+    if value >= 2**63:
+        raise argparse.ArgumentTypeError(f"expected an integer below 2**63, got {text!r}")
+    return value
+
+
 def positive_int(text: str) -> int:
     value = non_negative_int(text)
     if value == 0:
@@ -43,7 +51,7 @@ def add_config_flags(p: argparse.ArgumentParser) -> None:
 
 
 def add_house_flags(p: argparse.ArgumentParser, *, default_seed: int | None = 0) -> None:
-    p.add_argument("--house-seed", type=non_negative_int, default=default_seed, metavar="S",
+    p.add_argument("--house-seed", type=seed_int, default=default_seed, metavar="S",
                    help=f"seed of the generated house (default: {default_seed})")
     p.add_argument("--mjcf", default=None, metavar="FILE",
                    help="use your own MJCF scene instead of a generated house")
@@ -97,3 +105,21 @@ def add_vlm_flags(p: argparse.ArgumentParser, *, default_cache: str,
                    help="endpoint (proxies, self-hosted servers, tests)")
     p.add_argument("--vlm-cache", default=default_cache, choices=list(cache_choices),
                    help=f"response cache mode (default: {default_cache})")
+
+
+def distinct_paths(paths: list[str]) -> list[str]:
+    """Each file once (by resolved path), saying so on standard error when one was given more
+    than once (a log is one episode, however often it is named)."""
+    from pathlib import Path
+
+    first: dict[str, str] = {}
+    seen: dict[str, int] = {}
+    for p in paths:
+        key = str(Path(p).resolve())
+        seen[key] = seen.get(key, 0) + 1
+        first.setdefault(key, p)
+    for key, n in seen.items():
+        if n > 1:
+            print(f"note: {first[key]} was given {n} times; it is one episode and counted once",
+                  file=sys.stderr)
+    return list(first.values())

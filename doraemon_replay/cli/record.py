@@ -10,19 +10,23 @@ Example:
 
 Files are named house<S>_ep<NNN>_seed<episode seed>.mcap, with _cfg<digest>
 before the extension when the config differs from its preset (so the settings
-of a --grid never collide), and written in place from the first step, so a
-killed recorder leaves its file where you look (`doraemon doctor FILE
---recover OUT` salvages it). An existing log is never overwritten without
---force: it is skipped, and the skip is reported. The files are the same
-whatever --workers is. The default --vlm standin answers from each request
-alone (prompt, images and what a detector sees in them) with the profile of
-vlm.standin.profile (perfect or noisy); every log and table says so.
+of a --grid never collide). Each is written as
+NAME.mcap.partial from the first step and renamed when the episode ends (an
+interrupted one too, marked so), so a failed or killed recorder leaves only the
+.partial (`doraemon doctor FILE.partial --recover OUT` salvages it) and a re-run
+records that episode again. An existing log is never overwritten without
+--force: it is skipped, and the skip is reported. Runs sharing one --out folder
+each claim their episodes (NAME.mcap.claim), so none records another's; the
+claim of a process that is gone is taken over. The
+files are the same whatever --workers is. The default --vlm standin answers
+from each request alone (prompt, images and what a detector sees in them)
+with the profile of vlm.standin.profile (perfect or noisy); every log and
+table says so.
 """
 
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from tqdm import tqdm
 
@@ -31,11 +35,12 @@ from doraemon_replay.cli.common import (
     add_debug_flag,
     add_vlm_flags,
     config_from,
-    non_negative_int,
     positive_int,
+    seed_int,
 )
 from doraemon_replay.errors import InputError
 from doraemon_replay.executor import make_executor
+from doraemon_replay.outputs import make_folder
 
 
 def house_seeds(text: str) -> list[int]:
@@ -44,8 +49,8 @@ def house_seeds(text: str) -> list[int]:
     for part in text.split(","):
         lo, sep, hi = part.strip().partition("-")
         try:
-            a = non_negative_int(lo)
-            b = non_negative_int(hi) if sep else a
+            a = seed_int(lo)
+            b = seed_int(hi) if sep else a
         except argparse.ArgumentTypeError:
             raise argparse.ArgumentTypeError(f"expected seeds like 3, 0-19 or 0,4,10-12, got "
                                              f"{text!r}") from None
@@ -59,11 +64,11 @@ def house_seeds(text: str) -> list[int]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     seeds = p.add_mutually_exclusive_group(required=True)
-    seeds.add_argument("--house-seed", type=non_negative_int, metavar="S")
+    seeds.add_argument("--house-seed", type=seed_int, metavar="S")
     seeds.add_argument("--house-seeds", type=house_seeds, metavar="LIST",
                        help="several houses: 0-19 or 0,4,10-12")
     p.add_argument("--episodes", type=positive_int, default=1, metavar="N")
-    p.add_argument("--first-episode", type=non_negative_int, default=0, metavar="I",
+    p.add_argument("--first-episode", type=seed_int, default=0, metavar="I",
                    help="index of the first episode (default 0)")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the logs (created)")
     p.add_argument("--max-steps", type=positive_int, default=None, metavar="N",
@@ -92,10 +97,7 @@ def run(args: argparse.Namespace) -> int:
     for setting in settings(args.grid):
         args.overrides = base + setting
         configs.append(config_from(args))
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"{out} exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
+    out = make_folder(args.out)
     seeds = args.house_seeds if args.house_seeds is not None else [args.house_seed]
     jobs = []
     for config in configs:
@@ -115,6 +117,9 @@ def run(args: argparse.Namespace) -> int:
     with tqdm(total=len(jobs), desc="record", unit="ep") as bar:
         for _, res in make_executor(args.workers).run(record_episode, jobs):
             bar.update(1)
+            if "skipped" in res:
+                tqdm.write(f"skip {res['skipped']}")
+                continue
             if "error" in res:
                 failures.append(res)
                 tqdm.write(f"episode {res['index']}: error: {res['error']}")

@@ -25,15 +25,23 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
-from doraemon_replay.cli.common import add_debug_flag, add_vlm_flags, positive_int, vlm_name
+from doraemon_replay.cli.common import (
+    add_debug_flag,
+    add_vlm_flags,
+    distinct_paths,
+    positive_int,
+    vlm_name,
+)
 from doraemon_replay.errors import EXIT_CHECK_FAILED, EXIT_INPUT, DoraemonError, UsageError
 from doraemon_replay.executor import make_executor
+from doraemon_replay.outputs import check_output, write_bytes
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -54,7 +62,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None, metavar="LOG", help="with --agent-pass: the new log")
     p.add_argument("--task", default=None, metavar="CATEGORY",
                    help="with --agent-pass: the target the memory serves")
-    p.add_argument("--force", action="store_true")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite an existing --report or --out file")
     add_vlm_flags(p, default_cache="record", cache_choices=("record",), default_vlm=None)
     add_debug_flag(p)
 
@@ -109,8 +118,11 @@ def run(args: argparse.Namespace) -> int:
                          "--agent-pass")
     if args.agent_pass:
         return _agent_pass(args)
+    args.logs = distinct_paths(args.logs)
     if args.overrides:
         apply_overrides(Config(), args.overrides)  # refuse a bad key before reading any log
+    if args.report:
+        check_output(args.report, force=args.force, inputs=args.logs, flag="--report")
     jobs: list[Any]
     if args.overrides:
         jobs = [(p, list(args.overrides), vlm_name(args)) for p in args.logs]
@@ -126,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
     done = [r for r in results if r is not None]
     unreadable = [r for r in done if "unreadable" in r]
     for r in unreadable:
-        tqdm.write(f"{r['log']}: unreadable: {r['unreadable']}")
+        tqdm.write(f"{r['log']}: unreadable: {r['unreadable']}", file=sys.stderr)
         if args.output_format == "github":
             print(github_annotation(r))
     if args.overrides:
@@ -146,7 +158,9 @@ def run(args: argparse.Namespace) -> int:
         if args.tolerance:
             print(f"(floats compared within {args.tolerance} absolute; prompts and keys exactly)")
     if args.report:
-        Path(args.report).write_text(json.dumps(done, indent=1, sort_keys=True, default=str) + "\n")
+        write_bytes(args.report, (json.dumps(done, indent=1, sort_keys=True, default=str)
+                                  + "\n").encode(), force=args.force, inputs=args.logs,
+                    flag="--report")
     if args.junit:
         try:
             Path(args.junit).parent.mkdir(parents=True, exist_ok=True)  # CI: reports/junit.xml
