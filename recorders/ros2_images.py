@@ -51,8 +51,9 @@ class Camera:
     poses: list[np.ndarray | None]
 
 
-
 def images(timed: dict[str, list[Stamped]], choice: Choice, track: Track) -> Camera:
+    """The chosen image topics in time order, the camera infos, and each RGB image's camera pose."""
+
     def typed(topic: str | None) -> list[tuple[int, ImageRef, str]]:
         if not topic:
             return []

@@ -36,7 +36,6 @@ class Track:
     poses: list[tuple[int, Pose]]
 
 
-
 def poses(timed: dict[str, list[Stamped]], choice: Choice, opt: ImportOptions,
           skipped: dict[str, int], notes: list[str], bag: Path) -> Track:
     """The first candidate whose positions are not all zero (else the first with any pose)."""
@@ -94,6 +93,7 @@ def _message_track(kind: str, topic: str, items: list[Stamped]) -> Track:
 
 
 def static_edges(timed: dict[str, list[Stamped]], choice: Choice) -> dict[str, Edge]:
+    """Every static transform of the bag, whenever it was written: they hold for the whole bag."""
     static: dict[str, Edge] = {}
     for topic in choice.tf_static:
         for _, msg in timed.get(topic, []):
@@ -102,6 +102,7 @@ def static_edges(timed: dict[str, list[Stamped]], choice: Choice) -> dict[str, E
 
 
 def dynamic_events(timed: dict[str, list[Stamped]], choice: Choice) -> list[Stamped]:
+    """The dynamic TF messages of every TF topic, in time order."""
     events = [(t, msg) for topic in choice.tf for t, msg in timed.get(topic, [])]
     events.sort(key=lambda e: e[0])
     return events
