@@ -11,7 +11,6 @@ import sys
 from pathlib import Path
 
 import pytest
-from doraemon_replay.vlm.oracle import OracleVlm
 
 from doraemon_replay.cli.main import main
 from doraemon_replay.errors import ServiceError
@@ -19,14 +18,15 @@ from doraemon_replay.log.doctor import check, recover
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.log.writer import LogWriter
 from doraemon_replay.outputs import Claim, Holder, atomic_output, claim, partial_path
+from doraemon_replay.vlm.standin import StandinVlm
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORD = ["record", "--house-seed", "3", "--max-steps", "3", "--set", "sim.width=160",
           "--set", "sim.height=90"]
 
 
-class FailingVlm(OracleVlm):
-    """The oracle, until its ``after``-th answer: then the service (or the code) fails."""
+class FailingVlm(StandinVlm):
+    """The stand-in, until its ``after``-th answer: then the service (or the code) fails."""
 
     def __init__(self, after: int, exc: BaseException) -> None:
         super().__init__()
