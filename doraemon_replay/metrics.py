@@ -109,6 +109,38 @@ def area_gain(window_xy: np.ndarray, history_xy: np.ndarray, cell: float) -> flo
     return len(new) * cell * cell
 
 
+class CoveredCells:
+    """The cells :func:`covered_keys` gives for a polyline, kept as the polyline grows.
+
+    Adding a point costs one segment's samples (the same arithmetic as
+    :func:`covered_keys`, so the keys are identical), not the whole path's:
+    a stuck window's area gain over a long history stays O(window) a step.
+    """
+
+    def __init__(self, cell: float) -> None:
+        self.cell = cell
+        self.keys: set[int] = set()
+        self._last: np.ndarray | None = None
+
+    def add(self, x: float, y: float) -> None:
+        b = np.array([x, y], dtype=np.float64)
+        if self._last is None:
+            pts = b[None, :]
+        else:
+            a = self._last
+            n = max(1, math.ceil(float(np.hypot(*(b - a))) / (self.cell / 4.0)))
+            t = (np.arange(1, n + 1) / n)[:, None]
+            pts = a + t * (b - a)
+        idx = np.floor(pts / self.cell).astype(np.int64)
+        self.keys.update(((idx[:, 0] << 32) + (idx[:, 1] & 0xFFFFFFFF)).tolist())
+        self._last = b
+
+    def gain(self, window_xy: np.ndarray) -> float:
+        """:func:`area_gain` of ``window_xy`` over the points added so far."""
+        new = sum(1 for k in covered_keys(window_xy, self.cell).tolist() if k not in self.keys)
+        return new * self.cell * self.cell
+
+
 @dataclass(frozen=True, slots=True)
 class StuckWindow:
     """The stuck metrics of one window and its score (the code's points)."""
@@ -121,16 +153,19 @@ class StuckWindow:
 
 
 def stuck_window(
-    xy: np.ndarray, yaw: np.ndarray, history_xy: np.ndarray, *, eta_threshold: float = 0.25,
+    xy: np.ndarray, yaw: np.ndarray, history_xy: np.ndarray | None, *, eta_threshold: float = 0.25,
     eta_points: float = 4.0, area_gain_threshold: float = 0.35, area_points: float = 3.0,
     area_cell: float = 0.25, rho_threshold: float = 2.0, rho_path_max: float = 0.5,
-    rho_points: float = 3.0,
+    rho_points: float = 3.0, history: CoveredCells | None = None,
 ) -> StuckWindow:
-    """Score one window of poses: eta, rho on a short path, and the area gained."""
+    """Score one window of poses: eta, rho on a short path, and the area gained.
+
+    ``history`` (the earlier path's cells, kept incrementally) replaces ``history_xy``.
+    """
     eta = path_eta(xy)
     rho = path_rho(xy, yaw)
     length = path_length(xy)
-    gain = area_gain(xy, history_xy, area_cell)
+    gain = history.gain(xy) if history is not None else area_gain(xy, history_xy, area_cell)
     score = 0.0
     if eta < eta_threshold:
         score += eta_points
@@ -142,13 +177,14 @@ def stuck_window(
 
 
 def score_window(cfg: StuckConfig, xy: np.ndarray, yaw: np.ndarray,
-                 history_xy: np.ndarray) -> StuckWindow:
+                 history_xy: np.ndarray | None, *,
+                 history: CoveredCells | None = None) -> StuckWindow:
     """:func:`stuck_window` with the thresholds and points of a stuck config."""
     return stuck_window(xy, yaw, history_xy, eta_threshold=cfg.eta_threshold,
                         eta_points=cfg.eta_points, area_gain_threshold=cfg.area_gain_threshold,
                         area_points=cfg.area_points, area_cell=cfg.area_cell,
                         rho_threshold=cfg.rho_threshold, rho_path_max=cfg.rho_path_max,
-                        rho_points=cfg.rho_points)
+                        rho_points=cfg.rho_points, history=history)
 
 
 def stuck_flags_consecutive(scores: Sequence[float | None], threshold: float, k: int) -> list[bool]:
@@ -238,8 +274,12 @@ class AoriPaper:
         self.reset()
 
     def reset(self) -> None:
-        self._steps: list[np.ndarray] = []
+        self._steps = 0
         self._counts: dict[int, int] = {}
+        # per cell, the steps that saw it: a step's overlap is counted over the cells it
+        # sees, so its cost does not grow with the number of earlier steps
+        self._seen_by: dict[int, list[int]] = {}
+        self._n_obs = 0
         self.r_overlap = 0.0
         self.d_norm = 0.0
 
@@ -250,20 +290,28 @@ class AoriPaper:
 
     def update(self, cells: np.ndarray) -> float:
         """Add one step's visible cells; return the AORI after it."""
-        keys = self._keys(cells)
-        t = len(self._steps) + 1
+        keys = self._keys(cells).tolist()
+        t = self._steps + 1
         if self._steps:
-            hits = sum(
-                1 for prev in self._steps
-                if np.count_nonzero(np.isin(prev, keys, assume_unique=True)) >= self.threshold
-            )
+            shared = [s for key in keys for s in self._seen_by.get(key, ())]
+            if self.threshold <= 0:  # every earlier step shares "at least" nothing
+                hits = t - 1
+            elif shared:
+                _, per_step = np.unique(np.asarray(shared, dtype=np.int64), return_counts=True)
+                hits = int(np.count_nonzero(per_step >= self.threshold))
+            else:
+                hits = 0
             self.r_overlap = hits / (t - 1)
-        self._steps.append(keys)
-        for key in keys.tolist():
-            self._counts[key] = self._counts.get(key, 0) + 1
+        self._steps = t
+        for key in keys:
+            c = self._counts.get(key, 0) + 1
+            self._counts[key] = c
+            self._seen_by.setdefault(key, []).append(t)
+            if c == max(self.threshold, 1):
+                self._n_obs += 1
         observed_area = len(self._counts) * self.grid * self.grid
         lam = self.eta * observed_area / self.map_area * t
-        n_obs = sum(1 for c in self._counts.values() if c >= self.threshold)
+        n_obs = self._n_obs
         self.d_norm = min(1.0, n_obs / lam) if lam > 0 else 0.0
         return aori(self.r_overlap, self.d_norm, w_c=self.w_c, w_d=self.w_d)
 
@@ -289,6 +337,7 @@ class AoriPosition:
 
     def reset(self) -> None:
         self._counts: dict[tuple[int, int], int] = {}
+        self._revisited = 0
         self.steps = 0
         self.r_overlap = 0.0
         self.d_norm = 0.0
@@ -298,9 +347,12 @@ class AoriPosition:
         self.steps += 1
         centre = np.array([math.floor(x / self.grid), math.floor(y / self.grid)], dtype=np.int64)
         for cx, cy in (self._disk + centre).tolist():
-            self._counts[(cx, cy)] = self._counts.get((cx, cy), 0) + 1
+            c = self._counts.get((cx, cy), 0) + 1
+            self._counts[(cx, cy)] = c
+            if c == 2:
+                self._revisited += 1
         cells = len(self._counts)
-        revisited = sum(1 for c in self._counts.values() if c > 1)
+        revisited = self._revisited
         self.r_overlap = revisited / cells
         self.d_norm = min(1.0, self.steps / cells / 10.0)
         return aori(self.r_overlap, self.d_norm, w_c=self.w_c, w_d=self.w_d)

@@ -23,6 +23,7 @@ from doraemon_replay.config import Config
 from doraemon_replay.metrics import (
     AoriPaper,
     AoriPosition,
+    CoveredCells,
     discrete_steps,
     score_window,
     spl,
@@ -253,6 +254,9 @@ class StuckAnalysis(Measure):
         self.eta: list[float | None] = []
         self.rho: list[float | None] = []
         self.escapes: list[bool] = []
+        # the poses before the window, as covered cells kept incrementally (O(window) a step)
+        self.history = CoveredCells(self.config.stuck.area_cell)
+        self._history_len = 0
 
     def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
         p = step.pose
@@ -269,8 +273,11 @@ class StuckAnalysis(Measure):
             self.eta.append(None)
             self.rho.append(None)
             return
-        xy = np.array(self.xy)
-        w = score_window(s, xy[-s.window:], np.array(self.yaw[-s.window:]), xy[:-s.window])
+        while self._history_len < len(self.xy) - s.window:
+            self.history.add(*self.xy[self._history_len])
+            self._history_len += 1
+        w = score_window(s, np.array(self.xy[-s.window:]), np.array(self.yaw[-s.window:]), None,
+                         history=self.history)
         self.scores.append(w.score)
         self.eta.append(w.eta)
         self.rho.append(None if math.isinf(w.rho) else w.rho)
