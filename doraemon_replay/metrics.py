@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -341,6 +341,11 @@ class AoriPosition:
         self.steps = 0
         self.r_overlap = 0.0
         self.d_norm = 0.0
+
+    @property
+    def counts(self) -> Mapping[tuple[int, int], int]:
+        """Visits per grid cell ``(ix, iy)`` so far (read-only, for views)."""
+        return self._counts
 
     def update(self, x: float, y: float) -> float:
         """Add one step's position; return the AORI after it."""

@@ -91,6 +91,14 @@ class Measure(ABC):
         """Per-step series and other by-products, for plots (default: none)."""
         return {}
 
+    def step_values(self) -> dict[str, float | None]:
+        """This step's values of the measure's per-step series, read after ``update``.
+
+        For views that follow an episode step by step (``doraemon view``); measures
+        without a per-step series return nothing.
+        """
+        return {}
+
 
 class PathLength(Measure):
     name = "path_length"
@@ -206,6 +214,9 @@ class AoriPositionMeasure(Measure):
     def extras(self) -> dict[str, Any]:
         return {"aori_position_series": list(self.series)}
 
+    def step_values(self) -> dict[str, float | None]:
+        return {"aori_position": self.series[-1] if self.series else None}
+
 
 class AoriPaperMeasure(Measure):
     """The paper's AORI over the camera's visible region (needs depth, intrinsics, camera pose)."""
@@ -221,8 +232,10 @@ class AoriPaperMeasure(Measure):
                              w_d=a.w_d)
         self.series: list[float] = []
         self.missing = False
+        self.current: float | None = None
 
     def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
+        self.current = None
         depth = step.depth()
         cam = step.record.get("camera_pose")
         if depth is None or cam is None or step.intrinsics is None:
@@ -231,13 +244,17 @@ class AoriPaperMeasure(Measure):
         a = self.config.aori
         cells = visible_cells(depth, step.intrinsics, np.asarray(cam, np.float64).reshape(4, 4),
                               grid=a.grid, stride=a.pixel_stride, max_depth=a.max_depth)
-        self.series.append(self.acc.update(cells))
+        self.current = self.acc.update(cells)
+        self.series.append(self.current)
 
     def result(self, results: Mapping[str, Any]) -> float | None:
         return None if self.missing or not self.series else self.series[-1]
 
     def extras(self) -> dict[str, Any]:
         return {"aori_paper_series": None if self.missing else list(self.series)}
+
+    def step_values(self) -> dict[str, float | None]:
+        return {"aori_paper": self.current}
 
 
 class StuckAnalysis(Measure):
@@ -307,6 +324,11 @@ class StuckAnalysis(Measure):
 
     def extras(self) -> dict[str, Any]:
         return {"path_xy": list(self.path)}
+
+    def step_values(self) -> dict[str, float | None]:
+        if not self.scores:
+            return {"stuck_score": None, "eta": None, "rho": None}
+        return {"stuck_score": self.scores[-1], "eta": self.eta[-1], "rho": self.rho[-1]}
 
 
 class VlmAccounting(Measure):

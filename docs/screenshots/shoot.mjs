@@ -1,18 +1,54 @@
+// Open Rerun's web viewer in headless Chromium (SwiftShader WebGL) and take a screenshot.
+//
+//   node shoot.mjs URL OUT.png [--report OUT.json] [--settle MS] [--size 1600x1000]
+//
+// The report says whether the page showed Rerun's error overlay (#center_text) and
+// whether the viewer's canvas came up, with the page's errors. CHROMIUM names the
+// browser (default /usr/bin/chromium); PROFILE_DIR an empty folder for its profile.
+import { writeFileSync } from "node:fs";
 import puppeteer from "puppeteer-core";
-const [url, out, wait] = process.argv.slice(2);
+
+const args = process.argv.slice(2);
+const opt = (name, dflt) => {
+  const i = args.indexOf(name);
+  return i >= 0 ? args[i + 1] : dflt;
+};
+const [url, out] = args;
+const settle = Number(opt("--settle", "15000"));
+const [width, height] = opt("--size", "1600x1000").split("x").map(Number);
+const report = { url, errors: [], canvas: false, overlay: null };
+
 const browser = await puppeteer.launch({
   executablePath: process.env.CHROMIUM || "/usr/bin/chromium",
   headless: true,
+  userDataDir: process.env.PROFILE_DIR,
   args: ["--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
          "--disable-quic", "--no-first-run", "--disable-background-networking",
-         "--disable-component-update", "--disable-sync", "--window-size=1600,1000"],
-  userDataDir: process.env.PROFILE_DIR,
+         "--disable-component-update", "--disable-sync", `--window-size=${width},${height}`],
 });
-const page = await browser.newPage();
-page.on("console", (m) => console.log("console:", m.type(), m.text().slice(0, 300)));
-page.on("pageerror", (e) => console.log("pageerror:", e.message));
-await page.setViewport({ width: 1600, height: 1000 });
-await page.goto(url, { waitUntil: "load", timeout: 60000 });
-await new Promise((r) => setTimeout(r, Number(wait || 20000)));
-await page.screenshot({ path: out });
-await browser.close();
+try {
+  const page = await browser.newPage();
+  page.on("pageerror", (e) => report.errors.push(`pageerror: ${e.message}`));
+  page.on("console", (m) => {
+    if (m.type() === "error" && !m.text().includes("Failed to fetch")
+        && !m.text().includes("ERR_NAME_NOT_RESOLVED")) {
+      report.errors.push(`console: ${m.text().slice(0, 300)}`);
+    }
+  });
+  await page.setViewport({ width, height });
+  await page.goto(url, { waitUntil: "load", timeout: 60000 });
+  await page.waitForSelector("#the_canvas_id:not(.hidden)", { timeout: 90000 })
+    .then(() => { report.canvas = true; })
+    .catch(() => { report.canvas = false; });
+  await new Promise((r) => setTimeout(r, settle));
+  report.overlay = await page.evaluate(() => {
+    const el = document.getElementById("center_text");
+    return el && el.classList.contains("visible") ? el.innerText.slice(0, 500) : null;
+  });
+  await page.screenshot({ path: out });
+} finally {
+  await browser.close();
+}
+const where = opt("--report", null);
+if (where) writeFileSync(where, JSON.stringify(report, null, 2));
+console.log(JSON.stringify(report));
