@@ -1,7 +1,10 @@
 // Open Rerun's web viewer in headless Chromium (SwiftShader WebGL) and take a screenshot.
 //
 //   node shoot.mjs URL OUT.png [--report OUT.json] [--settle MS] [--size 1600x1000]
+//                  [--click-time FRACTION]
 //
+// --click-time clicks the collapsed time panel's bar at that fraction of its length
+// (0 the first step, 1 the last), to show a later step than the first.
 // The report says whether the page showed Rerun's error overlay (#center_text) and
 // whether the viewer's canvas came up, with the page's errors. CHROMIUM names the
 // browser (default /usr/bin/chromium); PROFILE_DIR an empty folder for its profile.
@@ -41,6 +44,12 @@ try {
     .then(() => { report.canvas = true; })
     .catch(() => { report.canvas = false; });
   await new Promise((r) => setTimeout(r, settle));
+  const click = opt("--click-time", null);
+  if (click !== null) {
+    // the collapsed time panel's bar spans about x = 21 %..93 % of the width, 1.5 % above the bottom
+    await page.mouse.click(width * (0.21 + 0.72 * Number(click)), height * 0.985);
+    await new Promise((r) => setTimeout(r, 4000));
+  }
   report.overlay = await page.evaluate(() => {
     const el = document.getElementById("center_text");
     return el && el.classList.contains("visible") ? el.innerText.slice(0, 500) : null;

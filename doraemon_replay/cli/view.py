@@ -7,10 +7,14 @@ Example:
     doraemon view LOG --replay --save replay.rrd                            # divergent steps marked
     doraemon view LOG --set stuck.window=5 --save whatif.rrd                # logged vs what-if
     doraemon view --compare A.mcap B.mcap --save ab.rrd                     # side by side
+    doraemon view LOG --web --port 9090                                     # headless: a URL
 
 Without a display, pass --save (Rerun's own spelling) and open the file with
-`rerun FILE.rrd` elsewhere. A robot log (no house spec, perhaps no images)
-still shows its trajectory, poses and whatever else it holds.
+`rerun FILE.rrd` elsewhere, or --web: the web viewer is served on 127.0.0.1
+(page on --port, data on --grpc-port, default the next one) until Ctrl-C;
+the URL and an SSH tunnel line for both ports are printed. A robot log (no
+house spec, perhaps no images) still shows its trajectory, poses and
+whatever else it holds.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from __future__ import annotations
 import argparse
 import os
 from pathlib import Path
+from typing import Any
 
 from doraemon_replay.cli.common import add_debug_flag
 from doraemon_replay.errors import InputError, UsageError
@@ -32,6 +37,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--compare", nargs=2, default=None, metavar=("A", "B"),
                    help="two logs side by side, the steps where their decisions differ marked")
     p.add_argument("--force", action="store_true", help="overwrite the --save file")
+    p.add_argument("--web", action="store_true",
+                   help="serve Rerun's web viewer on 127.0.0.1 until Ctrl-C (headless machines)")
+    p.add_argument("--port", type=int, default=9090, metavar="N",
+                   help="with --web: the viewer page's HTTP port (default 9090)")
+    p.add_argument("--grpc-port", type=int, default=None, metavar="M",
+                   help="with --web: the data (gRPC) port (default N+1)")
     add_debug_flag(p)
 
 
@@ -48,9 +59,14 @@ def run(args: argparse.Namespace) -> int:
     save = Path(args.save) if args.save else None
     if save is not None and save.exists() and not args.force:
         raise InputError(f"{save} exists; pass --force to overwrite it")
-    if save is None and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    if args.web:
+        from doraemon_replay.viz.web import check_free
+
+        check_free(args.port, "--port")  # before the work of building the recording
+        check_free(_grpc_port(args), "--grpc-port")
+    elif save is None and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise UsageError("no display to open the viewer on; pass --save FILE.rrd and open it "
-                         "with 'rerun FILE.rrd' where there is one")
+                         "with 'rerun FILE.rrd' where there is one, or --web to get a URL")
     marks: dict[str, dict[int, str]] = {}
     whatif = {}
     if args.replay:
@@ -72,11 +88,51 @@ def run(args: argparse.Namespace) -> int:
             print("\n".join(report.lines()))
     if args.compare:
         marks[str(logs[1])] = _compare_marks(logs[0], logs[1])
+    if args.web:
+        return _web(args, logs, save, marks, whatif)
     written = build(logs, save=save, spawn=save is None, marks=marks, whatif=whatif,
                     compare=bool(args.compare))
     for w in written:
         print(f"wrote {w} ({w.stat().st_size // 1024} KiB); open it with: rerun {w}")
     return 0
+
+
+def _grpc_port(args: argparse.Namespace) -> int:
+    return int(args.grpc_port) if args.grpc_port is not None else int(args.port) + 1
+
+
+def _web(args: argparse.Namespace, logs: list[Path], save: Path | None,
+         marks: dict[str, dict[int, str]], whatif: dict[str, Any]) -> int:
+    """Build the recording, serve it on 127.0.0.1 and wait for Ctrl-C (exit 130)."""
+    import signal
+    import tempfile
+
+    from doraemon_replay.viz.rerun_view import build
+    from doraemon_replay.viz.web import serving, tunnel_line, viewer_url
+
+    port, grpc_port = int(args.port), _grpc_port(args)
+    with tempfile.TemporaryDirectory(prefix="doraemon-view-") as tmp:
+        target = save if save is not None else Path(tmp) / f"{logs[0].stem}.rrd"
+        written = build(logs, save=target, spawn=False, marks=marks, whatif=whatif,
+                        compare=bool(args.compare))
+
+        def stop(signum: int, frame: object) -> None:
+            raise KeyboardInterrupt
+
+        previous = signal.signal(signal.SIGTERM, stop)  # a service manager's stop, too
+        try:
+            with serving(written, port=port, grpc_port=grpc_port, quiet=not args.debug) as proc:
+                print(f"serving {', '.join(w.name for w in written)} on 127.0.0.1 "
+                      f"(viewer page :{port}, data :{grpc_port})")
+                print(f"open: {viewer_url(port, grpc_port)}")
+                print(f"from another machine, tunnel both ports first: "
+                      f"{tunnel_line(port, grpc_port)}")
+                print("Ctrl-C stops the server", flush=True)
+                code = proc.wait()
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+    raise InputError(f"the rerun web server stopped by itself (exit code {code}); rerun with "
+                     "--debug to see its output")
 
 
 def _compare_marks(a: Path, b: Path) -> dict[int, str]:

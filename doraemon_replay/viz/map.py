@@ -9,7 +9,8 @@ costs the same at step 5 000 as at step 5, and so does the recording.
 Entities: ``map/house/walls``, ``map/house/objects``, ``map/house/targets``
 (magenta, labelled), ``map/trajectory/NNNN`` (one strip per
 :data:`PATH_PIECE` steps), ``map/robot`` and ``map/robot/heading``,
-``map/aori_grid/X_Y`` (position-AORI visits per tile of :data:`TILE` cells);
+``map/aori_grid/X_Y`` (position-AORI visits, an image per tile of :data:`TILE`
+cells);
 ``world/house/*``, ``world/robot``, ``world/trajectory/NNNN``.
 """
 
@@ -121,29 +122,34 @@ class MapStage:
         self._aori_grid(x, y)
 
     def _aori_grid(self, x: float, y: float) -> None:
-        """Rewrite the tiles whose visit counts this step changed (the measure's own counts)."""
+        """Redraw the tiles whose visit counts this step changed (the measure's own counts).
+
+        A tile is a small RGBA image, one pixel per cell, placed by a transform: filled
+        cells, drawn under everything else.
+        """
         acc = self.aori
         if acc is None:
             return
         rr, rec, p, g, r = self.rr, self.rec, self.p, acc.grid, acc.cells_radius
         cx, cy = math.floor(x / g), math.floor(y / g)
         counts = acc.counts
-        touched = set()
-        for ix in range(cx - r, cx + r + 1):
-            for iy in range(cy - r, cy + r + 1):
-                if (ix, iy) in counts:
-                    tile = (ix // TILE, iy // TILE)
-                    self.tiles.setdefault(tile, set()).add((ix, iy))
-                    touched.add(tile)
-        for tile in sorted(touched):
-            cells = sorted(self.tiles[tile])
-            rec.log(f"{p}map/aori_grid/{tile[0]}_{tile[1]}", rr.Boxes2D(
-                centers=[xy((ix + 0.5) * g, (iy + 0.5) * g) for ix, iy in cells],
-                # a quarter-cell box drawn with a quarter-cell stroke fills the whole cell
-                half_sizes=[[g / 4, g / 4]] * len(cells), radii=g / 4,
-                colors=[(255, max(0, 200 - 40 * counts[c]), 0, 90) for c in cells],
-                labels=[f"{counts[c]} visits" for c in cells], show_labels=False,
-                draw_order=-5.0))
+        touched = {(ix // TILE, iy // TILE) for ix in range(cx - r, cx + r + 1)
+                   for iy in range(cy - r, cy + r + 1) if (ix, iy) in counts}
+        for tx, ty in sorted(touched):
+            img = np.zeros((TILE, TILE, 4), np.uint8)
+            for c in range(TILE):
+                for row in range(TILE):
+                    n = counts.get((tx * TILE + c, (ty + 1) * TILE - 1 - row), 0)
+                    if n:
+                        img[row, c] = (255, max(0, 190 - 45 * n), 0, min(255, 110 + 40 * n))
+            entity = f"{p}map/aori_grid/{tx}_{ty}"
+            if (tx, ty) not in self.tiles:
+                self.tiles[(tx, ty)] = set()
+                # map coordinates of the tile's top-left corner (+y is down on the map)
+                rec.log(entity, rr.Transform3D(translation=[tx * TILE * g, -(ty + 1) * TILE * g,
+                                                            0.0], scale=[g, g, 1.0]),
+                        static=True)
+            rec.log(entity, rr.Image(img, color_model="RGBA", opacity=0.9, draw_order=-20.0))
 
     def finish(self) -> None:
         """Nothing to flush: each piece is written as it changes."""

@@ -62,6 +62,7 @@ SERIES = (
     Series("decision/stop_vote", "stop vote (0/1)", (200, 30, 30), step_shape=True),
     Series("decision/precision_mode", "precision mode (0/1)", (40, 120, 230), step_shape=True),
 )
+CHUNK = 64  # steps per send_columns batch
 MEASURES: tuple[type[Measure], ...] = (AoriPositionMeasure, AoriPaperMeasure, StuckAnalysis)
 
 
@@ -80,6 +81,7 @@ class SeriesStage:
         self.steps: list[int] = []
         self.times: list[int] = []
         self.values: dict[str, list[float]] = {s.path: [] for s in SERIES}
+        self.sent = 0  # steps already sent
         label = prefix.rstrip("/")
         for s in SERIES:
             rec.log(f"{prefix}metrics/{s.path}", rr.SeriesLines(
@@ -124,19 +126,28 @@ class SeriesStage:
             self.values[path].append(_num(v))
         self.steps.append(b.step)
         self.times.append(b.t_ns)
+        if len(self.steps) - self.sent >= CHUNK:
+            self._send()
 
-    def index(self) -> list[Any]:
+    def index(self, start: int = 0) -> list[Any]:
         rr = self.rr
-        return [rr.TimeColumn("step", sequence=self.steps),
-                rr.TimeColumn("sim_time", duration=[t / 1e9 for t in self.times])]
+        return [rr.TimeColumn("step", sequence=self.steps[start:]),
+                rr.TimeColumn("sim_time", duration=[t / 1e9 for t in self.times[start:]])]
 
-    def finish(self) -> None:
-        if not self.steps:
+    def _send(self) -> None:
+        """The steps not sent yet, one column batch per series (a viewer streaming the
+        recording draws the plots as it goes, not only at the end)."""
+        start = self.sent
+        if start >= len(self.steps):
             return
-        idx = self.index()
+        idx = self.index(start)
         for path, values in self.values.items():
             self.rec.send_columns(f"{self.p}metrics/{path}", indexes=idx,
-                                  columns=self.rr.Scalars.columns(scalars=values))
+                                  columns=self.rr.Scalars.columns(scalars=values[start:]))
+        self.sent = len(self.steps)
+
+    def finish(self) -> None:
+        self._send()
 
     def send_marks(self, steps: Sequence[int], entity: str) -> None:
         """A 0/1 series over this episode's steps (1 where ``steps`` holds the step)."""
