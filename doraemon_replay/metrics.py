@@ -276,9 +276,9 @@ class AoriPaper:
     def reset(self) -> None:
         self._steps = 0
         self._counts: dict[int, int] = {}
-        # per cell, the steps that saw it: a step's overlap is counted over the cells it
-        # sees, so its cost does not grow with the number of earlier steps
-        self._seen_by: dict[int, list[int]] = {}
+        # per cell, a bit set of the steps that saw it (bit t for step t): a step's overlap is
+        # counted with a few bitwise operations per cell it sees, not a pass over earlier steps
+        self._seen_by: dict[int, int] = {}
         self._n_obs = 0
         self.r_overlap = 0.0
         self.d_norm = 0.0
@@ -293,20 +293,25 @@ class AoriPaper:
         keys = self._keys(cells).tolist()
         t = self._steps + 1
         if self._steps:
-            shared = [s for key in keys for s in self._seen_by.get(key, ())]
             if self.threshold <= 0:  # every earlier step shares "at least" nothing
                 hits = t - 1
-            elif shared:
-                _, per_step = np.unique(np.asarray(shared, dtype=np.int64), return_counts=True)
-                hits = int(np.count_nonzero(per_step >= self.threshold))
             else:
-                hits = 0
+                # at_least[j]: the earlier steps sharing more than j of this step's cells
+                at_least = [0] * self.threshold
+                for key in keys:
+                    bits = self._seen_by.get(key)
+                    if bits:
+                        for j in range(self.threshold - 1, 0, -1):
+                            at_least[j] |= at_least[j - 1] & bits
+                        at_least[0] |= bits
+                hits = at_least[-1].bit_count()
             self.r_overlap = hits / (t - 1)
         self._steps = t
+        bit = 1 << t
         for key in keys:
             c = self._counts.get(key, 0) + 1
             self._counts[key] = c
-            self._seen_by.setdefault(key, []).append(t)
+            self._seen_by[key] = self._seen_by.get(key, 0) | bit
             if c == max(self.threshold, 1):
                 self._n_obs += 1
         observed_area = len(self._counts) * self.grid * self.grid

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import shutil
 import subprocess
 import sys
@@ -12,6 +13,7 @@ import pytest
 from doraemon_replay.cli.main import main
 from doraemon_replay.log.writer import LogWriter
 from doraemon_replay.types import Pose
+from doraemon_replay.viz.blueprint import entities as blueprint_entities
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = sorted((ROOT / "fixtures" / "golden").glob("*.mcap"))
@@ -32,12 +34,16 @@ def stats(rrd: Path) -> str:
 
 
 EXPECTED = ["/camera/rgb", "/camera/rgb/arrows", "/camera/depth", "/camera/segmentation",
-            "/world/camera", "/world/house/walls", "/world/house/objects", "/world/trajectory",
-            "/world/aori_grid", "/world/memory/nodes", "/world/memory/areas",
-            "/world/memory/rooms", "/world/retrieval", "/metrics/aori_paper",
-            "/metrics/aori_position", "/metrics/stuck_score", "/metrics/stuck_threshold",
-            "/metrics/eta", "/metrics/rho", "/metrics/retrieval_top", "/metrics/stop_vote",
-            "/vlm/exec", "/vlm/stop", "/vlm/caption", "/vlm/decompose", "/agent/knowledge_graph"]
+            "/world/camera", "/world/house", "/world/robot", "/world/trajectory/0000",
+            "/map/house/walls", "/map/house/objects", "/map/house/targets",
+            "/map/trajectory/0000", "/map/robot", "/map/robot/heading", "/map/memory/nodes/000",
+            "/map/memory/edges/000", "/map/memory/areas", "/map/memory/rooms", "/map/retrieval",
+            "/metrics/aori/paper", "/metrics/aori/position", "/metrics/stuck/score",
+            "/metrics/stuck/agent", "/metrics/stuck/threshold", "/metrics/motion/eta",
+            "/metrics/motion/rho", "/metrics/retrieval/top_score",
+            "/metrics/retrieval/failure_threshold", "/metrics/decision/stop_vote",
+            "/metrics/decision/precision_mode", "/vlm/exec", "/vlm/stop", "/vlm/caption",
+            "/vlm/decompose", "/vlm/exchange", "/agent/knowledge_graph", "/agent/source"]
 
 
 def test_view_saves_an_rrd_with_every_entity(tmp_path):
@@ -46,6 +52,11 @@ def test_view_saves_an_rrd_with_every_entity(tmp_path):
     text = stats(rrd)
     for entity in EXPECTED:
         assert f"{entity}:" in text, entity
+    assert "/map/aori_grid/" in text
+    logged = [line.strip().split(":")[0] for line in text.splitlines()
+              if line.strip().startswith("/")]
+    for root in blueprint_entities([""]):  # every entity the blueprint's views name has data
+        assert any(e == root or e.startswith(root + "/") for e in logged), root
 
 
 def test_view_replay_whatif_and_compare(tmp_path, monkeypatch):
@@ -75,7 +86,8 @@ def test_a_robot_log_without_house_or_images_still_opens(tmp_path):
     rrd = tmp_path / "robot.rrd"
     assert main(["view", str(robot), "--save", str(rrd)]) == 0
     text = stats(rrd)
-    assert "/world/trajectory:" in text and "/metrics/stuck_score:" in text
+    assert "/map/trajectory/0000:" in text and "/metrics/stuck/score:" in text
+    assert "/camera/rgb:" not in text
 
 
 def test_bad_input_and_no_display(tmp_path, monkeypatch):
@@ -111,3 +123,133 @@ def _blocking_import(fail):
         return real(name, *args, **kwargs)
 
     return imp
+
+
+def _series(rrd: Path, entity: str) -> dict[int, float]:
+    """The scalar per step of one series entity of an .rrd (NaN where the view logged none)."""
+    from rerun.chunk import RrdReader
+
+    out: dict[int, float] = {}
+    for chunk in RrdReader(rrd).stream():
+        if chunk.entity_path != entity:
+            continue
+        data = chunk.to_record_batch().to_pydict()
+        if "step" not in data:
+            continue  # the static series style
+        for k, v in zip(data["step"], data["Scalars:scalars"], strict=True):
+            out[int(k)] = float(v[0])
+    return out
+
+
+def _same(view: dict[int, float], eval_series: list[float | None]) -> None:
+    assert sorted(view) == list(range(len(eval_series)))
+    for k, e in enumerate(eval_series):
+        v = view[k]
+        assert (math.isnan(v) and e is None) or v == e, (k, v, e)
+
+
+def test_view_and_eval_agree_under_the_authors_code_preset(tmp_path):
+    from evaluators.logs import evaluate_log
+
+    out = tmp_path / "logs"
+    assert main(["record", "--house-seed", "3", "--episodes", "1", "--preset", "authors_code",
+                 "--set", "sim.width=160", "--set", "sim.height=90", "--max-steps", "14",
+                 "--out", str(out)]) == 0
+    log = next(out.glob("*.mcap"))
+    rrd = tmp_path / "a.rrd"
+    assert main(["view", str(log), "--save", str(rrd)]) == 0
+    res = evaluate_log(log)
+    assert res["aori_paper_series"] and res["stuck"]["scores"]
+    _same(_series(rrd, "/metrics/aori/paper"), res["aori_paper_series"])
+    _same(_series(rrd, "/metrics/aori/position"), res["aori_position_series"])
+    _same(_series(rrd, "/metrics/stuck/score"), res["stuck"]["scores"])
+    _same(_series(rrd, "/metrics/motion/eta"), res["stuck"]["eta"])
+    _same(_series(rrd, "/metrics/motion/rho"), res["stuck"]["rho"])
+    threshold = set(_series(rrd, "/metrics/stuck/threshold").values())
+    from doraemon_replay.config import preset
+
+    assert threshold == {preset("authors_code").stuck.score_threshold}
+
+
+def test_the_recording_grows_by_the_same_bytes_per_step_however_long_the_log(tmp_path):
+    from rerun.chunk import RrdReader
+
+    from bench.view_bench import synthetic_log
+
+    sizes = {}
+    for n in (64, 256, 448):  # windows of 192 steps: a whole number of every piece's period
+        log = synthetic_log(tmp_path / f"w{n}.mcap", n)
+        rrd = tmp_path / f"w{n}.rrd"
+        assert main(["view", str(log), "--save", str(rrd)]) == 0
+        # the data itself: the file's compression depends on how the SDK batched the rows
+        sizes[n] = sum(c.to_record_batch().nbytes for c in RrdReader(rrd).stream())
+    early = (sizes[256] - sizes[64]) / 192
+    late = (sizes[448] - sizes[256]) / 192
+    assert late <= 1.05 * early, (early, late, sizes)
+
+
+def _free_pair() -> int:
+    import socket
+
+    for _ in range(50):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        try:
+            with socket.socket() as a, socket.socket() as b:
+                a.bind(("127.0.0.1", port))
+                b.bind(("127.0.0.1", port + 1))
+            return port
+        except OSError:
+            continue
+    pytest.skip("no two consecutive free ports on 127.0.0.1")
+
+
+def test_view_web_serves_prints_the_url_and_stops_on_sigint(tmp_path):
+    import signal
+    import urllib.request
+
+    port = _free_pair()
+    env = {k: v for k, v in __import__("os").environ.items()
+           if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    proc = subprocess.Popen([sys.executable, "-m", "doraemon_replay.cli.main", "view",
+                             str(GOLDEN[0]), "--web", "--port", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        lines = []
+        for line in proc.stdout:
+            lines.append(line)
+            if line.startswith("Ctrl-C"):
+                break
+        text = "".join(lines)
+        url = f"http://127.0.0.1:{port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{port + 1}%2Fproxy"
+        assert url in text, text
+        assert f"-L {port}:127.0.0.1:{port} -L {port + 1}:127.0.0.1:{port + 1}" in text
+        with urllib.request.urlopen(url, timeout=10) as page:
+            assert page.status == 200 and b"the_canvas_id" in page.read()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130
+    assert "Traceback" not in err and err.strip() == "doraemon view: interrupted"
+    import socket
+
+    for p in (port, port + 1):  # both ports closed again
+        with socket.socket() as s:
+            assert s.connect_ex(("127.0.0.1", p)) != 0
+
+
+def test_view_web_refuses_a_busy_port(tmp_path):
+    import socket
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        res = subprocess.run([sys.executable, "-m", "doraemon_replay.cli.main", "view",
+                              str(GOLDEN[0]), "--web", "--port", str(port)],
+                             capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "in use" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
