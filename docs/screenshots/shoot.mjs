@@ -47,8 +47,16 @@ try {
   const click = opt("--click-time", null);
   if (click !== null) {
     // the collapsed time panel's bar spans about x = 21 %..93 % of the width, 1.5 % above the bottom
-    await page.mouse.click(width * (0.21 + 0.72 * Number(click)), height * 0.985);
-    await new Promise((r) => setTimeout(r, 4000));
+    const [x, y] = [width * (0.21 + 0.72 * Number(click)), height * 0.985];
+    for (let i = 0; i < 2; i += 1) {  // the first press may only focus the viewer
+      await page.mouse.move(x, y, { steps: 5 });
+      await page.mouse.down();
+      await new Promise((r) => setTimeout(r, 150));
+      await page.mouse.up();
+      await new Promise((r) => setTimeout(r, 1500));
+    }
+    await page.mouse.move(width * 0.6, height * 0.5);  // no hover line left on the timeline
+    await new Promise((r) => setTimeout(r, 3000));
   }
   report.overlay = await page.evaluate(() => {
     const el = document.getElementById("center_text");

@@ -27,6 +27,8 @@ from typing import Any
 from doraemon_replay.cli.common import add_debug_flag
 from doraemon_replay.errors import InputError, UsageError
 
+DEFAULT_PORT = 9090  # Rerun's own default for its web viewer
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("logs", nargs="*", metavar="LOG")
@@ -39,7 +41,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="overwrite the --save file")
     p.add_argument("--web", action="store_true",
                    help="serve Rerun's web viewer on 127.0.0.1 until Ctrl-C (headless machines)")
-    p.add_argument("--port", type=int, default=9090, metavar="N",
+    p.add_argument("--port", type=int, default=None, metavar="N",
                    help="with --web: the viewer page's HTTP port (default 9090)")
     p.add_argument("--grpc-port", type=int, default=None, metavar="M",
                    help="with --web: the data (gRPC) port (default N+1)")
@@ -59,10 +61,12 @@ def run(args: argparse.Namespace) -> int:
     save = Path(args.save) if args.save else None
     if save is not None and save.exists() and not args.force:
         raise InputError(f"{save} exists; pass --force to overwrite it")
+    if not args.web and (args.port is not None or args.grpc_port is not None):
+        raise UsageError("--port and --grpc-port go with --web (serving the web viewer)")
     if args.web:
         from doraemon_replay.viz.web import check_free
 
-        check_free(args.port, "--port")  # before the work of building the recording
+        check_free(_port(args), "--port")  # before the work of building the recording
         check_free(_grpc_port(args), "--grpc-port")
     elif save is None and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise UsageError("no display to open the viewer on; pass --save FILE.rrd and open it "
@@ -97,8 +101,12 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _port(args: argparse.Namespace) -> int:
+    return int(args.port) if args.port is not None else DEFAULT_PORT
+
+
 def _grpc_port(args: argparse.Namespace) -> int:
-    return int(args.grpc_port) if args.grpc_port is not None else int(args.port) + 1
+    return int(args.grpc_port) if args.grpc_port is not None else _port(args) + 1
 
 
 def _web(args: argparse.Namespace, logs: list[Path], save: Path | None,
@@ -110,7 +118,7 @@ def _web(args: argparse.Namespace, logs: list[Path], save: Path | None,
     from doraemon_replay.viz.rerun_view import build
     from doraemon_replay.viz.web import serving, tunnel_line, viewer_url
 
-    port, grpc_port = int(args.port), _grpc_port(args)
+    port, grpc_port = _port(args), _grpc_port(args)
     with tempfile.TemporaryDirectory(prefix="doraemon-view-") as tmp:
         target = save if save is not None else Path(tmp) / f"{logs[0].stem}.rrd"
         written = build(logs, save=target, spawn=False, marks=marks, whatif=whatif,

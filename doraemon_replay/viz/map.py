@@ -58,7 +58,7 @@ class MapStage:
         self.aori = position_aori
         self.piece: list[list[float]] = []
         self.piece_index = 0
-        self.tiles: dict[tuple[int, int], set[tuple[int, int]]] = {}
+        self.tiles: set[tuple[int, int]] = set()  # AORI tiles placed so far
         if house:
             self._house(HouseSpec.from_dict(house), goals)
 
@@ -144,7 +144,7 @@ class MapStage:
                         img[row, c] = (255, max(0, 190 - 45 * n), 0, min(255, 110 + 40 * n))
             entity = f"{p}map/aori_grid/{tx}_{ty}"
             if (tx, ty) not in self.tiles:
-                self.tiles[(tx, ty)] = set()
+                self.tiles.add((tx, ty))
                 # map coordinates of the tile's top-left corner (+y is down on the map)
                 rec.log(entity, rr.Transform3D(translation=[tx * TILE * g, -(ty + 1) * TILE * g,
                                                             0.0], scale=[g, g, 1.0]),
