@@ -49,14 +49,15 @@ def test_the_web_viewer_renders_a_golden_recording(tmp_path):
         assert any(e == root or e.startswith(root + "/") for e in logged), root
 
     png = tmp_path / "viewer.png"
-    report = figures.shoot(rrd, png, settle_ms=10000)
+    report = figures.shoot(rrd, png, settle_ms=5000)
     assert report["canvas"], report
     assert report["overlay"] is None, report  # Rerun's error overlay stayed hidden
     assert not report["errors"], report
     img = cv2.imread(str(png))
     h, w = img.shape[:2]
     # the camera panel: the left column's top band (the blueprint's column and row shares)
-    camera = img[int(0.06 * h):int(0.28 * h), int(0.03 * w):int(0.40 * w)]
+    x0, y0, x1, y1 = figures.CAMERA_PANEL
+    camera = img[int(y0 * h):int(y1 * h), int(x0 * w):int(x1 * w)]
     assert camera.std() > 15, "the camera panel is blank"
     _, counts = np.unique(camera.reshape(-1, 3), axis=0, return_counts=True)
     assert counts.max() < 0.6 * counts.sum(), "the camera panel is mostly one colour: blank"

@@ -67,8 +67,13 @@ def free_port_pair() -> tuple[int, int]:
     raise RuntimeError("no two consecutive free ports on 127.0.0.1")
 
 
+CAMERA_PANEL = (0.03, 0.06, 0.40, 0.28)  # fractions of the page: the blueprint's camera view
+
+
 def shoot(rrd: Path, out: Path, *, settle_ms: int = 15000, click_time: float | None = None,
-          size: str = "1600x1000", timeout: float = 240.0) -> dict[str, Any]:
+          size: str = "1600x1000", timeout: float = 300.0,
+          wait_region: tuple[float, float, float, float] | None = CAMERA_PANEL
+          ) -> dict[str, Any]:
     """Serve ``rrd``, screenshot the web viewer into ``out``; return the page report."""
     port, grpc_port = free_port_pair()
     with tempfile.TemporaryDirectory(prefix="doraemon-chromium-") as profile, \
@@ -78,6 +83,8 @@ def shoot(rrd: Path, out: Path, *, settle_ms: int = 15000, click_time: float | N
                "--report", str(report_path), "--settle", str(settle_ms), "--size", size]
         if click_time is not None:
             cmd += ["--click-time", str(click_time)]
+        if wait_region is not None:
+            cmd += ["--wait-region", ",".join(map(str, wait_region)), "--wait-timeout", "150000"]
         env = {**os.environ, "CHROMIUM": chromium() or "", "PROFILE_DIR":
                str(Path(profile) / "chrome")}
         subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=timeout, env=env,
