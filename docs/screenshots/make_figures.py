@@ -35,8 +35,11 @@ GOLDEN = sorted((ROOT / "fixtures" / "golden").glob("*.mcap"))
 
 
 def chromium() -> str | None:
-    return os.environ.get("CHROMIUM") or shutil.which("chromium") or shutil.which(
-        "chromium-browser")
+    """The browser: $CHROMIUM if it names one that runs, else chromium on the PATH."""
+    named = os.environ.get("CHROMIUM")
+    if named:
+        return shutil.which(named)
+    return shutil.which("chromium") or shutil.which("chromium-browser")
 
 
 def missing() -> str | None:
