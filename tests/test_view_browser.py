@@ -35,23 +35,14 @@ needs_browser = pytest.mark.skipif(figures.missing() is not None,
                                    reason=f"no headless browser: {figures.missing()}")
 
 
-def drawn(panel: np.ndarray) -> bool:
-    """A panel shows a picture: varied, not mostly its background colour."""
-    _, counts = np.unique(panel.reshape(-1, 3), axis=0, return_counts=True)
-    return bool(panel.std() > 15 and counts.max() < 0.6 * counts.sum() and len(counts) > 40)
-
-
 def test_the_blank_check_tells_a_blank_panel_from_a_picture():
     import cv2
 
     blank = np.full((220, 590, 3), 255, np.uint8)
     cv2.putText(blank, "camera + arrows (chosen green)", (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
                 (40, 40, 40), 1)
-    assert not drawn(blank)
-    picture = cv2.imread(str(ROOT / "docs" / "view_web.png"))
-    h, w = picture.shape[:2]
-    x0, y0, x1, y1 = figures.CAMERA_PANEL
-    assert drawn(picture[int(y0 * h):int(y1 * h), int(x0 * w):int(x1 * w)])
+    assert not figures.drawn(blank)
+    assert figures.camera_drawn(ROOT / "docs" / "view_web.png")
 
 
 @needs_browser
@@ -73,11 +64,9 @@ def test_the_web_viewer_renders_a_golden_recording(tmp_path):
     assert report["canvas"], report
     assert report["overlay"] is None, report  # Rerun's error overlay stayed hidden
     assert not report["errors"], report
+    assert report["ready"], report  # the camera panel drew while the browser waited
     img = cv2.imread(str(png))
+    assert figures.drawn(figures.panel(img)), "the camera panel is blank"
     h, w = img.shape[:2]
-    # the camera panel: the left column's top band (the blueprint's column and row shares)
-    x0, y0, x1, y1 = figures.CAMERA_PANEL
-    assert drawn(img[int(y0 * h):int(y1 * h), int(x0 * w):int(x1 * w)]), "camera panel blank"
     # and the map panel below it draws the house
-    top_down = img[int(0.55 * h):int(0.95 * h), int(0.03 * w):int(0.40 * w)]
-    assert top_down.std() > 15, "the map panel is blank"
+    assert img[int(0.55 * h):int(0.95 * h), int(0.03 * w):int(0.40 * w)].std() > 15, "map blank"

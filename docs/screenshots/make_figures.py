@@ -15,6 +15,7 @@ The test ``tests/test_view_browser.py`` runs the same :func:`shoot`.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
@@ -22,6 +23,8 @@ import socket
 import subprocess
 import sys
 import tempfile
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -73,25 +76,66 @@ def free_port_pair() -> tuple[int, int]:
 CAMERA_PANEL = (0.03, 0.06, 0.40, 0.28)  # fractions of the page: the blueprint's camera view
 
 
+def panel(img: Any, region: tuple[float, float, float, float] = CAMERA_PANEL) -> Any:
+    h, w = img.shape[:2]
+    x0, y0, x1, y1 = region
+    return img[int(y0 * h):int(y1 * h), int(x0 * w):int(x1 * w)]
+
+
+def drawn(part: Any) -> bool:
+    """A panel shows a picture: varied, and not mostly its background colour."""
+    import numpy as np
+
+    _, counts = np.unique(part.reshape(-1, 3), axis=0, return_counts=True)
+    return bool(part.std() > 15 and counts.max() < 0.6 * counts.sum() and len(counts) > 40)
+
+
+def camera_drawn(path: Path) -> bool:
+    import cv2
+
+    img = cv2.imread(str(path))
+    return img is not None and drawn(panel(img))
+
+
 def shoot(rrd: Path, out: Path, *, settle_ms: int = 15000, click_time: float | None = None,
           size: str = "1600x1000", timeout: float = 300.0,
-          wait_region: tuple[float, float, float, float] | None = CAMERA_PANEL
-          ) -> dict[str, Any]:
-    """Serve ``rrd``, screenshot the web viewer into ``out``; return the page report."""
+          ready: Callable[[Path], bool] | None = camera_drawn) -> dict[str, Any]:
+    """Serve ``rrd``, screenshot the web viewer into ``out``; return the page report.
+
+    ``ready`` judges the screenshots taken while the viewer loads; the final one is
+    taken once it says yes (or the browser's wait runs out: ``report["ready"]``).
+    """
     port, grpc_port = free_port_pair()
     with tempfile.TemporaryDirectory(prefix="doraemon-chromium-") as profile, \
             serving([rrd], port=port, grpc_port=grpc_port):
         report_path = Path(profile) / "report.json"
+        flag = Path(profile) / "ready"
         cmd = ["node", str(HERE / "shoot.mjs"), viewer_url(port, grpc_port), str(out),
                "--report", str(report_path), "--settle", str(settle_ms), "--size", size]
         if click_time is not None:
             cmd += ["--click-time", str(click_time)]
-        if wait_region is not None:
-            cmd += ["--wait-region", ",".join(map(str, wait_region)), "--wait-timeout", "150000"]
+        if ready is not None:
+            cmd += ["--until-file", str(flag), "--max-wait", str(int(timeout * 1000 * 0.6))]
         env = {**os.environ, "CHROMIUM": chromium() or "", "PROFILE_DIR":
                str(Path(profile) / "chrome")}
-        subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=timeout, env=env,
-                       cwd=HERE)
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                env=env, cwd=HERE)
+        deadline = time.monotonic() + timeout
+        try:
+            while proc.poll() is None and time.monotonic() < deadline:
+                if ready is not None and not flag.exists() and out.exists():
+                    with contextlib.suppress(Exception):  # a screenshot being written
+                        if ready(out):
+                            flag.touch()
+                time.sleep(1.0)
+            if proc.poll() is None:
+                raise TimeoutError(f"the browser did not finish within {timeout:.0f} s")
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            err = proc.communicate()[1]
+        if proc.returncode != 0:
+            raise RuntimeError(f"shoot.mjs failed ({proc.returncode}): {err[-800:]}")
         return json.loads(report_path.read_text())
 
 
@@ -115,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         report = shoot(rrd, args.out, settle_ms=args.settle_ms, click_time=args.click_time)
     print(json.dumps(report, indent=2))
-    ok = report["canvas"] and report["overlay"] is None
+    ok = report["canvas"] and report["overlay"] is None and report.get("ready", True)
     print(f"wrote {args.out}" if ok else "the viewer did not render; see the report above")
     return 0 if ok else 1
 

@@ -1,17 +1,17 @@
 // Open Rerun's web viewer in headless Chromium (SwiftShader WebGL) and take a screenshot.
 //
 //   node shoot.mjs URL OUT.png [--report OUT.json] [--settle MS] [--size 1600x1000]
-//                  [--click-time FRACTION] [--wait-region X0,Y0,X1,Y1] [--wait-timeout MS]
+//                  [--click-time FRACTION] [--until-file PATH] [--max-wait MS]
 //
-// --wait-region (fractions of the page) waits, up to --wait-timeout (default 120 s),
-// until that region holds a picture (its JPEG is over 7 KB; a blank panel with a
-// title is about 4 KB) before settling: a loaded machine draws late.
+// --until-file: screenshot into OUT.png every 2 s until PATH exists (the caller judges
+// each screenshot and creates PATH when the viewer has drawn) or --max-wait (default
+// 150 s) passes; a loaded machine draws late.
 // --click-time clicks the collapsed time panel's bar at that fraction of its length
 // (0 the first step, 1 the last), to show a later step than the first.
 // The report says whether the page showed Rerun's error overlay (#center_text) and
 // whether the viewer's canvas came up, with the page's errors. CHROMIUM names the
 // browser (default /usr/bin/chromium); PROFILE_DIR an empty folder for its profile.
-import { writeFileSync } from "node:fs";
+import { existsSync, writeFileSync } from "node:fs";
 import puppeteer from "puppeteer-core";
 
 const args = process.argv.slice(2);
@@ -46,23 +46,17 @@ try {
   await page.waitForSelector("#the_canvas_id:not(.hidden)", { timeout: 90000 })
     .then(() => { report.canvas = true; })
     .catch(() => { report.canvas = false; });
-  const region = opt("--wait-region", null);
-  if (region !== null) {
-    const [x0, y0, x1, y1] = region.split(",").map(Number);
-    const clip = { x: x0 * width, y: y0 * height, width: (x1 - x0) * width,
-                   height: (y1 - y0) * height };
-    const deadline = Date.now() + Number(opt("--wait-timeout", "120000"));
+  const until = opt("--until-file", null);
+  if (until !== null) {
+    // screenshot into OUT every 2 s until the caller, who judges OUT, creates the file
+    const deadline = Date.now() + Number(opt("--max-wait", "150000"));
     const start = Date.now();
-    report.region_bytes = 0;
-    while (Date.now() < deadline) {
-      const shot = await page.screenshot({ clip, type: "jpeg", quality: 80 });
-      report.region_bytes = shot.length;
-      if (shot.length > 7000) {
-        break;
-      }
+    while (!existsSync(until) && Date.now() < deadline) {
+      await page.screenshot({ path: out });
       await new Promise((r) => setTimeout(r, 2000));
     }
     report.waited_ms = Date.now() - start;
+    report.ready = existsSync(until);
   }
   await new Promise((r) => setTimeout(r, settle));
   const click = opt("--click-time", null);
