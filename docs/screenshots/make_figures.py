@@ -109,13 +109,14 @@ def shoot(rrd: Path, out: Path, *, settle_ms: int = 15000, click_time: float | N
     with tempfile.TemporaryDirectory(prefix="doraemon-chromium-") as profile, \
             serving([rrd], port=port, grpc_port=grpc_port):
         report_path = Path(profile) / "report.json"
-        flag = Path(profile) / "ready"
+        flag, poll = Path(profile) / "ready", Path(profile) / "poll.png"
         cmd = ["node", str(HERE / "shoot.mjs"), viewer_url(port, grpc_port), str(out),
                "--report", str(report_path), "--settle", str(settle_ms), "--size", size]
         if click_time is not None:
             cmd += ["--click-time", str(click_time)]
         if ready is not None:
-            cmd += ["--until-file", str(flag), "--max-wait", str(int(timeout * 1000 * 0.6))]
+            cmd += ["--until-file", str(flag), "--poll-out", str(poll),
+                    "--max-wait", str(int(timeout * 1000 * 0.6))]
         env = {**os.environ, "CHROMIUM": chromium() or "", "PROFILE_DIR":
                str(Path(profile) / "chrome")}
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
@@ -123,9 +124,9 @@ def shoot(rrd: Path, out: Path, *, settle_ms: int = 15000, click_time: float | N
         deadline = time.monotonic() + timeout
         try:
             while proc.poll() is None and time.monotonic() < deadline:
-                if ready is not None and not flag.exists() and out.exists():
+                if ready is not None and not flag.exists() and poll.exists():
                     with contextlib.suppress(Exception):  # a screenshot being written
-                        if ready(out):
+                        if ready(poll):
                             flag.touch()
                 time.sleep(1.0)
             if proc.poll() is None:

@@ -1,9 +1,9 @@
 // Open Rerun's web viewer in headless Chromium (SwiftShader WebGL) and take a screenshot.
 //
 //   node shoot.mjs URL OUT.png [--report OUT.json] [--settle MS] [--size 1600x1000]
-//                  [--click-time FRACTION] [--until-file PATH] [--max-wait MS]
+//                  [--click-time FRACTION] [--until-file PATH] [--poll-out PNG] [--max-wait MS]
 //
-// --until-file: screenshot into OUT.png every 2 s until PATH exists (the caller judges
+// --until-file: screenshot into --poll-out (default OUT.png) every 2 s until PATH exists (the caller judges
 // each screenshot and creates PATH when the viewer has drawn) or --max-wait (default
 // 150 s) passes; a loaded machine draws late.
 // --click-time clicks the collapsed time panel's bar at that fraction of its length
@@ -51,8 +51,9 @@ try {
     // screenshot into OUT every 2 s until the caller, who judges OUT, creates the file
     const deadline = Date.now() + Number(opt("--max-wait", "150000"));
     const start = Date.now();
+    const poll = opt("--poll-out", out);
     while (!existsSync(until) && Date.now() < deadline) {
-      await page.screenshot({ path: out });
+      await page.screenshot({ path: poll });
       await new Promise((r) => setTimeout(r, 2000));
     }
     report.waited_ms = Date.now() - start;
