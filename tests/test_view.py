@@ -34,7 +34,8 @@ def stats(rrd: Path) -> str:
 
 
 EXPECTED = ["/camera/rgb", "/camera/rgb/arrows", "/camera/depth", "/camera/segmentation",
-            "/world/camera", "/world/house", "/world/robot", "/world/trajectory/0000",
+            "/world/camera", "/world/house/walls", "/world/house/objects", "/world/robot",
+            "/world/trajectory/0000",
             "/map/house/walls", "/map/house/objects", "/map/house/targets",
             "/map/trajectory/0000", "/map/robot", "/map/robot/heading", "/map/memory/nodes/000",
             "/map/memory/edges/000", "/map/memory/areas", "/map/memory/rooms", "/map/retrieval",

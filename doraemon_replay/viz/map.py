@@ -11,7 +11,7 @@ Entities: ``map/house/walls``, ``map/house/objects``, ``map/house/targets``
 :data:`PATH_PIECE` steps), ``map/robot`` and ``map/robot/heading``,
 ``map/aori_grid/X_Y`` (position-AORI visits, an image per tile of :data:`TILE`
 cells);
-``world/house/*``, ``world/robot``, ``world/trajectory/NNNN``.
+``world/house/walls`` (outlines) and ``objects``, ``world/robot``, ``world/trajectory/NNNN``.
 """
 
 from __future__ import annotations
@@ -66,8 +66,9 @@ class MapStage:
         rr, rec, p = self.rr, self.rec, self.p
         names = {o.id: o.category for o in spec.objects}
         walls, objects, colors, labels, targets, target_labels = [], [], [], [], [], []
-        boxes: dict[str, list[Any]] = {"centers": [], "half_sizes": [], "quaternions": [],
-                                       "colors": []}
+        boxes: dict[str, dict[str, list[Any]]] = {
+            kind: {"centers": [], "half_sizes": [], "quaternions": [], "colors": []}
+            for kind in ("walls", "objects")}
         for part in house_parts(spec):
             if part.kind == "floor":
                 continue
@@ -81,11 +82,12 @@ class MapStage:
                 objects.append(outline)
                 colors.append(tuple(int(255 * c) for c in part.rgba[:3]))
                 labels.append(f"{names.get(part.owner, '')} #{part.owner}")
-            boxes["centers"].append([part.x, part.y, part.z])
-            boxes["half_sizes"].append(list(part.half))
-            boxes["quaternions"].append([0.0, 0.0, math.sin(part.yaw / 2), math.cos(part.yaw / 2)])
-            boxes["colors"].append(WALL if part.kind == "wall" else TARGET if part.owner in goals
-                                   else tuple(int(255 * c) for c in part.rgba[:3]))
+            box = boxes["walls" if part.kind == "wall" else "objects"]
+            box["centers"].append([part.x, part.y, part.z])
+            box["half_sizes"].append(list(part.half))
+            box["quaternions"].append([0.0, 0.0, math.sin(part.yaw / 2), math.cos(part.yaw / 2)])
+            box["colors"].append(WALL if part.kind == "wall" else TARGET if part.owner in goals
+                                 else tuple(int(255 * c) for c in part.rgba[:3]))
         rec.log(f"{p}map/house/walls", rr.LineStrips2D(walls, colors=WALL, radii=0.04),
                 static=True)
         if objects:
@@ -97,7 +99,12 @@ class MapStage:
                      enumerate(target_labels)]
             rec.log(f"{p}map/house/targets", rr.LineStrips2D(
                 targets, colors=TARGET, labels=shown, radii=0.03), static=True)
-        rec.log(f"{p}world/house", rr.Boxes3D(fill_mode="solid", **boxes), static=True)
+        # walls as outlines, so that the 3D tab sees into the rooms; furniture solid
+        if boxes["walls"]["centers"]:
+            rec.log(f"{p}world/house/walls", rr.Boxes3D(**boxes["walls"]), static=True)
+        if boxes["objects"]["centers"]:
+            rec.log(f"{p}world/house/objects", rr.Boxes3D(fill_mode="solid", **boxes["objects"]),
+                    static=True)
 
     def step(self, b: StepBundle) -> None:
         rr, rec, p = self.rr, self.rec, self.p
