@@ -23,6 +23,7 @@ from doraemon_replay.config import Config
 from doraemon_replay.metrics import (
     AoriPaper,
     AoriPosition,
+    CoveredCells,
     discrete_steps,
     score_window,
     spl,
@@ -88,6 +89,14 @@ class Measure(ABC):
 
     def extras(self) -> dict[str, Any]:
         """Per-step series and other by-products, for plots (default: none)."""
+        return {}
+
+    def step_values(self) -> dict[str, float | None]:
+        """This step's values of the measure's per-step series, read after ``update``.
+
+        For views that follow an episode step by step (``doraemon view``); measures
+        without a per-step series return nothing.
+        """
         return {}
 
 
@@ -205,6 +214,9 @@ class AoriPositionMeasure(Measure):
     def extras(self) -> dict[str, Any]:
         return {"aori_position_series": list(self.series)}
 
+    def step_values(self) -> dict[str, float | None]:
+        return {"aori_position": self.series[-1] if self.series else None}
+
 
 class AoriPaperMeasure(Measure):
     """The paper's AORI over the camera's visible region (needs depth, intrinsics, camera pose)."""
@@ -220,8 +232,10 @@ class AoriPaperMeasure(Measure):
                              w_d=a.w_d)
         self.series: list[float] = []
         self.missing = False
+        self.current: float | None = None
 
     def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
+        self.current = None
         depth = step.depth()
         cam = step.record.get("camera_pose")
         if depth is None or cam is None or step.intrinsics is None:
@@ -230,13 +244,17 @@ class AoriPaperMeasure(Measure):
         a = self.config.aori
         cells = visible_cells(depth, step.intrinsics, np.asarray(cam, np.float64).reshape(4, 4),
                               grid=a.grid, stride=a.pixel_stride, max_depth=a.max_depth)
-        self.series.append(self.acc.update(cells))
+        self.current = self.acc.update(cells)
+        self.series.append(self.current)
 
     def result(self, results: Mapping[str, Any]) -> float | None:
         return None if self.missing or not self.series else self.series[-1]
 
     def extras(self) -> dict[str, Any]:
         return {"aori_paper_series": None if self.missing else list(self.series)}
+
+    def step_values(self) -> dict[str, float | None]:
+        return {"aori_paper": self.current}
 
 
 class StuckAnalysis(Measure):
@@ -253,6 +271,9 @@ class StuckAnalysis(Measure):
         self.eta: list[float | None] = []
         self.rho: list[float | None] = []
         self.escapes: list[bool] = []
+        # the poses before the window, as covered cells kept incrementally (O(window) a step)
+        self.history = CoveredCells(self.config.stuck.area_cell)
+        self._history_len = 0
 
     def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
         p = step.pose
@@ -269,8 +290,11 @@ class StuckAnalysis(Measure):
             self.eta.append(None)
             self.rho.append(None)
             return
-        xy = np.array(self.xy)
-        w = score_window(s, xy[-s.window:], np.array(self.yaw[-s.window:]), xy[:-s.window])
+        while self._history_len < len(self.xy) - s.window:
+            self.history.add(*self.xy[self._history_len])
+            self._history_len += 1
+        w = score_window(s, np.array(self.xy[-s.window:]), np.array(self.yaw[-s.window:]), None,
+                         history=self.history)
         self.scores.append(w.score)
         self.eta.append(w.eta)
         self.rho.append(None if math.isinf(w.rho) else w.rho)
@@ -300,6 +324,11 @@ class StuckAnalysis(Measure):
 
     def extras(self) -> dict[str, Any]:
         return {"path_xy": list(self.path)}
+
+    def step_values(self) -> dict[str, float | None]:
+        if not self.scores:
+            return {"stuck_score": None, "eta": None, "rho": None}
+        return {"stuck_score": self.scores[-1], "eta": self.eta[-1], "rho": self.rho[-1]}
 
 
 class VlmAccounting(Measure):
