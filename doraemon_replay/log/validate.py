@@ -202,7 +202,9 @@ STUCK = obj(optional={k: nullable(UNIT) for k in ("eta", "rho", "score", "area_g
                "escape": nullable(string)})
 ESCAPE = obj({"kind": string}, {"action": nullable(anything)})
 FALLBACK = obj({"reason": string}, {"chosen": nullable(integer())})
-PRECISION = obj({"active": boolean}, {"trigger": nullable(string), "step": nullable(STEP_NO)})
+PRECISION = obj({"active": boolean}, {"trigger": nullable(string), "step": nullable(STEP_NO),
+                                      "off_step": nullable(STEP_NO),
+                                      "off_reason": nullable(string)})
 NODE = obj({"id": integer(0, 10**9), "x": COORD, "y": COORD},
            {"neighbors": array(integer(0, 10**9)), "step": nullable(STEP_NO), "yaw": ANGLE,
             "caption": nullable(string), "embedded_text": nullable(string),
@@ -219,7 +221,8 @@ DECISION = obj(optional={
     "precision": nullable(PRECISION), "query": nullable(obj()), "retrieval": nullable(RETRIEVAL),
     "stop_reason": nullable(string), "stop_vote": nullable(integer(0, 1)),
     "stop_votes": nullable(array(integer(0, 1))), "stuck": nullable(STUCK),
-    "vlm": nullable(array(string)), "rebuild": nullable(obj())})
+    "vlm": nullable(array(string)), "rebuild": nullable(obj()),
+    "precision_event": nullable(one_of("on", "off"))})
 
 def _memory(v: Any, where: str) -> None:
     """A ``node`` record holds its node, a ``rebuild`` record its tree."""
@@ -241,11 +244,12 @@ RECORDS: dict[str, Rule] = {
         "visible_objects": nullable(array(integer(0, 2**31))), "decision": nullable(DECISION)}),
     VLM: obj({"role": one_of("decompose", "exec", "stop", "caption"), "model": string,
               "key": string, "prompt": string, "answer": string,
-              "source": one_of("live", "cache", "oracle"),
+              "source": one_of("live", "cache", "standin", "oracle"),
               "tokens": obj({"input": integer(0, 10**12), "output": integer(0, 10**12)})},
              {"step": nullable(STEP_NO),
               "latency_ms": nullable(number(0, MAX_NUMBER)), "ordinal": integer(0, MAX_STEP),
-              "images": nullable(array(string))}),
+              "images": nullable(array(string)),
+              "injected": array(obj({"kind": string}, {"detail": string}))}),
     MEMORY: lambda v, where: _memory(v, where),
     EMBEDDING: obj({"node": integer(-1, 10**9), "dim": integer(1, MAX_EMBEDDING_DIM),
                     "dtype": one_of("float32"), "data_b64": _embedding_data},
