@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from doraemon_replay.config import Config
 from doraemon_replay.log import schema as topics
-from doraemon_replay.log.reader import EpisodeLog, decode_png, intrinsics_from
+from doraemon_replay.log.reader import EpisodeLog, image_pixels, intrinsics_from
 from doraemon_replay.quantize import mm_to_depth
 
 from evaluators.measures import DEFAULT_MEASURES, EvalStep, Measure, evaluate_episode
@@ -61,10 +61,9 @@ def eval_steps(log: EpisodeLog, needs: set[str]) -> Iterator[EvalStep]:
         depth_msg = images.get(topics.DEPTH)
         seg_msg = images.get(topics.SEGMENTATION)
         cal = images.get(topics.CALIBRATION)
-        depth = mm_to_depth(decode_png(depth_msg.data, rgb=False)) if depth_msg is not None \
-            else None
+        depth = mm_to_depth(image_pixels(depth_msg)) if depth_msg is not None else None
         return EvalStep(record, vlm, memory, lambda: depth,
-                        _lazy(lambda: decode_png(seg_msg.data, rgb=False).astype(np.int32)
+                        _lazy(lambda: image_pixels(seg_msg).astype(np.int32)
                               if seg_msg is not None else None),
                         intrinsics_from(cal).matrix() if cal is not None else None)
 

@@ -28,7 +28,7 @@ from doraemon_replay.log.reader import (
     READ_ERRORS,
     EpisodeLog,
     check_magic,
-    decode_png,
+    image_pixels,
 )
 from doraemon_replay.log.schema import DEPTH, EPISODE, METADATA_NAME, RGB, SEGMENTATION, STEP
 from doraemon_replay.log.writer import LIBRARY
@@ -83,7 +83,7 @@ def check(path: str | Path) -> Verdict:
                     v.steps += 1
                 elif m.topic in (RGB, DEPTH, SEGMENTATION):
                     try:
-                        decode_png(m.data.data, rgb=m.topic == RGB)
+                        image_pixels(m.data, rgb=m.topic == RGB)
                         images += 1
                     except ValueError:
                         v.problems.append(f"an image on {m.topic} at t={m.log_time} ns does "

@@ -17,6 +17,7 @@ from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.Pose_pb2 import Pose as PbPose
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
@@ -30,8 +31,10 @@ from doraemon_replay.world.parts import Part
 MESSAGE_TYPES = {
     "foxglove.CompressedImage": CompressedImage, "foxglove.CameraCalibration": CameraCalibration,
     "foxglove.FrameTransforms": FrameTransforms, "foxglove.PoseInFrame": PoseInFrame,
-    "foxglove.SceneUpdate": SceneUpdate, "foxglove.Log": Log,
+    "foxglove.SceneUpdate": SceneUpdate, "foxglove.Log": Log, "foxglove.RawImage": RawImage,
 }
+# 16-bit single-channel pixels: Foxglove's Image panel colour-maps them (depth in mm, object ids).
+MONO16 = "16UC1"
 
 
 def stamp(t_ns: int) -> Timestamp:
@@ -65,6 +68,20 @@ def matrix_quaternion(r: np.ndarray) -> Quaternion:
 
 def image(t_ns: int, png: bytes) -> CompressedImage:
     return CompressedImage(timestamp=stamp(t_ns), frame_id=FRAME_CAMERA, data=png, format="png")
+
+
+def raw_image(t_ns: int, pixels: np.ndarray) -> RawImage:
+    """A ``uint16`` image as ``foxglove.RawImage`` (``16UC1``, little-endian rows, no padding).
+
+    The MCAP chunk's zstd compresses it (smaller than a 16-bit PNG here) and
+    reading it back is a copy, where a browser would decode a 16-bit PNG to 8 bits.
+    """
+    arr = np.ascontiguousarray(pixels, dtype="<u2")
+    if arr.ndim != 2:
+        raise ValueError(f"a 16UC1 image is 2-D, got shape {arr.shape}")
+    h, w = arr.shape
+    return RawImage(timestamp=stamp(t_ns), frame_id=FRAME_CAMERA, width=w, height=h,
+                    encoding=MONO16, step=2 * w, data=arr.tobytes())
 
 
 def calibration(t_ns: int, k: CameraIntrinsics) -> CameraCalibration:

@@ -213,17 +213,48 @@ def decode_png(data: bytes, *, rgb: bool) -> np.ndarray:
     return np.ascontiguousarray(img[..., ::-1]) if rgb else img
 
 
+RAW_DTYPES: dict[str, tuple[str, int]] = {  # encoding -> (little-endian dtype, channels)
+    "16UC1": ("<u2", 1), "mono16": ("<u2", 1), "mono8": ("u1", 1), "8UC1": ("u1", 1),
+    "rgb8": ("u1", 3), "32FC1": ("<f4", 1),
+}
+
+
+def decode_raw(msg: Any) -> np.ndarray:
+    """The pixels of a ``foxglove.RawImage`` (rows of ``step`` bytes), as a read-only view."""
+    try:
+        dtype, channels = RAW_DTYPES[msg.encoding]
+    except KeyError:
+        raise ValueError(f"raw image encoding {msg.encoding!r} is not one this toolkit "
+                         "writes") from None
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    item = np.dtype(dtype).itemsize
+    if step % item or step < w * channels * item or len(msg.data) < step * h:
+        raise ValueError(f"a {w}x{h} {msg.encoding} image holds {len(msg.data)} bytes "
+                         f"(row step {step})")
+    arr = np.frombuffer(msg.data, dtype=dtype, count=h * step // item).reshape(h, step // item)
+    arr = arr[:, :w * channels]
+    return arr.reshape(h, w, channels) if channels > 1 else arr
+
+
+def image_pixels(msg: Any, *, rgb: bool = False) -> np.ndarray:
+    """Pixels of an image message as the log stores them: a 1.1 ``RawImage`` (a copy-free
+    view) or a 1.0 ``CompressedImage`` (PNG, decoded)."""
+    if isinstance(msg, fx.RawImage):
+        return decode_raw(msg)
+    return decode_png(msg.data, rgb=rgb)
+
+
 def intrinsics_from(cal: Any) -> CameraIntrinsics:
     k = list(cal.K)
     return CameraIntrinsics(int(cal.width), int(cal.height), k[0], k[4], k[2], k[5])
 
 
 def observation_from(step: dict[str, Any], images: dict[str, Any]) -> Observation:
-    rgb = decode_png(images[RGB].data, rgb=True)
-    depth = mm_to_depth(decode_png(images[DEPTH].data, rgb=False))
+    rgb = image_pixels(images[RGB], rgb=True)
+    depth = mm_to_depth(image_pixels(images[DEPTH]))
     seg = None
     if SEGMENTATION in images:
-        seg = decode_png(images[SEGMENTATION].data, rgb=False).astype(np.int32)
+        seg = image_pixels(images[SEGMENTATION]).astype(np.int32)
     cam = step.get("camera_pose")
     t_wc = np.array(cam, dtype=np.float64).reshape(4, 4) if cam else np.eye(4)
     intr = intrinsics_from(images[CALIBRATION]) if CALIBRATION in images else \

@@ -9,7 +9,9 @@ from __future__ import annotations
 import json
 from typing import Any
 
-SCHEMA_VERSION = "1.0"
+SCHEMA_VERSION = "1.1"
+# 1.1: depth and segmentation are foxglove.RawImage (16UC1) instead of 16-bit PNG in
+# foxglove.CompressedImage; 1.0 logs keep reading (the reader goes by each channel's schema).
 SCHEMA_MAJOR = 1
 PROFILE = ""  # our logs use standard schemas (protobuf) and JSON; no MCAP profile
 METADATA_NAME = "doraemon.episode"
@@ -34,8 +36,8 @@ FRAME_BASE = "base_link"
 FRAME_CAMERA = "camera"
 
 PROTOBUF_TOPICS: dict[str, str] = {
-    RGB: "foxglove.CompressedImage", DEPTH: "foxglove.CompressedImage",
-    SEGMENTATION: "foxglove.CompressedImage", CALIBRATION: "foxglove.CameraCalibration",
+    RGB: "foxglove.CompressedImage", DEPTH: "foxglove.RawImage",
+    SEGMENTATION: "foxglove.RawImage", CALIBRATION: "foxglove.CameraCalibration",
     TF: "foxglove.FrameTransforms", POSE: "foxglove.PoseInFrame", SCENE: "foxglove.SceneUpdate",
     LOG: "foxglove.Log",
 }

@@ -1,8 +1,9 @@
-"""Writing one episode log: metadata first, every step flushed, PNG encoding off the hot path.
+"""Writing one episode log: metadata first, every step flushed, encoding off the hot path.
 
 All MCAP writes happen on one writer thread fed through an ordered queue, so
 the bytes are the same on every run however the threads are scheduled, and
-the caller's loop never waits for PNG encoding or compression. Each
+the caller's loop never waits for PNG encoding (RGB) or compression (depth and
+segmentation are raw 16UC1 images that the chunk's zstd compresses). Each
 ``end_step`` finishes the chunk in progress and flushes the file, so a
 recorder killed at any moment leaves every completed step recoverable.
 """
@@ -193,12 +194,10 @@ class LogWriter:
             obs: Observation = item[1]
             t = obs.t_ns
             self._add(RGB, t, fx.image(t, encode_png(obs.rgb, rgb=True)).SerializeToString())
-            self._add(DEPTH, t, fx.image(t, encode_png(depth_to_mm(obs.depth), rgb=False))
-                      .SerializeToString())
+            self._add(DEPTH, t, fx.raw_image(t, depth_to_mm(obs.depth)).SerializeToString())
             if obs.segmentation is not None:
                 seg = np.clip(obs.segmentation, 0, 65535).astype(np.uint16)
-                self._add(SEGMENTATION, t, fx.image(t, encode_png(seg, rgb=False))
-                          .SerializeToString())
+                self._add(SEGMENTATION, t, fx.raw_image(t, seg).SerializeToString())
             self._add(CALIBRATION, t, fx.calibration(t, obs.intrinsics).SerializeToString())
             self._add(TF, t, fx.transforms(t, obs.pose, obs.t_world_camera).SerializeToString())
             self._add(POSE, t, fx.pose_in_frame(t, obs.pose).SerializeToString())
@@ -207,8 +206,7 @@ class LogWriter:
             if rgb is not None:
                 self._add(RGB, t, fx.image(t, encode_png(rgb, rgb=True)).SerializeToString())
             if depth_mm is not None:
-                self._add(DEPTH, t, fx.image(t, encode_png(depth_mm, rgb=False))
-                          .SerializeToString())
+                self._add(DEPTH, t, fx.raw_image(t, depth_mm).SerializeToString())
             if intr is not None:
                 self._add(CALIBRATION, t, fx.calibration(t, intr).SerializeToString())
             self._add(TF, t, fx.transforms(t, pose, t_wc).SerializeToString())

@@ -27,7 +27,7 @@ import numpy as np
 
 from doraemon_replay.errors import UsageError
 from doraemon_replay.log import schema as topics
-from doraemon_replay.log.reader import EpisodeLog, decode_png, intrinsics_from
+from doraemon_replay.log.reader import EpisodeLog, image_pixels, intrinsics_from
 from doraemon_replay.metrics import AoriPaper, AoriPosition, visible_cells
 from doraemon_replay.world.parts import house_parts
 from doraemon_replay.world.spec import HouseSpec
@@ -273,7 +273,7 @@ def _paper(acc: AoriPaper, step: dict[str, Any], images: dict[str, Any]) -> floa
     cam = step.get("camera_pose")
     if topics.DEPTH not in images or topics.CALIBRATION not in images or cam is None:
         return float("nan")
-    depth = decode_png(images[topics.DEPTH].data, rgb=False).astype(np.float32) / 1000.0
+    depth = image_pixels(images[topics.DEPTH]).astype(np.float32) / 1000.0
     k = intrinsics_from(images[topics.CALIBRATION]).matrix()
     cells = visible_cells(depth, k, np.asarray(cam, np.float64).reshape(4, 4), grid=acc.grid)
     return acc.update(cells)
@@ -329,11 +329,11 @@ def _frame(rr: Any, rec: Any, p: str, step: dict[str, Any], images: dict[str, An
                 image_from_camera=[[k[0], 0, k[2]], [0, k[4], k[5]], [0, 0, 1]], resolution=[w, h],
                 camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.6))
     if topics.DEPTH in images:
-        rec.log(f"{p}camera/depth", rr.DepthImage(decode_png(images[topics.DEPTH].data, rgb=False),
+        rec.log(f"{p}camera/depth", rr.DepthImage(image_pixels(images[topics.DEPTH]),
                                                   meter=1000.0))
     if topics.SEGMENTATION in images:
         rec.log(f"{p}camera/segmentation", rr.SegmentationImage(
-            decode_png(images[topics.SEGMENTATION].data, rgb=False)))
+            image_pixels(images[topics.SEGMENTATION])))
 
 
 def build(logs: Sequence[Path], *, save: Path | None, spawn: bool,
