@@ -219,11 +219,15 @@ class Agent:
         if depth.ndim != 2 or obs.rgb.ndim != 3 or obs.rgb.shape[:2] != depth.shape:
             raise AgentError(f"frame {obs.step}: rgb {obs.rgb.shape} and depth {depth.shape} "
                              "do not match")
-        bad = ~np.isfinite(depth) | (depth < 0)
-        if np.any(bad):
+        # min/max are NaN, infinite or negative exactly when some pixel is: two reductions
+        # instead of the masks on the common clean frame.
+        lo, hi = (float(depth.min()), float(depth.max())) if depth.size else (0.0, 0.0)
+        bad = None if math.isfinite(lo) and math.isfinite(hi) and lo >= 0 else \
+            ~np.isfinite(depth) | (depth < 0)
+        if bad is not None and np.any(bad):
             flags.append("bad_depth")
             depth = np.where(bad, np.float32(0.0), depth)
-        if not np.any(depth > 0):
+        if not (hi > 0 if bad is None else np.any(depth > 0)):
             flags.append("empty_depth")
         if not all(math.isfinite(v) for v in (obs.pose.x, obs.pose.y, obs.pose.z, obs.pose.yaw)):
             raise AgentError(f"frame {obs.step}: the pose is not finite ({obs.pose})")

@@ -9,7 +9,7 @@ floats (exact).
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from doraemon_replay.types import Action
@@ -47,13 +47,15 @@ class Decision:
         """The decision as a step record holds it: VLM records by key (they are on
         /doraemon/vlm), embeddings on /doraemon/embedding, the hierarchy on /doraemon/memory.
         Replay compares exactly this form."""
-        d = self.to_dict()
+        # A shallow copy is enough: the JSON round trip below copies everything, and the
+        # hierarchy (dropped) and the embeddings (stripped) are never deep-copied.
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "rebuild"}
+        d["action"] = self.action.to_dict() if self.action is not None else None
         if d.get("memory_added"):
             d["memory_added"] = {k: v for k, v in d["memory_added"].items() if k != "embedding"}
         if d.get("query"):
             d["query"] = {"text": d["query"]["text"]}
         d["vlm"] = [v["key"] for v in d["vlm"]]
-        d.pop("rebuild", None)
         # Through JSON and back: tuples become lists, exactly as a reader sees the record.
         return json.loads(json.dumps(d, allow_nan=False))
 

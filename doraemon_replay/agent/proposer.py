@@ -94,18 +94,63 @@ def free_distances(cloud: PointCloud, thetas: np.ndarray, radius: float) -> np.n
     out = np.zeros(len(thetas))
     if len(cloud.floor) == 0:
         return out
-    along_f = cloud.floor @ d
-    perp_f = np.abs(cloud.floor[:, :1] * d[1] - cloud.floor[:, 1:] * d[0])
-    floor_reach = np.where((perp_f < radius) & (along_f > 0), along_f, 0.0).max(axis=0)
+    floor_reach = _corridor_extreme(cloud.floor, d, thetas, radius, floor=True)
     if len(cloud.obstacles):
-        along_o = cloud.obstacles @ d
-        perp_o = np.abs(cloud.obstacles[:, :1] * d[1] - cloud.obstacles[:, 1:] * d[0])
-        hit = (perp_o < radius) & (along_o > -radius)
-        nearest = np.where(hit, along_o, np.inf).min(axis=0)
+        nearest = _corridor_extreme(cloud.obstacles, d, thetas, radius, floor=False)
         out = np.minimum(floor_reach, nearest - radius)
     else:
         out = floor_reach
     return np.maximum(out, 0.0)
+
+
+def _corridor_extreme(pts: np.ndarray, d: np.ndarray, thetas: np.ndarray, radius: float, *,
+                      floor: bool) -> np.ndarray:
+    """Per direction: the farthest floor point (0 if none) or the nearest obstacle point
+    (inf if none) inside the body-wide corridor.
+
+    Only the (point, direction) pairs that can lie in a corridor are tested: a point
+    farther than 1.5 radii lies in one only within ``asin(radius / distance)`` of its
+    bearing (plus a margin far above rounding). The tests themselves are the dense
+    formulas' (``along`` from the same matrix product, ``perp`` elementwise), so the
+    result is bit-identical to testing every pair.
+    """
+    along = pts @ d  # (N, K), exactly as the dense test computes it
+    k_all = len(thetas)
+    if k_all > 1 and not np.all(np.diff(thetas) > 0):  # the bearing windows need sorted thetas
+        perp = np.abs(pts[:, :1] * d[1] - pts[:, 1:] * d[0])
+        if floor:
+            return np.where((perp < radius) & (along > 0), along, 0.0).max(axis=0)
+        return np.where((perp < radius) & (along > -radius), along, np.inf).min(axis=0)
+    rho = np.hypot(pts[:, 0], pts[:, 1])
+    phi = np.arctan2(pts[:, 1], pts[:, 0])
+    near = rho <= 1.5 * radius
+    half = np.arcsin(np.minimum(1.0, radius / np.maximum(rho, 1e-12))) + 1e-6
+    starts, counts, owners = [], [], []
+    n_idx = np.arange(len(pts))
+    for shift in (0.0, 2 * np.pi, -2 * np.pi):
+        lo = np.searchsorted(thetas, phi + shift - half, side="left")
+        hi = np.searchsorted(thetas, phi + shift + half, side="right")
+        lo = np.where(near, 0, lo) if shift == 0.0 else lo
+        hi = np.where(near, k_all, hi) if shift == 0.0 else np.where(near, lo, hi)
+        keep = hi > lo
+        starts.append(lo[keep])
+        counts.append((hi - lo)[keep])
+        owners.append(n_idx[keep])
+    start, count, owner = (np.concatenate(a) for a in (starts, counts, owners))
+    total = int(count.sum())
+    i = np.repeat(owner, count)
+    k = np.repeat(start, count) + np.arange(total) - np.repeat(np.cumsum(count) - count, count)
+    a = along[i, k]
+    perp = np.abs(pts[i, 0] * d[1, k] - pts[i, 1] * d[0, k])
+    if floor:
+        ok = (perp < radius) & (a > 0)
+        out = np.zeros(k_all)
+        np.maximum.at(out, k[ok], a[ok])
+        return out
+    ok = (perp < radius) & (a > -radius)
+    out = np.full(k_all, np.inf)
+    np.minimum.at(out, k[ok], a[ok])
+    return out
 
 
 def project(obs: Observation, xy: tuple[float, float]) -> tuple[float, float] | None:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -36,7 +36,8 @@ class Scored:
     time: float
 
     def to_dict(self) -> dict[str, object]:
-        return asdict(self)
+        return {"id": self.id, "level": self.level, "score": self.score, "sem": self.sem,
+                "spa": self.spa, "key": self.key, "time": self.time}
 
 
 @dataclass(frozen=True)

@@ -94,7 +94,9 @@ def replay_log(path: str | Path, *, overrides: Iterable[str] = (), tolerance: fl
             embed_seen = len(rb.embedder.misses) if rb.embedder else 0
             replayed = agent.step(obs, rb.task).as_logged()
             misses = standin.misses[seen:]
-            diff = first_difference(logged, replayed, tolerance=tolerance)
+            # Equal JSON values have no first difference: skip the walk for matching steps.
+            diff = None if logged == replayed else first_difference(logged, replayed,
+                                                                    tolerance=tolerance)
             if diff is None and not misses:
                 report.matched += 1
                 report.per_step.append({"step": obs.step, "ok": True})

@@ -32,8 +32,37 @@ def image_hash(image: np.ndarray) -> str:
     arr = np.ascontiguousarray(image)
     h = hashlib.sha256()
     h.update(f"{arr.dtype.str}|{'x'.join(map(str, arr.shape))}|".encode())
-    h.update(arr.tobytes())
+    h.update(memoryview(arr).cast("B"))  # no copy of the pixels
     return h.hexdigest()
+
+
+class FrameHashes:
+    """Each image of a step hashed once, however many of the step's requests carry it.
+
+    An entry is the image object itself (held, so its ``id`` cannot be reused) and the
+    step it was hashed at: the same array in a later step (a robot loop refilling its
+    buffer) is hashed again. Within a step the agent never writes to its frame.
+    """
+
+    def __init__(self, size: int = 8) -> None:
+        self.size = size
+        self._entries: dict[int, tuple[np.ndarray, int, str]] = {}
+
+    def get(self, image: np.ndarray, step: int | None) -> str:
+        if step is None:
+            return image_hash(image)
+        hit = self._entries.get(id(image))
+        if hit is not None and hit[0] is image and hit[1] == step:
+            return hit[2]
+        digest = image_hash(image)
+        self._entries.pop(id(image), None)
+        self._entries[id(image)] = (image, step, digest)
+        while len(self._entries) > self.size:
+            del self._entries[next(iter(self._entries))]
+        return digest
+
+
+FRAME_HASHES = FrameHashes()
 
 
 def _generation(cfg: GenerationConfig) -> dict[str, str]:
@@ -45,7 +74,7 @@ def base_payload(request: VlmRequest) -> dict[str, object]:
     """Everything in the key but the ordinal."""
     return {"v": KEY_VERSION, "model": request.model, "role": request.role,
             "generation": _generation(request.generation), "prompt": request.prompt,
-            "images": [image_hash(im) for im in request.images]}
+            "images": [FRAME_HASHES.get(im, request.step) for im in request.images]}
 
 
 def canonical(payload: dict[str, object]) -> str:
