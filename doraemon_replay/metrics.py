@@ -194,6 +194,54 @@ def _pixel_rays(h: int, w: int, stride: int, fx: float, fy: float, cx: float,
     return rays.reshape(-1, 3)
 
 
+def cells_of_keys(keys: np.ndarray) -> np.ndarray:
+    """The ``(N, 2)`` integer cells of keys made by :func:`visible_keys`."""
+    keys = np.asarray(keys, dtype=np.int64)
+    return np.stack([keys >> 32, (keys & 0xFFFFFFFF) - ((keys & 0x80000000) << 1)], axis=1)
+
+
+def visible_keys(
+    depth: np.ndarray, k: np.ndarray, t_world_camera: np.ndarray, *, grid: float,
+    stride: int = 4, max_depth: float = 5.0,
+) -> np.ndarray:
+    """Sorted unique int64 keys of the ground-grid cells a depth image sees (see
+    :func:`visible_cells`). ``depth`` may be metres (float) or, as logged, ``uint16``
+    millimetres: only the subsampled pixels are converted, exactly as a whole image would be.
+    """
+    d = np.asarray(depth)
+    h, w = d.shape
+    cols = _pixel_ray_columns(h, w, int(stride), float(k[0, 0]), float(k[1, 1]),
+                              float(k[0, 2]), float(k[1, 2]))
+    sub = d[::stride, ::stride].reshape(-1)
+    if sub.dtype == np.uint16:  # as quantize.mm_to_depth converts it, on the sampled pixels
+        sub = sub.astype(np.float32) / np.float32(1000.0)
+    z = sub.astype(np.float32).astype(np.float64)
+    ok = np.isfinite(z) & (z > 0) & (z <= max_depth)
+    if not np.any(ok):
+        return np.zeros(0, dtype=np.int64)
+    r = t_world_camera[:3, :3]
+    # The same (N, 3) product as ``rays[ok] * z[ok, None]``, built from 1-D selections
+    # (a boolean row selection of an (N, 3) array is several times slower).
+    zk = z[ok]
+    pts = np.empty((len(zk), 3))
+    for j in range(3):
+        np.multiply(cols[j][ok], zk, out=pts[:, j])
+    world_xy = pts @ r[:2, :].T + t_world_camera[:2, 3]
+    cells = np.floor(world_xy / grid).astype(np.int64)
+    return np.unique((cells[:, 0] << 32) + (cells[:, 1] & 0xFFFFFFFF))
+
+
+@functools.lru_cache(maxsize=16)
+def _pixel_ray_columns(h: int, w: int, stride: int, fx: float, fy: float, cx: float,
+                       cy: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_pixel_rays` as three contiguous columns (x, y, z)."""
+    rays = _pixel_rays(h, w, stride, fx, fy, cx, cy)
+    x, y, z = (np.ascontiguousarray(rays[:, j]) for j in range(3))
+    for c in (x, y, z):
+        c.setflags(write=False)
+    return x, y, z
+
+
 def visible_cells(
     depth: np.ndarray, k: np.ndarray, t_world_camera: np.ndarray, *, grid: float,
     stride: int = 4, max_depth: float = 5.0,
@@ -204,19 +252,10 @@ def visible_cells(
     (OpenCV axes). Pixels are subsampled by ``stride``; invalid or far depth is
     ignored. Each valid pixel is unprojected and dropped onto the floor plane.
     """
-    d = np.asarray(depth, dtype=np.float32)
-    h, w = d.shape
-    rays = _pixel_rays(h, w, int(stride), float(k[0, 0]), float(k[1, 1]), float(k[0, 2]),
-                       float(k[1, 2]))
-    z = d[::stride, ::stride].reshape(-1).astype(np.float64)
-    ok = np.isfinite(z) & (z > 0) & (z <= max_depth)
-    if not np.any(ok):
+    keys = visible_keys(depth, k, t_world_camera, grid=grid, stride=stride, max_depth=max_depth)
+    if len(keys) == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    r = t_world_camera[:3, :3]
-    world_xy = (rays[ok] * z[ok, None]) @ r[:2, :].T + t_world_camera[:2, 3]
-    cells = np.floor(world_xy / grid).astype(np.int64)
-    keys = np.unique((cells[:, 0] << 32) + (cells[:, 1] & 0xFFFFFFFF))
-    return np.stack([keys >> 32, (keys & 0xFFFFFFFF) - ((keys & 0x80000000) << 1)], axis=1)
+    return cells_of_keys(keys)
 
 
 class AoriPaper:
@@ -226,6 +265,11 @@ class AoriPaper:
     shares at least ``explore_threshold`` cells with step t's;
     ``d_norm = min(1, N_obs / lambda)``, ``N_obs`` the cells seen at least
     ``explore_threshold`` times, ``lambda = eta * |A_t| / map_area * t``.
+
+    No loop over earlier steps: every cell seen so far has a compact index (found
+    by ``searchsorted`` in the sorted keys), a count, and a bit set of the steps
+    that saw it, so a step's overlap with each earlier step is a column sum of the
+    bit sets of its own cells.
     """
 
     def __init__(self, *, grid: float = 0.1, explore_threshold: int = 3, density_eta: float = 0.8,
@@ -238,33 +282,59 @@ class AoriPaper:
         self.reset()
 
     def reset(self) -> None:
-        self._steps: list[np.ndarray] = []
-        self._counts: dict[int, int] = {}
+        self._known = np.zeros(0, dtype=np.int64)  # sorted keys of every cell seen
+        self._slot = np.zeros(0, dtype=np.int64)  # their compact indices
+        self._counts = np.zeros(0, dtype=np.int64)  # by compact index: steps that saw it
+        self._bits = np.zeros((0, 1), dtype=np.uint8)  # by compact index: which steps
+        self._n_cells = 0
+        self._n_obs = 0  # cells seen at least ``threshold`` times
+        self.steps = 0
         self.r_overlap = 0.0
         self.d_norm = 0.0
 
     @staticmethod
     def _keys(cells: np.ndarray) -> np.ndarray:
         cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
-        return np.unique((cells[:, 0] << 32) ^ (cells[:, 1] & 0xFFFFFFFF))
+        return np.unique((cells[:, 0] << 32) + (cells[:, 1] & 0xFFFFFFFF))
 
     def update(self, cells: np.ndarray) -> float:
         """Add one step's visible cells; return the AORI after it."""
-        keys = self._keys(cells)
-        t = len(self._steps) + 1
-        if self._steps:
-            hits = sum(
-                1 for prev in self._steps
-                if np.count_nonzero(np.isin(prev, keys, assume_unique=True)) >= self.threshold
-            )
-            self.r_overlap = hits / (t - 1)
-        self._steps.append(keys)
-        for key in keys.tolist():
-            self._counts[key] = self._counts.get(key, 0) + 1
-        observed_area = len(self._counts) * self.grid * self.grid
+        return self.update_keys(self._keys(cells))
+
+    def update_keys(self, keys: np.ndarray) -> float:
+        """:meth:`update` with sorted unique keys (:func:`visible_keys`)."""
+        t = self.steps + 1
+        pos = np.searchsorted(self._known, keys)
+        found = pos < len(self._known)
+        found[found] = self._known[pos[found]] == keys[found]
+        old = self._slot[pos[found]]
+        if t > 1:  # earlier steps are bits 0 .. t - 2
+            rows = self._bits[old, : (t - 2) // 8 + 1]
+            shared = np.unpackbits(rows, axis=1, bitorder="little").sum(axis=0)[: t - 1]
+            self.r_overlap = int(np.count_nonzero(shared >= self.threshold)) / (t - 1)
+        new_keys = keys[~found]
+        n_old, n_new = self._n_cells, len(new_keys)
+        fresh = np.arange(n_old, n_old + n_new, dtype=np.int64)
+        self._known = np.insert(self._known, pos[~found], new_keys)
+        self._slot = np.insert(self._slot, pos[~found], fresh)
+        byte, bit = divmod(t - 1, 8)
+        if n_old + n_new > len(self._bits) or byte >= self._bits.shape[1]:
+            grown = np.zeros((max(2 * len(self._bits), n_old + n_new, 1024),
+                              max(self._bits.shape[1], 2 * (byte + 1))), dtype=np.uint8)
+            grown[: len(self._bits), : self._bits.shape[1]] = self._bits
+            self._bits = grown
+            counts = np.zeros(len(grown), dtype=np.int64)
+            counts[: len(self._counts)] = self._counts
+            self._counts = counts
+        mine = np.concatenate([old, fresh])
+        self._bits[mine, byte] |= np.uint8(1 << bit)
+        self._counts[mine] += 1
+        self._n_obs += int(np.count_nonzero(self._counts[mine] == self.threshold))
+        self._n_cells = n_old + n_new
+        self.steps = t
+        observed_area = self._n_cells * self.grid * self.grid
         lam = self.eta * observed_area / self.map_area * t
-        n_obs = sum(1 for c in self._counts.values() if c >= self.threshold)
-        self.d_norm = min(1.0, n_obs / lam) if lam > 0 else 0.0
+        self.d_norm = min(1.0, self._n_obs / lam) if lam > 0 else 0.0
         return aori(self.r_overlap, self.d_norm, w_c=self.w_c, w_d=self.w_d)
 
 

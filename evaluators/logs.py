@@ -32,7 +32,7 @@ def _lazy(fn: Any) -> Any:
 
 
 def eval_steps(log: EpisodeLog, needs: set[str]) -> Iterator[EvalStep]:
-    """Evaluation steps in order; depth (when needed) is decoded a few steps ahead on threads."""
+    """Evaluation steps in order; a 1.0 log's PNG depth (when needed) is decoded ahead on threads."""
     from doraemon_replay.executor import prefetch
 
     wanted = [topics.STEP, topics.VLM, topics.MEMORY]
@@ -61,16 +61,26 @@ def eval_steps(log: EpisodeLog, needs: set[str]) -> Iterator[EvalStep]:
         depth_msg = images.get(topics.DEPTH)
         seg_msg = images.get(topics.SEGMENTATION)
         cal = images.get(topics.CALIBRATION)
-        depth = mm_to_depth(image_pixels(depth_msg)) if depth_msg is not None else None
-        return EvalStep(record, vlm, memory, lambda: depth,
+        mm = image_pixels(depth_msg) if depth_msg is not None else None
+        return EvalStep(record, vlm, memory,
+                        _lazy(lambda: mm_to_depth(mm) if mm is not None else None),
                         _lazy(lambda: image_pixels(seg_msg).astype(np.int32)
                               if seg_msg is not None else None),
-                        intrinsics_from(cal).matrix() if cal is not None else None)
+                        intrinsics_from(cal).matrix() if cal is not None else None,
+                        lambda: mm)
 
-    if "depth" in needs:  # decoding to overlap: worth the threads
+    # A 1.0 log's depth is PNG: decoding it ahead on threads overlaps the measures. A 1.1
+    # log's depth is a raw image, a copy-free view: threads would only add hand-offs.
+    if "depth" in needs and _png_depth(log):
         yield from prefetch(build, bundles())
     else:
         yield from map(build, bundles())
+
+
+def _png_depth(log: EpisodeLog) -> bool:
+    return any(ch.topic == topics.DEPTH and log.summary.schemas[ch.schema_id].name
+               == "foxglove.CompressedImage" for ch in log.summary.channels.values()
+               if ch.schema_id in log.summary.schemas)
 
 
 def log_config(log: EpisodeLog) -> Config:

@@ -28,7 +28,7 @@ from doraemon_replay.metrics import (
     spl,
     stuck_flags_consecutive,
     stuck_flags_rolling,
-    visible_cells,
+    visible_keys,
 )
 
 Record = Mapping[str, Any]
@@ -44,9 +44,16 @@ class EvalStep:
     _depth: Callable[[], np.ndarray | None] | None = None
     _segmentation: Callable[[], np.ndarray | None] | None = None
     intrinsics: np.ndarray | None = None  # 3x3 K
+    _depth_mm: Callable[[], np.ndarray | None] | None = None  # as logged: uint16 millimetres
 
     def depth(self) -> np.ndarray | None:
         return self._depth() if self._depth else None
+
+    def depth_mm(self) -> np.ndarray | None:
+        """Depth as the log stores it (``uint16`` mm); converted from :meth:`depth` if absent."""
+        if self._depth_mm is not None:
+            return self._depth_mm()
+        return self.depth()
 
     def segmentation(self) -> np.ndarray | None:
         return self._segmentation() if self._segmentation else None
@@ -222,15 +229,15 @@ class AoriPaperMeasure(Measure):
         self.missing = False
 
     def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
-        depth = step.depth()
+        depth = step.depth_mm()  # only the sampled pixels are converted to metres
         cam = step.record.get("camera_pose")
         if depth is None or cam is None or step.intrinsics is None:
             self.missing = True
             return
         a = self.config.aori
-        cells = visible_cells(depth, step.intrinsics, np.asarray(cam, np.float64).reshape(4, 4),
-                              grid=a.grid, stride=a.pixel_stride, max_depth=a.max_depth)
-        self.series.append(self.acc.update(cells))
+        keys = visible_keys(depth, step.intrinsics, np.asarray(cam, np.float64).reshape(4, 4),
+                            grid=a.grid, stride=a.pixel_stride, max_depth=a.max_depth)
+        self.series.append(self.acc.update_keys(keys))
 
     def result(self, results: Mapping[str, Any]) -> float | None:
         return None if self.missing or not self.series else self.series[-1]
