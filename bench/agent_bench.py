@@ -1,4 +1,5 @@
-"""Agent figures: per-step time without VLM latency at 640x360, retrieval and rebuild scaling."""
+"""Agent figures: the whole ``Agent.step`` as replay runs it (answers from the log's cache,
+embeddings from the log: no model runs) at 640x360, and retrieval / hierarchy scaling."""
 
 from __future__ import annotations
 
@@ -10,17 +11,13 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from doraemon_replay.agent.ensurance import StuckDetector
-from doraemon_replay.agent.exploration import ExplorationMap
+from bench.workload import Workload
 from doraemon_replay.agent.hierarchy import build_hierarchy
 from doraemon_replay.agent.memory import MemoryNode
-from doraemon_replay.agent.proposer import ActionProposer
 from doraemon_replay.agent.retrieval import Query, retrieve
 from doraemon_replay.config import Config
-from doraemon_replay.quantize import as_logged
-from doraemon_replay.sim.env import NavEnv
-from doraemon_replay.types import Action
-from doraemon_replay.world.generator import generate_house
+from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.replay.session import one_blas_thread, rebuild, replay_agent
 
 
 def _nodes(n: int, rng: np.random.Generator) -> list[MemoryNode]:
@@ -34,50 +31,32 @@ def _nodes(n: int, rng: np.random.Generator) -> list[MemoryNode]:
     return out
 
 
-def frames(n: int = 30) -> list:
-    env = NavEnv(generate_house(3), Config())
-    obs, _ = env.reset(seed=0)
-    rng = np.random.default_rng(0)
-    out = [as_logged(obs)]
-    for _ in range(n - 1):
-        obs, *_ = env.step(Action.move(float(rng.uniform(0, 1.5)), float(rng.uniform(-2, 2))))
-        out.append(as_logged(obs))
-    env.close()
-    return out
+def agent_step_ms(work: Workload, passes: int = 3) -> float:
+    """Mean wall milliseconds of ``Agent.step`` over every step of the logs, best of ``passes``
+    (frames are decoded beforehand: this is the agent alone, every part of its step)."""
+    best = math.inf
+    for _ in range(passes):
+        total, steps = 0.0, 0
+        for path in work.logs:
+            with EpisodeLog(path) as log:
+                rb = rebuild(log)
+                frames = [obs for _, obs in log.frames(segmentation=False)]
+            agent, _ = replay_agent(rb)
+            agent.reset(rb.task, seed=rb.seed)
+            with one_blas_thread():  # as replay_log runs it
+                for obs in frames:
+                    t0 = time.perf_counter()
+                    agent.step(obs, rb.task)
+                    total += time.perf_counter() - t0
+                    steps += 1
+        best = min(best, total / steps * 1000)
+    return best
 
 
-def run() -> dict[str, tuple[float, str]]:
+def run(work: Workload) -> dict[str, tuple[float, str]]:
     cfg = Config()
-    figs: dict[str, tuple[float, str]] = {}
-    obs_list = frames()
-    proposer = ActionProposer(cfg.proposer, cfg.sim, ExplorationMap((0.0, 0.0)))
-    proposer.propose(obs_list[0])
-    t0 = time.perf_counter()
-    for o in obs_list:
-        proposer.propose(o)
-    prop_ms = (time.perf_counter() - t0) / len(obs_list) * 1000
-    rng = np.random.default_rng(1)
-    nodes = _nodes(40, rng)
-    det = StuckDetector(cfg.stuck)
-    t0 = time.perf_counter()
-    for o in obs_list:
-        det.update(o.pose, node_added=False)
-    stuck_ms = (time.perf_counter() - t0) / len(obs_list) * 1000
-    h = build_hierarchy(nodes, cfg.memory, step=40)
-    q = Query(nodes[0].embedding, ("chair",), 1.0, 1.0, 100.0, 40)
-    t0 = time.perf_counter()
-    for _ in range(len(obs_list)):
-        retrieve(h, nodes, q, cfg.retrieval)
-    retrieval_ms = (time.perf_counter() - t0) / len(obs_list) * 1000
-    t0 = time.perf_counter()
-    build_hierarchy(nodes, cfg.memory, step=40)
-    # one rebuild every rebuild_interval steps, amortised over those steps
-    rebuild_ms = (time.perf_counter() - t0) * 1000 / cfg.memory.rebuild_interval
-    mem_ms = retrieval_ms + rebuild_ms
-    figs["agent_proposer_ms_640x360"] = (prop_ms, "ms")
-    figs["agent_memory_ms_40_nodes"] = (mem_ms, "ms")
-    figs["agent_stuck_ms"] = (stuck_ms, "ms")
-    figs["agent_step_ms_no_vlm_640x360"] = (prop_ms + mem_ms + stuck_ms, "ms")
+    figs: dict[str, tuple[float, str]] = {
+        "agent_step_ms_as_replayed_640x360": (agent_step_ms(work), "ms")}
     for n in (100, 1000, 2000, 10000):
         nodes = _nodes(n, np.random.default_rng(n))
         t0 = time.perf_counter()

@@ -1,15 +1,26 @@
-"""Helpers for ``make bench``: a flat results file of named figures with units."""
+"""Helpers for ``make bench``: a flat results file of named figures with units, the machine
+it ran on, and timing by marginal cost (start-up cancels out)."""
 
 from __future__ import annotations
 
 import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parent / "results.json"
+MACHINE_KEY = "_machine"
+LIBRARIES = ("numpy", "scipy", "mcap", "zstandard", "opencv-python-headless", "protobuf",
+             "mujoco", "torch", "rerun-sdk")
 
 
 def save(figures: dict[str, tuple[float, str]]) -> None:
-    """Merge figures into ``bench/results.json`` ({name: {"value": v, "unit": u}}) and print them."""
+    """Merge figures into ``bench/results.json`` ({name: {"value": v, "unit": u}}) and print
+    them, one figure per line with its unit."""
     data = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
     for name, (value, unit) in figures.items():
         data[name] = {"value": round(float(value), 4), "unit": unit}
@@ -17,6 +28,67 @@ def save(figures: dict[str, tuple[float, str]]) -> None:
     width = max(len(n) for n in figures)
     for name, (value, unit) in figures.items():
         print(f"  {name:<{width}}  {value:>12.4f}  {unit}")
+
+
+def save_machine() -> dict[str, object]:
+    """Record the machine the figures come from (cores, CPU, Python, library versions, load)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    libs: dict[str, str] = {}
+    for name in LIBRARIES:
+        try:
+            libs[name] = version(name)
+        except PackageNotFoundError:
+            libs[name] = "absent"
+    try:
+        load = [round(v, 2) for v in os.getloadavg()]
+    except OSError:
+        load = []
+    info: dict[str, object] = {
+        "cores": os.cpu_count(), "cpu": cpu, "python": platform.python_version(),
+        "platform": platform.platform(), "libraries": libs, "load_average_1_5_15_min": load,
+        "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    data = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    data[MACHINE_KEY] = info
+    RESULTS.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    return info
+
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def doraemon(*args: str) -> float:
+    """Wall seconds of one ``doraemon`` CLI call, as a user runs it (the entry point's own
+    module, with this checkout first on the path)."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    t0 = time.perf_counter()
+    res = subprocess.run([sys.executable, "-m", "doraemon_replay.cli.main", *args],
+                         capture_output=True, text=True, env=env)
+    dt = time.perf_counter() - t0
+    if res.returncode != 0:
+        raise RuntimeError(f"doraemon {args[0]} exited {res.returncode}: "
+                           f"{(res.stderr or res.stdout).strip()[-400:]}")
+    return dt
+
+
+def marginal_ms_per_step(run: Callable[[Sequence[str]], float], one: Sequence[str],
+                         many: Sequence[str], steps_one: int, steps_many: int,
+                         rounds: int = 3) -> float:
+    """Milliseconds per extra step between a run over ``one`` and over ``many`` logs (the same
+    logs repeated): process start-up and imports cancel. Best of ``rounds`` each."""
+    t1 = min(run(one) for _ in range(rounds))
+    t2 = min(run(many) for _ in range(rounds))
+    return (t2 - t1) / (steps_many - steps_one) * 1000.0
 
 
 HWM_SNIPPET = """
@@ -31,9 +103,6 @@ def _vm_hwm_mib():
 def peak_rss_mib(code: str, *args: str) -> float:
     """Peak resident memory of ``code`` run in a fresh interpreter (VmHWM, which, unlike
     ru_maxrss, does not count the parent's pages inherited before exec)."""
-    import subprocess
-    import sys
-
     out = subprocess.run([sys.executable, "-c", HWM_SNIPPET + code + "\nprint(_vm_hwm_mib())",
                           *args], check=True, capture_output=True, text=True).stdout
     return float(out.strip().splitlines()[-1])

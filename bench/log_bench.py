@@ -1,4 +1,5 @@
-"""Log figures: bytes per step, record overhead, read throughput, streamed-read memory."""
+"""Log figures: bytes per step (format 1.1 against the same steps in 1.0's PNG encoding),
+recording overhead, summary reads and streamed-read memory."""
 
 from __future__ import annotations
 
@@ -7,9 +8,19 @@ import tempfile
 import time
 from pathlib import Path
 
+import cv2
+import numpy as np
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, IndexType, Writer
+from mcap_protobuf.schema import build_file_descriptor_set
+
 from bench.common import peak_rss_mib
+from bench.workload import STEP, Workload
 from doraemon_replay.agent.core import Agent
 from doraemon_replay.config import Config, apply_overrides
 from doraemon_replay.log.reader import EpisodeLog
@@ -22,6 +33,48 @@ from recorders.runner import run_episode
 from recorders.sim_record import embedder
 
 LONG = ["stop.consecutive_votes=1000", "ablation.nav_ensurance=false"]
+PNG_1_0 = [cv2.IMWRITE_PNG_COMPRESSION, 1]  # what the 1.0 writer used
+
+
+def as_format_1_0(src: Path, dst: Path) -> None:
+    """The same log with depth and segmentation as 1.0 wrote them: 16-bit PNG in a
+    ``foxglove.CompressedImage``, one chunk per step as the recorder flushes them."""
+    png_schema = build_file_descriptor_set(CompressedImage).SerializeToString()
+    with src.open("rb") as fin, dst.open("wb") as fout:
+        reader = make_reader(fin)
+        w = Writer(fout, compression=CompressionType.ZSTD, index_types=IndexType.ALL,
+                   enable_crcs=True, enable_data_crcs=True)
+        w.start()
+        for m in reader.iter_metadata():
+            w.add_metadata(m.name, {**m.metadata, "schema_version": "1.0"})
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for schema, channel, msg in reader.iter_messages(log_time_order=False):
+            raw = schema is not None and schema.name == "foxglove.RawImage"
+            if channel.id not in channels:
+                if raw:
+                    sid = w.register_schema("foxglove.CompressedImage", "protobuf", png_schema)
+                else:
+                    key = schema.id if schema else 0
+                    if key not in schemas:
+                        schemas[key] = w.register_schema(schema.name, schema.encoding,
+                                                         schema.data) if schema else 0
+                    sid = schemas[key]
+                channels[channel.id] = w.register_channel(channel.topic, channel.message_encoding,
+                                                          sid)
+            data = msg.data
+            if raw:
+                img = RawImage.FromString(data)
+                pixels = np.frombuffer(img.data, "<u2").reshape(img.height, img.width)
+                ok, png = cv2.imencode(".png", pixels, PNG_1_0)
+                assert ok
+                data = CompressedImage(timestamp=img.timestamp, frame_id=img.frame_id,
+                                       data=png.tobytes(), format="png").SerializeToString()
+            w.add_message(channels[channel.id], log_time=msg.log_time, data=data,
+                          publish_time=msg.publish_time, sequence=msg.sequence)
+            if channel.topic == STEP:
+                w.flush()  # the recorder's chunk per step
+        w.finish()
 
 
 def _episode(out: Path | None, overrides: list[str], index: int = 0) -> tuple[float, int, Path | None]:
@@ -54,25 +107,29 @@ def _read_rss(path: Path) -> float:
     return peak_rss_mib(READ_SNIPPET, str(path))
 
 
-def run() -> dict[str, tuple[float, str]]:
+def run(work: Workload, rounds: int = 3) -> dict[str, tuple[float, str]]:
     figs: dict[str, tuple[float, str]] = {}
+    new_bytes = sum(p.stat().st_size for p in work.logs)
+    old_bytes = 0
+    for p in work.logs:
+        old = work.folder / f"{p.stem}.format-1.0.mcap"
+        as_format_1_0(p, old)
+        old_bytes += old.stat().st_size
+    figs["log_bytes_per_step_640x360"] = (new_bytes / work.steps, "bytes")
+    figs["log_bytes_per_step_640x360_format_1_0"] = (old_bytes / work.steps, "bytes")
     with tempfile.TemporaryDirectory() as tmp:
         tmpd = Path(tmp)
         steps_cfg = [*LONG, "sim.max_steps=40"]
         _episode(None, steps_cfg)  # warm-up: embedder, GL
-        off = [_episode(None, steps_cfg)[0] for _ in range(2)]
-        on = []
+        off, on = [], []
         path = None
-        for _ in range(2):
-            dt, steps, path = _episode(tmpd, steps_cfg)
+        for _ in range(rounds):  # the same episode, alternating, best of each
+            off.append(_episode(None, steps_cfg)[0])
+            dt, _, path = _episode(tmpd, steps_cfg)
             on.append(dt)
         assert path is not None
-        figs["log_bytes_per_step_640x360"] = (path.stat().st_size / steps, "bytes")
         figs["record_overhead_ratio"] = (min(on) / min(off), "x")
-        t0 = time.perf_counter()
-        with EpisodeLog(path) as log:
-            n = sum(1 for _ in log.frames())
-        figs["read_steps_per_s_with_decode"] = (n / (time.perf_counter() - t0), "steps/s")
+        figs["episode_s_recording_off_40_steps"] = (min(off), "s")
         many = tmpd / "many"
         many.mkdir()
         for i in range(1000):

@@ -1,21 +1,20 @@
-"""Replay figures at 640x360: strict replay vs read + decode, what-if rate, memory over 100 logs."""
+"""Replay figures at 640x360 over logs recorded by ``doraemon record``: ``doraemon replay``
+against a plain read + decode of the same logs (marginal cost per step, so start-up cancels),
+the what-if rate, replay memory over 100 logs and the ``.rrd`` export."""
 
 from __future__ import annotations
 
 import os
-import shutil
-import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from bench.common import peak_rss_mib
-from doraemon_replay.config import Config
+from bench.common import doraemon, peak_rss_mib
+from bench.workload import DEPTH, RGB, Workload, plain_read
 from doraemon_replay.log.reader import EpisodeLog
-from doraemon_replay.replay.strict import replay_log
 from doraemon_replay.replay.whatif import whatif_log
-from recorders.sim_record import RecordJob, record_episode
 
 MEMORY_SNIPPET = """
 import sys
@@ -25,53 +24,41 @@ assert ok
 """
 
 
-def run() -> dict[str, tuple[float, str]]:
-    tmp = Path(tempfile.mkdtemp())
-    try:
-        logs = []
-        for index in range(3):
-            res = record_episode(RecordJob(3, index, str(tmp), Config().to_dict()))
-            logs.append(Path(res["path"]))
-        steps = 0
-        t0 = time.perf_counter()
-        for p in logs:
-            with EpisodeLog(p) as log:
-                steps += sum(1 for _ in log.frames(segmentation=False))
-        read = steps / (time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        reports = [replay_log(p) for p in logs]
-        replay = steps / (time.perf_counter() - t0)
-        assert all(r.ok for r in reports)
-        t0 = time.perf_counter()
-        runs = 0
-        for p in logs:
-            for setting in (["retrieval.top_k=4"], ["stuck.window=5"]):
-                whatif_log(p, setting)
-                runs += 1
-        sweep_rate = runs / (time.perf_counter() - t0)
-        many = tmp / "many"
-        many.mkdir()
-        paths = []
-        for i in range(100):
-            target = many / f"log{i:03d}.mcap"
-            os.link(logs[i % len(logs)], target)
-            paths.append(str(target))
-        rss = peak_rss_mib(MEMORY_SNIPPET, *paths)
-        from doraemon_replay.viz.rerun_view import build
+def _replay(paths: Sequence[Path]) -> float:
+    return doraemon("replay", *map(str, paths))  # exit 0: every step of every log matched
 
-        longest = max(logs, key=lambda p: EpisodeLog(p).topics().get("/doraemon/step", 0))
-        with EpisodeLog(longest) as log:
-            view_steps = log.topics().get("/doraemon/step", 0)
-        t0 = time.perf_counter()
-        rrd = tmp / "view.rrd"
-        build([longest], save=rrd, spawn=False)
-        view_s = time.perf_counter() - t0
-        view_mb = rrd.stat().st_size / 1e6
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return {"replay_steps_per_s_640x360": (replay, "steps/s"),
-            "read_decode_steps_per_s_640x360": (read, "steps/s"),
-            "replay_vs_read_ratio": (read / replay, "x"),
+
+def run(work: Workload, rounds: int = 3) -> dict[str, tuple[float, str]]:
+    one, many = work.logs, work.many
+    read_ms, replay_ms = [], []
+    for _ in range(rounds):  # interleaved, so a change in the machine's load hits both
+        read_ms.append(plain_read(many, [RGB, DEPTH]) / work.steps_many * 1000)
+        t1, t2 = _replay(one), _replay(many)
+        replay_ms.append((t2 - t1) / (work.steps_many - work.steps) * 1000)
+    read, replay = min(read_ms), min(replay_ms)
+    t0 = time.perf_counter()
+    runs = 0
+    for p in one[:3]:
+        for setting in (["retrieval.top_k=4"], ["stuck.window=5"]):
+            whatif_log(p, setting)
+            runs += 1
+    sweep_rate = runs / (time.perf_counter() - t0)
+    hundred = [str(work.many[i % len(work.many)]) for i in range(100)]
+    rss = peak_rss_mib(MEMORY_SNIPPET, *hundred)
+    from doraemon_replay.viz.rerun_view import build
+
+    longest = max(one, key=lambda p: EpisodeLog(p).topics().get("/doraemon/step", 0))
+    with EpisodeLog(longest) as log:
+        view_steps = log.topics().get("/doraemon/step", 0)
+    t0 = time.perf_counter()
+    rrd = work.folder / "view.rrd"
+    build([longest], save=rrd, spawn=False)
+    view_s = time.perf_counter() - t0
+    view_mb = rrd.stat().st_size / 1e6
+    return {"replay_ms_per_step_640x360": (replay, "ms"),
+            "replay_steps_per_s_640x360": (1000.0 / replay, "steps/s"),
+            "read_decode_rgb_depth_ms_per_step_640x360": (read, "ms"),
+            "replay_vs_read_ratio": (replay / read, "x"),
             "whatif_runs_per_s": (sweep_rate, "log*setting/s"),
             "replay_100_logs_peak_rss_mib": (rss, "MiB"),
             "view_rrd_s": (view_s, "s"), "view_rrd_mb": (view_mb, "MB"),

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 from collections import defaultdict
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,6 +21,29 @@ from doraemon_replay.types import Task
 from doraemon_replay.vlm.cache import CachedVlm, ResponseCache
 from doraemon_replay.vlm.keys import base_payload, canonical, request_key
 from doraemon_replay.vlm.types import VlmRequest, VlmResponse
+
+
+@contextlib.contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """Run the agent's small matrix products on one BLAS thread.
+
+    The agent's products are small (thousands of points by a few columns): a BLAS
+    thread pool only adds hand-offs, which cost milliseconds on a busy machine. The
+    results are the same (the pool splits rows and columns, never a dot product).
+    """
+    global _CONTROLLER
+    if _CONTROLLER is None:
+        try:
+            from threadpoolctl import ThreadpoolController
+        except ImportError:  # pragma: no cover - threadpoolctl is a core dependency
+            yield
+            return
+        _CONTROLLER = ThreadpoolController()  # finding the libraries is the slow part: once
+    with _CONTROLLER.limit(limits=1, user_api="blas"):
+        yield
+
+
+_CONTROLLER: Any = None
 
 
 class EmbeddingMiss(CheckFailed):

@@ -16,7 +16,7 @@ from typing import Any
 from doraemon_replay.errors import InputError
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.replay.compare import first_difference, prompt_difference
-from doraemon_replay.replay.session import rebuild, replay_agent
+from doraemon_replay.replay.session import one_blas_thread, rebuild, replay_agent
 
 
 @dataclass
@@ -78,7 +78,7 @@ def replay_log(path: str | Path, *, overrides: Iterable[str] = (), tolerance: fl
     """Strictly replay one log. ``keep_going`` compares every step even after a divergence."""
     path = Path(path)
     report = ReplayReport(path, tolerance=tolerance)
-    with EpisodeLog(path) as log:
+    with EpisodeLog(path) as log, one_blas_thread():
         if log.source != "sim" and not any(True for _ in log.messages(["/doraemon/vlm"])):
             raise InputError(f"{path}: a {log.source} log without agent decisions; use "
                              "'doraemon replay --agent-pass' instead")

@@ -19,7 +19,7 @@ import numpy as np
 from doraemon_replay.config import Config
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.metrics import AoriPaper, AoriPosition, visible_cells
-from doraemon_replay.replay.session import rebuild, replay_agent
+from doraemon_replay.replay.session import one_blas_thread, rebuild, replay_agent
 
 
 def _top1(decision: dict[str, Any]) -> str | None:
@@ -130,7 +130,7 @@ def whatif_log(path: str | Path, overrides: Iterable[str]) -> WhatIfReport:
     path = Path(path)
     overrides = list(overrides)
     report = WhatIfReport(path, overrides)
-    with EpisodeLog(path) as log:
+    with EpisodeLog(path) as log, one_blas_thread():
         if log.source != "sim" and not any(True for _ in log.messages(["/doraemon/vlm"])):
             return _pose_only(log, report, overrides)
         rb = rebuild(log, overrides)

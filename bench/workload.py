@@ -1,0 +1,89 @@
+"""The logs every log-reading benchmark runs on: recorded by ``doraemon record`` at 640x360
+(the default camera) with the oracle's VLM records, memory nodes and embeddings, plus plain
+readers (the ``mcap`` library, protobuf and OpenCV, nothing of ours) for the baselines."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from mcap.reader import make_reader
+
+from bench.common import doraemon
+
+HOUSE_SEED = 3
+EPISODES = 5
+PASSES = 5  # the "many" run reads every log this many times (hard links)
+RGB, DEPTH, STEP = "/camera/rgb", "/camera/depth", "/doraemon/step"
+
+
+@dataclass
+class Workload:
+    folder: Path
+    logs: list[Path]  # as recorded
+    many: list[Path]  # the same logs PASSES times over (hard links with their own names)
+    steps: int  # steps in ``logs``
+
+    @property
+    def steps_many(self) -> int:
+        return self.steps * PASSES
+
+    def close(self) -> None:
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def record_workload() -> Workload:
+    folder = Path(tempfile.mkdtemp(prefix="doraemon-bench-"))
+    out = folder / "logs"
+    doraemon("record", "--house-seed", str(HOUSE_SEED), "--episodes", str(EPISODES),
+             "--out", str(out))
+    logs = sorted(out.glob("*.mcap"))
+    many_dir = folder / "many"
+    many_dir.mkdir()
+    many = []
+    for k in range(PASSES):
+        for p in logs:
+            target = many_dir / f"pass{k}_{p.name}"
+            os.link(p, target)
+            many.append(target)
+    steps = sum(count_steps(p) for p in logs)
+    return Workload(folder, logs, many, steps)
+
+
+def count_steps(path: Path) -> int:
+    with path.open("rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None and summary.statistics is not None
+    ids = [cid for cid, ch in summary.channels.items() if ch.topic == STEP]
+    return sum(summary.statistics.channel_message_counts.get(cid, 0) for cid in ids)
+
+
+def decode_image(schema_name: str, data: bytes) -> np.ndarray:
+    """What any reader of the file does: a RawImage is a buffer view, a CompressedImage a PNG."""
+    if schema_name == "foxglove.RawImage":
+        msg = RawImage.FromString(data)
+        dtype = "<u2" if msg.encoding in ("16UC1", "mono16") else "u1"
+        return np.frombuffer(msg.data, dtype=dtype).reshape(msg.height, -1)
+    img = cv2.imdecode(np.frombuffer(CompressedImage.FromString(data).data, np.uint8),
+                       cv2.IMREAD_UNCHANGED)
+    assert img is not None
+    return img
+
+
+def plain_read(paths: Sequence[Path], topics: Sequence[str]) -> float:
+    """Seconds to read every message of ``topics`` and decode its pixels, with plain libraries."""
+    t0 = time.perf_counter()
+    for p in paths:
+        with p.open("rb") as fh:
+            for schema, _, msg in make_reader(fh).iter_messages(topics=list(topics)):
+                decode_image(schema.name, msg.data)
+    return time.perf_counter() - t0
