@@ -31,12 +31,13 @@ def _nodes(n: int, rng: np.random.Generator) -> list[MemoryNode]:
     return out
 
 
-def agent_step_ms(work: Workload, passes: int = 3) -> float:
-    """Mean wall milliseconds of ``Agent.step`` over every step of the logs, best of ``passes``
-    (frames are decoded beforehand: this is the agent alone, every part of its step)."""
-    best = math.inf
+def agent_step_ms(work: Workload, passes: int = 3) -> tuple[float, float]:
+    """(wall, CPU) mean milliseconds of ``Agent.step`` over every step of the logs, best of
+    ``passes`` (frames are decoded beforehand: this is the agent alone, every part of its
+    step, on one BLAS thread as replay runs it)."""
+    best, best_cpu = math.inf, math.inf
     for _ in range(passes):
-        total, steps = 0.0, 0
+        total, cpu, steps = 0.0, 0.0, 0
         for path in work.logs:
             with EpisodeLog(path) as log:
                 rb = rebuild(log)
@@ -45,18 +46,21 @@ def agent_step_ms(work: Workload, passes: int = 3) -> float:
             agent.reset(rb.task, seed=rb.seed)
             with one_blas_thread():  # as replay_log runs it
                 for obs in frames:
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.thread_time()
                     agent.step(obs, rb.task)
                     total += time.perf_counter() - t0
+                    cpu += time.thread_time() - c0
                     steps += 1
         best = min(best, total / steps * 1000)
-    return best
+        best_cpu = min(best_cpu, cpu / steps * 1000)
+    return best, best_cpu
 
 
 def run(work: Workload) -> dict[str, tuple[float, str]]:
     cfg = Config()
-    figs: dict[str, tuple[float, str]] = {
-        "agent_step_ms_as_replayed_640x360": (agent_step_ms(work), "ms")}
+    wall, cpu = agent_step_ms(work)
+    figs: dict[str, tuple[float, str]] = {"agent_step_ms_as_replayed_640x360": (wall, "ms"),
+                                          "agent_step_cpu_ms_as_replayed_640x360": (cpu, "ms")}
     for n in (100, 1000, 2000, 10000):
         nodes = _nodes(n, np.random.default_rng(n))
         t0 = time.perf_counter()

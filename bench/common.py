@@ -9,7 +9,6 @@ import platform
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parent / "results.json"
@@ -66,29 +65,25 @@ def save_machine() -> dict[str, object]:
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def doraemon(*args: str) -> float:
-    """Wall seconds of one ``doraemon`` CLI call, as a user runs it (the entry point's own
-    module, with this checkout first on the path)."""
+def doraemon(*args: str) -> tuple[float, float]:
+    """(wall seconds, CPU seconds) of one ``doraemon`` CLI call, as a user runs it (the entry
+    point's own module, with this checkout first on the path). CPU time (user + system of the
+    process and its threads) is what the call costs when the machine is shared."""
+    import resource
+
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(
         [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     res = subprocess.run([sys.executable, "-m", "doraemon_replay.cli.main", *args],
                          capture_output=True, text=True, env=env)
     dt = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if res.returncode != 0:
         raise RuntimeError(f"doraemon {args[0]} exited {res.returncode}: "
                            f"{(res.stderr or res.stdout).strip()[-400:]}")
-    return dt
-
-
-def marginal_ms_per_step(run: Callable[[Sequence[str]], float], one: Sequence[str],
-                         many: Sequence[str], steps_one: int, steps_many: int,
-                         rounds: int = 3) -> float:
-    """Milliseconds per extra step between a run over ``one`` and over ``many`` logs (the same
-    logs repeated): process start-up and imports cancel. Best of ``rounds`` each."""
-    t1 = min(run(one) for _ in range(rounds))
-    t2 = min(run(many) for _ in range(rounds))
-    return (t2 - t1) / (steps_many - steps_one) * 1000.0
+    cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+    return dt, cpu
 
 
 HWM_SNIPPET = """

@@ -15,27 +15,36 @@ from bench.common import doraemon
 from bench.workload import DEPTH, Workload, plain_read
 
 
-def _eval(paths: Sequence[Path], *flags: str) -> float:
+def _eval(paths: Sequence[Path], *flags: str) -> tuple[float, float]:
     return doraemon("eval", *map(str, paths), *flags)
 
 
 def run(work: Workload, rounds: int = 3) -> dict[str, tuple[float, str]]:
     one, many = work.logs, work.many
     extra = work.steps_many - work.steps
-    depth, paper, light, whole = [], [], [], []
+    per: dict[str, list[float]] = {k: [] for k in (
+        "depth", "depth_cpu", "paper", "paper_cpu", "light", "light_cpu", "whole")}
     for _ in range(rounds):  # interleaved, so a change in the machine's load hits all three
-        depth.append(plain_read(many, [DEPTH]) / work.steps_many * 1000)
-        t1, t2 = _eval(one), _eval(many)
-        paper.append((t2 - t1) / extra * 1000)
-        whole.append(t2)
-        t1, t2 = _eval(one, "--no-paper-aori"), _eval(many, "--no-paper-aori")
-        light.append((t2 - t1) / extra * 1000)
-    figs = {"read_decode_depth_ms_per_step_640x360": (min(depth), "ms"),
-            "eval_paper_aori_ms_per_step": (min(paper), "ms"),
-            "eval_no_paper_aori_ms_per_step": (min(light), "ms"),
-            "eval_paper_aori_vs_depth_read_ratio": (min(paper) / min(depth), "x"),
+        wall, cpu = plain_read(many, [DEPTH])
+        per["depth"].append(wall / work.steps_many * 1000)
+        per["depth_cpu"].append(cpu / work.steps_many * 1000)
+        for key, flags in (("paper", ()), ("light", ("--no-paper-aori",))):
+            (w1, c1), (w2, c2) = _eval(one, *flags), _eval(many, *flags)
+            per[key].append((w2 - w1) / extra * 1000)
+            per[f"{key}_cpu"].append((c2 - c1) / extra * 1000)
+            if key == "paper":
+                per["whole"].append(w2)
+    best = {k: min(v) for k, v in per.items()}
+    figs = {"read_decode_depth_ms_per_step_640x360": (best["depth"], "ms"),
+            "eval_paper_aori_ms_per_step": (best["paper"], "ms"),
+            "eval_no_paper_aori_ms_per_step": (best["light"], "ms"),
+            "eval_paper_aori_vs_depth_read_ratio": (best["paper"] / best["depth"], "x"),
+            "read_decode_depth_cpu_ms_per_step_640x360": (best["depth_cpu"], "ms"),
+            "eval_paper_aori_cpu_ms_per_step": (best["paper_cpu"], "ms"),
+            "eval_paper_aori_vs_depth_read_cpu_ratio": (best["paper_cpu"] / best["depth_cpu"],
+                                                        "x"),
             "eval_logs": (float(len(many)), "logs"),
             "eval_logs_steps": (float(work.steps_many), "steps"),
-            "eval_logs_s": (min(whole), "s")}
+            "eval_logs_s": (best["whole"], "s")}
     assert all(math.isfinite(v) for v, _ in figs.values())
     return figs

@@ -24,18 +24,28 @@ assert ok
 """
 
 
-def _replay(paths: Sequence[Path]) -> float:
+def _replay(paths: Sequence[Path]) -> tuple[float, float]:
     return doraemon("replay", *map(str, paths))  # exit 0: every step of every log matched
 
 
 def run(work: Workload, rounds: int = 3) -> dict[str, tuple[float, str]]:
     one, many = work.logs, work.many
-    read_ms, replay_ms = [], []
+    extra = work.steps_many - work.steps
+    read, replay, read_cpu, replay_cpu = [], [], [], []
     for _ in range(rounds):  # interleaved, so a change in the machine's load hits both
-        read_ms.append(plain_read(many, [RGB, DEPTH]) / work.steps_many * 1000)
-        t1, t2 = _replay(one), _replay(many)
-        replay_ms.append((t2 - t1) / (work.steps_many - work.steps) * 1000)
-    read, replay = min(read_ms), min(replay_ms)
+        wall, cpu = plain_read(many, [RGB, DEPTH])
+        read.append(wall / work.steps_many * 1000)
+        read_cpu.append(cpu / work.steps_many * 1000)
+        (w1, c1), (w2, c2) = _replay(one), _replay(many)
+        replay.append((w2 - w1) / extra * 1000)
+        replay_cpu.append((c2 - c1) / extra * 1000)
+    figs = {"replay_ms_per_step_640x360": (min(replay), "ms"),
+            "replay_steps_per_s_640x360": (1000.0 / min(replay), "steps/s"),
+            "read_decode_rgb_depth_ms_per_step_640x360": (min(read), "ms"),
+            "replay_vs_read_ratio": (min(replay) / min(read), "x"),
+            "replay_cpu_ms_per_step_640x360": (min(replay_cpu), "ms"),
+            "read_decode_rgb_depth_cpu_ms_per_step_640x360": (min(read_cpu), "ms"),
+            "replay_vs_read_cpu_ratio": (min(replay_cpu) / min(read_cpu), "x")}
     t0 = time.perf_counter()
     runs = 0
     for p in one[:3]:
@@ -55,11 +65,7 @@ def run(work: Workload, rounds: int = 3) -> dict[str, tuple[float, str]]:
     build([longest], save=rrd, spawn=False)
     view_s = time.perf_counter() - t0
     view_mb = rrd.stat().st_size / 1e6
-    return {"replay_ms_per_step_640x360": (replay, "ms"),
-            "replay_steps_per_s_640x360": (1000.0 / replay, "steps/s"),
-            "read_decode_rgb_depth_ms_per_step_640x360": (read, "ms"),
-            "replay_vs_read_ratio": (replay / read, "x"),
-            "whatif_runs_per_s": (sweep_rate, "log*setting/s"),
+    return {**figs, "whatif_runs_per_s": (sweep_rate, "log*setting/s"),
             "replay_100_logs_peak_rss_mib": (rss, "MiB"),
             "view_rrd_s": (view_s, "s"), "view_rrd_mb": (view_mb, "MB"),
             "view_rrd_steps": (float(view_steps), "steps")}

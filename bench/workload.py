@@ -79,11 +79,12 @@ def decode_image(schema_name: str, data: bytes) -> np.ndarray:
     return img
 
 
-def plain_read(paths: Sequence[Path], topics: Sequence[str]) -> float:
-    """Seconds to read every message of ``topics`` and decode its pixels, with plain libraries."""
-    t0 = time.perf_counter()
+def plain_read(paths: Sequence[Path], topics: Sequence[str]) -> tuple[float, float]:
+    """(wall, CPU) seconds to read every message of ``topics`` and decode its pixels, with
+    plain libraries, in this process (no start-up to cancel)."""
+    t0, c0 = time.perf_counter(), time.process_time()
     for p in paths:
         with p.open("rb") as fh:
             for schema, _, msg in make_reader(fh).iter_messages(topics=list(topics)):
                 decode_image(schema.name, msg.data)
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - c0
