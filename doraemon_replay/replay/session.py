@@ -15,7 +15,7 @@ from doraemon_replay.config import Config, apply_overrides
 from doraemon_replay.embedders import TextEmbedder
 from doraemon_replay.errors import CheckFailed, InputError
 from doraemon_replay.log.reader import EpisodeLog
-from doraemon_replay.log.schema import EMBEDDING
+from doraemon_replay.log.schema import EMBEDDING, VLM
 from doraemon_replay.log.writer import embedding_from
 from doraemon_replay.types import Task
 from doraemon_replay.vlm.cache import CachedVlm, ResponseCache
@@ -135,11 +135,16 @@ def rebuild(log: EpisodeLog, overrides: Iterable[str] = ()) -> Rebuilt:
     seeds = meta.get("seeds") or {}
     seed = int(seeds.get("episode_seed", 0))
     model = str((meta.get("vlm") or {}).get("model", ""))
-    vectors = {m.data["text"]: embedding_from(m.data) for m in log.messages([EMBEDDING])
-               if "text" in m.data}
+    vectors: dict[str, np.ndarray] = {}
+    records: list[dict[str, Any]] = []
+    for m in log.messages([EMBEDDING, VLM]):  # one pass over the chunks for both
+        if m.topic == VLM:
+            records.append(m.data)
+        elif "text" in m.data:
+            vectors[m.data["text"]] = embedding_from(m.data)
     name = str(meta.get("embedder", "logged"))
     emb = LoggedEmbedder(vectors, name) if config.ablation.dorsal_stream else None
-    return Rebuilt(config, task, seed, model, emb, list(log.vlm_records()))
+    return Rebuilt(config, task, seed, model, emb, records)
 
 
 def replay_agent(rb: Rebuilt) -> tuple[Agent, WhatIfVlm]:
