@@ -110,9 +110,10 @@ def _corridor_extreme(pts: np.ndarray, d: np.ndarray, thetas: np.ndarray, radius
 
     Only the (point, direction) pairs that can lie in a corridor are tested: a point
     farther than 1.5 radii lies in one only within ``asin(radius / distance)`` of its
-    bearing (plus a margin far above rounding). The tests themselves are the dense
-    formulas' (``along`` from the same matrix product, ``perp`` elementwise), so the
-    result is bit-identical to testing every pair.
+    bearing (bounded here by ``pi / 2 * radius / distance``, plus a margin far above
+    rounding), which is two or three of the directions instead of all of them. The tests
+    themselves are the dense formulas' (``along`` from the same matrix product, ``perp``
+    elementwise), so the result is bit-identical to testing every pair.
     """
     along = pts @ d  # (N, K), exactly as the dense test computes it
     k_all = len(thetas)
@@ -121,26 +122,31 @@ def _corridor_extreme(pts: np.ndarray, d: np.ndarray, thetas: np.ndarray, radius
         if floor:
             return np.where((perp < radius) & (along > 0), along, 0.0).max(axis=0)
         return np.where((perp < radius) & (along > -radius), along, np.inf).min(axis=0)
-    rho = np.hypot(pts[:, 0], pts[:, 1])
-    phi = np.arctan2(pts[:, 1], pts[:, 0])
+    x, y = pts[:, 0], pts[:, 1]
+    rho = np.sqrt(x * x + y * y)
+    phi = np.arctan2(y, x)
     near = rho <= 1.5 * radius
-    half = np.arcsin(np.minimum(1.0, radius / np.maximum(rho, 1e-12))) + 1e-6
-    starts, counts, owners = [], [], []
-    n_idx = np.arange(len(pts))
-    for shift in (0.0, 2 * np.pi, -2 * np.pi):
-        lo = np.searchsorted(thetas, phi + shift - half, side="left")
-        hi = np.searchsorted(thetas, phi + shift + half, side="right")
-        lo = np.where(near, 0, lo) if shift == 0.0 else lo
-        hi = np.where(near, k_all, hi) if shift == 0.0 else np.where(near, lo, hi)
-        keep = hi > lo
-        starts.append(lo[keep])
-        counts.append((hi - lo)[keep])
-        owners.append(n_idx[keep])
+    # asin(u) <= u * pi / 2 on [0, 1]: a wider window than needed, never a narrower one.
+    half = np.minimum(np.pi, (0.5 * np.pi) * radius / np.maximum(rho, 1e-12)) + 1e-6
+    lo = np.searchsorted(thetas, phi - half, side="left")
+    hi = np.searchsorted(thetas, phi + half, side="right")
+    lo[near], hi[near] = 0, k_all
+    starts, counts, owners = [lo], [hi - lo], [np.arange(len(pts))]
+    wrap = np.flatnonzero(~near & (np.abs(phi) + half > np.pi))  # windows across +-pi
+    for shift in (2 * np.pi, -2 * np.pi):
+        w_lo = np.searchsorted(thetas, phi[wrap] + shift - half[wrap], side="left")
+        w_hi = np.searchsorted(thetas, phi[wrap] + shift + half[wrap], side="right")
+        starts.append(w_lo)
+        counts.append(w_hi - w_lo)
+        owners.append(wrap)
     start, count, owner = (np.concatenate(a) for a in (starts, counts, owners))
+    keep = count > 0
+    start, count, owner = start[keep], count[keep], owner[keep]
     total = int(count.sum())
     i = np.repeat(owner, count)
-    k = np.repeat(start, count) + np.arange(total) - np.repeat(np.cumsum(count) - count, count)
-    a = along[i, k]
+    flat = np.repeat(owner * k_all + start - (np.cumsum(count) - count), count) + np.arange(total)
+    k = flat - i * k_all
+    a = along.ravel()[flat]
     perp = np.abs(pts[i, 0] * d[1, k] - pts[i, 1] * d[0, k])
     if floor:
         ok = (perp < radius) & (a > 0)
