@@ -1,0 +1,108 @@
+"""The hot-path kernels give exactly what the straightforward versions give (bit for bit)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from doraemon_replay.agent.proposer import PointCloud, free_distances
+from doraemon_replay.metrics import AoriPaper, aori, visible_cells, visible_keys
+from doraemon_replay.quantize import mm_to_depth
+from doraemon_replay.vlm.keys import FrameHashes, image_hash
+
+
+def _dense_free_distances(cloud: PointCloud, thetas: np.ndarray, radius: float) -> np.ndarray:
+    d = np.stack([np.cos(thetas), np.sin(thetas)], axis=0)
+    if len(cloud.floor) == 0:
+        return np.zeros(len(thetas))
+    along_f = cloud.floor @ d
+    perp_f = np.abs(cloud.floor[:, :1] * d[1] - cloud.floor[:, 1:] * d[0])
+    out = np.where((perp_f < radius) & (along_f > 0), along_f, 0.0).max(axis=0)
+    if len(cloud.obstacles):
+        along_o = cloud.obstacles @ d
+        perp_o = np.abs(cloud.obstacles[:, :1] * d[1] - cloud.obstacles[:, 1:] * d[0])
+        hit = (perp_o < radius) & (along_o > -radius)
+        out = np.minimum(out, np.where(hit, along_o, np.inf).min(axis=0) - radius)
+    return np.maximum(out, 0.0)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_free_distances_equal_the_dense_test(seed):
+    rng = np.random.default_rng(seed)
+    scale = rng.uniform(0.05, 5.0)
+    floor = rng.normal(scale=scale, size=(int(rng.integers(0, 3000)), 2))
+    obstacles = rng.normal(scale=scale, size=(int(rng.integers(0, 800)), 2))
+    if seed % 3 == 0:  # everything behind the body, bearings near +-pi
+        floor[:, 0] = -np.abs(floor[:, 0])
+    cloud = PointCloud(floor, obstacles, len(floor) + len(obstacles))
+    for thetas in (np.arange(-16, 17) * 2 * math.pi / 60, np.linspace(-math.pi, math.pi, 61),
+                   np.array([0.4]), np.array([0.3, -0.2, 0.1])):  # the last one unsorted
+        got = free_distances(cloud, thetas, 0.17)
+        np.testing.assert_array_equal(got, _dense_free_distances(cloud, thetas, 0.17))
+
+
+class _LoopAori:
+    """The paper AORI as first written: a loop over every earlier step."""
+
+    def __init__(self, threshold: int) -> None:
+        self.threshold, self.steps, self.counts, self.r = threshold, [], {}, 0.0
+
+    def update(self, cells: np.ndarray) -> float:
+        cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+        keys = np.unique((cells[:, 0] << 32) ^ (cells[:, 1] & 0xFFFFFFFF))
+        t = len(self.steps) + 1
+        if self.steps:
+            hits = sum(1 for prev in self.steps
+                       if np.count_nonzero(np.isin(prev, keys, assume_unique=True))
+                       >= self.threshold)
+            self.r = hits / (t - 1)
+        self.steps.append(keys)
+        for key in keys.tolist():
+            self.counts[key] = self.counts.get(key, 0) + 1
+        lam = 0.8 * (len(self.counts) * 0.1 * 0.1) / 2500.0 * t
+        n_obs = sum(1 for c in self.counts.values() if c >= self.threshold)
+        return aori(self.r, min(1.0, n_obs / lam) if lam > 0 else 0.0)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_paper_aori_equals_the_loop_over_earlier_steps(seed):
+    rng = np.random.default_rng(seed)
+    threshold = int(rng.integers(1, 5))
+    fast, slow = AoriPaper(explore_threshold=threshold), _LoopAori(threshold)
+    x = y = 0
+    for t in range(140):  # more than 64 steps: the bit sets span several words
+        x += int(rng.integers(-3, 4))
+        y += int(rng.integers(-3, 4))
+        cells = np.stack([rng.integers(x - 9, x + 9, 150), rng.integers(y - 9, y + 9, 150)], 1)
+        if t % 23 == 5:
+            cells = cells[:0]  # a step that sees nothing
+        assert fast.update(cells) == slow.update(cells)
+
+
+def test_visible_keys_from_millimetres_equal_the_cells_from_metres():
+    rng = np.random.default_rng(3)
+    mm = rng.integers(0, 7000, size=(90, 160)).astype(np.uint16)
+    k = np.array([[40.0, 0, 79.5], [0, 40.0, 44.5], [0, 0, 1]])
+    pose = np.eye(4)
+    pose[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]  # looking along +x, level
+    pose[:3, 3] = [1.0, -2.0, 1.5]
+    cells = visible_cells(mm_to_depth(mm), k, pose, grid=0.1)
+    keys = visible_keys(mm, k, pose, grid=0.1)
+    assert len(cells) == len(keys) > 0 and cells.min() < 0  # negative cells round-trip
+    np.testing.assert_array_equal(keys, np.unique((cells[:, 0] << 32) + (cells[:, 1] & 0xFFFFFFFF)))
+    np.testing.assert_array_equal(visible_keys(mm_to_depth(mm), k, pose, grid=0.1), keys)
+
+
+def test_each_frame_image_is_hashed_once_per_step_and_again_in_a_later_step():
+    hashes = FrameHashes()
+    buf = np.zeros((4, 5, 3), dtype=np.uint8)
+    first = hashes.get(buf, 0)
+    buf[0, 0, 0] = 7  # a robot loop refilling its buffer for the next frame
+    assert hashes.get(buf, 0) == first  # within a step: hashed once
+    assert hashes.get(buf, 1) == image_hash(buf) != first  # a later step: hashed again
+    assert hashes.get(buf, None) == image_hash(buf)
+    for i in range(20):  # bounded: old frames fall out
+        hashes.get(np.full((2, 2), i, dtype=np.uint8), 2)
+    assert len(hashes._entries) <= hashes.size
