@@ -76,6 +76,8 @@ def raw_image(t_ns: int, pixels: np.ndarray) -> RawImage:
     The MCAP chunk's zstd compresses it (smaller than a 16-bit PNG here) and
     reading it back is a copy, where a browser would decode a 16-bit PNG to 8 bits.
     """
+    if np.asarray(pixels).dtype.kind not in "ui":
+        raise ValueError(f"a 16UC1 image holds integers, got {np.asarray(pixels).dtype}")
     arr = np.ascontiguousarray(pixels, dtype="<u2")
     if arr.ndim != 2:
         raise ValueError(f"a 16UC1 image is 2-D, got shape {arr.shape}")
