@@ -19,8 +19,12 @@ from typing import Any
 
 import cv2
 import numpy as np
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
+from mcap.records import Chunk
+from mcap.records import Message as McapMessage
+from mcap.stream_reader import breakup_chunk
 
 from doraemon_replay.log import foxglove as fx
 from doraemon_replay.log.errors import DamagedLog, NewerSchema, NotOurLog
@@ -157,8 +161,7 @@ class EpisodeLog:
         """Messages in the order they were written (decoded); damage raises DamagedLog."""
         wanted = list(topics) if topics is not None else None
         try:
-            for schema, channel, msg in self._reader.iter_messages(topics=wanted,
-                                                                   log_time_order=False):
+            for schema, channel, msg in self._file_order(wanted):
                 name = schema.name if schema else ""
                 if channel.message_encoding == "json":
                     data: Any = json.loads(msg.data)
@@ -169,6 +172,30 @@ class EpisodeLog:
                 yield Message(channel.topic, msg.log_time, name, data)
         except READ_ERRORS as exc:
             raise _damaged(self.path, exc) from None
+
+    def _file_order(self, topics: list[str] | None) -> Iterator[tuple[Any, Any, Any]]:
+        """(schema, channel, message) in file order, one chunk in memory at a time.
+
+        ``SeekingReader.iter_messages(log_time_order=False)`` queues every chunk's
+        messages before yielding the first (its queue is first in, first out), so a long
+        log was held whole in memory; this reads the chunks one by one, in file order.
+        """
+        summary = self.summary
+        if not summary.chunk_indexes:
+            yield from self._reader.iter_messages(topics=topics, log_time_order=False)
+            return
+        ids = None if topics is None else {cid for cid, ch in summary.channels.items()
+                                           if ch.topic in topics}
+        for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            if ids is not None and index.message_index_offsets \
+                    and not ids.intersection(index.message_index_offsets):
+                continue  # no message of these topics in this chunk
+            self._fh.seek(index.chunk_start_offset + 1 + 8)  # past the opcode and length
+            chunk = Chunk.read(ReadDataStream(self._fh))
+            for record in breakup_chunk(chunk, validate_crc=True):
+                if isinstance(record, McapMessage) and (ids is None or record.channel_id in ids):
+                    channel = summary.channels[record.channel_id]
+                    yield summary.schemas.get(channel.schema_id), channel, record
 
     def steps(self) -> Iterator[dict[str, Any]]:
         for m in self.messages([STEP]):
