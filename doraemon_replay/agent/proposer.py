@@ -101,18 +101,69 @@ def ray_distances(cloud: PointCloud, thetas: np.ndarray, radius: float
     nearest = np.full(len(thetas), np.inf)
     if len(cloud.floor) == 0:
         return np.zeros(len(thetas)), nearest
-    along_f = cloud.floor @ d
-    perp_f = np.abs(cloud.floor[:, :1] * d[1] - cloud.floor[:, 1:] * d[0])
-    floor_reach = np.where((perp_f < radius) & (along_f > 0), along_f, 0.0).max(axis=0)
+    floor_reach = _corridor_extreme(cloud.floor, d, thetas, radius, floor=True)
     if len(cloud.obstacles):
-        along_o = cloud.obstacles @ d
-        perp_o = np.abs(cloud.obstacles[:, :1] * d[1] - cloud.obstacles[:, 1:] * d[0])
-        hit = (perp_o < radius) & (along_o > -radius)
-        nearest = np.where(hit, along_o, np.inf).min(axis=0)
+        nearest = _corridor_extreme(cloud.obstacles, d, thetas, radius, floor=False)
         out = np.minimum(floor_reach, nearest - radius)
     else:
         out = floor_reach
     return np.maximum(out, 0.0), nearest
+
+
+def _corridor_extreme(pts: np.ndarray, d: np.ndarray, thetas: np.ndarray, radius: float, *,
+                      floor: bool) -> np.ndarray:
+    """Per direction: the farthest floor point (0 if none) or the nearest obstacle point
+    (inf if none) inside the body-wide corridor.
+
+    Only the (point, direction) pairs that can lie in a corridor are tested: a point
+    farther than 1.5 radii lies in one only within ``asin(radius / distance)`` of its
+    bearing (bounded here by ``pi / 2 * radius / distance``, plus a margin far above
+    rounding), which is two or three of the directions instead of all of them. The tests
+    themselves are the dense formulas' (``along`` from the same matrix product, ``perp``
+    elementwise), so the result is bit-identical to testing every pair.
+    """
+    along = pts @ d  # (N, K), exactly as the dense test computes it
+    k_all = len(thetas)
+    if k_all > 1 and not np.all(np.diff(thetas) > 0):  # the bearing windows need sorted thetas
+        perp = np.abs(pts[:, :1] * d[1] - pts[:, 1:] * d[0])
+        if floor:
+            return np.where((perp < radius) & (along > 0), along, 0.0).max(axis=0)
+        return np.where((perp < radius) & (along > -radius), along, np.inf).min(axis=0)
+    x, y = pts[:, 0], pts[:, 1]
+    rho = np.sqrt(x * x + y * y)
+    phi = np.arctan2(y, x)
+    near = rho <= 1.5 * radius
+    # asin(u) <= u * pi / 2 on [0, 1]: a wider window than needed, never a narrower one.
+    half = np.minimum(np.pi, (0.5 * np.pi) * radius / np.maximum(rho, 1e-12)) + 1e-6
+    lo = np.searchsorted(thetas, phi - half, side="left")
+    hi = np.searchsorted(thetas, phi + half, side="right")
+    lo[near], hi[near] = 0, k_all
+    starts, counts, owners = [lo], [hi - lo], [np.arange(len(pts))]
+    wrap = np.flatnonzero(~near & (np.abs(phi) + half > np.pi))  # windows across +-pi
+    for shift in (2 * np.pi, -2 * np.pi):
+        w_lo = np.searchsorted(thetas, phi[wrap] + shift - half[wrap], side="left")
+        w_hi = np.searchsorted(thetas, phi[wrap] + shift + half[wrap], side="right")
+        starts.append(w_lo)
+        counts.append(w_hi - w_lo)
+        owners.append(wrap)
+    start, count, owner = (np.concatenate(a) for a in (starts, counts, owners))
+    keep = count > 0
+    start, count, owner = start[keep], count[keep], owner[keep]
+    total = int(count.sum())
+    i = np.repeat(owner, count)
+    flat = np.repeat(owner * k_all + start - (np.cumsum(count) - count), count) + np.arange(total)
+    k = flat - i * k_all
+    a = along.ravel()[flat]
+    perp = np.abs(pts[i, 0] * d[1, k] - pts[i, 1] * d[0, k])
+    if floor:
+        ok = (perp < radius) & (a > 0)
+        out = np.zeros(k_all)
+        np.maximum.at(out, k[ok], a[ok])
+        return out
+    ok = (perp < radius) & (a > -radius)
+    out = np.full(k_all, np.inf)
+    np.minimum.at(out, k[ok], a[ok])
+    return out
 
 
 def project(obs: Observation, xy: tuple[float, float]) -> tuple[float, float] | None:

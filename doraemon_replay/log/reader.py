@@ -19,8 +19,12 @@ from typing import Any
 
 import cv2
 import numpy as np
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
+from mcap.records import Chunk
+from mcap.records import Message as McapMessage
+from mcap.stream_reader import breakup_chunk
 
 from doraemon_replay.log import foxglove as fx
 from doraemon_replay.log.errors import DamagedLog, NewerSchema, NotOurLog
@@ -167,8 +171,7 @@ class EpisodeLog:
         """Messages in the order they were written (decoded); damage raises DamagedLog."""
         wanted = list(topics) if topics is not None else None
         try:
-            for schema, channel, msg in self._reader.iter_messages(topics=wanted,
-                                                                   log_time_order=False):
+            for schema, channel, msg in self._file_order(wanted):
                 name = schema.name if schema else ""
                 if channel.message_encoding == "json":
                     data: Any = json_record(self.path, channel.topic, msg.data, msg.log_time)
@@ -181,6 +184,30 @@ class EpisodeLog:
                 yield Message(channel.topic, msg.log_time, name, data)
         except READ_ERRORS as exc:
             raise _damaged(self.path, exc) from None
+
+    def _file_order(self, topics: list[str] | None) -> Iterator[tuple[Any, Any, Any]]:
+        """(schema, channel, message) in file order, one chunk in memory at a time.
+
+        ``SeekingReader.iter_messages(log_time_order=False)`` queues every chunk's
+        messages before yielding the first (its queue is first in, first out), so a long
+        log was held whole in memory; this reads the chunks one by one, in file order.
+        """
+        summary = self.summary
+        if not summary.chunk_indexes:
+            yield from self._reader.iter_messages(topics=topics, log_time_order=False)
+            return
+        ids = None if topics is None else {cid for cid, ch in summary.channels.items()
+                                           if ch.topic in topics}
+        for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            if ids is not None and index.message_index_offsets \
+                    and not ids.intersection(index.message_index_offsets):
+                continue  # no message of these topics in this chunk
+            self._fh.seek(index.chunk_start_offset + 1 + 8)  # past the opcode and length
+            chunk = Chunk.read(ReadDataStream(self._fh))
+            for record in breakup_chunk(chunk, validate_crc=True):
+                if isinstance(record, McapMessage) and (ids is None or record.channel_id in ids):
+                    channel = summary.channels[record.channel_id]
+                    yield summary.schemas.get(channel.schema_id), channel, record
 
     def steps(self) -> Iterator[dict[str, Any]]:
         for m in self.messages([STEP]):
@@ -235,17 +262,48 @@ def decode_png(data: bytes, *, rgb: bool) -> np.ndarray:
     return np.ascontiguousarray(img[..., ::-1]) if rgb else img
 
 
+RAW_DTYPES: dict[str, tuple[str, int]] = {  # encoding -> (little-endian dtype, channels)
+    "16UC1": ("<u2", 1), "mono16": ("<u2", 1), "mono8": ("u1", 1), "8UC1": ("u1", 1),
+    "rgb8": ("u1", 3), "32FC1": ("<f4", 1),
+}
+
+
+def decode_raw(msg: Any) -> np.ndarray:
+    """The pixels of a ``foxglove.RawImage`` (rows of ``step`` bytes), as a read-only view."""
+    try:
+        dtype, channels = RAW_DTYPES[msg.encoding]
+    except KeyError:
+        raise ValueError(f"raw image encoding {msg.encoding!r} is not one this toolkit "
+                         "writes") from None
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    item = np.dtype(dtype).itemsize
+    if step % item or step < w * channels * item or len(msg.data) < step * h:
+        raise ValueError(f"a {w}x{h} {msg.encoding} image holds {len(msg.data)} bytes "
+                         f"(row step {step})")
+    arr = np.frombuffer(msg.data, dtype=dtype, count=h * step // item).reshape(h, step // item)
+    arr = arr[:, :w * channels]
+    return arr.reshape(h, w, channels) if channels > 1 else arr
+
+
+def image_pixels(msg: Any, *, rgb: bool = False) -> np.ndarray:
+    """Pixels of an image message as the log stores them: a 1.1 ``RawImage`` (a copy-free
+    view) or a 1.0 ``CompressedImage`` (PNG, decoded)."""
+    if isinstance(msg, fx.RawImage):
+        return decode_raw(msg)
+    return decode_png(msg.data, rgb=rgb)
+
+
 def intrinsics_from(cal: Any) -> CameraIntrinsics:
     k = list(cal.K)
     return CameraIntrinsics(int(cal.width), int(cal.height), k[0], k[4], k[2], k[5])
 
 
 def observation_from(step: dict[str, Any], images: dict[str, Any]) -> Observation:
-    rgb = decode_png(images[RGB].data, rgb=True)
-    depth = mm_to_depth(decode_png(images[DEPTH].data, rgb=False))
+    rgb = image_pixels(images[RGB], rgb=True)
+    depth = mm_to_depth(image_pixels(images[DEPTH]))
     seg = None
     if SEGMENTATION in images:
-        seg = decode_png(images[SEGMENTATION].data, rgb=False).astype(np.int32)
+        seg = image_pixels(images[SEGMENTATION]).astype(np.int32)
     cam = step.get("camera_pose")
     t_wc = np.array(cam, dtype=np.float64).reshape(4, 4) if cam else np.eye(4)
     intr = intrinsics_from(images[CALIBRATION]) if CALIBRATION in images else \

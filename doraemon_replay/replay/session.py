@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from collections import defaultdict
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -15,7 +16,7 @@ from doraemon_replay.config import Config, apply_overrides
 from doraemon_replay.embedders import TextEmbedder
 from doraemon_replay.errors import CheckFailed, InputError
 from doraemon_replay.log.reader import EpisodeLog
-from doraemon_replay.log.schema import EMBEDDING
+from doraemon_replay.log.schema import EMBEDDING, MEMORY, VLM
 from doraemon_replay.log.writer import embedding_from
 from doraemon_replay.types import Task
 from doraemon_replay.vlm.cache import CachedVlm, ResponseCache
@@ -23,6 +24,29 @@ from doraemon_replay.vlm.keys import base_payload, canonical, request_key
 from doraemon_replay.vlm.types import VlmBackend, VlmRequest, VlmResponse
 from doraemon_replay.world.parts import detector_labels
 from doraemon_replay.world.spec import HouseSpec
+
+
+@contextlib.contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """Run the agent's small matrix products on one BLAS thread.
+
+    The agent's products are small (thousands of points by a few columns): a BLAS
+    thread pool only adds hand-offs, which cost milliseconds on a busy machine. The
+    results are the same (the pool splits rows and columns, never a dot product).
+    """
+    global _CONTROLLER
+    if _CONTROLLER is None:
+        try:
+            from threadpoolctl import ThreadpoolController
+        except ImportError:  # pragma: no cover - threadpoolctl is a core dependency
+            yield
+            return
+        _CONTROLLER = ThreadpoolController()  # finding the libraries is the slow part: once
+    with _CONTROLLER.limit(limits=1, user_api="blas"):
+        yield
+
+
+_CONTROLLER: Any = None
 
 
 class EmbeddingMiss(CheckFailed):
@@ -110,6 +134,7 @@ class Rebuilt:
     embedder: LoggedEmbedder | None
     vlm_records: list[dict[str, Any]]
     labels: dict[int, str] | None = None  # the detector's classes (sim logs: from the house)
+    rebuilds: dict[Any, Any] = dataclasses.field(default_factory=dict)  # step -> logged tree
 
 
 def rebuild(log: EpisodeLog, overrides: Iterable[str] = ()) -> Rebuilt:
@@ -122,14 +147,23 @@ def rebuild(log: EpisodeLog, overrides: Iterable[str] = ()) -> Rebuilt:
     seeds = meta.get("seeds") or {}
     seed = int(seeds.get("episode_seed", 0))
     model = str((meta.get("vlm") or {}).get("model", ""))
-    vectors = {m.data["text"]: embedding_from(m.data) for m in log.messages([EMBEDDING])
-               if "text" in m.data}
+    vectors: dict[str, np.ndarray] = {}
+    records: list[dict[str, Any]] = []
+    rebuilds: dict[Any, Any] = {}
+    for m in log.messages([EMBEDDING, VLM, MEMORY]):  # one pass over the chunks for all
+        if m.topic == VLM:
+            records.append(m.data)
+        elif m.topic == MEMORY:
+            if isinstance(m.data, dict) and m.data.get("kind") == "rebuild":
+                rebuilds[m.data.get("step")] = m.data.get("tree")
+        elif "text" in m.data:
+            vectors[m.data["text"]] = embedding_from(m.data)
     name = str(meta.get("embedder", "logged"))
     emb = LoggedEmbedder(vectors, name) if config.ablation.dorsal_stream else None
     labels = None
     if isinstance(meta.get("house"), dict):
         labels = detector_labels(HouseSpec.from_dict(meta["house"]))
-    return Rebuilt(config, task, seed, model, emb, list(log.vlm_records()), labels)
+    return Rebuilt(config, task, seed, model, emb, records, labels, rebuilds)
 
 
 def replay_agent(rb: Rebuilt, answerer: VlmBackend | None = None) -> tuple[Agent, WhatIfVlm]:

@@ -16,9 +16,8 @@ from typing import Any
 
 from doraemon_replay.errors import InputError
 from doraemon_replay.log.reader import EpisodeLog
-from doraemon_replay.log.schema import MEMORY
 from doraemon_replay.replay.compare import first_difference, prompt_difference
-from doraemon_replay.replay.session import rebuild, replay_agent
+from doraemon_replay.replay.session import one_blas_thread, rebuild, replay_agent
 
 
 @dataclass
@@ -80,16 +79,14 @@ def replay_log(path: str | Path, *, overrides: Iterable[str] = (), tolerance: fl
     """Strictly replay one log. ``keep_going`` compares every step even after a divergence."""
     path = Path(path)
     report = ReplayReport(path, tolerance=tolerance)
-    with EpisodeLog(path) as log:
+    with EpisodeLog(path) as log, one_blas_thread():
         if log.source != "sim" and not any(True for _ in log.messages(["/doraemon/vlm"])):
             raise InputError(f"{path}: a {log.source} log without agent decisions; use "
                              "'doraemon replay --agent-pass' instead")
         rb = rebuild(log, overrides)
         agent, standin = replay_agent(rb)
         agent.reset(rb.task, seed=rb.seed)
-        # Hierarchy rebuilds live on /doraemon/memory, not in the step record: compare them too.
-        rebuilds = {m.data.get("step"): m.data.get("tree") for m in log.messages([MEMORY])
-                    if isinstance(m.data, dict) and m.data.get("kind") == "rebuild"}
+        # Hierarchy rebuilds live on /doraemon/memory, not in the step record: compared too.
         for step, obs in log.frames(segmentation=False):  # replay needs no ground truth
             report.steps += 1
             logged = step.get("decision")
@@ -100,11 +97,15 @@ def replay_log(path: str | Path, *, overrides: Iterable[str] = (), tolerance: fl
             decision = agent.step(obs, rb.task)
             replayed = decision.as_logged()
             misses = standin.misses[seen:]
-            diff = first_difference(logged, replayed, tolerance=tolerance)
+            # Equal JSON values have no first difference: skip the walk for matching steps.
+            diff = None if logged == replayed else first_difference(logged, replayed,
+                                                                    tolerance=tolerance)
             if diff is None:
                 tree = json.loads(json.dumps(decision.rebuild)) if decision.rebuild else None
-                diff = first_difference({"rebuild": rebuilds.get(obs.step)}, {"rebuild": tree},
-                                        tolerance=tolerance)
+                logged_tree = rb.rebuilds.get(obs.step)
+                if logged_tree != tree:
+                    diff = first_difference({"rebuild": logged_tree}, {"rebuild": tree},
+                                            tolerance=tolerance)
             if diff is None and not misses:
                 report.matched += 1
                 report.per_step.append({"step": obs.step, "ok": True})
