@@ -208,6 +208,7 @@ class VlmConfig:
     budget_cost: float = 0.0  # per episode, in the currency of the prices below
     price_in_per_mtok: float = 0.0  # cost estimate per million input tokens
     price_out_per_mtok: float = 0.0
+    requests_per_minute: int = 0  # live requests across the whole run (all workers), 0 = no cap
 
 
 @dataclass(frozen=True)

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import NoReturn
+from collections.abc import Callable
+from typing import Any, NoReturn
 
 from doraemon_replay.config import Config, apply_overrides, preset
-from doraemon_replay.errors import EXIT_USAGE
+from doraemon_replay.errors import EXIT_USAGE, UsageError
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -70,3 +71,38 @@ def add_vlm_flags(p: argparse.ArgumentParser, *, default_cache: str,
                    help="endpoint (proxies, self-hosted servers, tests)")
     p.add_argument("--vlm-cache", default=default_cache, choices=list(cache_choices),
                    help=f"response cache mode (default: {default_cache})")
+
+
+def add_executor_flags(p: argparse.ArgumentParser) -> None:
+    """``--executor {local,ray}``, ``--ray-address`` and ``--ray-files``; ``--workers`` then
+    defaults to 1 locally and to the cluster's CPUs under Ray."""
+    p.add_argument("--executor", default="local", choices=["local", "ray"],
+                   help="where the tasks run: this machine's processes, or a Ray cluster "
+                        "(the [ray] extra; default: local)")
+    p.add_argument("--ray-address", default=None, metavar="HOST:PORT",
+                   help="with --executor ray: the address `ray start --head` printed, or "
+                        "ray://HOST:10001 (default: $RAY_ADDRESS, else a Ray on 127.0.0.1 for the run)")
+    p.add_argument("--ray-files", default="auto", choices=["auto", "shared", "driver"],
+                   help="with --executor ray: workers see the driver's paths (shared), or the "
+                        "log bytes travel through the driver (driver); default: detect per task")
+    p.set_defaults(workers=None)
+
+
+def executor_from(args: argparse.Namespace, *, files: Callable[[Any], Any] | None = None,
+                  requests_per_minute: int = 0) -> Any:
+    """The executor the flags of :func:`add_executor_flags` name; ``files`` says which files
+    an item reads and where it writes (see :class:`doraemon_replay.executor_ray.Files`)."""
+    from doraemon_replay.executor import make_executor
+    from doraemon_replay.pacing import Paced
+
+    if getattr(args, "executor", "local") == "ray":
+        from doraemon_replay.executor_ray import RayExecutor, import_ray
+
+        import_ray()  # a usage error with the install line, before any work starts
+        return RayExecutor(workers=args.workers, address=args.ray_address,
+                           file_mode=args.ray_files, files=files,
+                           requests_per_minute=requests_per_minute)
+    if getattr(args, "ray_address", None):
+        raise UsageError("--ray-address needs --executor ray")
+    local = make_executor(args.workers or 1)
+    return Paced(local, requests_per_minute) if requests_per_minute > 0 else local

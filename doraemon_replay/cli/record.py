@@ -21,19 +21,21 @@ from the simulator's ground truth and every log says so.
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 from tqdm import tqdm
 
 from doraemon_replay.cli.common import (
     add_config_flags,
     add_debug_flag,
+    add_executor_flags,
     add_vlm_flags,
     config_from,
+    executor_from,
     non_negative_int,
     positive_int,
 )
 from doraemon_replay.errors import InputError
-from doraemon_replay.executor import make_executor
 from doraemon_replay.outputs import make_folder
 
 
@@ -52,6 +54,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--embedder", default="minilm", choices=["minilm", "clip"])
     add_vlm_flags(p, default_cache="record", cache_choices=("record", "off"))
     add_config_flags(p)
+    add_executor_flags(p)
     add_debug_flag(p)
 
 
@@ -78,7 +81,8 @@ def run(args: argparse.Namespace) -> int:
     failures = []
     note = " (oracle stand-in, not a VLM)" if args.vlm == "oracle" else ""
     with tqdm(total=len(jobs), desc="record", unit="ep") as bar:
-        for _, res in make_executor(args.workers).run(record_episode, jobs):
+        ex = executor_from(args, files=_files, requests_per_minute=config.vlm.requests_per_minute)
+        for _, res in ex.run(record_episode, jobs):
             bar.update(1)
             if "skipped" in res:
                 tqdm.write(f"skip {res['skipped']}")
@@ -96,6 +100,12 @@ def run(args: argparse.Namespace) -> int:
         raise _Failed(f"{len(failures)} of {len(jobs)} episodes failed; first: "
                       f"{failures[0]['error']}", worst)
     return 0
+
+
+def _files(job: Any) -> Any:
+    from doraemon_replay.executor_ray import Files
+
+    return Files(writes=job.out_dir, force=job.overwrite)
 
 
 class _Failed(InputError):
