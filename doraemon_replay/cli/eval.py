@@ -26,9 +26,8 @@ from typing import Any
 
 from tqdm import tqdm
 
-from doraemon_replay.cli.common import add_debug_flag, positive_int
+from doraemon_replay.cli.common import add_debug_flag, add_executor_flags, executor_from, positive_int
 from doraemon_replay.errors import DoraemonError, InputError
-from doraemon_replay.executor import make_executor
 
 AORI_NOTE = ("AORI paper: the paper's variant over the camera's visible region (grid {grid} m, "
              "explore threshold {thr}); AORI position: the authors' code's variant (grid "
@@ -49,6 +48,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--strict", action="store_true", help="exit 3 on any unreadable log")
     p.add_argument("--workers", type=positive_int, default=1, metavar="K")
     p.add_argument("--force", action="store_true", help="overwrite --out / --csv files")
+    add_executor_flags(p)
     add_debug_flag(p)
 
 
@@ -72,6 +72,7 @@ def _clean(value: Any) -> Any:
 def run(args: argparse.Namespace) -> int:
     import pandas as pd
 
+    from doraemon_replay.cli.replay import reads_first
     from doraemon_replay.config import Config
     from evaluators.table import differences, format_summary, summarise
 
@@ -90,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     done: list[dict[str, Any]] = [{}] * len(jobs)
     with tqdm(total=len(jobs), desc="eval", unit="log", disable=len(jobs) < 3,
               file=sys.stderr) as bar:
-        for i, res in make_executor(args.workers).run(_one, jobs):
+        for i, res in executor_from(args, files=reads_first).run(_one, jobs):
             done[i] = res
             bar.update(1)
     bad = [d for d in done if "error" in d]

@@ -23,9 +23,14 @@ from typing import Any
 
 from tqdm import tqdm
 
-from doraemon_replay.cli.common import add_debug_flag, add_vlm_flags, positive_int
+from doraemon_replay.cli.common import (
+    add_debug_flag,
+    add_executor_flags,
+    add_vlm_flags,
+    executor_from,
+    positive_int,
+)
 from doraemon_replay.errors import EXIT_CHECK_FAILED, EXIT_INPUT, DoraemonError, UsageError
-from doraemon_replay.executor import make_executor
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -44,6 +49,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="with --agent-pass: the target the memory serves")
     p.add_argument("--force", action="store_true")
     add_vlm_flags(p, default_cache="record", cache_choices=("record",))
+    add_executor_flags(p)
     add_debug_flag(p)
 
 
@@ -89,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
         fn = _strict
     results: list[dict[str, Any] | None] = [None] * len(jobs)
     with tqdm(total=len(jobs), desc="replay", unit="log", disable=len(jobs) < 2) as bar:
-        for i, res in make_executor(args.workers).run(fn, jobs):
+        for i, res in executor_from(args, files=reads_first).run(fn, jobs):
             results[i] = res
             bar.update(1)
     done = [r for r in results if r is not None]
@@ -123,14 +129,39 @@ def run(args: argparse.Namespace) -> int:
     return EXIT_INPUT if unreadable else 0
 
 
-def _agent_pass(args: argparse.Namespace) -> int:
+def reads_first(job: tuple[Any, ...]) -> Any:
+    """The files of a job whose first element is the one log it reads."""
+    from doraemon_replay.executor_ray import Files
+
+    return Files(reads=(job[0],))
+
+
+def _pass_files(job: tuple[Any, ...], force: bool) -> Any:
+    from doraemon_replay.executor_ray import Files
+
+    return Files(reads=(job[0],), writes=job[1], force=force)
+
+
+def _agent_pass_job(job: tuple[str, str, str, dict[str, Any]]) -> dict[str, Any]:
     from doraemon_replay.replay.agent_pass import agent_pass
 
+    log, folder, name, kwargs = job
+    res = agent_pass(log, Path(folder) / name, **kwargs)
+    return {**res, "out": str(res["out"])}
+
+
+def _agent_pass(args: argparse.Namespace) -> int:
     if len(args.logs) != 1 or not args.out:
         raise UsageError("--agent-pass takes one LOG and --out NEW.mcap")
-    res = agent_pass(args.logs[0], args.out, task=args.task, vlm=args.vlm,
-                     vlm_model=args.vlm_model, vlm_base_url=args.vlm_base_url,
-                     overrides=args.overrides, force=args.force)
+    from doraemon_replay.config import Config, apply_overrides
+
+    out = Path(args.out)
+    job = (args.logs[0], str(out.parent), out.name, dict(task=args.task, vlm=args.vlm,
+           vlm_model=args.vlm_model, vlm_base_url=args.vlm_base_url, overrides=args.overrides,
+           force=args.force))
+    rpm = apply_overrides(Config(), args.overrides).vlm.requests_per_minute
+    ex = executor_from(args, files=lambda j: _pass_files(j, args.force), requests_per_minute=rpm)
+    res = next(r for _, r in ex.run(_agent_pass_job, [job]))
     if res["note"]:
         print(f"note: {res['note']}")
     print(f"agent pass over {args.logs[0]}: {res['steps']} steps, {res['nodes']} memory nodes "

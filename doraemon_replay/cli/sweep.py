@@ -19,9 +19,8 @@ from typing import Any
 
 from tqdm import tqdm
 
-from doraemon_replay.cli.common import add_debug_flag, positive_int
+from doraemon_replay.cli.common import add_debug_flag, add_executor_flags, executor_from, positive_int
 from doraemon_replay.errors import DoraemonError, InputError, UsageError
-from doraemon_replay.executor import make_executor
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -31,6 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="PARQUET")
     p.add_argument("--force", action="store_true")
     p.add_argument("--workers", type=positive_int, default=1, metavar="K")
+    add_executor_flags(p)
     add_debug_flag(p)
 
 
@@ -57,6 +57,7 @@ def _one(job: tuple[str, list[str]]) -> dict[str, Any]:
 def run(args: argparse.Namespace) -> int:
     import pandas as pd
 
+    from doraemon_replay.cli.replay import reads_first
     from doraemon_replay.config import Config, apply_overrides
 
     combos = settings(args.grid)
@@ -68,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     jobs = [(p, combo) for p in args.logs for combo in combos]
     rows: list[dict[str, Any]] = []
     with tqdm(total=len(jobs), desc="sweep", unit="run") as bar:
-        for _, row in make_executor(args.workers).run(_one, jobs):
+        for _, row in executor_from(args, files=reads_first).run(_one, jobs):
             rows.append(row)
             bar.update(1)
     errors = [r for r in rows if "error" in r]
