@@ -16,13 +16,14 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench import agent_bench, eval_bench, log_bench, replay_bench, ros2_bench, sim_bench
+from bench import agent_bench, eval_bench, log_bench, ray_bench, replay_bench, ros2_bench, sim_bench
 from bench.common import RESULTS, save
 
 SECTIONS = [("simulator", sim_bench.run), ("agent", agent_bench.run),
             ("logs", log_bench.run), ("replay", replay_bench.run),
             ("evaluators", eval_bench.run),
             ("ros2", ros2_bench.run)]
+SECTIONS.append(("ray", ray_bench.run))
 
 
 def main() -> int:

@@ -154,8 +154,9 @@ def test_replay_sweep_and_eval_on_ray_match_local(cluster, local_logs, tmp_path)
     assert outputs["ray"] == outputs["local"]
     # The log bytes travel through the driver: the same table.
     d = tmp_path / "ray-driver"
-    ev = ok(cli("eval", *logs, "--out", str(d / "rows.parquet"), *ray_flags(cluster),
-                "--ray-files", "driver"))
+    d.mkdir()
+    ev = ok(cli("eval", *logs, "--out", str(d / "rows.parquet"), "--csv", str(d / "rows.csv"),
+                *ray_flags(cluster), "--ray-files", "driver"))
     assert ev.stdout.replace(str(d), "OUT") == outputs["local"]["eval"]
     assert files_of(d)["rows.parquet"] == outputs["local"]["files"]["rows.parquet"]  # type: ignore[index]
 
@@ -201,6 +202,7 @@ def test_killed_worker_is_retried_into_the_identical_log(cluster, tmp_path):
             run.kill()
     assert killed is not None, "the episode finished before a worker could be killed"
     assert run.returncode == 0, err[-3000:]
+    assert "episode   2" in out
     local = tmp_path / "local"
     ok(cli(*args, "--out", str(local)))
     assert files_of(shared) == files_of(local)
