@@ -37,7 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
-from doraemon_replay.errors import UsageError
+from doraemon_replay.errors import ServiceError, UsageError
 from doraemon_replay.outputs import CLAIM_SUFFIX, PARTIAL_SUFFIX, write_bytes
 from doraemon_replay.pacing import announce_ray_pace, restore_env, start_ray_pace
 
@@ -172,7 +172,7 @@ class RayExecutor:
                 done, _ = ray.wait(list(pending), num_returns=1)
                 for ref in done:
                     i = pending.pop(ref)
-                    out = ray.get(ref)
+                    out = _result(ray, ref, self.retries)
                     if out.get("need_inputs"):
                         shipped.add(i)
                         queue.append(i)  # next, before the others: the order of results is by index
@@ -188,6 +188,22 @@ class RayExecutor:
             for ref in pending:
                 ray.cancel(ref, force=True)
             raise
+
+
+def _result(ray: Any, ref: Any, retries: int) -> dict[str, Any]:
+    """A task's return value; its own exception as raised on the worker (a DoraemonError keeps
+    its exit code); a worker lost more often than Ray retries is a service error (exit 4)."""
+    try:
+        return dict(ray.get(ref))
+    except ray.exceptions.RayTaskError as exc:
+        cause = getattr(exc, "cause", None)
+        if isinstance(cause, BaseException):
+            raise cause from None
+        raise
+    except (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError) as exc:
+        raise ServiceError(f"a Ray worker running a task died {retries + 1} times "
+                           f"({type(exc).__name__}); check the nodes' memory and logs "
+                           "(ray logs), then run again") from None
 
 
 def _cancel(ray: Any, refs: list[Any]) -> None:

@@ -11,8 +11,10 @@ workers reach it:
 
 The driver sets it up (:func:`local_pace`, or the Ray executor), and names it
 in the environment variable :data:`ENV`, which spawned processes inherit and
-the Ray job's runtime environment carries. :func:`pace` is what a client calls
-before each live request; with nothing set up it returns at once. The
+the Ray job's runtime environment carries. The live clients (Gemini, OpenAI-
+compatible) call :func:`pace` from an httpx request hook (:data:`PACED`), so
+every HTTP request waits its turn right before it is sent, retries included;
+with nothing set up it returns at once. The
 per-episode budget (``vlm.budget_*``) stays per episode. Pacing changes when
 requests are sent, never what is sent or logged.
 """
@@ -31,6 +33,14 @@ ENV = "DORAEMON_VLM_PACE"
 NAMESPACE = "doraemon"
 
 _actors: dict[str, Any] = {}
+
+
+def _on_request(_request: object) -> None:
+    pace()
+
+
+# httpx event hooks of the live clients: every HTTP request (retries too) waits its turn.
+PACED: dict[str, list[Callable[[Any], None]]] = {"request": [_on_request]}
 
 
 def interval_s(requests_per_minute: int) -> float:

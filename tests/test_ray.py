@@ -209,6 +209,34 @@ def test_killed_worker_is_retried_into_the_identical_log(cluster, tmp_path):
     assert len(files_of(shared)) == 1
 
 
+def test_ctrl_c_cancels_the_tasks_and_finishes_running_episodes_as_interrupted(cluster, tmp_path):
+    shared = tmp_path / "shared"
+    cmd = [sys.executable, "-m", "doraemon_replay.cli.main", *RECORD[:-len(SMALL)], "--episodes",
+           "4", "--max-steps", "200", *SMALL, "--out", str(shared), *ray_flags(cluster),
+           "--workers", "1"]
+    run = subprocess.Popen(cmd, env=_env(), cwd=ROOT, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 240
+        while run.poll() is None and time.monotonic() < deadline:
+            if shared.is_dir() and list(shared.glob("*.mcap.partial")):
+                run.send_signal(signal.SIGINT)
+                break
+            time.sleep(0.05)
+        _, err = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 130, err[-3000:]
+    assert "interrupted" in err
+    from doraemon_replay.log.reader import EpisodeLog
+
+    logs = sorted(shared.iterdir())
+    assert len(logs) == 1 and logs[0].suffix == ".mcap"  # no partial, claim or probe left
+    with EpisodeLog(logs[0]) as log:
+        assert log.episode()["stop_reason"] == "interrupted"
+
+
 def _timed(srv: ScriptedServer) -> list[float]:
     """Arrival times of the server's requests (appended as each one is seen)."""
     times: list[float] = []
@@ -228,7 +256,7 @@ def _most_in_a_window(times: list[float], window: float) -> int:
 
 @pytest.mark.parametrize("executor", ["local", "ray"])
 def test_requests_per_minute_caps_live_requests_across_workers(cluster, tmp_path, executor):
-    rpm = 240  # one request start every 0.25 s, whatever the number of workers
+    rpm = 120  # one request every 0.5 s, whatever the number of workers
     reply = Reply(200, openai_ok('Going on.\n{"done": 0, "action": 1}'))
     with ScriptedServer([reply]) as srv:
         times = _timed(srv)
@@ -238,5 +266,6 @@ def test_requests_per_minute_caps_live_requests_across_workers(cluster, tmp_path
                "--set", f"vlm.requests_per_minute={rpm}", "--out", str(tmp_path / "logs"),
                *flags))
     assert len(times) >= 10  # both episodes asked, so the cap had work to do
-    assert _most_in_a_window(times, 1.0) <= 5  # 4 per second, plus one for timer jitter
+    # 4 in any 2 s, plus one: a request leaves up to a scheduling delay after its turn.
+    assert _most_in_a_window(times, 2.0) <= 5
     assert times[-1] - times[0] >= 0.9 * (len(times) - 1) * 60 / rpm

@@ -24,7 +24,6 @@ from typing import Any, Literal
 
 from doraemon_replay.config import VlmConfig
 from doraemon_replay.errors import CheckFailed, InputError, ServiceError, UsageError
-from doraemon_replay.pacing import pace
 from doraemon_replay.vlm.keys import base_payload, canonical, key_from_payload
 from doraemon_replay.vlm.types import VlmBackend, VlmRequest, VlmResponse
 
@@ -207,7 +206,6 @@ class CachedVlm:
         assert self.backend is not None
         if self.backend.source == "live":
             self.budget.check()
-            pace()  # vlm.requests_per_minute, shared by every worker of the run
         response = self.backend.generate(request)
         if response.source == "live":
             self.budget.charge(response)

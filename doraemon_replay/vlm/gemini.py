@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 
 from doraemon_replay.errors import ServiceError, UsageError
+from doraemon_replay.pacing import PACED
 from doraemon_replay.vlm.images import png_bytes
 from doraemon_replay.vlm.secrets import api_key, redact
 from doraemon_replay.vlm.types import VlmRequest, VlmResponse
@@ -43,6 +44,7 @@ class GeminiBackend:
             retry_options=types.HttpRetryOptions(
                 attempts=max_retries + 1, initial_delay=retry_initial_s, max_delay=retry_max_s,
                 exp_base=2.0, jitter=min(1.0, retry_initial_s), http_status_codes=RETRY_STATUS),
+            client_args={"event_hooks": PACED},
         )
         self._client = genai.Client(api_key=self._key, http_options=http)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 
 from doraemon_replay.errors import ServiceError, UsageError
+from doraemon_replay.pacing import PACED
 from doraemon_replay.vlm.images import data_url
 from doraemon_replay.vlm.secrets import api_key, redact
 from doraemon_replay.vlm.types import VlmRequest, VlmResponse
@@ -37,7 +38,8 @@ class OpenAIBackend:
         self._openai = openai
         # Local servers accept any key; the client insists on one, so send a placeholder.
         self._client = openai.OpenAI(api_key=self._key or "no-key", base_url=base_url,
-                                     timeout=timeout_s, max_retries=max_retries)
+                                     timeout=timeout_s, max_retries=max_retries,
+                                     http_client=openai.DefaultHttpxClient(event_hooks=PACED))
 
     def generate(self, request: VlmRequest) -> VlmResponse:
         content: list[dict[str, object]] = [{"type": "text", "text": request.prompt}]
