@@ -137,16 +137,22 @@ def test_record_on_ray_matches_local_byte_for_byte(cluster, local_logs, tmp_path
 
 def test_replay_sweep_and_eval_on_ray_match_local(cluster, local_logs, tmp_path):
     logs = [str(p) for p in sorted(local_logs.glob("*.mcap"))]
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap file")
     outputs: dict[str, dict[str, object]] = {}
     for name, flags in (("local", ["--workers", "2"]), ("ray", ray_flags(cluster))):
         d = tmp_path / name
         d.mkdir()
         replay = ok(cli("replay", *logs, "--report", str(d / "replay.json"), *flags))
+        # A log that fails for a reason of its own is reported (exit 3); the others finish.
+        with_bad = cli("replay", logs[0], str(bad), logs[1], *flags)
+        assert with_bad.returncode == 3 and "bad.mcap: unreadable" in with_bad.stdout
+        assert with_bad.stdout.count("steps match") == 2
         sweep = ok(cli("sweep", *logs, "--grid", "retrieval.top_k=4,8", "--out",
                        str(d / "sweep.parquet"), *flags))
         ev = ok(cli("eval", *logs, "--out", str(d / "rows.parquet"), "--csv", str(d / "rows.csv"),
                     *flags))
-        outputs[name] = {"files": files_of(d), "replay": replay.stdout,
+        outputs[name] = {"files": files_of(d), "replay": replay.stdout, "bad": with_bad.stdout,
                          "sweep": sweep.stdout.replace(str(d), "OUT"),
                          "eval": ev.stdout.replace(str(d), "OUT")}
     assert "2 matched, 0 diverged" in str(outputs["local"]["replay"])
@@ -159,16 +165,6 @@ def test_replay_sweep_and_eval_on_ray_match_local(cluster, local_logs, tmp_path)
                 *ray_flags(cluster), "--ray-files", "driver"))
     assert ev.stdout.replace(str(d), "OUT") == outputs["local"]["eval"]
     assert files_of(d)["rows.parquet"] == outputs["local"]["files"]["rows.parquet"]  # type: ignore[index]
-
-
-def test_a_log_that_fails_is_reported_and_the_others_finish(cluster, local_logs, tmp_path):
-    bad = tmp_path / "bad.mcap"
-    bad.write_bytes(b"not an mcap file")
-    logs = [str(p) for p in sorted(local_logs.glob("*.mcap"))]
-    res = cli("replay", logs[0], str(bad), logs[1], *ray_flags(cluster))
-    assert res.returncode == 3
-    assert "bad.mcap: unreadable" in res.stderr + res.stdout
-    assert res.stdout.count("steps match") == 2
 
 
 def test_killed_worker_is_retried_into_the_identical_log(cluster, tmp_path):
@@ -211,22 +207,26 @@ def test_killed_worker_is_retried_into_the_identical_log(cluster, tmp_path):
 
 def test_ctrl_c_cancels_the_tasks_and_finishes_running_episodes_as_interrupted(cluster, tmp_path):
     shared = tmp_path / "shared"
-    cmd = [sys.executable, "-m", "doraemon_replay.cli.main", *RECORD[:-len(SMALL)], "--episodes",
-           "4", "--max-steps", "200", *SMALL, "--out", str(shared), *ray_flags(cluster),
-           "--workers", "1"]
-    run = subprocess.Popen(cmd, env=_env(), cwd=ROOT, stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 240
-        while run.poll() is None and time.monotonic() < deadline:
-            if shared.is_dir() and list(shared.glob("*.mcap.partial")):
-                run.send_signal(signal.SIGINT)
-                break
-            time.sleep(0.05)
-        _, err = run.communicate(timeout=120)
-    finally:
-        if run.poll() is None:
-            run.kill()
+    # A slow live VLM that never stops the agent: the episode is surely running at Ctrl-C.
+    reply = Reply(200, openai_ok('Going on.\n{"done": 0, "action": 1}'), delay_s=0.2)
+    with ScriptedServer([reply]) as srv:
+        cmd = [sys.executable, "-m", "doraemon_replay.cli.main", *RECORD[:-len(SMALL)],
+               "--episodes", "3", "--max-steps", "500", *SMALL, "--vlm", "openai",
+               "--vlm-base-url", srv.url + "/v1", "--vlm-model", "m", "--out", str(shared),
+               *ray_flags(cluster), "--workers", "1"]
+        run = subprocess.Popen(cmd, env=_env(), cwd=ROOT, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 240
+            while run.poll() is None and time.monotonic() < deadline:
+                if len(srv.seen) >= 3:  # decomposed and stepping
+                    run.send_signal(signal.SIGINT)
+                    break
+                time.sleep(0.05)
+            _, err = run.communicate(timeout=120)
+        finally:
+            if run.poll() is None:
+                run.kill()
     assert run.returncode == 130, err[-3000:]
     assert "interrupted" in err
     from doraemon_replay.log.reader import EpisodeLog
