@@ -31,6 +31,7 @@ import dataclasses
 import os
 import secrets
 import shutil
+import socket
 import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -104,13 +105,15 @@ class RayExecutor:
             return
         pace_name = f"doraemon-pace-{secrets.token_hex(6)}" if self.requests_per_minute > 0 else None
         old = announce_ray_pace(self.requests_per_minute, pace_name) if pace_name else None
+        owned = not ray.is_initialized()  # a caller's own Ray session is left running
         try:
             self._connect(ray)
             # The handle keeps the named actor alive for the run.
             _pacer = start_ray_pace(ray, self.requests_per_minute, pace_name) if pace_name else None
             yield from self._run(ray, fn, items)
         finally:
-            self._disconnect(ray)
+            if owned and ray.is_initialized():
+                ray.shutdown()
             if pace_name:
                 restore_env(old)
 
@@ -128,16 +131,15 @@ class RayExecutor:
             kwargs.update(include_dashboard=False, _node_ip_address="127.0.0.1",
                           num_cpus=self.workers or None)
         else:
+            _check_reachable(address)
+            if address.split("://")[-1].rsplit(":", 1)[0] in ("127.0.0.1", "localhost"):
+                os.environ.update(LOOPBACK_ENV)  # else Ray swaps 127.0.0.1 for the host's address
             kwargs["address"] = address
         try:
             ray.init(**kwargs)
         except ConnectionError as exc:
-            raise UsageError(f"cannot reach the Ray cluster at {address}: {exc}; check "
-                             "--ray-address (the address `ray start --head` printed)") from None
-
-    def _disconnect(self, ray: Any) -> None:
-        if ray.is_initialized():
-            ray.shutdown()
+            raise ServiceError(f"cannot reach the Ray cluster at {address}: {exc}; check "
+                               "--ray-address (the address `ray start --head` printed)") from None
 
     # -- tasks ----------------------------------------------------------------------------
     def _run(self, ray: Any, fn: Callable[[T], R], items: Sequence[T]) -> Iterator[tuple[int, R]]:
@@ -175,7 +177,7 @@ class RayExecutor:
                     out = _result(ray, ref, self.retries)
                     if out.get("need_inputs"):
                         shipped.add(i)
-                        queue.append(i)  # next, before the others: the order of results is by index
+                        queue.append(i)  # submitted next: it has waited longest
                         continue
                     for name, data in out["files"]:
                         write_bytes(Path(specs[i].writes or ".") / name, data,
@@ -188,6 +190,21 @@ class RayExecutor:
             for ref in pending:
                 ray.cancel(ref, force=True)
             raise
+
+
+def _check_reachable(address: str) -> None:
+    """Fail in seconds, not after Ray's minute of retries, when nothing listens at ``address``."""
+    if address == "auto":
+        return
+    host, _, port = address.split("://")[-1].rpartition(":")
+    if not host or not port.isdigit():
+        raise UsageError(f"--ray-address {address!r} is not HOST:PORT or ray://HOST:PORT")
+    try:
+        socket.create_connection((host, int(port)), timeout=5).close()
+    except OSError as exc:
+        raise ServiceError(f"cannot reach the Ray cluster at {address}: {exc.strerror or exc}; "
+                           "check --ray-address (the address `ray start --head` printed) and "
+                           "that the head is running") from None
 
 
 def _result(ray: Any, ref: Any, retries: int) -> dict[str, Any]:

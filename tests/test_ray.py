@@ -124,6 +124,14 @@ def test_ray_address_without_ray_executor_is_a_usage_error(tmp_path, capsys):
     assert "--executor ray" in capsys.readouterr().err
 
 
+def test_an_unreachable_cluster_is_one_line_and_exit_4(tmp_path, capsys):
+    pytest.importorskip("ray")
+    code = main(["eval", str(tmp_path / "a.mcap"), "--executor", "ray", "--ray-address",
+                 f"127.0.0.1:{_free_port()}"])
+    err = capsys.readouterr().err
+    assert code == 4 and "cannot reach the Ray cluster" in err and "--ray-address" in err
+
+
 def test_record_on_ray_matches_local_byte_for_byte(cluster, local_logs, tmp_path):
     shared = tmp_path / "shared"
     res = ok(cli(*RECORD, "--episodes", "2", "--out", str(shared), *ray_flags(cluster)))
