@@ -21,7 +21,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import bench.view_bench as view_bench
-from bench import agent_bench, eval_bench, log_bench, replay_bench, ros2_bench, sim_bench
+from bench import agent_bench, eval_bench, log_bench, ray_bench, replay_bench, ros2_bench, sim_bench
 from bench.common import RESULTS, save, save_machine
 from bench.workload import record_workload
 
@@ -47,6 +47,8 @@ def main() -> int:
     save(ros2_bench.run())
     print("[view]")
     save(view_bench.run())
+    print("[ray]")
+    save(ray_bench.run())
     info = save_machine()
     print(f"machine: {info['cores']} cores, {info['cpu']}, Python {info['python']}, "
           f"load {info['load_average_1_5_15_min']}")

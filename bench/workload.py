@@ -1,5 +1,5 @@
 """The logs every log-reading benchmark runs on: recorded by ``doraemon record`` at 640x360
-(the default camera) with the oracle's VLM records, memory nodes and embeddings, plus plain
+(the default camera) with the stand-in's VLM records, memory nodes and embeddings, plus plain
 readers (the ``mcap`` library, protobuf and OpenCV, nothing of ours) for the baselines."""
 
 from __future__ import annotations

@@ -252,6 +252,7 @@ class VlmConfig:
     price_in_per_mtok: float = 0.0  # cost estimate per million input tokens
     price_out_per_mtok: float = 0.0
     standin: StandinConfig = field(default_factory=StandinConfig)
+    requests_per_minute: int = 0  # live requests across the whole run (all workers), 0 = no cap
 
 
 @dataclass(frozen=True)

@@ -204,6 +204,7 @@ RANGES: dict[str, Rule] = {
     "vlm.budget_cost": between(0, 1e9, "cost per episode, 0 = unlimited"),
     "vlm.price_in_per_mtok": between(0, 1e6, "per million input tokens"),
     "vlm.price_out_per_mtok": between(0, 1e6, "per million output tokens"),
+    "vlm.requests_per_minute": between(0, 1_000_000, "live requests per minute across the run, 0 = no cap"),
     "vlm.standin.profile": OneOf(("perfect", "noisy", "custom")),
     "vlm.standin.recall_scale_px": between(0, 1e7, "pixels; 0 = every instance is seen"),
     "vlm.standin.confusion_rate": between(0, 1, "probability per seen instance"),

@@ -19,9 +19,8 @@ from typing import Any
 
 from tqdm import tqdm
 
-from doraemon_replay.cli.common import add_debug_flag, positive_int
+from doraemon_replay.cli.common import add_debug_flag, add_executor_flags, executor_from, positive_int
 from doraemon_replay.errors import DoraemonError, InputError, UsageError
-from doraemon_replay.executor import make_executor
 from doraemon_replay.outputs import atomic_output, check_output
 
 
@@ -35,6 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vlm", default=None, choices=["standin", "oracle"],
                    help="answer the requests a setting changes with the stand-in (default: the "
                         "logged answer of the same step and role stands in)")
+    add_executor_flags(p)
     add_debug_flag(p)
 
 
@@ -61,6 +61,7 @@ def _one(job: tuple[str, list[str], str | None]) -> dict[str, Any]:
 def run(args: argparse.Namespace) -> int:
     import pandas as pd
 
+    from doraemon_replay.cli.replay import reads_first
     from doraemon_replay.config import Config, apply_overrides
 
     combos = settings(args.grid)
@@ -71,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     jobs = [(p, combo, vlm) for p in args.logs for combo in combos]
     rows: list[dict[str, Any]] = []
     with tqdm(total=len(jobs), desc="sweep", unit="run") as bar:
-        for _, row in make_executor(args.workers).run(_one, jobs):
+        for _, row in executor_from(args, files=reads_first).run(_one, jobs):
             rows.append(row)
             bar.update(1)
     errors = [r for r in rows if "error" in r]
