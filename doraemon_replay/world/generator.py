@@ -16,6 +16,7 @@ import numpy as np
 
 from doraemon_replay.errors import HouseError
 from doraemon_replay.types import OBJECTNAV_CATEGORIES
+from doraemon_replay.vlm.perception import colour_name
 from doraemon_replay.world.geometry import Obstacles2D
 from doraemon_replay.world.navgrid import NavGrid, viewpoint_mask
 from doraemon_replay.world.parts import house_parts
@@ -54,6 +55,18 @@ CATEGORY_COLORS: dict[str, tuple[float, float, float]] = {
     "cabinet": (0.60, 0.50, 0.35),
     "sink": (0.85, 0.88, 0.90),
     "counter": (0.75, 0.70, 0.62),
+}
+
+# Per-instance base colours (the first is the category's usual one): two chairs of a house
+# can then differ by name ("the red chair"), as GOAT's language goals need.
+CATEGORY_PALETTES: dict[str, tuple[tuple[float, float, float], ...]] = {
+    "chair": ((0.80, 0.25, 0.20), (0.20, 0.35, 0.80), (0.25, 0.65, 0.30), (0.85, 0.75, 0.20),
+              (0.10, 0.10, 0.10), (0.92, 0.92, 0.92)),
+    "sofa": ((0.20, 0.55, 0.35), (0.20, 0.35, 0.80), (0.75, 0.20, 0.20), (0.50, 0.50, 0.52)),
+    "bed": ((0.25, 0.35, 0.75), (0.92, 0.92, 0.92), (0.75, 0.20, 0.25), (0.50, 0.25, 0.70)),
+    "table": ((0.55, 0.38, 0.22), (0.92, 0.92, 0.92), (0.10, 0.10, 0.10)),
+    "desk": ((0.45, 0.32, 0.20), (0.92, 0.92, 0.92), (0.10, 0.10, 0.10)),
+    "cabinet": ((0.60, 0.50, 0.35), (0.92, 0.92, 0.92), (0.50, 0.50, 0.52)),
 }
 
 # Commonsense priors: (category, probability) per room type, placed in this order.
@@ -128,7 +141,9 @@ def _attempt(seed: int, attempt: int, rng: np.random.Generator) -> HouseSpec:
     )
     doors = _doors(rooms, rng)
     walls = _walls(rooms, doors, width, depth)
-    objects = _furnish(rooms, doors, rng)
+    # Instance colours come from their own stream, so the layout stream above is untouched.
+    colours = np.random.default_rng(np.random.SeedSequence([int(seed), attempt, 0xC0102]))
+    objects = _furnish(rooms, doors, rng, colours)
     return HouseSpec(seed=seed, rooms=rooms, walls=walls, doors=doors, objects=objects,
                      bounds=(-0.2, -0.2, round(width + 0.2, 3), round(depth + 0.2, 3)),
                      wall_height=WALL_HEIGHT, attempt=attempt)
@@ -282,8 +297,8 @@ def _overlap(a: tuple[float, ...], b: tuple[float, ...], gap: float) -> bool:
     return not (a[2] + gap <= b[0] or b[2] + gap <= a[0] or a[3] + gap <= b[1] or b[3] + gap <= a[1])
 
 
-def _furnish(rooms: tuple[Room, ...], doors: tuple[Door, ...],
-             rng: np.random.Generator) -> tuple[ObjectSpec, ...]:
+def _furnish(rooms: tuple[Room, ...], doors: tuple[Door, ...], rng: np.random.Generator,
+             colours: np.random.Generator) -> tuple[ObjectSpec, ...]:
     keep_out = []
     for d in doors:  # keep the way through each door clear on both sides
         if d.axis == "y":
@@ -308,9 +323,12 @@ def _furnish(rooms: tuple[Room, ...], doors: tuple[Door, ...],
                 continue
             cx, cy, yaw, box = spot
             shade = rng.uniform(0.85, 1.15)
-            color = tuple(round(float(min(1.0, c * shade)), 3) for c in CATEGORY_COLORS[category])
+            palette = CATEGORY_PALETTES.get(category, (CATEGORY_COLORS[category],))
+            base = palette[int(colours.integers(len(palette)))]
+            color = tuple(round(float(min(1.0, c * shade)), 3) for c in base)
             objects.append(ObjectSpec(next_id, category, room.id, round(cx, 3), round(cy, 3),
-                                      round(yaw, 6), (w, d, h), color))  # type: ignore[arg-type]
+                                      round(yaw, 6), (w, d, h), color,  # type: ignore[arg-type]
+                                      color_name=colour_name([255.0 * c for c in color])))
             placed.append((box, category))
             next_id += 1
     return tuple(objects)

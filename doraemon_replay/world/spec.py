@@ -78,6 +78,9 @@ class ObjectSpec:
     size: tuple[float, float, float]
     color: tuple[float, float, float]
     z: float = 0.0
+    # The colour word a person would use for this instance (GOAT's language goals); older
+    # specs have none and the word is then read from ``color``.
+    color_name: str | None = None
 
 
 @dataclass(frozen=True)
