@@ -254,6 +254,16 @@ class VlmConfig:
 
 
 @dataclass(frozen=True)
+class GoatConfig:
+    """GOAT lifelong episodes: how many subgoals, and the step budgets per subgoal and per
+    episode (a subgoal that spends its budget fails and the next starts where the agent is)."""
+
+    subgoals: int = 6
+    max_steps_per_subgoal: int = 40
+    max_steps: int = 240
+
+
+@dataclass(frozen=True)
 class AblationConfig:
     """The paper's ablation switches."""
 
@@ -281,6 +291,7 @@ class Config:
     steps: StepConversionConfig = field(default_factory=StepConversionConfig)
     vlm: VlmConfig = field(default_factory=VlmConfig)
     ablation: AblationConfig = field(default_factory=AblationConfig)
+    goat: GoatConfig = field(default_factory=GoatConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -105,6 +105,7 @@ class McapRecorder(EpisodeObserver):
         self.path: Path | None = None
         self._t_ns = 0
         self._intrinsics: CameraIntrinsics | None = None
+        self.step_extra: dict[str, Any] = {}  # merged into each step record (GOAT: subgoal)
 
     def vlm_sink(self, record: dict[str, Any]) -> None:
         if self.writer is not None:
@@ -146,8 +147,9 @@ class McapRecorder(EpisodeObserver):
             w.log(t, f"step {d.step}: precision mode {d.precision_event}"
                   + (f" ({d.precision.get('trigger')})" if d.precision_event == "on"
                      else f" ({d.precision.get('off_reason')})"))
-        w.json(STEP, t, step_payload(record,
-                                     min_pixels=self.config.success.min_visible_pixels))
+        w.json(STEP, t, {**step_payload(record,
+                                        min_pixels=self.config.success.min_visible_pixels),
+                         **self.step_extra})
         if self.timing:
             w.json(TIMING, t, {"step": d.step})
         w.end_step()

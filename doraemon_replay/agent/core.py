@@ -76,20 +76,14 @@ class Agent:
         self.task: Task | None = None
 
     # -- episode lifecycle ---------------------------------------------------------------
-    def reset(self, task: Task, *, seed: int) -> None:
-        if not isinstance(task.category, str) or not task.text.strip():
-            raise AgentError("the task is empty: name a target category or an instruction")
-        self.task = task
+    def reset(self, task: Task, *, seed: int, goal_image: np.ndarray | None = None,
+              goal_perception: dict[str, Any] | None = None) -> None:
+        """A new episode: everything starts afresh. ``goal_image`` (a GOAT image goal) is shown
+        to the VLM beside each frame, with its perception when the agent has a label table."""
         self.rng = np.random.default_rng(seed)
         self.vlm.new_episode()
         self.topo = TopologicalMap(self.config.memory)
         self.hierarchy: Hierarchy | None = None
-        self.stuck = StuckDetector(self.config.stuck)
-        self.votes: list[int] = []
-        self.precision: dict[str, Any] = {"active": False, "trigger": None}
-        self._negatives = 0  # consecutive negative stop votes while precision mode is on
-        self.graph: KnowledgeGraph | None = None
-        self.query_embedding: np.ndarray | None = None
         self.proposer: ActionProposer | None = None
         self.last_pose: Pose | None = None
         self.last_action: Action | None = None
@@ -97,6 +91,27 @@ class Agent:
         self.n_steps = 0
         self._seen_step: int | None = None
         self._seen: dict[str, Any] | None = None
+        self.subgoal = -1
+        self.next_subgoal(task, goal_image=goal_image, goal_perception=goal_perception)
+
+    def next_subgoal(self, task: Task, *, goal_image: np.ndarray | None = None,
+                     goal_perception: dict[str, Any] | None = None) -> None:
+        """GOAT: the next subgoal of a lifelong episode, from where the agent stands. The
+        topological map, the hierarchy and the exploration map persist; the stop votes,
+        precision mode, the stuck window, the retrieval query and the knowledge graph (CoDe
+        decomposes the new instruction at the next step) start afresh."""
+        if not isinstance(task.category, str) or not task.text.strip():
+            raise AgentError("the task is empty: name a target category or an instruction")
+        self.task = task
+        self.subgoal += 1
+        self.goal_image = goal_image
+        self.goal_perception = goal_perception
+        self.stuck = StuckDetector(self.config.stuck)
+        self.votes: list[int] = []
+        self.precision: dict[str, Any] = {"active": False, "trigger": None}
+        self._negatives = 0  # consecutive negative stop votes while precision mode is on
+        self.graph: KnowledgeGraph | None = None
+        self.query_embedding: np.ndarray | None = None
 
     def _collect(self, record: dict[str, Any]) -> None:
         self._records.append(record)
@@ -130,7 +145,7 @@ class Agent:
         obs = self._sanitize(obs, flags)
         decision = Decision(step=obs.step, t_ns=obs.t_ns, pose=obs.pose.to_dict(),
                             action=Action.stop(), chosen=None, candidates=[])
-        if self.proposer is None:
+        if self.proposer is None or self.graph is None:
             self._start(obs, decision)
         assert self.proposer is not None and self.graph is not None
         self._check_motion(obs.pose, flags)
@@ -203,7 +218,7 @@ class Agent:
         obs = self._sanitize(obs, flags)
         decision = Decision(step=obs.step, t_ns=obs.t_ns, pose=obs.pose.to_dict(), action=None,
                             chosen=None, candidates=[])
-        if self.proposer is None:
+        if self.proposer is None or self.graph is None:
             self._start(obs, decision)
         node_added = False
         if self.config.ablation.dorsal_stream:
@@ -222,19 +237,37 @@ class Agent:
     def _start(self, obs: Observation, decision: Decision) -> None:
         cfg = self.config
         assert self.task is not None
-        self.proposer = ActionProposer(cfg.proposer, cfg.sim, ExplorationMap(
-            (obs.pose.x, obs.pose.y), resolution=cfg.proposer.exploration_resolution,
-            thickness_m=cfg.proposer.ray_thickness, threshold=cfg.proposer.explore_threshold))
+        if self.proposer is None:
+            self.proposer = ActionProposer(cfg.proposer, cfg.sim, ExplorationMap(
+                (obs.pose.x, obs.pose.y), resolution=cfg.proposer.exploration_resolution,
+                thickness_m=cfg.proposer.ray_thickness, threshold=cfg.proposer.explore_threshold))
         if cfg.ablation.ventral_stream and cfg.ablation.code_vlm:
-            answer = self._ask("decompose", decompose_prompt(self.task.text), obs, ())
+            goal = self._goal_images()
+            answer = self._ask("decompose", decompose_prompt(self.task.text), obs, goal[0],
+                               goal[1][1:] if goal[1] is not None else None)
             self.graph = graph_from_answer(answer, self.task.category)
         else:
             self.graph = category_graph(self.task.category, ("CoDe-VLM is switched off",))
         decision.graph = self.graph.to_dict()
         if cfg.ablation.dorsal_stream and self.embedder is not None:
-            self.query_embedding = self.embedder.embed(self.task.text)
-            decision.query = {"text": self.task.text,
+            # An image goal's words say nothing of the object: the query is what CoDe-VLM
+            # read from the goal image.
+            text = self.task.text
+            if self.goal_image is not None:
+                text = self.graph.description or self.graph.target
+            self.query_embedding = self.embedder.embed(text)
+            decision.query = {"text": text,
                               "embedding": [float(v) for v in self.query_embedding]}
+
+    def _goal_images(self, frame: dict[str, Any] | None = None
+                     ) -> tuple[tuple[np.ndarray, ...], tuple[dict[str, Any] | None, ...] | None]:
+        """The goal image to add after a request's own images, and the perception tuple
+        (``frame`` first) when the agent has a label table."""
+        if self.goal_image is None:
+            return (), ((frame,) if self.labels is not None else None)
+        if self.labels is None:
+            return (self.goal_image,), None
+        return (self.goal_image,), (frame, self.goal_perception)
 
     def _sanitize(self, obs: Observation, flags: list[str]) -> Observation:
         depth = np.asarray(obs.depth, dtype=np.float32)
@@ -266,7 +299,11 @@ class Agent:
             self.blocked.append((pose.x, pose.y, self.last_pose.yaw + self.last_action.theta))
 
     def _stop_vote(self, obs: Observation, task: Task) -> int:
-        answer = self._ask("stop", stop_prompt(task.text), obs, (obs.rgb,))
+        if self.goal_image is None:
+            answer = self._ask("stop", stop_prompt(task.text), obs, (obs.rgb,))
+        else:
+            extra, per = self._goal_images(self._perception(obs))
+            answer = self._ask("stop", stop_prompt(task.text), obs, (obs.rgb, *extra), per)
         return parse_done(answer).value or 0
 
     def _remember(self, obs: Observation, decision: Decision) -> bool:
@@ -328,10 +365,11 @@ class Agent:
                                             >= cfg.stuck.score_threshold))
         else:
             prompt = plain_exec_prompt(task.text, cand_dicts)
-        perception = None
+        frame = None
         if self.labels is not None:
-            perception = (with_arrows(self._perception(obs), label_positions(cands, image.shape)),)
-        answer = self._ask("exec", prompt, obs, (image,), perception)
+            frame = with_arrows(self._perception(obs), label_positions(cands, image.shape))
+        extra, perception = self._goal_images(frame)
+        answer = self._ask("exec", prompt, obs, (image, *extra), perception)
         parsed = parse_action(answer, [c.id for c in cands])
         obj, _ = parse_json_object(answer)
         visible = bool(obj is not None and obj.get("target_visible") is True)

@@ -28,6 +28,8 @@ MEMORY = "/doraemon/memory"
 EMBEDDING = "/doraemon/embedding"
 EPISODE = "/doraemon/episode"
 TIMING = "/doraemon/timing"
+SUBGOAL = "/doraemon/subgoal"  # GOAT: one record per subgoal, at its end
+SUBGOAL_IMAGE = "/doraemon/subgoal/image"  # GOAT: an image goal's frame, at its subgoal's start
 
 FRAME_WORLD = "world"
 FRAME_BASE = "base_link"
@@ -37,7 +39,7 @@ PROTOBUF_TOPICS: dict[str, str] = {
     RGB: "foxglove.CompressedImage", DEPTH: "foxglove.CompressedImage",
     SEGMENTATION: "foxglove.CompressedImage", CALIBRATION: "foxglove.CameraCalibration",
     TF: "foxglove.FrameTransforms", POSE: "foxglove.PoseInFrame", SCENE: "foxglove.SceneUpdate",
-    LOG: "foxglove.Log",
+    LOG: "foxglove.Log", SUBGOAL_IMAGE: "foxglove.CompressedImage",
 }
 
 _POSE = {"type": "object", "properties": {k: {"type": "number"} for k in ("x", "y", "z", "yaw")},
@@ -96,6 +98,20 @@ JSON_SCHEMAS: dict[str, dict[str, Any]] = {
                              "steps": {"type": "integer"}, "stop_reason": {"type": "string"},
                              "target": {"type": ["string", "null"]}, "final_pose": _NULLABLE_POSE},
               "required": ["steps", "stop_reason", "path_length"]},
+    SUBGOAL: {"title": "doraemon.Subgoal", "type": "object",
+              "description": "GOAT: one subgoal of a lifelong episode, written when it ends. "
+                             "start_step..end_step are its steps (end exclusive); "
+                             "geodesic_distance is from its start pose.",
+              "properties": {"index": {"type": "integer"},
+                             "kind": {"enum": ["category", "language", "image"]},
+                             "goal": {"type": "string"}, "category": {"type": "string"},
+                             "object_ids": {"type": "array"},
+                             "start_step": {"type": "integer"}, "end_step": {"type": "integer"},
+                             "outcome": {"type": "string"}, "success": {"type": "boolean"},
+                             "spl": {"type": ["number", "null"]},
+                             "geodesic_distance": {"type": ["number", "null"]},
+                             "path_length": {"type": "number"}, "start_pose": _POSE},
+              "required": ["index", "kind", "goal", "start_step", "end_step", "outcome"]},
     TIMING: {"title": "doraemon.Timing", "type": "object",
              "description": "Optional wall-clock timings (--timing); replay ignores them"},
 }

@@ -119,6 +119,10 @@ class LogWriter:
     def scene(self, t_ns: int, parts: list[Part], highlight: set[int]) -> None:
         self._put(("proto", SCENE, t_ns, fx.scene(t_ns, parts, highlight)))
 
+    def image(self, topic: str, t_ns: int, rgb: np.ndarray) -> None:
+        """Queue an extra RGB image (a GOAT goal image), lossless like the camera's."""
+        self._put(("proto", topic, t_ns, fx.image(t_ns, encode_png(rgb, rgb=True))))
+
     def log(self, t_ns: int, message: str, *, level: int = 2) -> None:
         self._put(("proto", LOG, t_ns, fx.log_line(t_ns, message, level=level)))
 

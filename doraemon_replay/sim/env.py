@@ -58,6 +58,9 @@ class NavEnv(gymnasium.Env[Observation, Action]):
         self._t_ns = 0
         self._done = False
         self._last_obs: Observation | None = None
+        # The step at which the episode is truncated (GOAT sets it per subgoal); None:
+        # sim.max_steps.
+        self.step_limit: int | None = None
 
     # -- Gymnasium API -------------------------------------------------------------------
     def reset(self, *, seed: int | None = None,
@@ -102,16 +105,39 @@ class NavEnv(gymnasium.Env[Observation, Action]):
         self._t_ns += round(duration * 1e9)
         obs = self._observe()
         terminated = action.is_stop
-        truncated = not terminated and self._step >= sim.max_steps
+        limit = self.step_limit if self.step_limit is not None else sim.max_steps
+        truncated = not terminated and self._step >= limit
         self._done = terminated or truncated
-        category = self.episode.task.category
-        dist, _ = self.world.distance_to_goal(after.x, after.y, category)
-        success, found = (self.world.success(after.x, after.y, category, obs.segmentation)
+        # The episode's goal objects: every instance of the category for ObjectNav, one
+        # instance for a GOAT instance goal.
+        goals = self.episode.goal_ids
+        dist, _ = self.world.distance_to_objects(after.x, after.y, goals)
+        success, found = (self.world.success_among(after.x, after.y, goals, obs.segmentation)
                           if terminated else (False, None))
         info = {"moved": moved, "collided": collided, "pose_before": before, "pose_after": after,
                 "duration_s": duration, "distance_to_goal": dist, "success": success,
                 "found_object": found}
         return obs, float(success), terminated, truncated, info
+
+    def continue_with(self, episode: Episode) -> tuple[Observation, dict[str, Any]]:
+        """GOAT: the next subgoal from where the body stands; step count and sim time go on."""
+        if self._last_obs is None:
+            raise InputError("call reset() before continue_with()")
+        self.episode = episode
+        self._done = False
+        dist, _ = self.world.distance_to_objects(self._pose.x, self._pose.y, episode.goal_ids)
+        return self._last_obs, {"episode": episode, "distance_to_goal": dist}
+
+    def render_view(self, pose: Pose) -> Observation:
+        """A frame from another pose (a GOAT goal image); the body's own pose is unchanged."""
+        here, last = self._pose, self._last_obs
+        self._pose = pose
+        try:
+            obs = self._observe()
+        finally:
+            self._pose, self._last_obs = here, last
+            self._set_pose(here)
+        return obs
 
     def close(self) -> None:
         if self.renderer is not None:

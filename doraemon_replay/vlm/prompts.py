@@ -10,6 +10,9 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+# A GOAT image goal's task text: the goal is the extra image after the request's own.
+GOAL_IMAGE_TASK = "the object shown in the goal image (the last image)"
+
 SYSTEM = ("You are the navigation brain of a small indoor robot. You see its camera image "
           "and answer in the format asked for, with a short reasoning first.")
 

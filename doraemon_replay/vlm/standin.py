@@ -38,6 +38,7 @@ from doraemon_replay.vlm.commonsense import (
 )
 from doraemon_replay.vlm.keys import base_payload, canonical
 from doraemon_replay.vlm.perception import DOORWAY
+from doraemon_replay.vlm.prompts import GOAL_IMAGE_TASK
 from doraemon_replay.vlm.types import VlmRequest, VlmResponse
 
 STANDIN_VERSION = 1
@@ -162,6 +163,42 @@ def _target_category(target: str, known: list[str]) -> str | None:
 
 
 ALL_CATEGORIES = sorted(set(USUAL_ROOMS) | set(CONFUSABLE))
+COLOUR_WORDS = frozenset({"black", "white", "grey", "brown", "beige", "red", "orange", "yellow",
+                          "green", "cyan", "blue", "purple", "pink"})
+
+
+@dataclass(frozen=True)
+class _Want:
+    """What the task asks for: a category and, for an instance goal, its colour word."""
+
+    category: str | None
+    colour: str | None = None
+
+    def fits(self, obj: dict[str, Any]) -> bool:
+        return (self.category is not None and obj["category"] == self.category
+                and (self.colour is None or obj.get("color") == self.colour))
+
+    def phrase(self) -> str:
+        what = _words(self.category or "")
+        return f"{self.colour} {what}" if self.colour else what
+
+
+def _want(request: VlmRequest, target: str, known: list[str]) -> _Want:
+    """The category (and colour) to look for: from the text ("the red chair next to the bed":
+    red chair; its relations stay in the prompt), or for an image goal from the goal image's
+    perception (the last image: its largest object)."""
+    if GOAL_IMAGE_TASK in target:
+        goal = (request.perception or (None,))[-1] if len(request.images) >= 1 else None
+        things = [o for o in (goal or {}).get("objects", []) if o["category"] != DOORWAY]
+        if not things:
+            return _Want(None)
+        top = max(things, key=lambda o: (o["pixels"], -int(o["id"])))
+        return _Want(top["category"], top.get("color"))
+    cat = _target_category(target, known)
+    first = target.strip().lower().split()
+    colour = first[1] if len(first) > 2 and first[0] == "the" and first[1] in COLOUR_WORDS \
+        else None
+    return _Want(cat, colour if cat else None)
 
 
 class StandinVlm:
@@ -224,11 +261,13 @@ class StandinVlm:
     # -- roles ---------------------------------------------------------------------------
     def _decompose(self, request: VlmRequest, draws: _Draws) -> str:
         task = parse_prompt(request.prompt).target
-        cat = _target_category(task, ALL_CATEGORIES) or task.replace(" ", "_")
+        want = _want(request, task, ALL_CATEGORIES)
+        cat = want.category or _target_category(task, ALL_CATEGORIES) or task.replace(" ", "_")
+        described = f"a {want.phrase()}" if GOAL_IMAGE_TASK in task and want.category else task
         graph = {
             "target": _words(cat),
             "attributes": {
-                "description": f"{task} in a home",
+                "description": f"{described} in a home",
                 "appearance": list(APPEARANCE.get(cat, ())),
                 "usual_locations": [_words(r) for r in USUAL_ROOMS.get(cat, ())],
             },
@@ -264,8 +303,8 @@ class StandinVlm:
         task = parse_prompt(request.prompt).target
         if seen is None:
             return "I cannot see the scene well enough to confirm the target.\n{\"done\": 0}"
-        cat = _target_category(task, sorted({o["category"] for o in seen}))
-        t = next((o for o in seen if o["category"] == cat), None) if cat else None
+        want = _want(request, task, sorted({o["category"] for o in seen} | set(ALL_CATEGORIES)))
+        t = next((o for o in seen if want.fits(o)), None)
         if t is not None and 0 < t["near_depth_m"] <= STOP_NEAR_M:
             return (f"The {_words(t['category'])} is right in front, about "
                     f"{t['near_depth_m']:.1f} m away.\n" + '{"done": 1}')
@@ -283,8 +322,10 @@ class StandinVlm:
         labels = {int(a["id"]): a["label_px"] for a in per.get("arrows", [])}
         ids = [a["id"] for a in p.arrows]
         moves = [a for a in p.arrows if a["id"] != 0]
+        cats = sorted({o["category"] for o in seen or []} | set(ALL_CATEGORIES))
         reason, choice, visible = self._decide(p, seen or [], labels, moves, ids,
-                                               width=float(per.get("width", 1)))
+                                               width=float(per.get("width", 1)),
+                                               want=_want(request, p.target, cats))
         others = [i for i in ids if i != choice]
         if draws.hit(self.knobs.wrong_arrow_rate) and others:
             wrong = others[int(draws.rng.integers(len(others)))]
@@ -293,16 +334,15 @@ class StandinVlm:
         return reason + "\n" + json.dumps({"action": int(choice), "target_visible": visible})
 
     def _decide(self, p: _Prompt, seen: list[dict[str, Any]], labels: dict[int, Any],
-                moves: list[dict[str, Any]], ids: list[int], *, width: float
+                moves: list[dict[str, Any]], ids: list[int], *, width: float, want: _Want
                 ) -> tuple[str, int, bool]:
         """The six stages as the prompt drives them: (reasoning, arrow, target visible)."""
         if not moves:
             return "No arrow leads anywhere; turning around.", 0 if 0 in ids else ids[0], False
-        cats = sorted({o["category"] for o in seen})
-        target = _target_category(p.target, cats + ALL_CATEGORIES)
+        target = want.category
         lines = []
         # Stage 1 and 6: the target in view -> the arrow whose label is nearest to it.
-        t = next((o for o in seen if o["category"] == target), None)
+        t = next((o for o in seen if want.fits(o)), None)
         if t is not None:
             best = self._toward_pixel(moves, labels, t["centroid_px"])
             if best is not None:
@@ -320,7 +360,9 @@ class StandinVlm:
                                                          for r in p.related)):
             if not wanted:
                 continue
-            mem = next((m for m in p.memory if _mentions(m["caption"], wanted)
+            mem = next((m for m in p.memory if (_mentions(m["caption"], wanted)
+                                                 if wanted != target or not want.colour
+                                                 else want.phrase() in m["caption"].lower())
                         and m["distance"] >= MEMORY_REACHED_M), None)
             if mem is not None:
                 best = self._toward_bearing(moves, ids, mem["bearing"])

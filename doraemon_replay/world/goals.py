@@ -20,13 +20,14 @@ import numpy as np
 
 from doraemon_replay.types import OBJECTNAV_CATEGORIES, Pose, Task
 from doraemon_replay.vlm.perception import colour_name
+from doraemon_replay.vlm.prompts import GOAL_IMAGE_TASK
 from doraemon_replay.world.navworld import NavWorld
 from doraemon_replay.world.spec import HouseSpec, ObjectSpec
 
 GOAL_KINDS: tuple[str, ...] = ("category", "language", "image")
 NEAR_GAP_M = 1.0  # "next to": footprints closer than this (centres less half their sizes)
 IMAGE_VIEW_M = (0.9, 2.2)  # camera distance from the instance's centre for an image goal
-IMAGE_INSTRUCTION = "the object shown in the goal image"
+IMAGE_INSTRUCTION = GOAL_IMAGE_TASK
 
 
 @dataclass(frozen=True)

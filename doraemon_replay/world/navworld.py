@@ -7,6 +7,7 @@ come from the simulator, the episode generator and the tests.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -66,8 +67,13 @@ class NavWorld:
 
     def distance_to_goal(self, x: float, y: float, category: str) -> tuple[float, int | None]:
         """Geodesic distance to the nearest goal of a category and that object's id."""
+        return self.distance_to_objects(x, y, self.goal_ids(category))
+
+    def distance_to_objects(self, x: float, y: float,
+                            object_ids: Sequence[int]) -> tuple[float, int | None]:
+        """Geodesic distance to the nearest of these objects' goal cells and its id."""
         best, best_id = math.inf, None
-        for oid in self.goal_ids(category):
+        for oid in object_ids:
             d = self.grid.geodesic(x, y, self.field(oid))
             if d < best:
                 best, best_id = d, oid
@@ -76,8 +82,14 @@ class NavWorld:
     def success(self, x: float, y: float, category: str,
                 segmentation: np.ndarray | None) -> tuple[bool, int | None]:
         """The success rule: near a goal of the category and that very object visible."""
+        return self.success_among(x, y, self.goal_ids(category), segmentation)
+
+    def success_among(self, x: float, y: float, object_ids: Sequence[int],
+                      segmentation: np.ndarray | None) -> tuple[bool, int | None]:
+        """The success rule over these objects only (GOAT: an instance goal is one object, so
+        another instance of its category is a failure)."""
         cfg = self.config.success
-        for oid in self.goal_ids(category):
+        for oid in object_ids:
             d = self.grid.geodesic(x, y, self.field(oid))
             if d > cfg.distance:
                 continue

@@ -1,0 +1,173 @@
+"""Recording GOAT lifelong episodes to MCAP (what ``doraemon record --task goat`` runs).
+
+A GOAT log is an ObjectNav log plus: the subgoal sequence in the metadata
+(``task_kind`` = ``goat``, ``tasks``: each goal with its image goal's
+perception), a ``/doraemon/subgoal`` record per subgoal, the goal images on
+``/doraemon/subgoal/image`` (at the start of their subgoal) and the subgoal
+index in every step record. Files are named ``house<S>_goat<NNN>_seed<seed>``
+so they never collide with ObjectNav logs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from doraemon_replay.agent.core import Agent
+from doraemon_replay.config import Config
+from doraemon_replay.errors import DoraemonError
+from doraemon_replay.log.schema import EPISODE, SUBGOAL, SUBGOAL_IMAGE
+from doraemon_replay.types import CameraIntrinsics
+from doraemon_replay.vlm.backends import make_backend
+from doraemon_replay.vlm.cache import Budget, CachedVlm
+from doraemon_replay.world.goals import Goal
+from doraemon_replay.world.goat import GoatEpisode, make_goat_episode
+from doraemon_replay.world.parts import detector_labels
+from recorders.goat_runner import GoalImage, GoatObserver, GoatResult, SubgoalResult, run_goat_episode
+from recorders.mcap_recorder import McapRecorder, _json, episode_metadata, preset_or_none
+from recorders.runner import EpisodeResult
+from recorders.sim_record import _env, backend_label, embedder
+
+
+def goat_log_name(goat: GoatEpisode, config: Config | None = None) -> str:
+    """``house<S>_goat<NNN>_seed<seed>.mcap`` (``_cfg<digest>`` as for ObjectNav logs)."""
+    suffix = ""
+    if config is not None and config != preset_or_none(config.preset):
+        suffix = f"_cfg{config.hash()[:8]}"
+    return f"house{goat.house_seed}_goat{goat.index:03d}_seed{goat.seed}{suffix}.mcap"
+
+
+def tasks_metadata(goat: GoatEpisode, images: dict[int, GoalImage]) -> list[dict[str, Any]]:
+    """The metadata's ``tasks``: each subgoal's goal, its task text and, for an image goal,
+    what a detector sees in the goal image (a what-if's stand-in reads it)."""
+    out = []
+    for k, goal in enumerate(goat.subgoals):
+        image = images.get(k)
+        out.append({"index": k, **goal.to_dict(), "task": goal.task().to_dict(),
+                    "goal_perception": image.perception if image else None})
+    return out
+
+
+class GoatRecorder(McapRecorder, GoatObserver):
+    """Writes ``<out>/<goat_log_name>.mcap`` for a GOAT episode."""
+
+    goat: GoatEpisode | None = None
+
+    def on_goat_start(self, goat: GoatEpisode, images: dict[int, GoalImage]) -> None:
+        self.goat = goat
+        self.images = images
+        self.result: GoatResult | None = None
+
+    def on_start(self, episode: Any) -> None:
+        assert self.goat is not None, "on_goat_start comes first"
+        from doraemon_replay.log.writer import LogWriter
+
+        goat = self.goat
+        self.path = self.out_dir / goat_log_name(goat, self.config)
+        sim = self.config.sim
+        intr = CameraIntrinsics.from_hfov(sim.width, sim.height, sim.hfov_deg)
+        meta = episode_metadata(config=self.config, house=self.house, episode=episode,
+                                vlm_backend=self.vlm_backend, vlm_model=self.vlm_model,
+                                embedder=self.embedder, intrinsics=intr)
+        meta.update({"episode": _json(goat.to_dict()), "task_kind": "goat",
+                     "tasks": _json(tasks_metadata(goat, self.images))})
+        self.writer = LogWriter(self.path, meta, overwrite=self.overwrite)
+        goals = {i for g in goat.subgoals for i in g.object_ids}
+        self.writer.scene(0, self.house.parts(), goals)
+        texts = "; ".join(f"{k}: {g.kind} {g.text}" for k, g in enumerate(goat.subgoals))
+        self.writer.log(0, f"GOAT episode {goat.index} of house {goat.house_seed}: "
+                        f"{len(goat.subgoals)} subgoals ({texts}) (vlm {self.vlm_backend})")
+        self.writer.end_step()
+        self._t_ns = 0
+
+    def on_subgoal_start(self, index: int, goal: Goal, t_ns: int) -> None:
+        assert self.writer is not None
+        self.step_extra = {"subgoal": index}
+        self.writer.log(t_ns, f"subgoal {index} ({goal.kind}): find {goal.text}")
+        if index in self.images:
+            self.writer.image(SUBGOAL_IMAGE, t_ns, self.images[index].observation.rgb)
+
+    def on_subgoal_end(self, result: SubgoalResult) -> None:
+        assert self.writer is not None
+        self.writer.json(SUBGOAL, self._t_ns, result.to_dict())
+        self.writer.end_step()
+
+    def on_goat_end(self, result: GoatResult) -> None:
+        self.result = result
+
+    def on_end(self, result: EpisodeResult) -> None:
+        if self.writer is None:
+            return
+        t = self._t_ns
+        if result.records:
+            last = result.records[-1]
+            t = last.observation.t_ns + int(round(last.info["duration_s"] * 1e9))
+        goat = self.result
+        ep = result.episode
+        subs = goat.subgoals if goat else []
+        self.writer.json(EPISODE, t, {
+            "success": None, "spl": goat.mean_spl if goat else None,
+            "subgoal_success_rate": goat.success_rate if goat else None,
+            "subgoals": len(subs), "subgoals_succeeded": sum(s.success for s in subs),
+            "path_length": result.path_length, "geodesic_distance": ep.geodesic_distance,
+            "steps": result.steps, "stop_reason": result.stop_reason, "target": None,
+            "task_kind": "goat", "final_pose": result.final_pose, "found_object": None,
+            "house_seed": ep.house_seed, "episode": ep.index,
+            "interrupted": result.stop_reason == "interrupted"})
+        self.writer.close()
+        self.writer = None
+
+
+@dataclass(frozen=True)
+class GoatJob:
+    house_seed: int
+    index: int
+    out_dir: str
+    config: dict[str, Any]
+    subgoals: int = 6
+    vlm: str = "standin"
+    vlm_model: str | None = None
+    vlm_base_url: str | None = None
+    cache_mode: str = "record"
+    embedder: str = "minilm"
+    overwrite: bool = False
+
+
+def goat_episode_of(job: GoatJob) -> GoatEpisode:
+    config = Config.from_dict(job.config)
+    return make_goat_episode(_env(job.house_seed, config).world, job.index, job.subgoals)
+
+
+def planned_goat_path(job: GoatJob) -> Path:
+    return Path(job.out_dir) / goat_log_name(goat_episode_of(job), Config.from_dict(job.config))
+
+
+def record_goat_episode(job: GoatJob) -> dict[str, Any]:
+    """Record one GOAT episode; a summary dict (``error`` and ``exit_code`` set on failure)."""
+    try:
+        config = Config.from_dict(job.config)
+        env = _env(job.house_seed, config)
+        goat = make_goat_episode(env.world, job.index, job.subgoals)
+        backend = make_backend(job.vlm, config.vlm, model=job.vlm_model, base_url=job.vlm_base_url)
+        model = str(getattr(backend, "model", "") or job.vlm)
+        emb = embedder(job.embedder) if config.ablation.dorsal_stream else None
+        recorder = GoatRecorder(Path(job.out_dir), config=config, house=env.house,
+                                vlm_backend=backend_label(config), vlm_model=model,
+                                embedder=emb.name if emb else "none", overwrite=job.overwrite)
+        vlm = CachedVlm(backend, mode=job.cache_mode, sink=recorder.vlm_sink,  # type: ignore[arg-type]
+                        budget=Budget.from_config(config.vlm))
+        agent = Agent(config, vlm, emb, model=model, labels=detector_labels(env.spec))
+        result = run_goat_episode(env, agent, goat, observers=[recorder], keep_records=False)
+    except DoraemonError as exc:
+        return {"index": job.index, "error": str(exc), "exit_code": exc.exit_code}
+    return {"index": job.index, "house_seed": job.house_seed, "path": str(recorder.path),
+            "subgoals": [s.to_dict() for s in result.subgoals], "steps": result.steps,
+            "success_rate": result.success_rate, "spl": result.mean_spl,
+            "stop_reason": result.stop_reason}
+
+
+def subgoal_line(sub: dict[str, Any]) -> str:
+    spl = "-" if sub["spl"] is None else f"{sub['spl']:.2f}"
+    return (f"  subgoal {sub['index']} {sub['kind']:<8} {sub['goal'][:40]:<40} "
+            f"success={sub['success']!s:<5} spl={spl} steps={sub['steps']:>3} {sub['outcome']}")
