@@ -19,6 +19,7 @@ from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.log.schema import MEMORY
 from doraemon_replay.replay.compare import first_difference, prompt_difference
 from doraemon_replay.replay.session import rebuild, replay_agent
+from doraemon_replay.replay.subgoals import SubgoalDriver
 
 
 @dataclass
@@ -86,7 +87,8 @@ def replay_log(path: str | Path, *, overrides: Iterable[str] = (), tolerance: fl
                              "'doraemon replay --agent-pass' instead")
         rb = rebuild(log, overrides)
         agent, standin = replay_agent(rb)
-        agent.reset(rb.task, seed=rb.seed)
+        subgoals = SubgoalDriver.of(log, rb.task, rb.seed)  # GOAT: one task per subgoal
+        subgoals.reset(agent)
         # Hierarchy rebuilds live on /doraemon/memory, not in the step record: compare them too.
         rebuilds = {m.data.get("step"): m.data.get("tree") for m in log.messages([MEMORY])
                     if isinstance(m.data, dict) and m.data.get("kind") == "rebuild"}
@@ -97,7 +99,7 @@ def replay_log(path: str | Path, *, overrides: Iterable[str] = (), tolerance: fl
                 raise InputError(f"{path}: step {step['step']} has no decision to compare")
             seen = len(standin.misses)
             embed_seen = len(rb.embedder.misses) if rb.embedder else 0
-            decision = agent.step(obs, rb.task)
+            decision = agent.step(obs, subgoals.task_for(agent, step))
             replayed = decision.as_logged()
             misses = standin.misses[seen:]
             diff = first_difference(logged, replayed, tolerance=tolerance)

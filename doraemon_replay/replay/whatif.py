@@ -21,6 +21,7 @@ from doraemon_replay.errors import UsageError
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.metrics import AoriPaper, AoriPosition, visible_cells
 from doraemon_replay.replay.session import rebuild, replay_agent
+from doraemon_replay.replay.subgoals import SubgoalDriver
 
 
 def _top1(decision: dict[str, Any]) -> str | None:
@@ -156,7 +157,8 @@ def whatif_log(path: str | Path, overrides: Iterable[str], *, vlm: str | None = 
             answerer = StandinVlm(rb.config.vlm)
         report.answered_by = answerer.name if answerer else "log"
         agent, backend = replay_agent(rb, answerer)
-        agent.reset(rb.task, seed=rb.seed)
+        subgoals = SubgoalDriver.of(log, rb.task, rb.seed)  # GOAT: one task per subgoal
+        subgoals.reset(agent)
         cfg: Config = rb.config
         a = cfg.aori
         paper = AoriPaper(grid=a.grid, explore_threshold=a.explore_threshold,
@@ -166,7 +168,7 @@ def whatif_log(path: str | Path, overrides: Iterable[str], *, vlm: str | None = 
         for step, obs in log.frames(segmentation=answerer is not None):
             report.steps += 1
             logged = step.get("decision") or {}
-            new = agent.step(obs, rb.task).as_logged()
+            new = agent.step(obs, subgoals.task_for(agent, step)).as_logged()
             report.decisions.append(new)
             k = obs.step
             if _top1(logged) != _top1(new):

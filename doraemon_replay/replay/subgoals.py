@@ -1,0 +1,82 @@
+"""Driving a replayed agent through a GOAT log's subgoals (an ObjectNav log has one).
+
+The subgoal sequence comes from the metadata's ``tasks``, the goal images from
+``/doraemon/subgoal/image`` (in the order of the image subgoals), and each
+step record says its subgoal, so the agent switches at exactly the step the
+recorder did, crashed logs included.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from doraemon_replay.agent.core import Agent
+from doraemon_replay.log.reader import EpisodeLog, decode_png
+from doraemon_replay.log.schema import SUBGOAL_IMAGE
+from doraemon_replay.types import Task
+
+
+def log_tasks(log: EpisodeLog) -> list[dict[str, Any]]:
+    """A GOAT log's subgoal sequence (metadata ``tasks``); empty for an ObjectNav log."""
+    raw = log.metadata.get("tasks")
+    if isinstance(raw, str):
+        try:
+            raw = json.loads(raw)
+        except json.JSONDecodeError:
+            return []
+    return [t for t in raw if isinstance(t, dict)] if isinstance(raw, list) else []
+
+
+def is_goat(log: EpisodeLog) -> bool:
+    return log.metadata.get("task_kind") == "goat" and bool(log_tasks(log))
+
+
+@dataclass
+class SubgoalDriver:
+    """Resets the agent for subgoal 0 and moves it on when a step record's subgoal changes."""
+
+    task: Task
+    seed: int
+    tasks: list[dict[str, Any]] = field(default_factory=list)
+    images: dict[int, np.ndarray] = field(default_factory=dict)
+    current: int = 0
+
+    @classmethod
+    def of(cls, log: EpisodeLog, task: Task, seed: int) -> SubgoalDriver:
+        tasks = log_tasks(log) if is_goat(log) else []
+        images: dict[int, np.ndarray] = {}
+        if tasks:
+            wanted = [k for k, t in enumerate(tasks) if t.get("kind") == "image"]
+            frames = [decode_png(m.data.data, rgb=True) for m in log.messages([SUBGOAL_IMAGE])]
+            images = dict(zip(wanted, frames, strict=False))
+        return cls(task, seed, tasks, images)
+
+    def _goal(self, k: int) -> tuple[Task, dict[str, Any]]:
+        t = self.tasks[k]
+        task = t.get("task") or {}
+        per = t.get("goal_perception")
+        return (Task(str(task.get("category", t.get("category", ""))), task.get("instruction")),
+                {"goal_image": self.images.get(k), "goal_perception": per})
+
+    def reset(self, agent: Agent) -> None:
+        if not self.tasks:
+            agent.reset(self.task, seed=self.seed)
+            return
+        self.task, kwargs = self._goal(0)
+        agent.reset(self.task, seed=self.seed, **kwargs)
+        self.current = 0
+
+    def task_for(self, agent: Agent, step: dict[str, Any]) -> Task:
+        """The task of this step record, switching the agent to a new subgoal when it starts."""
+        if not self.tasks:
+            return self.task
+        k = int(step.get("subgoal", self.current))
+        while self.current < k and self.current + 1 < len(self.tasks):
+            self.current += 1
+            self.task, kwargs = self._goal(self.current)
+            agent.next_subgoal(self.task, **kwargs)
+        return self.task
