@@ -8,6 +8,7 @@ Example:
     doraemon eval logs/*.mcap --by preset --json > rows.json
     doraemon eval sweep.parquet                      # a table from `doraemon sweep`
     doraemon eval ablation/*.mcap --by vlm_backend,ablation.dorsal_stream --action-changes
+    doraemon eval goat/*.mcap --subgoals subgoals.parquet   # GOAT: one row per subgoal
 
 Columns with stable names: success, spl, path_length, geodesic_distance,
 steps, discrete_steps, aori_paper, aori_position, log, plus source,
@@ -19,6 +20,12 @@ retrieval.top_k), so --by turns a record --grid folder into an ablation
 table. A value that does not apply is null. Unreadable logs are
 listed and skipped; the command exits 3 only if nothing could be read (or on
 any unreadable log with --strict). Every table names its AORI variants.
+
+GOAT logs: the episode row's success and spl are the means over its subgoals;
+--subgoals FILE writes one row per subgoal (log, subgoal, kind, goal, success,
+spl, steps, path_length, geodesic_distance, retrieval_followed_rate, ...; an
+ObjectNav log gives one category row) and prints SR and SPL per goal kind (the
+paper's Table 1(b) shape) and the retrieval figures per subgoal index.
 """
 
 from __future__ import annotations
@@ -55,6 +62,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--action-changes", action="store_true",
                    help="also count, per setting, the episodes whose actions (and Exec prompts) "
                         "differ from the baseline setting's run of the same episode")
+    p.add_argument("--subgoals", default=None, metavar="PARQUET",
+                   help="write the per-subgoal table (GOAT) and print the summary per goal kind")
     p.add_argument("--workers", type=positive_int, default=1, metavar="K")
     p.add_argument("--force", action="store_true", help="overwrite --out / --csv files")
     add_debug_flag(p)
@@ -83,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     from doraemon_replay.config import Config
     from evaluators.table import differences, format_summary, summarise
 
-    for target in (args.out, args.csv):
+    for target in (args.out, args.csv, args.subgoals):
         if target and Path(target).exists() and not args.force:
             raise InputError(f"{target} exists; pass --force to overwrite it")
     say = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
@@ -133,6 +142,8 @@ def run(args: argparse.Namespace) -> int:
                  + " deg, 0.25 m per forward step.")
     summary = summarise(rows, by)
     say(format_summary(summary, differences(rows, by), notes))
+    if args.subgoals:
+        _subgoal_summary([d["path"] for d in good], args.subgoals, say)
     if args.action_changes:
         from evaluators.changes import action_changes, format_changes
 
@@ -157,6 +168,20 @@ def run(args: argparse.Namespace) -> int:
     if bad and args.strict:
         raise InputError(f"{len(bad)} of {len(jobs)} logs could not be read (--strict)")
     return 0
+
+
+def _subgoal_summary(paths: list[str], out: str, say: Any) -> None:
+    from evaluators.subgoals import by_subgoal_index, kind_summary, subgoal_table
+
+    table = subgoal_table(paths)
+    table.to_parquet(out, index=False)
+    fmt = {"float_format": lambda v: f"{v:.1f}", "na_rep": "-", "index": False}
+    say("per goal kind (SR and SPL over subgoals; GOAT's success: an instance goal only at "
+        "that instance):")
+    say(kind_summary(table).to_string(**fmt))
+    say("per subgoal index:")
+    say(by_subgoal_index(table).to_string(**fmt))
+    say(f"wrote the subgoal table ({len(table)} rows) to {out}")
 
 
 def _fill_setting_columns(rows: Any, paths: list[str]) -> Any:

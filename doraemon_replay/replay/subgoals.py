@@ -8,7 +8,6 @@ recorder did, crashed logs included.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -17,22 +16,8 @@ import numpy as np
 from doraemon_replay.agent.core import Agent
 from doraemon_replay.log.reader import EpisodeLog, decode_png
 from doraemon_replay.log.schema import SUBGOAL_IMAGE
+from doraemon_replay.log.subgoals import is_goat, log_tasks
 from doraemon_replay.types import Task
-
-
-def log_tasks(log: EpisodeLog) -> list[dict[str, Any]]:
-    """A GOAT log's subgoal sequence (metadata ``tasks``); empty for an ObjectNav log."""
-    raw = log.metadata.get("tasks")
-    if isinstance(raw, str):
-        try:
-            raw = json.loads(raw)
-        except json.JSONDecodeError:
-            return []
-    return [t for t in raw if isinstance(t, dict)] if isinstance(raw, list) else []
-
-
-def is_goat(log: EpisodeLog) -> bool:
-    return log.metadata.get("task_kind") == "goat" and bool(log_tasks(log))
 
 
 @dataclass

@@ -1,0 +1,122 @@
+"""The per-subgoal table (GOAT) and its summary per goal kind (the paper's Table 1(b) shape).
+
+One row per subgoal of a GOAT log, from its ``/doraemon/subgoal`` records
+(success and SPL as GOAT defines them: an instance goal only at a viewpoint of
+that instance, SPL from the subgoal's start pose), with the retrieval
+statistics of the subgoal's own steps; an ObjectNav log gives one
+``category`` row. ``retrieval_earlier_rate`` is the share of a subgoal's
+retrievals whose best-ranked node was recorded during an earlier subgoal:
+memory paying off later in the same house.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.log.subgoals import is_goat, subgoal_records
+
+from evaluators.logs import eval_steps, log_config
+from evaluators.measures import RetrievalStats
+
+SUBGOAL_COLUMNS: tuple[str, ...] = (
+    "log", "subgoal", "kind", "goal", "success", "spl", "steps", "path_length",
+    "geodesic_distance", "retrieval_followed_rate", "retrieval_found_rate",
+    "retrieval_earlier_rate", "outcome", "house_seed", "episode", "vlm_backend",
+)
+
+
+def subgoal_rows(path: str | Path) -> list[dict[str, Any]]:
+    """The per-subgoal rows of one log."""
+    path = Path(path)
+    with EpisodeLog(path) as log:
+        cfg = log_config(log)
+        meta = log.metadata
+        seeds = meta.get("seeds") if isinstance(meta.get("seeds"), dict) else {}
+        vlm = meta.get("vlm") if isinstance(meta.get("vlm"), dict) else {}
+        common = {"log": path.name, "house_seed": seeds.get("house_seed"),
+                  "episode": seeds.get("episode_index"), "vlm_backend": vlm.get("backend")}
+        goat = is_goat(log)
+        if goat:
+            subs = subgoal_records(log)
+        else:
+            ep = log.episode() or {}
+            task = meta.get("task") if isinstance(meta.get("task"), dict) else {}
+            subs = [{"index": 0, "kind": "category",
+                     "goal": str(task.get("category") or ep.get("target") or ""),
+                     "success": ep.get("success"), "spl": ep.get("spl"),
+                     "steps": ep.get("steps"), "path_length": ep.get("path_length"),
+                     "geodesic_distance": ep.get("geodesic_distance"),
+                     "outcome": ep.get("stop_reason")}]
+        stats: dict[int, RetrievalStats] = {}
+        node_subgoal: dict[str, int] = {}
+        earlier: dict[int, list[bool]] = {}
+        for step in eval_steps(log, set()):
+            k = int(step.record.get("subgoal", 0)) if goat else 0
+            for m in step.memory:
+                if m.get("kind") == "node":
+                    node_subgoal[f"L3:{m['node']['id']}"] = k
+            if k not in stats:
+                stats[k] = RetrievalStats(cfg)
+                stats[k].reset(None, meta)
+                # Nodes of earlier subgoals are known to every later subgoal's measure.
+                for prev in stats.values():
+                    stats[k].nodes.update(prev.nodes)
+            stats[k].update(step, {})
+            ranked = (step.record.get("retrieval") or {}).get("ranked") or []
+            if ranked and not (step.record.get("retrieval") or {}).get("failed"):
+                earlier.setdefault(k, []).append(node_subgoal.get(ranked[0]["id"], k) < k)
+    rows = []
+    for s in subs:
+        k = int(s["index"])
+        ret = stats[k].result({}) if k in stats else {"found_rate": None, "followed_rate": None}
+        hits = earlier.get(k)
+        rows.append({**common, "subgoal": k, "kind": s.get("kind"), "goal": s.get("goal"),
+                     "success": bool(s["success"]) if s.get("success") is not None else None,
+                     "spl": s.get("spl"), "steps": s.get("steps"),
+                     "path_length": s.get("path_length"),
+                     "geodesic_distance": s.get("geodesic_distance"),
+                     "retrieval_followed_rate": ret["followed_rate"],
+                     "retrieval_found_rate": ret["found_rate"],
+                     "retrieval_earlier_rate": float(np.mean(hits)) if hits else None,
+                     "outcome": s.get("outcome")})
+    return rows
+
+
+def subgoal_table(paths: Iterable[str | Path]) -> pd.DataFrame:
+    rows = [r for p in paths for r in subgoal_rows(p)]
+    return pd.DataFrame(rows, columns=list(SUBGOAL_COLUMNS))
+
+
+def kind_summary(table: pd.DataFrame) -> pd.DataFrame:
+    """SR and SPL (%) per goal kind and overall, as in the paper's Table 1(b)."""
+    out = []
+    for kind in ("category", "language", "image", "all"):
+        part = table if kind == "all" else table[table["kind"] == kind]
+        if part.empty:
+            continue
+        out.append({"kind": kind, "subgoals": len(part),
+                    "SR (%)": 100.0 * part["success"].astype(float).mean(),
+                    "SPL (%)": 100.0 * part["spl"].astype(float).fillna(0.0).mean(),
+                    "steps": part["steps"].astype(float).mean(),
+                    "retrieval followed (%)": 100.0 * part["retrieval_followed_rate"]
+                    .astype(float).mean()})
+    return pd.DataFrame(out)
+
+
+def by_subgoal_index(table: pd.DataFrame) -> pd.DataFrame:
+    """Per subgoal index: how much retrieval steers, and how often it draws on the memory of
+    earlier subgoals (the trend says whether memory pays off later in an episode)."""
+    g = table.groupby("subgoal")
+    return pd.DataFrame({
+        "subgoals": g.size(),
+        "SR (%)": 100.0 * g["success"].apply(lambda s: s.astype(float).mean()),
+        "retrieval followed (%)": 100.0 * g["retrieval_followed_rate"].apply(
+            lambda s: s.astype(float).mean()),
+        "top node from earlier subgoals (%)": 100.0 * g["retrieval_earlier_rate"].apply(
+            lambda s: s.astype(float).mean()),
+    }).reset_index()
