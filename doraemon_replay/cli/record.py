@@ -7,6 +7,7 @@ Example:
     doraemon record --house-seeds 20-29 --episodes 2 --out ablation/ \
         --grid ablation.dorsal_stream=true,false --grid ablation.code_vlm=true,false
     GEMINI_API_KEY=... doraemon record --house-seed 3 --episodes 2 --vlm gemini --out logs/
+    doraemon record --task goat --subgoals 6 --house-seed 3 --episodes 2 --out goat/
 
 Files are named house<S>_ep<NNN>_seed<episode seed>.mcap, with _cfg<digest>
 before the extension when the config differs from its preset (so the settings
@@ -73,6 +74,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timing", action="store_true",
                    help="also write wall-clock timings to /doraemon/timing (off: byte-identical logs)")
     p.add_argument("--embedder", default="minilm", choices=["minilm", "clip"])
+    p.add_argument("--task", choices=("objectnav", "goat"), default="objectnav",
+                   help="goat: lifelong episodes of --subgoals mixed goals (category, language, "
+                        "image), named house<S>_goat<NNN>_...")
+    p.add_argument("--subgoals", type=positive_int, default=None, metavar="N",
+                   help="subgoals per GOAT episode, 1-10 (default: goat.subgoals, 6)")
     p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
                    help="record every combination of these settings (repeatable), each on top "
                         "of --set; logs of different settings get different names")
@@ -97,6 +103,10 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"{out} exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
     seeds = args.house_seeds if args.house_seeds is not None else [args.house_seed]
+    if args.task == "goat":
+        from doraemon_replay.cli.record_goat import run_goat
+
+        return run_goat(args, configs, seeds, out)
     jobs = []
     for config in configs:
         for seed in seeds:

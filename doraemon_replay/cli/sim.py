@@ -4,6 +4,7 @@ Example:
 
     doraemon sim --house-seed 3 --out house.png
     doraemon sim --house-seed 3 --out house.png --spec-out house.json --episodes 3
+    doraemon sim --house-seed 3 --out house.png --goals        # GOAT goals of the house
     doraemon sim --mjcf my_flat.xml --targets my_flat_targets.json --out flat.png
 
 The same seed gives the same house and the same image bytes on every run.
@@ -37,6 +38,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also list the first N episodes of the house")
     p.add_argument("--target", default=None, metavar="CATEGORY",
                    help="with --episodes: force this target category")
+    p.add_argument("--goals", action="store_true",
+                   help="also list the house's GOAT goals (category, language, image)")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     add_config_flags(p)
@@ -88,6 +91,12 @@ def run(args: argparse.Namespace) -> int:
         Path(args.spec_out).write_text(spec.to_json() + "\n")
     info = summary(spec)
     info["episodes"] = [e.to_dict() for e in episodes]
+    goals = []
+    if args.goals:
+        from doraemon_replay.world.goals import house_goals
+
+        goals = house_goals(world)
+        info["goals"] = [g.to_dict() for g in goals]
     if args.json:
         json.dump(info, sys.stdout, indent=2, sort_keys=True)
         sys.stdout.write("\n")
@@ -105,6 +114,10 @@ def run(args: argparse.Namespace) -> int:
     for e in episodes:
         print(f"  episode {e.index}: find {e.task.category} from ({e.start.x:.2f}, {e.start.y:.2f})"
               f", geodesic {e.geodesic_distance:.2f} m")
+    for g in goals:
+        view = (f" from ({g.view.x:.2f}, {g.view.y:.2f}, yaw {g.view.yaw:.2f})"
+                if g.view is not None else "")
+        print(f"  goal {g.kind:<8} {g.text:<45} objects {','.join(map(str, g.object_ids))}{view}")
     print(f"map written to {out}" + (f", spec to {args.spec_out}" if args.spec_out else ""))
     return 0
 

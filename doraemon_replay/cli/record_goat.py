@@ -1,0 +1,56 @@
+"""``doraemon record --task goat``: GOAT lifelong episodes, one log each, flat in --out."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from tqdm import tqdm
+
+from doraemon_replay.config import Config
+from doraemon_replay.errors import InputError, UsageError
+from doraemon_replay.executor import make_executor
+from doraemon_replay.world.goat import MAX_SUBGOALS, MIN_SUBGOALS
+
+
+def run_goat(args: argparse.Namespace, configs: list[Config], seeds: list[int], out: Path) -> int:
+    from recorders.goat_record import GoatJob, planned_goat_path, record_goat_episode, subgoal_line
+
+    if args.subgoals is not None and not MIN_SUBGOALS <= args.subgoals <= MAX_SUBGOALS:
+        raise UsageError(f"--subgoals must be {MIN_SUBGOALS} to {MAX_SUBGOALS}, "
+                         f"got {args.subgoals}")
+    jobs = []
+    for config in configs:
+        n = args.subgoals if args.subgoals is not None else config.goat.subgoals
+        for seed in seeds:
+            for index in range(args.first_episode, args.first_episode + args.episodes):
+                job = GoatJob(seed, index, str(out), config.to_dict(), subgoals=n, vlm=args.vlm,
+                              vlm_model=args.vlm_model, vlm_base_url=args.vlm_base_url,
+                              cache_mode=args.vlm_cache, embedder=args.embedder,
+                              overwrite=args.force)
+                path = planned_goat_path(job)
+                if path.exists() and not args.force:
+                    print(f"skip {path}: it exists (pass --force to overwrite it)")
+                    continue
+                jobs.append(job)
+    failures = []
+    note = " (stand-in, not a VLM)" if args.vlm == "standin" else ""
+    with tqdm(total=len(jobs), desc="record goat", unit="ep") as bar:
+        for _, res in make_executor(args.workers).run(record_goat_episode, jobs):
+            bar.update(1)
+            if "error" in res:
+                failures.append(res)
+                tqdm.write(f"episode {res['index']}: error: {res['error']}")
+                continue
+            tqdm.write(f"house {res['house_seed']} GOAT episode {res['index']:>3}: "
+                       f"SR {100 * res['success_rate']:.0f}% SPL {100 * res['spl']:.1f}% "
+                       f"steps={res['steps']} {res['stop_reason']} -> {res['path']}{note}")
+            for sub in res["subgoals"]:
+                tqdm.write(subgoal_line(sub))
+    if failures:
+        worst = max(f["exit_code"] for f in failures)
+        err = InputError(f"{len(failures)} of {len(jobs)} GOAT episodes failed; first: "
+                         f"{failures[0]['error']}")
+        err.exit_code = worst
+        raise err
+    return 0
