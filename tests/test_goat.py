@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
+import pytest
 
 from doraemon_replay.types import OBJECTNAV_CATEGORIES
 from doraemon_replay.world.generator import generate_house
@@ -40,3 +43,173 @@ def test_instance_colours_vary_and_layouts_do_not_move():
     assert old.objects[0].color_name is None
     assert [(o.x, o.y, o.yaw, o.size) for o in old.objects] == \
         [(o.x, o.y, o.yaw, o.size) for o in spec.objects]
+
+
+# -- success: an instance goal only at that instance ------------------------------------------
+
+def test_instance_goal_stopped_at_another_instance_of_its_category_fails(small_config):
+    from doraemon_replay.sim.env import NavEnv
+    from doraemon_replay.types import Action
+    from doraemon_replay.world.episodes import Episode
+    from doraemon_replay.world.goals import Goal, image_view
+
+    checked = 0
+    for seed in (3, 5, 9, 12, 14):
+        env = NavEnv(generate_house(seed), small_config)
+        try:
+            world = env.world
+            for cat in OBJECTNAV_CATEGORIES:
+                objs = [o for o in env.spec.objects_of(cat) if world.viewpoints(o.id).any()]
+                if len(objs) < 2:
+                    continue
+                a, b = objs[0], objs[1]
+                view = image_view(world, b, np.random.default_rng(0))
+                if view is None:
+                    continue
+                # Far from every viewpoint of a: only b can be the one found here.
+                if world.distance_to_objects(view.x, view.y, (a.id,))[0] <= 0.5:
+                    continue
+                outcomes = {}
+                for name, ids in (("category", tuple(o.id for o in objs)), ("instance", (a.id,))):
+                    ep = Episode(seed, 0, 1, view, Goal("language", cat, "x", ids).task(), ids, 1.0)
+                    env.reset(options={"episode": ep})
+                    _, _, done, _, info = env.step(Action.stop())
+                    assert done
+                    outcomes[name] = (info["success"], info["found_object"])
+                if outcomes["category"] != (True, b.id):
+                    continue  # b not visible enough from this view: try another pair
+                assert outcomes["instance"] == (False, None)
+                checked += 1
+        finally:
+            env.close()
+    assert checked >= 2
+
+
+# -- a recorded GOAT episode -------------------------------------------------------------------
+
+GOAT_SMALL = ["sim.width=160", "sim.height=90", "goat.max_steps_per_subgoal=10",
+              "goat.max_steps=30"]
+
+
+@pytest.fixture(scope="module")
+def goat_log(tmp_path_factory):
+    from doraemon_replay.config import Config, apply_overrides
+    from recorders.goat_record import GoatJob, record_goat_episode
+
+    out = tmp_path_factory.mktemp("goat")
+    config = apply_overrides(Config(), GOAT_SMALL)
+    res = record_goat_episode(GoatJob(9, 0, str(out), config.to_dict(), subgoals=4))
+    assert "error" not in res, res
+    return Path(res["path"]), res
+
+
+def test_goat_log_names_its_subgoals_everywhere(goat_log):
+    from doraemon_replay.log import schema as topics
+    from doraemon_replay.log.doctor import check
+    from doraemon_replay.log.reader import EpisodeLog
+    from doraemon_replay.log.subgoals import is_goat, log_tasks, subgoal_records
+
+    path, res = goat_log
+    assert path.name.startswith("house9_goat000_seed")
+    with EpisodeLog(path) as log:
+        assert is_goat(log)
+        tasks = log_tasks(log)
+        kinds = [t["kind"] for t in tasks]
+        assert len(tasks) == 4 and set(kinds[:3]) == {"category", "language", "image"}
+        subs = subgoal_records(log)
+        steps = list(log.steps())
+        images = list(log.messages([topics.SUBGOAL_IMAGE]))
+        episode = log.episode()
+    assert [s["index"] for s in subs] == [0, 1, 2, 3]
+    assert [s["kind"] for s in subs] == kinds
+    assert len(images) == kinds.count("image")
+    assert all(im.data.format == "png" for im in images)
+    # Each step carries its subgoal; the subgoals' step ranges tile the episode.
+    for s in subs:
+        assert all(st["subgoal"] == s["index"] for st in steps[s["start_step"]:s["end_step"]])
+        assert s["steps"] <= 10
+    assert subs[-1]["end_step"] == len(steps) == res["steps"] <= 30
+    for s in subs:
+        assert s["spl"] == (0.0 if not s["success"] else pytest.approx(
+            s["geodesic_distance"] / max(s["geodesic_distance"], s["path_length"])))
+    assert episode["task_kind"] == "goat" and episode["subgoals"] == 4
+    assert episode["subgoal_success_rate"] == pytest.approx(np.mean([s["success"] for s in subs]))
+    assert check(path).status == "healthy"
+
+
+def test_goat_log_replays_strictly(goat_log):
+    from doraemon_replay.replay.strict import replay_log
+
+    report = replay_log(goat_log[0])
+    assert report.ok, report.first and report.first.describe()
+    assert report.steps == goat_log[1]["steps"]
+
+
+def test_memory_persists_across_subgoals(goat_log):
+    from doraemon_replay.log import schema as topics
+    from doraemon_replay.log.reader import EpisodeLog
+    from doraemon_replay.log.subgoals import subgoal_records
+
+    with EpisodeLog(goat_log[0]) as log:
+        subs = subgoal_records(log)
+        nodes = {f"L3:{m.data['node']['id']}": m.data["step"] for m in log.messages([topics.MEMORY])
+                 if m.data.get("kind") == "node"}
+        steps = list(log.steps())
+    later = [s for s in subs[1:] if s["steps"]]
+    assert later
+    earlier_hits = 0
+    for s in later:
+        for st in steps[s["start_step"]:s["end_step"]]:
+            ranked = (st.get("retrieval") or {}).get("ranked") or []
+            earlier_hits += sum(1 for r in ranked if nodes.get(r["id"], 10**9) < s["start_step"])
+    # A later subgoal's retrieval returns nodes recorded during an earlier one.
+    assert earlier_hits > 0
+    # The map kept growing: node ids never restart at a subgoal.
+    ids = [int(k.split(":")[1]) for k in nodes]
+    assert ids == list(range(len(ids)))
+
+
+def test_subgoal_table_has_goat_rows_and_objectnav_logs_give_one_category_row(goat_log):
+    from evaluators.subgoals import SUBGOAL_COLUMNS, kind_summary, subgoal_table
+
+    golden = sorted((Path(__file__).parents[1] / "fixtures" / "golden-1.0").glob("*.mcap"))
+    table = subgoal_table([goat_log[0], *golden])
+    assert list(table.columns) == list(SUBGOAL_COLUMNS)
+    goat = table[table["log"] == goat_log[0].name]
+    assert list(goat["subgoal"]) == [0, 1, 2, 3]
+    old = table[table["log"] != goat_log[0].name]
+    assert len(old) == len(golden) and set(old["kind"]) == {"category"}
+    assert old["success"].notna().all()
+    summary = kind_summary(table)
+    assert {"category", "language", "image", "all"} <= set(summary["kind"])
+    assert summary.set_index("kind").loc["all", "subgoals"] == len(table)
+
+
+def test_agent_next_subgoal_keeps_the_map_and_resets_the_rest():
+    from doraemon_replay.agent.core import Agent
+    from doraemon_replay.config import Config
+    from doraemon_replay.types import Task
+    from doraemon_replay.vlm.cache import CachedVlm
+    from doraemon_replay.vlm.standin import StandinVlm
+
+    backend = StandinVlm()
+    agent = Agent(Config(), CachedVlm(backend, mode="record"), _HashEmbedder(),
+                  model=backend.model)
+    agent.reset(Task("chair"), seed=1)
+    topo, votes = agent.topo, agent.votes
+    agent.votes.append(1)
+    agent.precision = {"active": True, "trigger": "first_vote"}
+    agent.next_subgoal(Task("bed", "the blue bed in the bedroom"))
+    assert agent.topo is topo and agent.subgoal == 1
+    assert agent.votes == [] and agent.votes is not votes
+    assert agent.precision["active"] is False and agent.graph is None
+    assert agent.query_embedding is None and agent.stuck is not None
+
+
+class _HashEmbedder:
+    name = "hash"
+    dim = 8
+
+    def embed(self, text: str) -> np.ndarray:
+        v = np.frombuffer(text.encode().ljust(8, b" ")[:8], np.uint8).astype(np.float32)
+        return v / np.linalg.norm(v)
