@@ -34,7 +34,15 @@ from doraemon_replay import __version__
 from doraemon_replay.agent.decision import Decision
 from doraemon_replay.config import Config
 from doraemon_replay.errors import InputError
-from doraemon_replay.log.schema import EPISODE, MEMORY, SCHEMA_VERSION, STEP, VLM
+from doraemon_replay.log.schema import (
+    EPISODE,
+    MEMORY,
+    SCHEMA_VERSION,
+    STEP,
+    SUBGOAL,
+    SUBGOAL_IMAGE,
+    VLM,
+)
 from doraemon_replay.log.writer import LogWriter
 from doraemon_replay.quantize import depth_to_mm
 from doraemon_replay.types import CameraIntrinsics, Observation, Pose
@@ -44,7 +52,10 @@ class LiveRecorder:
     def __init__(self, path: str | Path, *, task: str | None, robot: dict[str, Any],
                  intrinsics: CameraIntrinsics | None = None, config: Config | None = None,
                  vlm: dict[str, Any] | None = None, embedder: str = "none",
-                 overwrite: bool = False) -> None:
+                 overwrite: bool = False, subgoals: list[dict[str, Any]] | None = None) -> None:
+        """``subgoals`` (a GOAT run: ``[{"kind", "text"}, ...]``, kinds ``category``,
+        ``language``, ``image``) goes to the metadata; mark each with :meth:`start_subgoal`
+        and :meth:`end_subgoal`."""
         self.config = config or Config()
         meta = {"schema_version": SCHEMA_VERSION, "toolkit_version": __version__,
                 "source": "robot", "config": self.config.to_json(),
@@ -53,6 +64,22 @@ class LiveRecorder:
                 "robot": json.dumps(robot, sort_keys=True), "vlm": json.dumps(vlm),
                 "embedder": embedder,
                 "camera": json.dumps(intrinsics.to_dict() if intrinsics else None)}
+        self.subgoals = [dict(g) for g in subgoals or []]
+        for g in self.subgoals:
+            if g.get("kind") not in ("category", "language", "image") or not g.get("text"):
+                raise InputError(f"a subgoal needs a kind (category, language or image) and a "
+                                 f"text, got {g!r}")
+        if self.subgoals:
+            meta["task_kind"] = "goat"
+            meta["tasks"] = json.dumps(
+                [{"index": k, "kind": g["kind"], "text": g["text"],
+                  "category": g.get("category", ""), "object_ids": [], "view": None,
+                  "task": {"category": g.get("category", ""), "instruction": g["text"]},
+                  "goal_perception": None} for k, g in enumerate(self.subgoals)],
+                sort_keys=True)
+        self._subgoal: dict[str, Any] | None = None
+        self._closing: dict[str, Any] | None = None  # ended, waiting for its last step's move
+        self._subgoal_index = -1
         self.path = Path(path)
         self._writer = LogWriter(self.path, meta, overwrite=overwrite)
         self._intrinsics = intrinsics
@@ -110,10 +137,48 @@ class LiveRecorder:
             "precision_mode": bool(d["precision"]["active"]) if d else None,
             "stuck": d["stuck"] if d else None, "retrieval": d["retrieval"] if d else None,
             "camera_pose": [float(v) for v in t_wc.reshape(-1)] if t_wc is not None else None,
-            "visible_objects": None, "decision": d}
+            "visible_objects": None, "decision": d,
+            **({"subgoal": self._subgoal_index} if self.subgoals else {})}
         self._last_pose = pose
         self._steps += 1
         self._writer.end_step()
+
+    def start_subgoal(self, index: int, *, image: np.ndarray | None = None) -> None:
+        """The next subgoal of the ``subgoals`` given begins with the next step; ``image``
+        (an image goal's RGB frame) goes to ``/doraemon/subgoal/image``."""
+        if not 0 <= index < len(self.subgoals) or index != self._subgoal_index + 1:
+            raise InputError(f"start_subgoal({index}): the next subgoal is "
+                             f"{self._subgoal_index + 1} of {len(self.subgoals)}")
+        if self._subgoal is not None:
+            self.end_subgoal(outcome="max_steps")
+        self._subgoal_index = index
+        # The path so far includes the previous step's move only once it is known.
+        self._subgoal = {"index": index, "start_step": self._steps,
+                         "path": None if self._pending is not None else self._path}
+        if image is not None:
+            self._writer.image(SUBGOAL_IMAGE, self._t, np.asarray(image, dtype=np.uint8))
+
+    def end_subgoal(self, *, success: bool | None = None, outcome: str = "agent_stop") -> None:
+        """The current subgoal is over (``success`` as the robot's own judge says; null when
+        nobody knows)."""
+        if self._subgoal is None:
+            raise InputError("end_subgoal() without start_subgoal()")
+        self._subgoal.update({"end_step": self._steps, "outcome": outcome, "success": success})
+        self._closing, self._subgoal = self._subgoal, None
+        if self._pending is None:  # else: written after its last step, whose move is pending
+            self._write_subgoal()
+
+    def _write_subgoal(self) -> None:
+        sub, self._closing = self._closing, None
+        assert sub is not None
+        goal = self.subgoals[sub["index"]]
+        self._writer.json(SUBGOAL, self._t, {
+            "index": sub["index"], "kind": goal["kind"], "goal": goal["text"],
+            "category": goal.get("category", ""), "object_ids": [],
+            "start_step": sub["start_step"], "end_step": sub["end_step"],
+            "steps": sub["end_step"] - sub["start_step"], "geodesic_distance": None,
+            "path_length": self._path - sub["path"], "outcome": sub["outcome"],
+            "success": sub["success"], "spl": None})
 
     def _flush_pending(self, after: Pose, moved: float | None) -> None:
         assert self._pending is not None and self._last_pose is not None
@@ -125,8 +190,14 @@ class LiveRecorder:
         self._path += float(dist)
         self._writer.json(STEP, step["t_ns"], step)
         self._pending = None
+        if self._closing is not None:
+            self._write_subgoal()
+        if self._subgoal is not None and self._subgoal["path"] is None:
+            self._subgoal["path"] = self._path
 
     def close(self, *, success: bool | None = None, stop_reason: str = "closed") -> None:
+        if self._subgoal is not None:
+            self.end_subgoal(outcome=stop_reason)
         if self._pending is not None and self._last_pose is not None:
             self._flush_pending(self._last_pose, 0.0)
         self._writer.json(EPISODE, self._t, {

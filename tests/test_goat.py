@@ -213,3 +213,33 @@ class _HashEmbedder:
     def embed(self, text: str) -> np.ndarray:
         v = np.frombuffer(text.encode().ljust(8, b" ")[:8], np.uint8).astype(np.float32)
         return v / np.linalg.norm(v)
+
+
+def test_live_recorder_takes_a_subgoal_sequence(tmp_path):
+    from doraemon_replay.log.reader import EpisodeLog
+    from doraemon_replay.log.subgoals import is_goat, subgoal_records
+    from doraemon_replay.types import Pose
+    from evaluators.subgoals import subgoal_rows
+    from recorders.live import LiveRecorder
+
+    path = tmp_path / "live.mcap"
+    goals = [{"kind": "category", "text": "chair", "category": "chair"},
+             {"kind": "image", "text": "the object shown in the goal image"}]
+    with LiveRecorder(path, task="chair", robot={"name": "test"}, subgoals=goals) as rec:
+        rec.start_subgoal(0)
+        for i in range(3):
+            rec.record_step(pose=Pose(float(i), 0.0), t_ns=i * 10**9)
+        rec.end_subgoal(success=True)
+        rec.start_subgoal(1, image=np.zeros((4, 6, 3), np.uint8))
+        for i in range(3, 5):
+            rec.record_step(pose=Pose(float(i), 0.0), t_ns=i * 10**9)
+    with EpisodeLog(path) as log:
+        assert is_goat(log)
+        subs = subgoal_records(log)
+        steps = list(log.steps())
+    assert [s["steps"] for s in subs] == [3, 2]
+    assert [st["subgoal"] for st in steps] == [0, 0, 0, 1, 1]
+    # Each subgoal's path holds its own moves: 0->1->2->3 for the first, 3->4 for the second.
+    assert [s["path_length"] for s in subs] == [3.0, 1.0]
+    rows = subgoal_rows(path)
+    assert [r["kind"] for r in rows] == ["category", "image"] and rows[0]["success"] is True
