@@ -90,9 +90,10 @@ class GoatResult:
 
     def episode_result(self) -> EpisodeResult:
         """The ObjectNav-shaped result of the whole episode (the ``/doraemon/episode`` record):
-        success is null (it is per subgoal), SPL the mean over subgoals."""
+        success: every subgoal succeeded; SPL: the mean over subgoals."""
         first = self.goat.subgoal_episode(0, self.goat.start, self.goat.geodesic_distance)
-        return EpisodeResult(episode=first, success=False, spl=self.mean_spl,
+        return EpisodeResult(episode=first, success=bool(self.subgoals) and all(
+                                 s.success for s in self.subgoals), spl=self.mean_spl,
                              path_length=self.path_length, steps=self.steps,
                              stop_reason=self.stop_reason, final_pose=self.final_pose,
                              found_object=None, records=self.records)

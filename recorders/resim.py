@@ -16,8 +16,11 @@ from doraemon_replay.sim.env import NavEnv
 from doraemon_replay.vlm.backends import make_backend
 from doraemon_replay.vlm.cache import CachedVlm, ResponseCache
 from doraemon_replay.world.episodes import Episode
+from doraemon_replay.world.goat import GoatEpisode
 from doraemon_replay.world.parts import detector_labels
 from doraemon_replay.world.spec import HouseSpec
+from recorders.goat_record import GoatRecorder, goat_log_name
+from recorders.goat_runner import run_goat_episode
 from recorders.mcap_recorder import McapRecorder, log_name
 from recorders.runner import EpisodeResult, run_episode
 from recorders.sim_record import embedder as load_embedder
@@ -35,7 +38,8 @@ def resim(path: str | Path, out_dir: str | Path, *, overrides: Iterable[str] = (
         rb = rebuild(log, overrides)
     spec = HouseSpec.from_dict(meta["house"])
     episode = Episode.from_dict(meta["episode"])
-    target = out_dir / log_name(episode, rb.config)
+    goat = GoatEpisode.from_dict(meta["episode"]) if meta.get("task_kind") == "goat" else None
+    target = out_dir / (goat_log_name(goat, rb.config) if goat else log_name(episode, rb.config))
     if target.resolve() == path.resolve():
         raise InputError(f"{target} is the input log; choose another --out folder")
     if target.exists() and not force:
@@ -50,7 +54,7 @@ def resim(path: str | Path, out_dir: str | Path, *, overrides: Iterable[str] = (
             rb.embedder.fallback = load_embedder("minilm")
     env = NavEnv(compile_house(spec, rb.config.sim), rb.config)
     vlm_meta = meta.get("vlm") or {}
-    recorder = McapRecorder(out_dir, config=rb.config, house=env.house,
+    recorder = (GoatRecorder if goat else McapRecorder)(out_dir, config=rb.config, house=env.house,
                             vlm_backend=str(vlm_meta.get("backend", "standin")),
                             vlm_model=rb.model, embedder=str(meta.get("embedder", "none")),
                             overwrite=force)
@@ -58,8 +62,12 @@ def resim(path: str | Path, out_dir: str | Path, *, overrides: Iterable[str] = (
                        sink=recorder.vlm_sink)
     agent = Agent(rb.config, cached, rb.embedder, model=rb.model, labels=detector_labels(spec))
     try:
-        result = run_episode(env, agent, episode.index, observers=[recorder], keep_records=False,
-                             episode=episode)
+        if goat is not None:
+            result = run_goat_episode(env, agent, goat, observers=[recorder],
+                                      keep_records=False).episode_result()
+        else:
+            result = run_episode(env, agent, episode.index, observers=[recorder],
+                                 keep_records=False, episode=episode)
     except BaseException:
         # A cache miss or any other failure: remove the unfinished output this command made.
         if recorder.writer is not None:
