@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -243,3 +244,28 @@ def test_live_recorder_takes_a_subgoal_sequence(tmp_path):
     assert [s["path_length"] for s in subs] == [3.0, 1.0]
     rows = subgoal_rows(path)
     assert [r["kind"] for r in rows] == ["category", "image"] and rows[0]["success"] is True
+
+
+def test_cli_eval_subgoals_what_if_and_sim_goals(goat_log, tmp_path, capsys):
+    import pandas as pd
+
+    from doraemon_replay.cli.main import main
+    from doraemon_replay.replay.whatif import whatif_log
+
+    golden = sorted((Path(__file__).parents[1] / "fixtures" / "golden-1.0").glob("*.mcap"))
+    table = tmp_path / "subgoals.parquet"
+    assert main(["eval", str(goat_log[0]), *map(str, golden), "--subgoals", str(table),
+                 "--no-paper-aori"]) == 0
+    out = capsys.readouterr().out
+    assert "per goal kind" in out and "per subgoal index" in out
+    rows = pd.read_parquet(table)
+    assert len(rows) == 4 + len(golden)
+    assert set(rows["kind"]) == {"category", "language", "image"}
+    report = whatif_log(goat_log[0], ["retrieval.top_k=4"], vlm="standin")
+    assert report.steps == goat_log[1]["steps"]
+    assert main(["sim", "--house-seed", "9", "--out", str(tmp_path / "h.png"), "--goals",
+                 "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    kinds = {g["kind"] for g in info["goals"]}
+    assert kinds == {"category", "language", "image"}
+    assert all(g["view"] is not None for g in info["goals"] if g["kind"] == "image")
