@@ -21,6 +21,10 @@ def run_goat(args: argparse.Namespace, configs: list[Config], seeds: list[int], 
                          f"got {args.subgoals}")
     jobs = []
     for config in configs:
+        g = config.goat
+        if g.max_steps_per_subgoal < 1 or g.max_steps < 1:
+            raise UsageError(f"goat.max_steps_per_subgoal and goat.max_steps must be at least 1, "
+                             f"got {g.max_steps_per_subgoal} and {g.max_steps}")
         n = args.subgoals if args.subgoals is not None else config.goat.subgoals
         for seed in seeds:
             for index in range(args.first_episode, args.first_episode + args.episodes):
