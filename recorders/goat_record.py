@@ -18,14 +18,14 @@ from doraemon_replay.agent.core import Agent
 from doraemon_replay.config import Config
 from doraemon_replay.errors import DoraemonError
 from doraemon_replay.log.schema import EPISODE, SUBGOAL, SUBGOAL_IMAGE
-from doraemon_replay.types import CameraIntrinsics
 from doraemon_replay.vlm.backends import make_backend
 from doraemon_replay.vlm.cache import Budget, CachedVlm
+from doraemon_replay.world.episodes import Episode
 from doraemon_replay.world.goals import Goal
 from doraemon_replay.world.goat import GoatEpisode, make_goat_episode
 from doraemon_replay.world.parts import detector_labels
 from recorders.goat_runner import GoalImage, GoatObserver, GoatResult, SubgoalResult, run_goat_episode
-from recorders.mcap_recorder import McapRecorder, _json, episode_metadata, preset_or_none
+from recorders.mcap_recorder import McapRecorder, _json, preset_or_none
 from recorders.runner import EpisodeResult
 from recorders.sim_record import _env, backend_label, embedder
 
@@ -59,27 +59,24 @@ class GoatRecorder(McapRecorder, GoatObserver):
         self.images = images
         self.result: GoatResult | None = None
 
-    def on_start(self, episode: Any) -> None:
+    def log_path(self, episode: Episode) -> Path:
         assert self.goat is not None, "on_goat_start comes first"
-        from doraemon_replay.log.writer import LogWriter
+        return self.out_dir / goat_log_name(self.goat, self.config)
 
+    def metadata(self, episode: Episode) -> dict[str, str]:
+        assert self.goat is not None, "on_goat_start comes first"
+        meta = super().metadata(episode)
+        meta.update({"episode": _json(self.goat.to_dict()), "task_kind": "goat",
+                     "tasks": _json(tasks_metadata(self.goat, self.images))})
+        return meta
+
+    def opening(self, episode: Episode) -> tuple[set[int], str]:
         goat = self.goat
-        self.path = self.out_dir / goat_log_name(goat, self.config)
-        sim = self.config.sim
-        intr = CameraIntrinsics.from_hfov(sim.width, sim.height, sim.hfov_deg)
-        meta = episode_metadata(config=self.config, house=self.house, episode=episode,
-                                vlm_backend=self.vlm_backend, vlm_model=self.vlm_model,
-                                embedder=self.embedder, intrinsics=intr)
-        meta.update({"episode": _json(goat.to_dict()), "task_kind": "goat",
-                     "tasks": _json(tasks_metadata(goat, self.images))})
-        self.writer = LogWriter(self.path, meta, overwrite=self.overwrite)
-        goals = {i for g in goat.subgoals for i in g.object_ids}
-        self.writer.scene(0, self.house.parts(), goals)
+        assert goat is not None
         texts = "; ".join(f"{k}: {g.kind} {g.text}" for k, g in enumerate(goat.subgoals))
-        self.writer.log(0, f"GOAT episode {goat.index} of house {goat.house_seed}: "
-                        f"{len(goat.subgoals)} subgoals ({texts}) (vlm {self.vlm_backend})")
-        self.writer.end_step()
-        self._t_ns = 0
+        return ({i for g in goat.subgoals for i in g.object_ids},
+                f"GOAT episode {goat.index} of house {goat.house_seed}: {len(goat.subgoals)} "
+                f"subgoals ({texts}) (vlm {self.vlm_backend})")
 
     def on_subgoal_start(self, index: int, goal: Goal, t_ns: int) -> None:
         assert self.writer is not None

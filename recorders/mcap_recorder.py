@@ -111,17 +111,27 @@ class McapRecorder(EpisodeObserver):
         if self.writer is not None:
             self.writer.json(VLM, self._t_ns, record)
 
-    def on_start(self, episode: Episode) -> None:
-        self.path = self.out_dir / log_name(episode, self.config)
+    def log_path(self, episode: Episode) -> Path:
+        return self.out_dir / log_name(episode, self.config)
+
+    def metadata(self, episode: Episode) -> dict[str, str]:
         sim = self.config.sim
         intr = CameraIntrinsics.from_hfov(sim.width, sim.height, sim.hfov_deg)
-        meta = episode_metadata(config=self.config, house=self.house, episode=episode,
+        return episode_metadata(config=self.config, house=self.house, episode=episode,
                                 vlm_backend=self.vlm_backend, vlm_model=self.vlm_model,
                                 embedder=self.embedder, intrinsics=intr)
-        self.writer = LogWriter(self.path, meta, overwrite=self.overwrite)
-        self.writer.scene(0, self.house.parts(), set(episode.goal_ids))
-        self.writer.log(0, f"episode {episode.index} of house {episode.house_seed}: find "
-                        f"{episode.task.text} (vlm {self.vlm_backend})")
+
+    def opening(self, episode: Episode) -> tuple[set[int], str]:
+        """The scene's highlighted objects and the first line on /log."""
+        return set(episode.goal_ids), (f"episode {episode.index} of house {episode.house_seed}: "
+                                       f"find {episode.task.text} (vlm {self.vlm_backend})")
+
+    def on_start(self, episode: Episode) -> None:
+        self.path = self.log_path(episode)
+        self.writer = LogWriter(self.path, self.metadata(episode), overwrite=self.overwrite)
+        highlight, line = self.opening(episode)
+        self.writer.scene(0, self.house.parts(), highlight)
+        self.writer.log(0, line)
         self.writer.end_step()
         self._t_ns = 0
 
