@@ -167,6 +167,13 @@ COLOUR_WORDS = frozenset({"black", "white", "grey", "brown", "beige", "red", "or
                           "green", "cyan", "blue", "purple", "pink"})
 
 
+# Colour words that shading turns into each other (a white chair in a dim room reads grey),
+# so a description's colour accepts its look-alikes, as a person would.
+COLOUR_ALIKE: dict[str, tuple[str, ...]] = {
+    "white": ("grey",), "grey": ("white",), "beige": ("brown",), "brown": ("beige",),
+}
+
+
 @dataclass(frozen=True)
 class _Want:
     """What the task asks for: a category and, for an instance goal, its colour word."""
@@ -175,12 +182,20 @@ class _Want:
     colour: str | None = None
 
     def fits(self, obj: dict[str, Any]) -> bool:
+        seen = obj.get("color")
         return (self.category is not None and obj["category"] == self.category
-                and (self.colour is None or obj.get("color") == self.colour))
+                and (self.colour is None or seen == self.colour
+                     or seen in COLOUR_ALIKE.get(self.colour, ())))
 
     def phrase(self) -> str:
         what = _words(self.category or "")
         return f"{self.colour} {what}" if self.colour else what
+
+    def in_caption(self, caption: str) -> bool:
+        """A caption naming this instance ("a grey chair" fits "the white chair")."""
+        what, text = _words(self.category or ""), caption.lower()
+        return any(f"{c} {what}" in text
+                   for c in (self.colour, *COLOUR_ALIKE.get(self.colour or "", ())))
 
 
 def _want(request: VlmRequest, target: str, known: list[str]) -> _Want:
@@ -362,7 +377,7 @@ class StandinVlm:
                 continue
             mem = next((m for m in p.memory if (_mentions(m["caption"], wanted)
                                                  if wanted != target or not want.colour
-                                                 else want.phrase() in m["caption"].lower())
+                                                 else want.in_caption(m["caption"]))
                         and m["distance"] >= MEMORY_REACHED_M), None)
             if mem is not None:
                 best = self._toward_bearing(moves, ids, mem["bearing"])
