@@ -211,6 +211,10 @@ RANGES: dict[str, Rule] = {
     "vlm.standin.false_stop_rate": between(0, 1, "probability per negative stop vote"),
     "vlm.standin.wrong_arrow_rate": between(0, 1, "probability per Exec answer"),
     "vlm.standin.malformed_rate": between(0, 1, "probability per answer"),
+    # GOAT lifelong episodes
+    "goat.subgoals": between(1, 10, "subgoals per GOAT episode"),
+    "goat.max_steps_per_subgoal": between(1, 10_000, "steps"),
+    "goat.max_steps": between(1, 100_000, "steps per GOAT episode"),
     # ablations
     "ablation.dorsal_stream": BOOL,
     "ablation.ventral_stream": BOOL,

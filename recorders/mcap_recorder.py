@@ -105,22 +105,33 @@ class McapRecorder(EpisodeObserver):
         self.path: Path | None = None
         self._t_ns = 0
         self._intrinsics: CameraIntrinsics | None = None
+        self.step_extra: dict[str, Any] = {}  # merged into each step record (GOAT: subgoal)
 
     def vlm_sink(self, record: dict[str, Any]) -> None:
         if self.writer is not None:
             self.writer.json(VLM, self._t_ns, record)
 
-    def on_start(self, episode: Episode) -> None:
-        self.path = self.out_dir / log_name(episode, self.config)
+    def log_path(self, episode: Episode) -> Path:
+        return self.out_dir / log_name(episode, self.config)
+
+    def metadata(self, episode: Episode) -> dict[str, str]:
         sim = self.config.sim
         intr = CameraIntrinsics.from_hfov(sim.width, sim.height, sim.hfov_deg)
-        meta = episode_metadata(config=self.config, house=self.house, episode=episode,
+        return episode_metadata(config=self.config, house=self.house, episode=episode,
                                 vlm_backend=self.vlm_backend, vlm_model=self.vlm_model,
                                 embedder=self.embedder, intrinsics=intr)
-        self.writer = LogWriter(self.path, meta, overwrite=self.overwrite)
-        self.writer.scene(0, self.house.parts(), set(episode.goal_ids))
-        self.writer.log(0, f"episode {episode.index} of house {episode.house_seed}: find "
-                        f"{episode.task.text} (vlm {self.vlm_backend})")
+
+    def opening(self, episode: Episode) -> tuple[set[int], str]:
+        """The scene's highlighted objects and the first line on /log."""
+        return set(episode.goal_ids), (f"episode {episode.index} of house {episode.house_seed}: "
+                                       f"find {episode.task.text} (vlm {self.vlm_backend})")
+
+    def on_start(self, episode: Episode) -> None:
+        self.path = self.log_path(episode)
+        self.writer = LogWriter(self.path, self.metadata(episode), overwrite=self.overwrite)
+        highlight, line = self.opening(episode)
+        self.writer.scene(0, self.house.parts(), highlight)
+        self.writer.log(0, line)
         self.writer.end_step()
         self._t_ns = 0
 
@@ -146,8 +157,9 @@ class McapRecorder(EpisodeObserver):
             w.log(t, f"step {d.step}: precision mode {d.precision_event}"
                   + (f" ({d.precision.get('trigger')})" if d.precision_event == "on"
                      else f" ({d.precision.get('off_reason')})"))
-        w.json(STEP, t, step_payload(record,
-                                     min_pixels=self.config.success.min_visible_pixels))
+        w.json(STEP, t, {**step_payload(record,
+                                        min_pixels=self.config.success.min_visible_pixels),
+                         **self.step_extra})
         if self.timing:
             w.json(TIMING, t, {"step": d.step})
         w.end_step()

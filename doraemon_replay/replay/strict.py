@@ -18,6 +18,7 @@ from doraemon_replay.errors import InputError
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.replay.compare import first_difference, prompt_difference
 from doraemon_replay.replay.session import one_blas_thread, rebuild, replay_agent
+from doraemon_replay.replay.subgoals import SubgoalDriver
 
 
 @dataclass
@@ -85,7 +86,8 @@ def replay_log(path: str | Path, *, overrides: Iterable[str] = (), tolerance: fl
                              "'doraemon replay --agent-pass' instead")
         rb = rebuild(log, overrides)
         agent, standin = replay_agent(rb)
-        agent.reset(rb.task, seed=rb.seed)
+        subgoals = SubgoalDriver.of(log, rb.task, rb.seed)  # GOAT: one task per subgoal
+        subgoals.reset(agent)
         # Hierarchy rebuilds live on /doraemon/memory, not in the step record: compared too.
         for step, obs in log.frames(segmentation=False):  # replay needs no ground truth
             report.steps += 1
@@ -94,7 +96,7 @@ def replay_log(path: str | Path, *, overrides: Iterable[str] = (), tolerance: fl
                 raise InputError(f"{path}: step {step['step']} has no decision to compare")
             seen = len(standin.misses)
             embed_seen = len(rb.embedder.misses) if rb.embedder else 0
-            decision = agent.step(obs, rb.task)
+            decision = agent.step(obs, subgoals.task_for(agent, step))
             replayed = decision.as_logged()
             misses = standin.misses[seen:]
             # Equal JSON values have no first difference: skip the walk for matching steps.
