@@ -115,7 +115,8 @@ def _planned(out: Path, index: int) -> Path:
     from doraemon_replay.config import Config, apply_overrides
     from recorders.sim_record import RecordJob, planned_path
 
-    config = apply_overrides(Config(), ["sim.width=160", "sim.height=90"])
+    # The config RECORD makes (its --max-steps and sizes): the log name carries its digest.
+    config = apply_overrides(Config(), ["sim.width=160", "sim.height=90", "sim.max_steps=3"])
     return planned_path(RecordJob(3, index, str(out), config.to_dict()))
 
 
@@ -173,7 +174,7 @@ def test_two_record_runs_into_one_folder_each_finish_their_own(tmp_path):
     assert len(logs) == 4 and all(check(p).status == "healthy" for p in logs)
     assert list(out.glob("*.partial")) == [] and list(out.glob("*.claim")) == []
     recorded = [line for stdout, _ in results for line in stdout.splitlines()
-                if line.startswith("episode")]
+                if line.startswith("house") and " -> " in line]
     assert len(recorded) == 4  # every episode recorded once, by one of the two runs
 
 

@@ -94,7 +94,7 @@ def edit_one_decision(src: Path, dst: Path, step: int = 1, edit=None) -> None:
                 rec = json.loads(data)
                 if rec["step"] == step:
                     if edit is None:
-                        rec["decision"]["chosen"] = "edited"
+                        rec["decision"]["chosen"] = 999  # valid by the schema, not what the agent chose
                     else:
                         edit(rec["decision"])
                     data = json.dumps(rec).encode()
@@ -217,7 +217,7 @@ def test_plugin_collects_passes_and_fails_an_edited_log(golden_dir, tmp_path):
     assert "1 failed, 2 passed" in res.stdout
     assert f"{edited}: 1 step matched before this one" in res.stdout
     assert "strict_replay - step 1: chosen differs" in res.stdout  # the short summary line
-    assert "step 1: chosen differs: logged 'edited', replayed" in res.stdout
+    assert "step 1: chosen differs: logged 999, replayed" in res.stdout
     assert "doraemon golden refresh" in res.stdout
     # The failure text is the report, not a traceback through the plugin.
     assert "Traceback" not in res.stdout and "pytest_plugin.py" not in res.stdout

@@ -154,7 +154,7 @@ def test_replay_sweep_and_eval_on_ray_match_local(cluster, local_logs, tmp_path)
         replay = ok(cli("replay", *logs, "--report", str(d / "replay.json"), *flags))
         # A log that fails for a reason of its own is reported (exit 3); the others finish.
         with_bad = cli("replay", logs[0], str(bad), logs[1], *flags)
-        assert with_bad.returncode == 3 and "bad.mcap: unreadable" in with_bad.stdout
+        assert with_bad.returncode == 3 and "bad.mcap: unreadable" in with_bad.stdout + with_bad.stderr
         assert with_bad.stdout.count("steps match") == 2
         sweep = ok(cli("sweep", *logs, "--grid", "retrieval.top_k=4,8", "--out",
                        str(d / "sweep.parquet"), *flags))

@@ -112,5 +112,6 @@ def _refuse_our_own_log(bag: str) -> None:
         EpisodeLog(bag, validate=False).close()
     except LogError:
         return  # not ours (a bag, or something the importer will name)
-    raise InputError(f"{bag} is already a doraemon-replay log, not a ROS 2 bag; use it "
-                     "directly with eval, view or replay")
+    raise InputError(f"{bag} is already a doraemon-replay log (one of our own logs), not a "
+                     "ROS 2 bag: use it directly with eval, view or replay (accepted: a rosbag2 "
+                     ".db3 (sqlite3) or .mcap file, or a bag folder)")
