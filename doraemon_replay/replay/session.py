@@ -162,7 +162,11 @@ def rebuild(log: EpisodeLog, overrides: Iterable[str] = ()) -> Rebuilt:
     emb = LoggedEmbedder(vectors, name) if config.ablation.dorsal_stream else None
     labels = None
     if isinstance(meta.get("house"), dict):
-        labels = detector_labels(HouseSpec.from_dict(meta["house"]))
+        try:
+            labels = detector_labels(HouseSpec.from_dict(meta["house"]))
+        except (TypeError, ValueError) as exc:  # an edited or damaged house spec
+            raise InputError(f"{log.path}: the metadata's house spec is malformed ({exc}); "
+                             "'doraemon doctor' lists what is wrong") from None
     return Rebuilt(config, task, seed, model, emb, records, labels, rebuilds)
 
 
