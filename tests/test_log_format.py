@@ -45,8 +45,10 @@ def raw_log(tmp_path_factory) -> tuple[Path, list[Observation]]:
     return path, frames
 
 
-def test_version_is_1_1():
-    assert topics.SCHEMA_VERSION == "1.1"
+def test_version_is_at_least_1_1():
+    # 1.1: raw depth and segmentation; 1.2 added the GOAT subgoal topics.
+    major, minor = map(int, topics.SCHEMA_VERSION.split("."))
+    assert (major, minor) >= (1, 1) and topics.SCHEMA_MAJOR == major
 
 
 def test_depth_and_segmentation_are_raw_16uc1(raw_log):

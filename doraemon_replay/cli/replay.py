@@ -160,7 +160,10 @@ def run(args: argparse.Namespace) -> int:
         if args.tolerance:
             print(f"(floats compared within {args.tolerance} absolute; prompts and keys exactly)")
     if args.report:
-        write_bytes(args.report, (json.dumps(done, indent=1, sort_keys=True, default=str)
+        # The report is the same whatever ran it (local or Ray): no wall-clock times in it
+        # (the JUnit file keeps each case's time, as test reporters expect).
+        report = [{k: v for k, v in r.items() if k != "seconds"} for r in done]
+        write_bytes(args.report, (json.dumps(report, indent=1, sort_keys=True, default=str)
                                   + "\n").encode(), force=args.force, inputs=args.logs,
                     flag="--report")
     if args.junit:
