@@ -14,28 +14,22 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from doraemon_replay.agent.core import Agent
 from doraemon_replay.config import Config
 from doraemon_replay.errors import DoraemonError
-from doraemon_replay.log.schema import EPISODE, SUBGOAL, SUBGOAL_IMAGE
-from doraemon_replay.vlm.backends import make_backend
-from doraemon_replay.vlm.cache import Budget, CachedVlm
+from doraemon_replay.log.records import EpisodeRecord, Metadata, SubgoalRecord
+from doraemon_replay.log.schema import SUBGOAL_IMAGE
 from doraemon_replay.world.episodes import Episode
 from doraemon_replay.world.goals import Goal
 from doraemon_replay.world.goat import GoatEpisode, make_goat_episode
-from doraemon_replay.world.parts import detector_labels
 from recorders.goat_runner import GoalImage, GoatObserver, GoatResult, SubgoalResult, run_goat_episode
-from recorders.mcap_recorder import McapRecorder, _json, preset_or_none
+from recorders.mcap_recorder import McapRecorder, cfg_suffix, episode_record
 from recorders.runner import EpisodeResult
-from recorders.sim_record import _env, backend_label, embedder
+from recorders.sim_record import _env, recorder_and_agent
 
 
 def goat_log_name(goat: GoatEpisode, config: Config | None = None) -> str:
     """``house<S>_goat<NNN>_seed<seed>.mcap`` (``_cfg<digest>`` as for ObjectNav logs)."""
-    suffix = ""
-    if config is not None and config != preset_or_none(config.preset):
-        suffix = f"_cfg{config.hash()[:8]}"
-    return f"house{goat.house_seed}_goat{goat.index:03d}_seed{goat.seed}{suffix}.mcap"
+    return f"house{goat.house_seed}_goat{goat.index:03d}_seed{goat.seed}{cfg_suffix(config)}.mcap"
 
 
 def tasks_metadata(goat: GoatEpisode, images: dict[int, GoalImage]) -> list[dict[str, Any]]:
@@ -63,12 +57,11 @@ class GoatRecorder(McapRecorder, GoatObserver):
         assert self.goat is not None, "on_goat_start comes first"
         return self.out_dir / goat_log_name(self.goat, self.config)
 
-    def metadata(self, episode: Episode) -> dict[str, str]:
+    def metadata(self, episode: Episode) -> Metadata:
         assert self.goat is not None, "on_goat_start comes first"
-        meta = super().metadata(episode)
-        meta.update({"episode": _json(self.goat.to_dict()), "task_kind": "goat",
-                     "tasks": _json(tasks_metadata(self.goat, self.images))})
-        return meta
+        return super().metadata(episode).with_(
+            episode=self.goat.to_dict(), task_kind="goat",
+            tasks=tasks_metadata(self.goat, self.images))
 
     def opening(self, episode: Episode) -> tuple[set[int], str]:
         goat = self.goat
@@ -80,40 +73,27 @@ class GoatRecorder(McapRecorder, GoatObserver):
 
     def on_subgoal_start(self, index: int, goal: Goal, t_ns: int) -> None:
         assert self.writer is not None
-        self.step_extra = {"subgoal": index}
+        self.subgoal = index
         self.writer.log(t_ns, f"subgoal {index} ({goal.kind}): find {goal.text}")
         if index in self.images:
             self.writer.image(SUBGOAL_IMAGE, t_ns, self.images[index].observation.rgb)
 
     def on_subgoal_end(self, result: SubgoalResult) -> None:
         assert self.writer is not None
-        self.writer.json(SUBGOAL, self._t_ns, result.to_dict())
+        self.writer.record(self._t_ns, SubgoalRecord.from_json(result.to_dict()))
         self.writer.end_step()
 
     def on_goat_end(self, result: GoatResult) -> None:
         self.result = result
 
-    def on_end(self, result: EpisodeResult) -> None:
-        if self.writer is None:
-            return
-        t = self._t_ns
-        if result.records:
-            last = result.records[-1]
-            t = last.observation.t_ns + int(round(last.info["duration_s"] * 1e9))
+    def episode_record(self, result: EpisodeResult) -> EpisodeRecord:
         goat = self.result
-        ep = result.episode
         subs = goat.subgoals if goat else []
-        self.writer.json(EPISODE, t, {
-            "success": None, "spl": goat.mean_spl if goat else None,
-            "subgoal_success_rate": goat.success_rate if goat else None,
-            "subgoals": len(subs), "subgoals_succeeded": sum(s.success for s in subs),
-            "path_length": result.path_length, "geodesic_distance": ep.geodesic_distance,
-            "steps": result.steps, "stop_reason": result.stop_reason, "target": None,
-            "task_kind": "goat", "final_pose": result.final_pose, "found_object": None,
-            "house_seed": ep.house_seed, "episode": ep.index,
-            "interrupted": result.stop_reason == "interrupted"})
-        self.writer.close()
-        self.writer = None
+        return episode_record(
+            result, success=None, spl=goat.mean_spl if goat else None,
+            subgoal_success_rate=goat.success_rate if goat else None, subgoals=len(subs),
+            subgoals_succeeded=sum(s.success for s in subs), target=None, task_kind="goat",
+            found_object=None)
 
 
 @dataclass(frozen=True)
@@ -146,15 +126,7 @@ def record_goat_episode(job: GoatJob) -> dict[str, Any]:
         config = Config.from_dict(job.config)
         env = _env(job.house_seed, config)
         goat = make_goat_episode(env.world, job.index, job.subgoals)
-        backend = make_backend(job.vlm, config.vlm, model=job.vlm_model, base_url=job.vlm_base_url)
-        model = str(getattr(backend, "model", "") or job.vlm)
-        emb = embedder(job.embedder) if config.ablation.dorsal_stream else None
-        recorder = GoatRecorder(Path(job.out_dir), config=config, house=env.house,
-                                vlm_backend=backend_label(config), vlm_model=model,
-                                embedder=emb.name if emb else "none", overwrite=job.overwrite)
-        vlm = CachedVlm(backend, mode=job.cache_mode, sink=recorder.vlm_sink,  # type: ignore[arg-type]
-                        budget=Budget.from_config(config.vlm))
-        agent = Agent(config, vlm, emb, model=model, labels=detector_labels(env.spec))
+        recorder, agent = recorder_and_agent(job, config, env, GoatRecorder)
         result = run_goat_episode(env, agent, goat, observers=[recorder], keep_records=False)
     except DoraemonError as exc:
         return {"index": job.index, "error": str(exc), "exit_code": exc.exit_code}

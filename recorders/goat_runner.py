@@ -22,12 +22,11 @@ from doraemon_replay.metrics import spl
 from doraemon_replay.quantize import as_logged
 from doraemon_replay.sim.env import NavEnv
 from doraemon_replay.types import Observation, Pose
-from doraemon_replay.vlm.cache import BudgetExhausted
 from doraemon_replay.vlm.perception import perceive
 from doraemon_replay.world.goals import Goal
 from doraemon_replay.world.goat import GoatEpisode
 from doraemon_replay.world.parts import detector_labels
-from recorders.runner import EpisodeObserver, EpisodeResult, StepRecord
+from recorders.runner import EpisodeObserver, EpisodeResult, Progress, StepRecord, drive
 
 
 @dataclass(frozen=True)
@@ -139,8 +138,7 @@ def run_goat_episode(env: NavEnv, agent: Agent, goat: GoatEpisode, *,
             o.on_goat_start(goat, images)
         o.on_start(first)
     results: list[SubgoalResult] = []
-    records: list[StepRecord] = []
-    total, path = 0, 0.0
+    done = Progress()
     stop_reason = "completed"
     budget_spent = False
     try:
@@ -148,17 +146,17 @@ def run_goat_episode(env: NavEnv, agent: Agent, goat: GoatEpisode, *,
             here = env.pose
             geo = goat.geodesic_distance if k == 0 else \
                 env.world.distance_to_objects(here.x, here.y, goal.object_ids)[0]
-            sub = SubgoalResult(k, goal, total, total, here,
+            sub = SubgoalResult(k, goal, done.steps, done.steps, here,
                                 geo if np.isfinite(geo) else None)
             results.append(sub)
-            if budget_spent or total >= cfg.max_steps:
+            if budget_spent or done.steps >= cfg.max_steps:
                 sub.outcome = "vlm_budget" if budget_spent else "episode_budget"
                 _notify_end(observers, sub)
                 continue
             if k > 0:
                 obs, _ = env.continue_with(goat.subgoal_episode(k, here, sub.geodesic_distance
                                                                 or 0.0))
-            env.step_limit = min(total + cfg.max_steps_per_subgoal, cfg.max_steps)
+            env.step_limit = min(done.steps + cfg.max_steps_per_subgoal, cfg.max_steps)
             image = images.get(k)
             kwargs = {"goal_image": image.observation.rgb if image else None,
                       "goal_perception": image.perception if image else None}
@@ -169,48 +167,31 @@ def run_goat_episode(env: NavEnv, agent: Agent, goat: GoatEpisode, *,
             for o in observers:
                 if isinstance(o, GoatObserver):
                     o.on_subgoal_start(k, goal, obs.t_ns)
-            task = goal.task()
-            while True:
-                seen = as_logged(obs)
-                for o in observers:
-                    o.on_observation(seen)
-                try:
-                    decision = agent.step(seen, task)
-                except BudgetExhausted:
-                    budget_spent = True
-                    sub.outcome = "vlm_budget"
-                    stop_reason = "vlm_budget"
-                    break
-                obs, _, terminated, truncated, info = env.step(decision.action)
-                total += 1
-                path += info["moved"]
-                sub.path_length += info["moved"]
-                sub.end_step = total
-                record = StepRecord(seen, decision, info)
-                for o in observers:
-                    o.on_step(record)
-                if keep_records:
-                    records.append(record)
-                if terminated:
-                    sub.outcome = "agent_stop"
-                    sub.success, sub.found_object = bool(info["success"]), info["found_object"]
-                    break
-                if truncated:
-                    sub.outcome = "max_steps"
-                    break
+            done.new_leg()
+            try:
+                sub.outcome, obs, last = drive(env, agent, obs, goal.task(), observers, done,
+                                               keep_records=keep_records)
+            finally:
+                sub.path_length, sub.end_step = done.leg_path, done.steps
+            if sub.outcome == "vlm_budget":
+                budget_spent = True
+                stop_reason = "vlm_budget"
+            elif sub.outcome == "agent_stop" and last is not None:
+                sub.success, sub.found_object = bool(last["success"]), last["found_object"]
             _notify_end(observers, sub)
     except KeyboardInterrupt:
         if results and results[-1].outcome not in ("agent_stop",):
             results[-1].outcome = "interrupted"
-        _finish(observers, GoatResult(goat, results, total, path, "interrupted",
-                                      env.pose.to_dict(), records))
+        _finish(observers, GoatResult(goat, results, done.steps, done.path, "interrupted",
+                                      env.pose.to_dict(), done.records))
         raise
     finally:
         env.step_limit = None
-    if not budget_spent and total >= cfg.max_steps and any(
+    if not budget_spent and done.steps >= cfg.max_steps and any(
             r.outcome == "episode_budget" for r in results):
         stop_reason = "episode_budget"
-    result = GoatResult(goat, results, total, path, stop_reason, env.pose.to_dict(), records)
+    result = GoatResult(goat, results, done.steps, done.path, stop_reason, env.pose.to_dict(),
+                        done.records)
     _finish(observers, result)
     return result
 

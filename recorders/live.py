@@ -27,29 +27,27 @@ first step. VLM records of the agent's cache reach the log through
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from doraemon_replay import __version__
-from doraemon_replay.agent.decision import Decision
 from doraemon_replay.config import Config
 from doraemon_replay.errors import InputError
-from doraemon_replay.log.schema import (
-    EPISODE,
-    MEMORY,
-    SCHEMA_VERSION,
-    STEP,
-    SUBGOAL,
-    SUBGOAL_IMAGE,
-    VLM,
+from doraemon_replay.log.records import (
+    EpisodeRecord,
+    Metadata,
+    StepRecord,
+    SubgoalRecord,
+    VlmRecord,
+    step_record,
+    write_decision,
 )
+from doraemon_replay.log.schema import SUBGOAL_IMAGE
 from doraemon_replay.log.writer import LogWriter
 from doraemon_replay.quantize import depth_to_mm
-from doraemon_replay.types import CameraIntrinsics, Observation, Pose
+from doraemon_replay.types import CameraIntrinsics, Decision, Observation, Pose
 
 
 class LiveRecorder:
@@ -61,26 +59,21 @@ class LiveRecorder:
         ``language``, ``image``) goes to the metadata; mark each with :meth:`start_subgoal`
         and :meth:`end_subgoal`."""
         self.config = config or Config()
-        meta = {"schema_version": SCHEMA_VERSION, "toolkit_version": __version__,
-                "source": "robot", "config": self.config.to_json(),
-                "config_hash": self.config.hash(), "preset": self.config.preset,
-                "task": json.dumps({"category": task, "instruction": None}),
-                "robot": json.dumps(robot, sort_keys=True), "vlm": json.dumps(vlm),
-                "embedder": embedder,
-                "camera": json.dumps(intrinsics.to_dict() if intrinsics else None)}
+        meta = Metadata.of(source="robot", config=self.config,
+                           task={"category": task, "instruction": None}, robot=dict(robot),
+                           vlm=vlm, embedder=embedder,
+                           camera=intrinsics.to_dict() if intrinsics else None)
         self.subgoals = [dict(g) for g in subgoals or []]
         for g in self.subgoals:
             if g.get("kind") not in ("category", "language", "image") or not g.get("text"):
                 raise InputError(f"a subgoal needs a kind (category, language or image) and a "
                                  f"text, got {g!r}")
         if self.subgoals:
-            meta["task_kind"] = "goat"
-            meta["tasks"] = json.dumps(
-                [{"index": k, "kind": g["kind"], "text": g["text"],
-                  "category": g.get("category", ""), "object_ids": [], "view": None,
-                  "task": {"category": g.get("category", ""), "instruction": g["text"]},
-                  "goal_perception": None} for k, g in enumerate(self.subgoals)],
-                sort_keys=True)
+            meta = meta.with_(task_kind="goat", tasks=[
+                {"index": k, "kind": g["kind"], "text": g["text"],
+                 "category": g.get("category", ""), "object_ids": [], "view": None,
+                 "task": {"category": g.get("category", ""), "instruction": g["text"]},
+                 "goal_perception": None} for k, g in enumerate(self.subgoals)])
         self._subgoal: dict[str, Any] | None = None
         self._closing: dict[str, Any] | None = None  # ended, waiting for its last step's move
         self._subgoal_index = -1
@@ -89,7 +82,7 @@ class LiveRecorder:
         self._intrinsics = intrinsics
         self._t0: int | None = None
         self._t = 0
-        self._pending: dict[str, Any] | None = None
+        self._pending: StepRecord | None = None
         self._last_pose: Pose | None = None
         self._path = 0.0
         self._steps = 0
@@ -98,7 +91,7 @@ class LiveRecorder:
 
     def vlm_sink(self, record: dict[str, Any]) -> None:
         """Give this to ``CachedVlm(sink=...)``: answers are logged as they come."""
-        self._writer.json(VLM, self._t, record)
+        self._writer.record(self._t, VlmRecord.from_json(record))
 
     def record_step(self, obs: Observation | None = None, *, pose: Pose | None = None,
                     decision: Decision | None = None, t_ns: int | None = None,
@@ -124,26 +117,11 @@ class LiveRecorder:
         self._writer.robot_frame(t, pose, rgb=rgb, depth_mm=depth,
                                  intrinsics=obs.intrinsics if obs is not None else self._intrinsics,
                                  t_world_camera=t_wc)
-        d = decision.as_logged() if decision is not None else None
-        if decision is not None and decision.memory_added:
-            node = decision.memory_added
-            self._writer.json(MEMORY, t, {"kind": "node", "step": self._steps, "node": {
-                k: v for k, v in node.items() if k != "embedding"}})
-            self._writer.embedding(t, int(node["id"]), np.asarray(node["embedding"], np.float32),
-                                   str(node.get("embedded_text", node.get("caption", ""))))
-        if decision is not None and decision.rebuild:
-            self._writer.json(MEMORY, t, {"kind": "rebuild", "step": self._steps,
-                                          "tree": decision.rebuild})
-        self._pending = {
-            "step": self._steps, "t_ns": t, "pose": pose.to_dict(), "pose_after": None,
-            "moved": None, "collided": None, "action": d["action"] if d else None,
-            "candidates": d["candidates"] if d else None, "chosen": d["chosen"] if d else None,
-            "stop_votes": d["stop_votes"] if d else None,
-            "precision_mode": bool(d["precision"]["active"]) if d else None,
-            "stuck": d["stuck"] if d else None, "retrieval": d["retrieval"] if d else None,
-            "camera_pose": [float(v) for v in t_wc.reshape(-1)] if t_wc is not None else None,
-            "visible_objects": None, "decision": d,
-            **({"subgoal": self._subgoal_index} if self.subgoals else {})}
+        if decision is not None:
+            write_decision(self._writer, t, decision)
+        self._pending = step_record(
+            step=self._steps, t_ns=t, pose=pose, decision=decision, t_world_camera=t_wc,
+            subgoal=self._subgoal_index if self.subgoals else None)
         self._last_pose = pose
         self._steps += 1
         self._writer.end_step()
@@ -177,13 +155,12 @@ class LiveRecorder:
         sub, self._closing = self._closing, None
         assert sub is not None
         goal = self.subgoals[sub["index"]]
-        self._writer.json(SUBGOAL, self._t, {
-            "index": sub["index"], "kind": goal["kind"], "goal": goal["text"],
-            "category": goal.get("category", ""), "object_ids": [],
-            "start_step": sub["start_step"], "end_step": sub["end_step"],
-            "steps": sub["end_step"] - sub["start_step"], "geodesic_distance": None,
-            "path_length": self._path - sub["path"], "outcome": sub["outcome"],
-            "success": sub["success"], "spl": None})
+        self._writer.record(self._t, SubgoalRecord(
+            index=sub["index"], kind=goal["kind"], goal=goal["text"],
+            category=goal.get("category", ""), object_ids=[], start_step=sub["start_step"],
+            end_step=sub["end_step"], steps=sub["end_step"] - sub["start_step"],
+            geodesic_distance=None, path_length=self._path - sub["path"],
+            outcome=sub["outcome"], success=sub["success"], spl=None))
 
     def _flush_pending(self, after: Pose | None, moved: float | None) -> None:
         """Write the pending step with what happened after it (``None``: not known)."""
@@ -192,10 +169,10 @@ class LiveRecorder:
         dist = moved
         if dist is None and after is not None:
             dist = math.hypot(after.x - self._last_pose.x, after.y - self._last_pose.y)
-        step["pose_after"] = after.to_dict() if after is not None else None
-        step["moved"] = float(dist) if dist is not None else None
+        step.pose_after = after.to_dict() if after is not None else None
+        step.moved = float(dist) if dist is not None else None
         self._path += float(dist or 0.0)
-        self._writer.json(STEP, step["t_ns"], step)
+        self._writer.record(step.t_ns, step)
         self._pending = None
         if self._closing is not None:
             self._write_subgoal()
@@ -215,11 +192,11 @@ class LiveRecorder:
         if self._pending is not None and self._last_pose is not None:
             self._flush_pending(final_pose, moved)
         last = final_pose or self._last_pose
-        self._writer.json(EPISODE, self._t, {
-            "success": success, "spl": None, "path_length": self._path, "geodesic_distance": None,
-            "steps": self._steps, "stop_reason": stop_reason, "target": self.task,
-            "final_pose": last.to_dict() if last else None,
-            "found_object": None, "interrupted": stop_reason == "interrupted"})
+        self._writer.record(self._t, EpisodeRecord(
+            success=success, spl=None, path_length=self._path, geodesic_distance=None,
+            steps=self._steps, stop_reason=stop_reason, target=self.task,
+            final_pose=last.to_dict() if last else None, found_object=None,
+            interrupted=stop_reason == "interrupted"))
         self._writer.close()
 
     def __enter__(self) -> LiveRecorder:

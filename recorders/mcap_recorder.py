@@ -7,52 +7,56 @@ response cache's sink the moment they are answered.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from doraemon_replay import __version__
 from doraemon_replay.config import Config
-from doraemon_replay.log.schema import EPISODE, MEMORY, SCHEMA_VERSION, STEP, TIMING, VLM
+from doraemon_replay.log.records import (
+    EpisodeRecord,
+    Metadata,
+    StepRecord,
+    TimingRecord,
+    VlmRecord,
+    step_record,
+    write_decision,
+)
 from doraemon_replay.log.writer import LogWriter
 from doraemon_replay.sim.build import CompiledHouse
 from doraemon_replay.types import CameraIntrinsics, Observation
 from doraemon_replay.world.episodes import Episode
-from recorders.runner import EpisodeObserver, EpisodeResult, StepRecord
-
-
-def _json(value: Any) -> str:
-    return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False)
+from recorders.runner import EpisodeObserver, EpisodeResult
+from recorders.runner import StepRecord as RunStep
 
 
 def episode_metadata(*, config: Config, house: CompiledHouse, episode: Episode, vlm_backend: str,
-                     vlm_model: str, embedder: str, intrinsics: CameraIntrinsics) -> dict[str, str]:
+                     vlm_model: str, embedder: str, intrinsics: CameraIntrinsics) -> Metadata:
     """The ``doraemon.episode`` metadata record: everything needed to rebuild the run."""
     note = ("stand-in VLM: answers from the request alone (prompt, images and what a detector "
             "sees in them), with the profile's seeded error model; not a VLM"
             if vlm_backend.startswith("standin") else "live VLM")
-    return {
-        "schema_version": SCHEMA_VERSION, "toolkit_version": __version__, "source": "sim",
-        "config": config.to_json(), "config_hash": config.hash(), "preset": config.preset,
-        "house": house.spec.to_json(),
-        "episode": _json(episode.to_dict()), "task": _json(episode.task.to_dict()),
-        "seeds": _json({"house_seed": episode.house_seed, "episode_index": episode.index,
-                        "episode_seed": episode.seed}),
-        "vlm": _json({"backend": vlm_backend, "model": vlm_model, "note": note}),
-        "embedder": embedder, "camera": _json(intrinsics.to_dict()),
-        "ablation": _json(config.to_dict()["ablation"]),
-    }
+    return Metadata.of(
+        source="sim", config=config, house=house.spec.to_dict(), episode=episode.to_dict(),
+        task=episode.task.to_dict(),
+        seeds={"house_seed": episode.house_seed, "episode_index": episode.index,
+               "episode_seed": episode.seed},
+        vlm={"backend": vlm_backend, "model": vlm_model, "note": note}, embedder=embedder,
+        camera=intrinsics.to_dict(), ablation=config.to_dict()["ablation"])
+
+
+def cfg_suffix(config: Config | None) -> str:
+    """``_cfg<digest>`` when the config differs from its preset, so logs of different
+    settings never collide; empty otherwise."""
+    if config is not None and config != preset_or_none(config.preset):
+        return f"_cfg{config.hash()[:8]}"
+    return ""
 
 
 def log_name(episode: Episode, config: Config | None = None) -> str:
-    """``house<S>_ep<NNN>_seed<seed>.mcap``, with ``_cfg<digest>`` before the extension when
-    the config differs from its preset, so logs of different settings never collide."""
-    suffix = ""
-    if config is not None and config != preset_or_none(config.preset):
-        suffix = f"_cfg{config.hash()[:8]}"
-    return f"house{episode.house_seed}_ep{episode.index:03d}_seed{episode.seed}{suffix}.mcap"
+    """``house<S>_ep<NNN>_seed<seed>.mcap`` (``_cfg<digest>`` before the extension)."""
+    return (f"house{episode.house_seed}_ep{episode.index:03d}_seed{episode.seed}"
+            f"{cfg_suffix(config)}.mcap")
 
 
 def preset_or_none(name: str) -> Config | None:
@@ -61,31 +65,43 @@ def preset_or_none(name: str) -> Config | None:
     return preset(name) if name in PRESETS else None
 
 
-def step_payload(record: StepRecord, *, min_pixels: int = 50) -> dict[str, Any]:
-    """The ``/doraemon/step`` record of one step (``visible_objects``: object ids covering at
-    least ``min_pixels`` of the frame's segmentation; null without one)."""
-    d = record.decision.as_logged()
-    obs = record.observation
-    stuck = dict(d["stuck"]) if d.get("stuck") else None
-    if stuck is not None:
-        stuck["escape"] = d["escape"]["kind"] if d.get("escape") else None
-    info = record.info
-    visible = None
-    if obs.segmentation is not None:
-        ids, counts = np.unique(obs.segmentation, return_counts=True)
-        visible = [int(i) for i, c in zip(ids, counts, strict=True)
-                   if i != 0 and c >= min_pixels]
-    return {
-        "step": obs.step, "t_ns": obs.t_ns, "pose": obs.pose.to_dict(),
-        "pose_after": info["pose_after"].to_dict(), "moved": info["moved"],
-        "collided": info["collided"], "action": d["action"], "candidates": d["candidates"],
-        "chosen": d["chosen"], "stop_votes": d["stop_votes"],
-        "precision_mode": bool(d["precision"]["active"]), "stuck": stuck,
-        "retrieval": d["retrieval"], "camera_pose": [float(v) for v in
-                                                     obs.t_world_camera.reshape(-1)],
-        "visible_objects": visible,
-        "decision": d,
-    }
+def visible_objects(obs: Observation, min_pixels: int) -> list[int] | None:
+    """Object ids covering at least ``min_pixels`` of the frame's segmentation (None without)."""
+    if obs.segmentation is None:
+        return None
+    ids, counts = np.unique(obs.segmentation, return_counts=True)
+    return [int(i) for i, c in zip(ids, counts, strict=True) if i != 0 and c >= min_pixels]
+
+
+def step_payload(record: RunStep, *, min_pixels: int = 50,
+                 subgoal: int | None = None) -> StepRecord:
+    """The ``/doraemon/step`` record of one simulated step."""
+    obs, info = record.observation, record.info
+    return step_record(step=obs.step, t_ns=obs.t_ns, pose=obs.pose, decision=record.decision,
+                       pose_after=info["pose_after"], moved=info["moved"],
+                       collided=info["collided"], t_world_camera=obs.t_world_camera,
+                       visible_objects=visible_objects(obs, min_pixels), subgoal=subgoal)
+
+
+def end_time(result: EpisodeResult, t_ns: int) -> int:
+    """The episode record's time: the end of the last step's move."""
+    if result.records:
+        last = result.records[-1]
+        return last.observation.t_ns + int(round(last.info["duration_s"] * 1e9))
+    return t_ns
+
+
+def episode_record(result: EpisodeResult, **fields: Any) -> EpisodeRecord:
+    """The ``/doraemon/episode`` record of a simulated episode (``fields`` override)."""
+    ep = result.episode
+    values: dict[str, Any] = {
+        "success": result.success, "spl": result.spl, "path_length": result.path_length,
+        "geodesic_distance": ep.geodesic_distance, "steps": result.steps,
+        "stop_reason": result.stop_reason, "target": ep.task.category,
+        "final_pose": result.final_pose, "found_object": result.found_object,
+        "house_seed": ep.house_seed, "episode": ep.index,
+        "interrupted": result.stop_reason == "interrupted"}
+    return EpisodeRecord(**{**values, **fields})
 
 
 class McapRecorder(EpisodeObserver):
@@ -105,16 +121,16 @@ class McapRecorder(EpisodeObserver):
         self.path: Path | None = None
         self._t_ns = 0
         self._intrinsics: CameraIntrinsics | None = None
-        self.step_extra: dict[str, Any] = {}  # merged into each step record (GOAT: subgoal)
+        self.subgoal: int | None = None  # GOAT: the subgoal index each step record holds
 
     def vlm_sink(self, record: dict[str, Any]) -> None:
         if self.writer is not None:
-            self.writer.json(VLM, self._t_ns, record)
+            self.writer.record(self._t_ns, VlmRecord.from_json(record))
 
     def log_path(self, episode: Episode) -> Path:
         return self.out_dir / log_name(episode, self.config)
 
-    def metadata(self, episode: Episode) -> dict[str, str]:
+    def metadata(self, episode: Episode) -> Metadata:
         sim = self.config.sim
         intr = CameraIntrinsics.from_hfov(sim.width, sim.height, sim.hfov_deg)
         return episode_metadata(config=self.config, house=self.house, episode=episode,
@@ -140,44 +156,22 @@ class McapRecorder(EpisodeObserver):
         self._t_ns = obs.t_ns
         self.writer.frame(obs)
 
-    def on_step(self, record: StepRecord) -> None:
+    def on_step(self, record: RunStep) -> None:
         assert self.writer is not None
         w, t, d = self.writer, record.observation.t_ns, record.decision
-        if d.query:
-            w.embedding(t, -1, np.asarray(d.query["embedding"], dtype=np.float32), d.query["text"])
-        if d.memory_added:
-            node = d.memory_added
-            w.json(MEMORY, t, {"kind": "node", "step": d.step,
-                               "node": {k: v for k, v in node.items() if k != "embedding"}})
-            w.embedding(t, int(node["id"]), np.asarray(node["embedding"], dtype=np.float32),
-                        str(node["embedded_text"]))
-        if d.rebuild:
-            w.json(MEMORY, t, {"kind": "rebuild", "step": d.step, "tree": d.rebuild})
-        if d.precision_event:
-            w.log(t, f"step {d.step}: precision mode {d.precision_event}"
-                  + (f" ({d.precision.get('trigger')})" if d.precision_event == "on"
-                     else f" ({d.precision.get('off_reason')})"))
-        w.json(STEP, t, {**step_payload(record,
-                                        min_pixels=self.config.success.min_visible_pixels),
-                         **self.step_extra})
+        write_decision(w, t, d)
+        w.record(t, step_payload(record, min_pixels=self.config.success.min_visible_pixels,
+                                 subgoal=self.subgoal))
         if self.timing:
-            w.json(TIMING, t, {"step": d.step})
+            w.record(t, TimingRecord(step=d.step))
         w.end_step()
+
+    def episode_record(self, result: EpisodeResult) -> EpisodeRecord:
+        return episode_record(result)
 
     def on_end(self, result: EpisodeResult) -> None:
         if self.writer is None:
             return
-        t = self._t_ns
-        if result.records:
-            last = result.records[-1]
-            t = last.observation.t_ns + int(round(last.info["duration_s"] * 1e9))
-        ep = result.episode
-        self.writer.json(EPISODE, t, {
-            "success": result.success, "spl": result.spl, "path_length": result.path_length,
-            "geodesic_distance": ep.geodesic_distance, "steps": result.steps,
-            "stop_reason": result.stop_reason, "target": ep.task.category,
-            "final_pose": result.final_pose, "found_object": result.found_object,
-            "house_seed": ep.house_seed, "episode": ep.index, "interrupted":
-                result.stop_reason == "interrupted"})
+        self.writer.record(end_time(result, self._t_ns), self.episode_record(result))
         self.writer.close()
         self.writer = None

@@ -28,7 +28,6 @@ The import runs in named stages, one code path for both storages:
 from __future__ import annotations
 
 import bisect
-import json
 import math
 import statistics
 from collections import Counter
@@ -36,10 +35,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from doraemon_replay import __version__
 from doraemon_replay.config import Config
 from doraemon_replay.errors import InputError
-from doraemon_replay.log.schema import EPISODE, SCHEMA_VERSION, STEP
+from doraemon_replay.log.records import EpisodeRecord, Metadata, step_record
 from doraemon_replay.log.writer import LogWriter
 from doraemon_replay.metrics import spl
 from doraemon_replay.types import Pose, wrap_angle
@@ -372,17 +370,15 @@ def write(out: Path, steps: list[tuple[int, Pose]], track: Track, camera: Camera
     config = Config()
     t0 = poses_[0][0]
     skipped = summary.skipped
-    meta = {"schema_version": SCHEMA_VERSION, "toolkit_version": __version__, "source": "ros2",
-            "config": config.to_json(), "config_hash": config.hash(), "preset": config.preset,
-            "task": json.dumps({"category": opt.task, "instruction": None}),
-            "robot": json.dumps({"base_frame": track.base, "world_frame": track.world}),
-            "provenance": json.dumps({"bag": [str(f) for f in files], "topics": summary.topics,
-                                      "frames": {"world": track.world, "base": track.base},
-                                      "storage": summary.storage, "distro": summary.distro,
-                                      "time_source": opt.time_source, "policy": opt.policy,
-                                      "first_stamp_ns": t0, "skipped": skipped,
-                                      "notes": summary.notes}, sort_keys=True),
-            "vlm": json.dumps(None), "embedder": "none"}
+    meta = Metadata.of(
+        source="ros2", config=config, task={"category": opt.task, "instruction": None},
+        robot={"base_frame": track.base, "world_frame": track.world},
+        provenance={"bag": [str(f) for f in files], "topics": summary.topics,
+                    "frames": {"world": track.world, "base": track.base},
+                    "storage": summary.storage, "distro": summary.distro,
+                    "time_source": opt.time_source, "policy": opt.policy,
+                    "first_stamp_ns": t0, "skipped": skipped, "notes": summary.notes},
+        embedder="none")
     out.parent.mkdir(parents=True, exist_ok=True)
     total = 0.0
     with LogWriter(out, meta, overwrite=force) as w, \
@@ -405,13 +401,8 @@ def write(out: Path, steps: list[tuple[int, Pose]], track: Track, camera: Camera
             rel = ts - t0
             w.robot_frame(rel, pose, rgb=rgb_img, depth_mm=depth_mm, intrinsics=intr,
                           t_world_camera=t_wc)
-            w.json(STEP, rel, {
-                "step": k, "t_ns": rel, "pose": pose.to_dict(), "pose_after": after.to_dict(),
-                "moved": moved, "collided": None, "action": None, "candidates": None,
-                "chosen": None, "stop_votes": None, "precision_mode": None, "stuck": None,
-                "retrieval": None, "camera_pose": [float(v) for v in t_wc.reshape(-1)]
-                if t_wc is not None else None, "visible_objects": None, "decision": None,
-                "stamp_ns": ts})
+            w.record(rel, step_record(step=k, t_ns=rel, pose=pose, pose_after=after,
+                                      moved=moved, t_world_camera=t_wc, stamp_ns=ts))
             w.end_step()
             bar.update()
         final = steps[-1][1]
@@ -421,9 +412,9 @@ def write(out: Path, steps: list[tuple[int, Pose]], track: Track, camera: Camera
             success = math.hypot(final.x - opt.goal[0], final.y - opt.goal[1]) <= opt.goal_radius
             geo = max(0.0, math.hypot(steps[0][1].x - opt.goal[0], steps[0][1].y - opt.goal[1])
                       - opt.goal_radius)
-        w.json(EPISODE, steps[-1][0] - t0, {
-            "success": success, "spl": spl(bool(success), geo, total) if success is not None
-            else None, "path_length": total, "geodesic_distance": geo, "steps": len(steps),
-            "stop_reason": "end_of_bag", "target": opt.task, "final_pose": final.to_dict(),
-            "found_object": None, "interrupted": False})
+        w.record(steps[-1][0] - t0, EpisodeRecord(
+            success=success, spl=spl(bool(success), geo, total) if success is not None
+            else None, path_length=total, geodesic_distance=geo, steps=len(steps),
+            stop_reason="end_of_bag", target=opt.task, final_pose=final.to_dict(),
+            found_object=None, interrupted=False))
     return total

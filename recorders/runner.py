@@ -13,11 +13,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from doraemon_replay.agent.core import Agent
-from doraemon_replay.agent.decision import Decision
 from doraemon_replay.metrics import spl
 from doraemon_replay.quantize import as_logged
 from doraemon_replay.sim.env import NavEnv
-from doraemon_replay.types import Observation
+from doraemon_replay.types import Decision, Observation, Task
 from doraemon_replay.vlm.cache import BudgetExhausted
 from doraemon_replay.world.episodes import Episode
 
@@ -58,58 +57,82 @@ class EpisodeObserver:
         """The episode is over (also after an interrupt, with stop_reason "interrupted")."""
 
 
+@dataclass
+class Progress:
+    """What an episode has done so far; ``leg_*`` count since the caller last reset them
+    (a GOAT subgoal)."""
+
+    steps: int = 0
+    path: float = 0.0
+    leg_steps: int = 0
+    leg_path: float = 0.0
+    records: list[StepRecord] = field(default_factory=list)
+
+    def new_leg(self) -> None:
+        self.leg_steps, self.leg_path = 0, 0.0
+
+
+def drive(env: NavEnv, agent: Agent, obs: Observation, task: Task,
+          observers: Sequence[EpisodeObserver], progress: Progress, *,
+          keep_records: bool) -> tuple[str, Observation, dict[str, Any] | None]:
+    """Step the agent on ``task`` until it stops (``agent_stop``, with the last step's info),
+    the env's step limit ends it (``max_steps``) or the VLM budget does (``vlm_budget``)."""
+    while True:
+        seen = as_logged(obs)
+        for observer in observers:
+            observer.on_observation(seen)
+        try:
+            decision = agent.step(seen, task)
+        except BudgetExhausted:
+            return "vlm_budget", obs, None
+        obs, _, terminated, truncated, info = env.step(decision.action)
+        progress.steps += 1
+        progress.leg_steps += 1
+        progress.path += info["moved"]
+        progress.leg_path += info["moved"]
+        record = StepRecord(seen, decision, info)
+        for observer in observers:
+            observer.on_step(record)
+        if keep_records:
+            progress.records.append(record)
+        if terminated:
+            return "agent_stop", obs, info
+        if truncated:
+            return "max_steps", obs, info
+
+
 def run_episode(env: NavEnv, agent: Agent, index: int, *,
                 observers: Sequence[EpisodeObserver] = (),
                 keep_records: bool = True, episode: Episode | None = None) -> EpisodeResult:
     """Run episode ``index`` of the env's house (or the given ``episode``) to its end."""
     obs, info = env.reset(seed=index, options={"episode": episode} if episode else None)
-    episode: Episode = info["episode"]
+    episode = info["episode"]
+    assert episode is not None
     for observer in observers:
         observer.on_start(episode)
     agent.reset(episode.task, seed=episode.seed)
-    path = 0.0
-    records: list[StepRecord] = []
-    stop_reason = "max_steps"
+    done = Progress()
     success, found = False, None
-    steps = 0
     try:
-        while True:
-            seen = as_logged(obs)
-            for observer in observers:
-                observer.on_observation(seen)
-            try:
-                decision = agent.step(seen, episode.task)
-            except BudgetExhausted:
-                stop_reason = "vlm_budget"
-                break
-            obs, _, terminated, truncated, info = env.step(decision.action)
-            steps += 1
-            path += info["moved"]
-            record = StepRecord(seen, decision, info)
-            for observer in observers:
-                observer.on_step(record)
-            if keep_records:
-                records.append(record)
-            if terminated:
-                stop_reason = "agent_stop"
-                success, found = bool(info["success"]), info["found_object"]
-                break
-            if truncated:
-                break
+        stop_reason, _, last = drive(env, agent, obs, episode.task, observers, done,
+                                     keep_records=keep_records)
     except KeyboardInterrupt:
-        result = _result(episode, False, path, steps, "interrupted", env, None, records)
+        result = _result(episode, False, done, "interrupted", env, None)
         for observer in observers:
             observer.on_end(result)
         raise
-    result = _result(episode, success, path, steps, stop_reason, env, found, records)
+    if stop_reason == "agent_stop" and last is not None:
+        success, found = bool(last["success"]), last["found_object"]
+    result = _result(episode, success, done, stop_reason, env, found)
     for observer in observers:
         observer.on_end(result)
     return result
 
 
-def _result(episode: Episode, success: bool, path: float, steps: int, stop_reason: str,
-            env: NavEnv, found: int | None, records: list[StepRecord]) -> EpisodeResult:
+def _result(episode: Episode, success: bool, done: Progress, stop_reason: str,
+            env: NavEnv, found: int | None) -> EpisodeResult:
     return EpisodeResult(episode=episode, success=success,
-                         spl=spl(success, episode.geodesic_distance, path), path_length=path,
-                         steps=steps, stop_reason=stop_reason, final_pose=env.pose.to_dict(),
-                         found_object=found, records=records)
+                         spl=spl(success, episode.geodesic_distance, done.path),
+                         path_length=done.path, steps=done.steps, stop_reason=stop_reason,
+                         final_pose=env.pose.to_dict(), found_object=found,
+                         records=done.records)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, TypeVar
 
 from doraemon_replay.agent.core import Agent
 from doraemon_replay.config import Config, standin_label
@@ -98,23 +98,42 @@ def record_episode(job: RecordJob) -> dict[str, Any]:
         got.release()
 
 
+class _Job(Protocol):
+    out_dir: str
+    vlm: str
+    vlm_model: str | None
+    vlm_base_url: str | None
+    cache_mode: str
+    embedder: str
+    overwrite: bool
+
+
+R = TypeVar("R", bound=McapRecorder)
+
+
+def recorder_and_agent(job: _Job, config: Config, env: NavEnv, kind: type[R], *,
+                       timing: bool = False) -> tuple[R, Agent]:
+    """The job's recorder (of ``kind``) and the agent it records, answered by the job's VLM
+    through the response cache, whose records reach the log as they are answered."""
+    backend = make_backend(job.vlm, config.vlm, model=job.vlm_model, base_url=job.vlm_base_url)
+    model = str(getattr(backend, "model", "") or job.vlm)
+    emb = embedder(job.embedder) if config.ablation.dorsal_stream else None
+    recorder = kind(Path(job.out_dir), config=config, house=env.house,
+                    vlm_backend=backend_label(config), vlm_model=model,
+                    embedder=emb.name if emb else "none", overwrite=job.overwrite, timing=timing)
+    vlm = CachedVlm(backend, mode=job.cache_mode, sink=recorder.vlm_sink,  # type: ignore[arg-type]
+                    budget=Budget.from_config(config.vlm))
+    # Every sim frame carries its perception (what a detector sees); only the stand-in
+    # reads it, and it lets a later what-if answer changed requests with the stand-in.
+    return recorder, Agent(config, vlm, emb, model=model, labels=detector_labels(env.spec))
+
+
 def _record_claimed(job: RecordJob) -> dict[str, Any]:
     recorder: McapRecorder | None = None
     try:
         config = Config.from_dict(job.config)
         env = _env(job.house_seed, config)
-        backend = make_backend(job.vlm, config.vlm, model=job.vlm_model, base_url=job.vlm_base_url)
-        model = str(getattr(backend, "model", "") or job.vlm)
-        emb = embedder(job.embedder) if config.ablation.dorsal_stream else None
-        recorder = McapRecorder(Path(job.out_dir), config=config, house=env.house,
-                                vlm_backend=backend_label(config), vlm_model=model,
-                                embedder=emb.name if emb else "none", overwrite=job.overwrite,
-                                timing=job.timing)
-        vlm = CachedVlm(backend, mode=job.cache_mode, sink=recorder.vlm_sink,  # type: ignore[arg-type]
-                        budget=Budget.from_config(config.vlm))
-        # Every sim frame carries its perception (what a detector sees); only the stand-in
-        # reads it, and it lets a later what-if answer changed requests with the stand-in.
-        agent = Agent(config, vlm, emb, model=model, labels=detector_labels(env.spec))
+        recorder, agent = recorder_and_agent(job, config, env, McapRecorder, timing=job.timing)
         result = run_episode(env, agent, job.index, observers=[recorder], keep_records=False)
     except DoraemonError as exc:
         _abandon(recorder)

@@ -15,7 +15,7 @@ import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import cv2
 import numpy as np
@@ -28,6 +28,7 @@ from mcap.stream_reader import breakup_chunk
 
 from doraemon_replay.log import foxglove as fx
 from doraemon_replay.log.errors import DamagedLog, NewerSchema, NotOurLog
+from doraemon_replay.log.records import EpisodeRecord, Metadata, Record, Seeds, SubgoalRecord
 from doraemon_replay.log.schema import (
     CALIBRATION,
     DEPTH,
@@ -43,11 +44,14 @@ from doraemon_replay.log.schema import (
 )
 from doraemon_replay.log.validate import BadRecord, check_metadata, check_record
 from doraemon_replay.quantize import mm_to_depth
-from doraemon_replay.types import CameraIntrinsics, Observation, Pose
+from doraemon_replay.types import CameraIntrinsics, Observation, Pose, Task
+
+if TYPE_CHECKING:
+    from doraemon_replay.config import Config
+    from doraemon_replay.world.spec import HouseSpec
 
 MAGIC = b"\x89MCAP0\r\n"
-JSON_FIELDS = ("config", "house", "episode", "task", "seeds", "vlm", "camera", "robot",
-               "provenance", "ablation")
+R = TypeVar("R", bound=Record)
 READ_ERRORS: tuple[type[BaseException], ...] = (McapError, struct.error, EOFError, ValueError,
                                                 KeyError, IndexError, OSError)
 try:  # zstd and lz4 decompression errors are their own types
@@ -127,15 +131,9 @@ class EpisodeLog:
                               f"({SCHEMA_VERSION}); it was written by doraemon-replay "
                               f"{raw.get('toolkit_version', '?')}: upgrade to that version or newer")
         self.raw_metadata = raw
-        self.metadata: dict[str, Any] = {}
-        for key, value in raw.items():
-            if key in JSON_FIELDS:
-                try:
-                    self.metadata[key] = json.loads(value)
-                except json.JSONDecodeError:
-                    self.metadata[key] = value
-            else:
-                self.metadata[key] = value
+        # The decoded strings, for inspection; code reads the typed ``meta`` and its accessors.
+        self.metadata: dict[str, Any] = Metadata.decode(raw)
+        self.meta = Metadata.from_json(self.metadata)
         self._schemas = {sid: s.name for sid, s in summary.schemas.items()}
         if validate:
             try:
@@ -153,13 +151,61 @@ class EpisodeLog:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    # -- the metadata, typed ---------------------------------------------------------------
     @property
     def source(self) -> str:
-        return str(self.metadata.get("source", "sim"))
+        return self.meta.source
 
     @property
     def recovered(self) -> bool:
-        return str(self.metadata.get("recovered", "false")) == "true"
+        return self.meta.recovered
+
+    @property
+    def config(self) -> Config:
+        """The agent config the log was recorded with (the default config when it holds none,
+        as a robot bag's import)"""
+        return self.meta.config_or_default()
+
+    @property
+    def logged_config(self) -> Config | None:
+        """The recorded agent config, or None when the log holds none."""
+        return self.meta.logged_config()
+
+    @property
+    def task(self) -> Task | None:
+        """The task the agent served (a GOAT log: its first subgoal's); None without one."""
+        return self.meta.task_of()
+
+    @property
+    def seeds(self) -> Seeds:
+        return self.meta.seeds_of()
+
+    @property
+    def house(self) -> HouseSpec | None:
+        """The house of a sim log (None for a robot's); a malformed spec is a BadRecord."""
+        try:
+            return self.meta.house_spec()
+        except ValueError as exc:
+            raise BadRecord(f"{self.path}: the metadata's house spec is malformed ({exc}); "
+                            "'doraemon doctor' lists what is wrong") from None
+
+    @property
+    def goal_ids(self) -> list[int]:
+        """The target objects of a sim episode (empty for a robot's)."""
+        return self.meta.goal_ids()
+
+    @property
+    def goat_tasks(self) -> list[dict[str, Any]]:
+        """A GOAT log's subgoal sequence (metadata ``tasks``); empty for an ObjectNav log."""
+        return self.meta.goat_tasks()
+
+    @property
+    def is_goat(self) -> bool:
+        return self.meta.is_goat
+
+    @property
+    def embedder(self) -> str | None:
+        return self.meta.embedder
 
     def topics(self) -> dict[str, int]:
         """Message count per topic (from the summary's statistics)."""
@@ -208,6 +254,20 @@ class EpisodeLog:
                 if isinstance(record, McapMessage) and (ids is None or record.channel_id in ids):
                     channel = summary.channels[record.channel_id]
                     yield summary.schemas.get(channel.schema_id), channel, record
+
+    def records(self, kind: type[R]) -> Iterator[R]:
+        """The records of one type (``log.records(StepRecord)``), in file order."""
+        for m in self.messages([kind.TOPIC]):
+            yield kind.from_json(m.data)
+
+    def episode_record(self) -> EpisodeRecord | None:
+        """The ``/doraemon/episode`` record (None in a log cut before its end)."""
+        data = self.episode()
+        return EpisodeRecord.from_json(data) if data is not None else None
+
+    def subgoal_records(self) -> list[SubgoalRecord]:
+        """A GOAT log's subgoal records by index (a crashed log lacks its last ones)."""
+        return sorted(self.records(SubgoalRecord), key=lambda rec: rec.index)
 
     def steps(self) -> Iterator[dict[str, Any]]:
         for m in self.messages([STEP]):

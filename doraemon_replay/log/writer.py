@@ -10,12 +10,11 @@ recorder killed at any moment leaves every completed step recoverable.
 
 from __future__ import annotations
 
-import base64
 import json
 import os
 import queue
 import threading
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import IO, Any
 
@@ -26,11 +25,10 @@ from mcap_protobuf.schema import build_file_descriptor_set
 
 from doraemon_replay import __version__
 from doraemon_replay.log import foxglove as fx
+from doraemon_replay.log.records import JSON_SCHEMAS, EmbeddingRecord, Metadata, Record, schema_bytes
 from doraemon_replay.log.schema import (
     CALIBRATION,
     DEPTH,
-    EMBEDDING,
-    JSON_SCHEMAS,
     LOG,
     METADATA_NAME,
     POSE,
@@ -40,7 +38,6 @@ from doraemon_replay.log.schema import (
     SCENE,
     SEGMENTATION,
     TF,
-    schema_bytes,
 )
 from doraemon_replay.outputs import (
     OutputExists,
@@ -71,15 +68,9 @@ def dumps(payload: dict[str, Any]) -> bytes:
     return json.dumps(payload, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
 
 
-def embedding_payload(node: int, vector: np.ndarray, text: str) -> dict[str, Any]:
-    """``node`` -1 is the retrieval query; ``text`` is exactly what was embedded."""
-    v = np.ascontiguousarray(vector, dtype="<f4")
-    return {"node": int(node), "dim": int(v.size), "dtype": "float32", "text": text,
-            "data_b64": base64.b64encode(v.tobytes()).decode("ascii")}
-
-
-def embedding_from(payload: dict[str, Any]) -> np.ndarray:
-    return np.frombuffer(base64.b64decode(payload["data_b64"]), dtype="<f4").astype(np.float32)
+def embedding_from(payload: Mapping[str, Any]) -> np.ndarray:
+    """The exact vector of an ``/doraemon/embedding`` record."""
+    return EmbeddingRecord.from_json(payload).vector()
 
 
 def _open_partial(path: Path, *, overwrite: bool) -> Path:
@@ -104,16 +95,18 @@ def _surfaced(partial: Path, exc: BaseException) -> BaseException:
 class LogWriter:
     """One MCAP episode log. Use as a context manager or call :meth:`close`."""
 
-    def __init__(self, path: str | Path, metadata: dict[str, str], *, overwrite: bool = False,
-                 extra_topics: Iterable[str] = ()) -> None:
+    def __init__(self, path: str | Path, metadata: Metadata | Mapping[str, str], *,
+                 overwrite: bool = False, extra_topics: Iterable[str] = ()) -> None:
+        """``metadata``: the record (a new log) or its MCAP strings as read (a copy)."""
         self.path = Path(path)
+        strings = metadata.to_mcap() if isinstance(metadata, Metadata) else dict(metadata)
         # Written as NAME.partial and renamed on close: NAME never holds an unfinished log.
         self.partial = _open_partial(self.path, overwrite=overwrite)
         self._fh: IO[bytes] = self.partial.open("wb")
         self._mcap = Writer(self._fh, compression=CompressionType.ZSTD, index_types=IndexType.ALL,
                             enable_crcs=True, enable_data_crcs=True)
         self._mcap.start(profile=PROFILE, library=LIBRARY)
-        self._mcap.add_metadata(METADATA_NAME, dict(sorted(metadata.items())))
+        self._mcap.add_metadata(METADATA_NAME, dict(sorted(strings.items())))
         self._channels: dict[str, int] = {}
         self._sequence: dict[str, int] = {}
         schema_ids: dict[str, int] = {}
@@ -159,8 +152,9 @@ class LogWriter:
     def json(self, topic: str, t_ns: int, payload: dict[str, Any]) -> None:
         self._put(("json", topic, t_ns, payload))
 
-    def embedding(self, t_ns: int, node: int, vector: np.ndarray, text: str) -> None:
-        self._put(("json", EMBEDDING, t_ns, embedding_payload(node, vector, text)))
+    def record(self, t_ns: int, record: Record) -> None:
+        """Queue one of our records on its topic."""
+        self._put(("json", record.TOPIC, t_ns, record.to_json()))
 
     def end_step(self) -> None:
         """Finish the chunk and flush: everything queued so far becomes recoverable."""

@@ -8,18 +8,22 @@ detector run along the recorded path; nothing is driven.
 
 from __future__ import annotations
 
-import json
+import dataclasses
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from doraemon_replay.agent.core import Agent
-from doraemon_replay.config import Config, apply_overrides
+from doraemon_replay.config import apply_overrides
 from doraemon_replay.embedders import make_embedder
 from doraemon_replay.errors import InputError
 from doraemon_replay.log.reader import EpisodeLog
-from doraemon_replay.log.schema import EPISODE, MEMORY, STEP, VLM
+from doraemon_replay.log.records import (
+    EpisodeRecord,
+    StepRecord,
+    VlmRecord,
+    step_record,
+    write_decision,
+)
 from doraemon_replay.log.writer import LogWriter
 from doraemon_replay.quantize import depth_to_mm
 from doraemon_replay.types import Task
@@ -41,63 +45,51 @@ def agent_pass(path: str | Path, out: str | Path, *, task: str | None, vlm: str 
     if out.resolve() == path.resolve():
         raise InputError(f"{out} is the input log; the agent pass writes a new one")
     with EpisodeLog(path) as log:
-        meta = dict(log.raw_metadata)
-        logged_task = (log.metadata.get("task") or {}).get("category") if isinstance(
-            log.metadata.get("task"), dict) else None
-        category = task or logged_task
+        logged_task = log.task
+        category = task or (logged_task.category if logged_task else None)
         if not category:
             raise InputError(f"{path}: name the task the memory should serve: --task CATEGORY")
-        base = log.metadata.get("config")
-        config = apply_overrides(Config.from_dict(base) if isinstance(base, dict) else Config(),
-                                 overrides or [])
+        config = apply_overrides(log.config, overrides or [])
         vlm = OLD_NAMES.get(vlm, vlm)
         config = apply_overrides(config, [f"vlm.backend={vlm}"])
         backend = make_backend(vlm, config.vlm, model=vlm_model, base_url=vlm_base_url)
         model = str(getattr(backend, "model", "") or vlm)
         label = str(getattr(backend, "name", vlm)) if vlm == "standin" else vlm
         emb = make_embedder(embedder)
-        meta.update({"config": config.to_json(), "config_hash": config.hash(),
-                     "task": json.dumps({"category": category, "instruction": None}),
-                     "vlm": json.dumps({"backend": label, "model": model,
-                                        "note": STANDIN_NOTE if vlm == "standin" else "live VLM"}),
-                     "embedder": emb.name, "agent_pass": "true", "agent_pass_of": path.name})
+        meta = log.meta.with_(
+            config=config.to_dict(), config_hash=config.hash(),
+            task={"category": category, "instruction": None},
+            vlm={"backend": label, "model": model,
+                 "note": STANDIN_NOTE if vlm == "standin" else "live VLM"},
+            embedder=emb.name, agent_pass="true", agent_pass_of=path.name)
         writer = LogWriter(out, meta, overwrite=force)
         t_now = [0]
         cached = CachedVlm(backend, mode="record",
-                           sink=lambda r: writer.json(VLM, t_now[0], r))
+                           sink=lambda r: writer.record(t_now[0], VlmRecord.from_json(r)))
         agent = Agent(config, cached, emb, model=model)
-        agent.reset(Task(category), seed=int((log.metadata.get("seeds") or {}).get(
-            "episode_seed", 0)) if isinstance(log.metadata.get("seeds"), dict) else 0)
-        steps = 0
+        agent.reset(Task(category), seed=log.seeds.episode_seed or 0)
+        steps, path_length = 0, 0.0
         try:
             for step, obs in log.frames(segmentation=False):
                 t_now[0] = obs.t_ns
                 writer.robot_frame(obs.t_ns, obs.pose, rgb=obs.rgb, depth_mm=depth_to_mm(obs.depth),
                                    intrinsics=obs.intrinsics, t_world_camera=obs.t_world_camera)
                 d = agent.perceive(obs, Task(category))
-                if d.query:
-                    writer.embedding(obs.t_ns, -1, np.asarray(d.query["embedding"], np.float32),
-                                     d.query["text"])
-                if d.memory_added:
-                    node = d.memory_added
-                    writer.json(MEMORY, obs.t_ns, {"kind": "node", "step": d.step, "node": {
-                        k: v for k, v in node.items() if k != "embedding"}})
-                    writer.embedding(obs.t_ns, int(node["id"]),
-                                     np.asarray(node["embedding"], np.float32),
-                                     str(node["embedded_text"]))
-                if d.rebuild:
-                    writer.json(MEMORY, obs.t_ns, {"kind": "rebuild", "step": d.step,
-                                                   "tree": d.rebuild})
-                logged = d.as_logged()
-                writer.json(STEP, obs.t_ns, {**step, "stuck": logged["stuck"],
-                                             "retrieval": logged["retrieval"], "decision": logged})
+                write_decision(writer, obs.t_ns, d)
+                rec = StepRecord.from_json(step)
+                mine = step_record(step=rec.step, t_ns=rec.t_ns, pose=obs.pose, decision=d)
+                writer.record(obs.t_ns, dataclasses.replace(
+                    rec, stuck=mine.stuck, retrieval=mine.retrieval, decision=mine.decision))
+                path_length += rec.moved or 0.0
                 writer.end_step()
                 steps += 1
             if steps == 0:
                 raise InputError(f"{path}: the agent pass needs camera images (RGB and depth); "
                                  "this log has none")
-            episode = log.episode() or {}
-            writer.json(EPISODE, t_now[0], {**episode, "target": category})
+            # A robot log cut before its end has no episode record: its steps stand for it.
+            episode = log.episode_record() or EpisodeRecord(
+                steps=steps, stop_reason="unknown", path_length=path_length)
+            writer.record(t_now[0], dataclasses.replace(episode, target=category))
         except BaseException:
             writer.abandon()
             writer.partial.unlink(missing_ok=True)

@@ -1,0 +1,310 @@
+"""The field rules of our JSON records: each one checks a value and states its JSON Schema.
+
+A record's dataclass (:mod:`doraemon_replay.log.records`) names one rule per
+field; the reader's validation and the JSON Schema that a new log carries are
+both derived from those rules, so the two can never disagree. The rules are
+the documented schemas plus what the readers rely on: every number is finite
+and within physical bounds, every list has the shape its consumers index.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import math
+from collections.abc import Mapping
+from typing import Any
+
+MAX_INT = 2**63 - 1  # MCAP times and our seeds are 64-bit
+MAX_STEP = 10**9
+MAX_COORD = 1e6  # metres; anything further is not a house or a robot's run
+MAX_NUMBER = 1e15  # scores, tokens, latencies: finite and below this
+MAX_EMBEDDING_DIM = 1 << 16
+
+
+class Bad(Exception):
+    """A rule broken at ``where`` (a dotted field path)."""
+
+    def __init__(self, where: str, what: str) -> None:
+        super().__init__(f"{where}: {what}" if where else what)
+
+
+def describe(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, int):
+        return f"{value}" if abs(value) < 10**12 else "a huge integer"
+    if isinstance(value, float):
+        return repr(value) if not math.isfinite(value) or abs(value) < 1e12 else "a huge number"
+    if isinstance(value, str):
+        return "a string"
+    if isinstance(value, list):
+        return "a list"
+    if isinstance(value, dict):
+        return "an object"
+    return type(value).__name__
+
+
+def join(where: str, key: str) -> str:
+    return f"{where}.{key}" if where else key
+
+
+def finite_everywhere(v: Any, where: str) -> None:
+    """Every number anywhere in ``v`` is finite and within 64 bits."""
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            raise Bad(where, f"{v!r} is not a finite number")
+        if abs(v) > MAX_NUMBER:
+            raise Bad(where, "a huge number")
+    elif isinstance(v, int) and not isinstance(v, bool):
+        if abs(v) > MAX_INT:
+            raise Bad(where, "an integer beyond 64 bits")
+    elif isinstance(v, dict):
+        for key, value in v.items():
+            finite_everywhere(value, join(where, str(key)))
+    elif isinstance(v, list):
+        for i, x in enumerate(v):
+            finite_everywhere(x, f"{where}[{i}]")
+
+
+class Rule:
+    """Checks one value (:meth:`check`) and describes it as JSON Schema (:meth:`schema`)."""
+
+    def check(self, v: Any, where: str) -> None:
+        raise NotImplementedError
+
+    def schema(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def __call__(self, v: Any, where: str) -> None:
+        self.check(v, where)
+
+
+class Integer(Rule):
+    def __init__(self, lo: int = -MAX_INT, hi: int = MAX_INT) -> None:
+        self.lo, self.hi = lo, hi
+
+    def check(self, v: Any, where: str) -> None:
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise Bad(where, f"expected an integer, got {describe(v)}")
+        if not self.lo <= v <= self.hi:
+            raise Bad(where, f"{describe(v)} is outside [{self.lo}, {self.hi}]")
+
+    def schema(self) -> dict[str, Any]:
+        return {"type": "integer", "minimum": self.lo, "maximum": self.hi}
+
+
+class Number(Rule):
+    def __init__(self, lo: float = -MAX_NUMBER, hi: float = MAX_NUMBER) -> None:
+        self.lo, self.hi = lo, hi
+
+    def check(self, v: Any, where: str) -> None:
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise Bad(where, f"expected a number, got {describe(v)}")
+        if isinstance(v, float) and not math.isfinite(v):
+            raise Bad(where, f"{v!r} is not a finite number")
+        if not self.lo <= v <= self.hi:
+            raise Bad(where, f"{describe(v)} is outside [{self.lo:g}, {self.hi:g}]")
+
+    def schema(self) -> dict[str, Any]:
+        return {"type": "number", "minimum": self.lo, "maximum": self.hi}
+
+
+class Boolean(Rule):
+    def check(self, v: Any, where: str) -> None:
+        if not isinstance(v, bool):
+            raise Bad(where, f"expected true or false, got {describe(v)}")
+
+    def schema(self) -> dict[str, Any]:
+        return {"type": "boolean"}
+
+
+class String(Rule):
+    def check(self, v: Any, where: str) -> None:
+        if not isinstance(v, str):
+            raise Bad(where, f"expected a string, got {describe(v)}")
+
+    def schema(self) -> dict[str, Any]:
+        return {"type": "string"}
+
+
+class Base64(String):
+    """A string of standard base64."""
+
+    def check(self, v: Any, where: str) -> None:
+        super().check(v, where)
+        try:
+            base64.b64decode(v, validate=True)
+        except (binascii.Error, ValueError):
+            raise Bad(where, "not valid base64") from None
+
+    def schema(self) -> dict[str, Any]:
+        return {"type": "string", "contentEncoding": "base64"}
+
+
+class OneOf(Rule):
+    def __init__(self, *values: str) -> None:
+        self.values = values
+
+    def check(self, v: Any, where: str) -> None:
+        if not isinstance(v, str) or v not in self.values:
+            raise Bad(where, f"expected one of {', '.join(self.values)}, got {describe(v)}")
+
+    def schema(self) -> dict[str, Any]:
+        return {"enum": list(self.values)}
+
+
+class Nullable(Rule):
+    def __init__(self, inner: Rule) -> None:
+        self.inner = inner
+
+    def check(self, v: Any, where: str) -> None:
+        if v is not None:
+            self.inner.check(v, where)
+
+    def schema(self) -> dict[str, Any]:
+        return {"anyOf": [self.inner.schema(), {"type": "null"}]}
+
+
+class Anything(Rule):
+    """Any JSON value whose numbers are all finite."""
+
+    def check(self, v: Any, where: str) -> None:
+        finite_everywhere(v, where)
+
+    def schema(self) -> dict[str, Any]:
+        return {}
+
+
+class Array(Rule):
+    def __init__(self, item: Rule, *, length: int | None = None,
+                 max_length: int = 10**7) -> None:
+        self.item, self.length, self.max_length = item, length, max_length
+
+    def check(self, v: Any, where: str) -> None:
+        if not isinstance(v, list):
+            raise Bad(where, f"expected a list, got {describe(v)}")
+        if self.length is not None and len(v) != self.length:
+            raise Bad(where, f"expected {self.length} values, got {len(v)}")
+        if len(v) > self.max_length:
+            raise Bad(where, f"{len(v)} values, more than {self.max_length}")
+        for i, x in enumerate(v):
+            self.item.check(x, f"{where}[{i}]")
+
+    def schema(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"type": "array", "items": self.item.schema(),
+                               "maxItems": self.max_length}
+        if self.length is not None:
+            out["minItems"] = out["maxItems"] = self.length
+        return out
+
+
+class Obj(Rule):
+    """An object with these keys (more keys are allowed; every number anywhere is finite)."""
+
+    def __init__(self, required: Mapping[str, Rule] | None = None,
+                 optional: Mapping[str, Rule] | None = None, *, title: str | None = None,
+                 description: str | None = None,
+                 descriptions: Mapping[str, str] | None = None) -> None:
+        self.required, self.optional = dict(required or {}), dict(optional or {})
+        self.title, self.description = title, description
+        self.descriptions = dict(descriptions or {})
+
+    def check(self, v: Any, where: str) -> None:
+        if not isinstance(v, dict):
+            raise Bad(where, f"expected an object, got {describe(v)}")
+        for key, r in self.required.items():
+            if key not in v:
+                raise Bad(join(where, key), "missing")
+            r.check(v[key], join(where, key))
+        for key, r in self.optional.items():
+            if key in v:
+                r.check(v[key], join(where, key))
+        for key, value in v.items():
+            if key not in self.required and key not in self.optional:
+                finite_everywhere(value, join(where, key))
+
+    def schema(self) -> dict[str, Any]:
+        props = {}
+        for key, r in sorted((self.required | self.optional).items()):
+            props[key] = r.schema()
+            if key in self.descriptions:
+                props[key] = {**props[key], "description": self.descriptions[key]}
+        out: dict[str, Any] = {"type": "object", "properties": props}
+        if self.required:
+            out["required"] = sorted(self.required)
+        if self.title:
+            out["title"] = self.title
+        if self.description:
+            out["description"] = self.description
+        return out
+
+
+class Tagged(Rule):
+    """An object whose ``tag`` field picks the further rules it obeys (the memory record)."""
+
+    def __init__(self, base: Obj, tag: str, cases: Mapping[str, Obj]) -> None:
+        self.base, self.tag, self.cases = base, tag, dict(cases)
+
+    def check(self, v: Any, where: str) -> None:
+        self.base.check(v, where)
+        self.cases[v[self.tag]].check(v, where)
+
+    def schema(self) -> dict[str, Any]:
+        out = self.base.schema()
+        out["allOf"] = [{"if": {"properties": {self.tag: {"const": value}}},
+                         "then": case.schema()} for value, case in sorted(self.cases.items())]
+        return out
+
+
+# -- shared shapes ------------------------------------------------------------------------------
+COORD = Number(-MAX_COORD, MAX_COORD)
+ANGLE = Number(-1e3, 1e3)  # radians; unwrapped yaw grows slowly, never to thousands
+UNIT = Number(-MAX_NUMBER, MAX_NUMBER)
+POSE = Obj({"x": COORD, "y": COORD, "z": COORD, "yaw": ANGLE})
+POINT = Array(COORD, length=2)
+STEP_NO = Integer(0, MAX_STEP)
+TIME_NS = Integer(0, MAX_INT)
+BOOLEAN = Boolean()
+STRING = String()
+ANY = Anything()
+ACTION = Obj({"type": OneOf("move", "turn_around", "stop", "escape")},
+             {"r": Number(-1e3, 1e3), "theta": ANGLE})
+CANDIDATE = Obj({"id": Integer(0, 10**6), "kind": STRING},
+                {"r": Number(-1e3, 1e3), "theta": ANGLE, "r_free": Number(-1e3, 1e6),
+                 "endpoint_xy": Nullable(POINT),
+                 "endpoint_px": Nullable(Array(Number(-1e7, 1e7), length=2)),
+                 "explored": Nullable(BOOLEAN)})
+RANKED = Obj({"id": STRING, "score": UNIT},
+             {"sem": UNIT, "spa": UNIT, "key": UNIT, "time": UNIT, "level": Integer(0, 3)})
+RETRIEVAL = Obj(optional={"best": Nullable(UNIT), "ranked": Nullable(Array(RANKED)),
+                          "expanded": Nullable(Array(Array(RANKED))),
+                          "failed": Nullable(BOOLEAN)})
+STUCK = Obj(optional={k: Nullable(UNIT) for k in ("eta", "rho", "score", "area_gain")}
+            | {"flag": Nullable(BOOLEAN), "rho_infinite": Nullable(BOOLEAN),
+               "escape": Nullable(STRING)})
+ESCAPE = Obj({"kind": STRING}, {"action": Nullable(ANY)})
+FALLBACK = Obj({"reason": STRING}, {"chosen": Nullable(Integer())})
+PRECISION = Obj({"active": BOOLEAN}, {"trigger": Nullable(STRING), "step": Nullable(STEP_NO),
+                                      "off_step": Nullable(STEP_NO),
+                                      "off_reason": Nullable(STRING)})
+NODE = Obj({"id": Integer(0, 10**9), "x": COORD, "y": COORD},
+           {"neighbors": Array(Integer(0, 10**9)), "step": Nullable(STEP_NO), "yaw": ANGLE,
+            "caption": Nullable(STRING), "embedded_text": Nullable(STRING),
+            "keywords": Nullable(Array(STRING)), "target_likelihood": Nullable(UNIT)})
+TREE_NODE = Obj({"id": STRING}, {"hull": Nullable(Array(POINT)), "x": COORD, "y": COORD,
+                                 "level": Integer(0, 3), "children": Nullable(Array(STRING)),
+                                 "label": Nullable(STRING)})
+TREE = Obj({"nodes": Array(TREE_NODE)}, {"root": Nullable(STRING)})
+DECISION = Obj(optional={
+    "step": STEP_NO, "t_ns": TIME_NS, "action": Nullable(ACTION),
+    "candidates": Nullable(Array(CANDIDATE)), "chosen": Nullable(Integer(-1, 10**6)),
+    "escape": Nullable(ESCAPE), "fallback": Nullable(FALLBACK), "flags": Nullable(Array(STRING)),
+    "graph": Nullable(Obj()), "memory_added": Nullable(NODE), "pose": Nullable(POSE),
+    "precision": Nullable(PRECISION), "query": Nullable(Obj()), "retrieval": Nullable(RETRIEVAL),
+    "stop_reason": Nullable(STRING), "stop_vote": Nullable(Integer(0, 1)),
+    "stop_votes": Nullable(Array(Integer(0, 1))), "stuck": Nullable(STUCK),
+    "vlm": Nullable(Array(STRING)), "rebuild": Nullable(Obj()),
+    "precision_event": Nullable(OneOf("on", "off"))})
