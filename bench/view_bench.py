@@ -68,12 +68,10 @@ def synthetic_log(path: Path, steps: int, *, seed: int = 0) -> Path:
     """Write a valid ``steps``-step log at ``path`` (see the module docstring)."""
     with EpisodeLog(SOURCE) as src:
         raw = dict(src.raw_metadata)
-        meta = src.metadata
-    cam = meta["camera"]
-    k = CameraIntrinsics(int(cam["width"]), int(cam["height"]), float(cam["fx"]),
-                         float(cam["fy"]), float(cam["cx"]), float(cam["cy"]))
-    x0, y0, x1, y1 = meta["house"]["bounds"]
-    rooms = meta["house"]["rooms"]
+        k, house = src.camera, src.meta.house
+    assert k is not None and house is not None, f"{SOURCE} is a sim log with a camera"
+    x0, y0, x1, y1 = house["bounds"]
+    rooms = house["rooms"]
     rng = np.random.default_rng(seed)
     x, y, yaw = (x0 + x1) / 2, (y0 + y1) / 2, 0.0
     nodes: list[dict[str, Any]] = []

@@ -30,14 +30,11 @@ class Run:
 
 def read_run(path: str | Path) -> Run:
     with EpisodeLog(path) as log:
-        meta = log.metadata
-        cfg = Config.from_dict(meta["config"]) if isinstance(meta.get("config"), dict) else Config()
-        seeds = meta.get("seeds") if isinstance(meta.get("seeds"), dict) else {}
+        cfg, seeds = log.config, log.seeds
         actions = tuple(json.dumps(s.get("action"), sort_keys=True) for s in log.steps())
         prompts = tuple(str(m.data.get("prompt")) for m in log.messages([VLM])
                         if isinstance(m.data, dict) and m.data.get("role") == "exec")
-    return Run(Path(path), (seeds.get("house_seed"), seeds.get("episode_index")), cfg, actions,
-               prompts)
+    return Run(Path(path), (seeds.house_seed, seeds.episode_index), cfg, actions, prompts)
 
 
 def action_changes(paths: Iterable[str | Path]) -> list[dict[str, Any]]:

@@ -84,26 +84,19 @@ def _png_depth(log: EpisodeLog) -> bool:
 
 
 def log_config(log: EpisodeLog) -> Config:
-    cfg = log.metadata.get("config")
-    return Config.from_dict(cfg) if isinstance(cfg, dict) else Config()
+    return log.config
 
 
 def metadata_columns(log: EpisodeLog) -> dict[str, Any]:
-    meta = log.metadata
-    ep = meta.get("episode") if isinstance(meta.get("episode"), dict) else {}
-    vlm = meta.get("vlm") if isinstance(meta.get("vlm"), dict) else {}
-    seeds = meta.get("seeds") if isinstance(meta.get("seeds"), dict) else {}
-    task = meta.get("task") if isinstance(meta.get("task"), dict) else {}
-    abl = meta.get("ablation") if isinstance(meta.get("ablation"), dict) else {}
+    meta, seeds, task = log.meta, log.seeds, log.task
     return {
         "log": log.path.name, "source": log.source,
-        "house_seed": seeds.get("house_seed", ep.get("house_seed")),
-        "episode": seeds.get("episode_index", ep.get("index")),
-        "target": task.get("category"), "vlm_backend": vlm.get("backend"),
-        "vlm_model": vlm.get("model"), "embedder": meta.get("embedder"),
-        "config_hash": meta.get("config_hash"), "preset": meta.get("preset"),
+        "house_seed": seeds.house_seed, "episode": seeds.episode_index,
+        "target": task.category if task else None, "vlm_backend": meta.vlm_backend,
+        "vlm_model": meta.vlm_model, "embedder": meta.embedder,
+        "config_hash": meta.config_hash, "preset": meta.preset,
         "recovered": log.recovered,
-        **{f"ablation_{k}": v for k, v in abl.items()},
+        **{f"ablation_{k}": v for k, v in (meta.ablation or {}).items()},
     }
 
 
@@ -136,11 +129,7 @@ def evaluate_row(path: str | Path, *,
         res = evaluate_episode(eval_steps(log, needs), episode, cfg, measures,
                                context=log.metadata)
         row = metadata_columns(log)
-        ep_meta = log.metadata.get("episode") if isinstance(log.metadata.get("episode"), dict) \
-            else {}
-        plot_meta = {"house": log.metadata.get("house") if isinstance(log.metadata.get("house"),
-                                                                       dict) else None,
-                     "goal_ids": list(ep_meta.get("goal_ids", [])),
+        plot_meta = {"house": log.meta.house, "goal_ids": log.goal_ids,
                      "stuck_threshold": cfg.stuck.score_threshold}
     stuck, vlm, ret = res["stuck"], res["vlm"], res["retrieval"]
     row.update({

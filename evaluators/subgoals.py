@@ -35,19 +35,17 @@ def subgoal_rows(path: str | Path) -> list[dict[str, Any]]:
     path = Path(path)
     with EpisodeLog(path) as log:
         cfg = log_config(log)
-        meta = log.metadata
-        seeds = meta.get("seeds") if isinstance(meta.get("seeds"), dict) else {}
-        vlm = meta.get("vlm") if isinstance(meta.get("vlm"), dict) else {}
-        common = {"log": path.name, "house_seed": seeds.get("house_seed"),
-                  "episode": seeds.get("episode_index"), "vlm_backend": vlm.get("backend")}
+        seeds = log.seeds
+        common = {"log": path.name, "house_seed": seeds.house_seed,
+                  "episode": seeds.episode_index, "vlm_backend": log.vlm_backend}
         goat = is_goat(log)
         if goat:
             subs = subgoal_records(log)
         else:
             ep = log.episode() or {}
-            task = meta.get("task") if isinstance(meta.get("task"), dict) else {}
+            task = log.task
             subs = [{"index": 0, "kind": "category",
-                     "goal": str(task.get("category") or ep.get("target") or ""),
+                     "goal": str((task.category if task else None) or ep.get("target") or ""),
                      "success": ep.get("success"), "spl": ep.get("spl"),
                      "steps": ep.get("steps"), "path_length": ep.get("path_length"),
                      "geodesic_distance": ep.get("geodesic_distance"),
@@ -62,7 +60,7 @@ def subgoal_rows(path: str | Path) -> list[dict[str, Any]]:
                     node_subgoal[f"L3:{m['node']['id']}"] = k
             if k not in stats:
                 stats[k] = RetrievalStats(cfg)
-                stats[k].reset(None, meta)
+                stats[k].reset(None, log.metadata)
                 # Nodes of earlier subgoals are known to every later subgoal's measure.
                 for prev in stats.values():
                     stats[k].nodes.update(prev.nodes)

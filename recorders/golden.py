@@ -141,12 +141,12 @@ def _short(value: Any, n: int = 80) -> str:
     return text if len(text) <= n else text[: n - 3] + "..."
 
 
-def _backend_of(metadata: dict[str, Any], vlm: str | None) -> str:
+def _backend_of(logged_backend: str | None, vlm: str | None) -> str:
     from doraemon_replay.vlm.backends import BACKENDS
 
     if vlm is not None:
         return vlm
-    logged = str((metadata.get("vlm") or {}).get("backend", "standin")).split(":")[0]
+    logged = (logged_backend or "standin").split(":")[0]
     # standin:<profile> (and the old oracle) re-record with the stand-in; its profile comes
     # from the log's own config (vlm.standin).
     return logged if logged in BACKENDS else "standin"
@@ -161,10 +161,10 @@ def _refresh_one(old: Path, staging: Path, *, vlm: str | None, vlm_model: str | 
     outcome = Outcome(old.name, "failed", sha256_of(old))
     try:
         with EpisodeLog(old) as log:
-            metadata = dict(log.metadata)
-            source = log.source
+            source, backend = log.source, log.vlm_backend
+            has_house = log.meta.house is not None
         outcome.before = metrics_of(old)
-        if source != "sim" or not isinstance(metadata.get("house"), dict):
+        if source != "sim" or not has_house:
             report = replay_log(old)
             outcome.how = "replayed"
             outcome.note = f"a {source} log: no house to re-record, replayed instead"
@@ -174,7 +174,7 @@ def _refresh_one(old: Path, staging: Path, *, vlm: str | None, vlm_model: str | 
             return outcome
         work = staging / _WORK
         shutil.rmtree(work, ignore_errors=True)
-        new, _ = resim(old, work, cache_mode="fallback", vlm=_backend_of(metadata, vlm),
+        new, _ = resim(old, work, cache_mode="fallback", vlm=_backend_of(backend, vlm),
                        vlm_model=vlm_model, vlm_base_url=vlm_base_url, force=True)
         staged = staging / old.name
         new.replace(staged)

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
 
 from doraemon_replay.agent.core import Agent
 from doraemon_replay.errors import InputError
@@ -16,10 +15,7 @@ from doraemon_replay.sim.build import compile_house
 from doraemon_replay.sim.env import NavEnv
 from doraemon_replay.vlm.backends import make_backend
 from doraemon_replay.vlm.cache import CachedVlm, ResponseCache
-from doraemon_replay.world.episodes import Episode
-from doraemon_replay.world.goat import GoatEpisode
 from doraemon_replay.world.parts import detector_labels
-from doraemon_replay.world.spec import HouseSpec
 from recorders.goat_record import GoatRecorder, goat_log_name
 from recorders.goat_runner import run_goat_episode
 from recorders.mcap_recorder import McapRecorder, log_name
@@ -32,14 +28,13 @@ def resim(path: str | Path, out_dir: str | Path, *, overrides: Iterable[str] = (
           vlm_base_url: str | None = None, force: bool = False) -> tuple[Path, EpisodeResult]:
     path, out_dir = Path(path), Path(out_dir)
     with EpisodeLog(path) as log:
-        meta: dict[str, Any] = log.metadata
-        if log.source != "sim" or not isinstance(meta.get("house"), dict):
+        spec, episode = log.house, log.sim_episode
+        if log.source != "sim" or spec is None or episode is None:
             raise InputError(f"{path}: a {log.source} log has no house to rebuild; resim takes "
                              "sim logs only")
+        goat = log.goat_episode
+        backend_label, embedder_name = log.vlm_backend or "standin", log.embedder or "none"
         rb = rebuild(log, overrides)
-    spec = HouseSpec.from_dict(meta["house"])
-    episode = Episode.from_dict(meta["episode"])
-    goat = GoatEpisode.from_dict(meta["episode"]) if meta.get("task_kind") == "goat" else None
     target = out_dir / (goat_log_name(goat, rb.config) if goat else log_name(episode, rb.config))
     if target.resolve() == path.resolve():
         raise InputError(f"{target} is the input log; choose another --out folder")
@@ -54,11 +49,9 @@ def resim(path: str | Path, out_dir: str | Path, *, overrides: Iterable[str] = (
         if rb.embedder is not None:
             rb.embedder.fallback = load_embedder("minilm")
     env = NavEnv(compile_house(spec, rb.config.sim), rb.config)
-    vlm_meta = meta.get("vlm") or {}
     recorder = (GoatRecorder if goat else McapRecorder)(out_dir, config=rb.config, house=env.house,
-                            vlm_backend=str(vlm_meta.get("backend", "standin")),
-                            vlm_model=rb.model, embedder=str(meta.get("embedder", "none")),
-                            overwrite=force)
+                            vlm_backend=backend_label, vlm_model=rb.model,
+                            embedder=embedder_name, overwrite=force)
     cached = CachedVlm(backend, ResponseCache(rb.vlm_records), mode=cache_mode,  # type: ignore[arg-type]
                        sink=recorder.vlm_sink)
     agent = Agent(rb.config, cached, rb.embedder, model=rb.model, labels=detector_labels(spec))

@@ -164,9 +164,9 @@ def test_a_ros2_bag_is_not_ours():
 
 
 def test_a_newer_schema_is_refused_by_name(tmp_path, recorded, monkeypatch):
-    import recorders.mcap_recorder as mr
+    import doraemon_replay.log.schema as schema
 
-    monkeypatch.setattr(mr, "SCHEMA_VERSION", "2.0")
+    monkeypatch.setattr(schema, "SCHEMA_VERSION", "2.0")  # what Metadata.of writes
     newer, _ = record(tmp_path, overrides=["sim.max_steps=2"])
     with pytest.raises(NewerSchema, match=r"2\.0 is newer.*doraemon-replay"):
         EpisodeLog(newer)

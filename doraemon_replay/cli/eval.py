@@ -227,8 +227,7 @@ def _fill_setting_columns(rows: Any, paths: list[str]) -> Any:
         if not rows.loc[i, missing].isna().any():
             continue
         with EpisodeLog(path) as log:
-            cfg = Config.from_dict(log.metadata["config"]) if isinstance(
-                log.metadata.get("config"), dict) else Config()
+            cfg = log.config
         for k in missing:
             if rows.at[i, k] is None or rows.at[i, k] != rows.at[i, k]:
                 rows.at[i, k] = get_value(cfg, k)

@@ -73,8 +73,8 @@ def check(path: str | Path) -> Verdict:
     v = Verdict(path, "healthy")
     with log:
         if log.recovered:
-            lacks = log.metadata.get("recovered_lacks", "")
-            v.notes.append(f"recovered from {log.metadata.get('recovered_from', '?')}"
+            lacks = log.meta.note("recovered_lacks")
+            v.notes.append(f"recovered from {log.meta.note('recovered_from', '?')}"
                            + (f"; lacks: {lacks}" if lacks else ""))
         v.problems += [f"bad {p}" for p in metadata_problems(log.metadata)]
         expected = 0
@@ -110,7 +110,7 @@ def check(path: str | Path) -> Verdict:
             v.problems.append(str(exc))
         if episode is None and not log.recovered:
             v.problems.append("no episode record (/doraemon/episode): the recorder did not finish")
-        v.notes.append(f"{images} images decoded; schema {log.metadata.get('schema_version')}; "
+        v.notes.append(f"{images} images decoded; schema {log.meta.schema_version}; "
                        f"source {log.source}")
     if v.problems:
         v.status = "damaged"
@@ -222,7 +222,7 @@ def recover(path: str | Path, out: str | Path, *, force: bool = False) -> tuple[
                 if m.channel_id in cid_map:
                     w.add_message(cid_map[m.channel_id], log_time=m.log_time, data=m.data,
                                   publish_time=m.publish_time, sequence=m.sequence)
-            w.finish()
+            w.finish()  # type: ignore[no-untyped-call]
     return len(step_times), lacks
 
 

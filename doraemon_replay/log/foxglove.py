@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from typing import Any, cast
 
 import numpy as np
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
@@ -28,7 +29,11 @@ from doraemon_replay.log.schema import FRAME_BASE, FRAME_CAMERA, FRAME_WORLD
 from doraemon_replay.types import CameraIntrinsics, Pose
 from doraemon_replay.world.parts import Part
 
-MESSAGE_TYPES = {
+__all__ = ["MESSAGE_TYPES", "MONO16", "CompressedImage", "RawImage", "calibration", "image",
+           "log_line", "matrix_quaternion", "pose_in_frame", "raw_image", "scene", "stamp",
+           "transforms", "yaw_quaternion"]
+
+MESSAGE_TYPES: dict[str, Any] = {  # the generated protobuf classes are untyped
     "foxglove.CompressedImage": CompressedImage, "foxglove.CameraCalibration": CameraCalibration,
     "foxglove.FrameTransforms": FrameTransforms, "foxglove.PoseInFrame": PoseInFrame,
     "foxglove.SceneUpdate": SceneUpdate, "foxglove.Log": Log, "foxglove.RawImage": RawImage,
@@ -143,4 +148,5 @@ def scene(t_ns: int, parts: Iterable[Part], highlight: set[int]) -> SceneUpdate:
 
 
 def log_line(t_ns: int, message: str, *, level: int = 2) -> Log:
-    return Log(timestamp=stamp(t_ns), level=level, message=message, name="doraemon")
+    return Log(timestamp=stamp(t_ns), level=cast("Log.Level.ValueType", level), message=message,
+               name="doraemon")

@@ -48,6 +48,8 @@ from doraemon_replay.types import CameraIntrinsics, Observation, Pose, Task
 
 if TYPE_CHECKING:
     from doraemon_replay.config import Config
+    from doraemon_replay.world.episodes import Episode
+    from doraemon_replay.world.goat import GoatEpisode
     from doraemon_replay.world.spec import HouseSpec
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -188,6 +190,30 @@ class EpisodeLog:
         except ValueError as exc:
             raise BadRecord(f"{self.path}: the metadata's house spec is malformed ({exc}); "
                             "'doraemon doctor' lists what is wrong") from None
+
+    @property
+    def sim_episode(self) -> Episode | None:
+        """The sim episode the log records (None for a robot's)."""
+        return self.meta.sim_episode()
+
+    @property
+    def goat_episode(self) -> GoatEpisode | None:
+        """A GOAT log's lifelong episode (None for any other log)."""
+        return self.meta.goat_episode()
+
+    @property
+    def vlm_backend(self) -> str | None:
+        """The VLM backend's label as recorded (``standin:<profile>``, ``gemini``, ...)."""
+        return self.meta.vlm_backend
+
+    @property
+    def vlm_model(self) -> str | None:
+        return self.meta.vlm_model
+
+    @property
+    def camera(self) -> CameraIntrinsics | None:
+        """The camera intrinsics the metadata names (None when it names none)."""
+        return self.meta.intrinsics()
 
     @property
     def goal_ids(self) -> list[int]:

@@ -25,7 +25,6 @@ import dataclasses
 import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from functools import cache
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol, Self
 
 import numpy as np
@@ -40,10 +39,12 @@ from doraemon_replay.log.schema import (
     TIMING,
     VLM,
 )
-from doraemon_replay.types import Decision, Pose, Task
+from doraemon_replay.types import CameraIntrinsics, Decision, Pose, Task
 
 if TYPE_CHECKING:
     from doraemon_replay.config import Config
+    from doraemon_replay.world.episodes import Episode
+    from doraemon_replay.world.goat import GoatEpisode
     from doraemon_replay.world.spec import HouseSpec
 
 JSON = dict[str, Any]
@@ -122,8 +123,16 @@ class Record:
         return cls(**kwargs)
 
 
-@cache
+_RULES: dict[type[Record], r.Rule] = {}
+
+
 def _rule_of(cls: type[Record]) -> r.Rule:
+    if cls not in _RULES:
+        _RULES[cls] = _build_rule(cls)
+    return _RULES[cls]
+
+
+def _build_rule(cls: type[Record]) -> r.Rule:
     required: dict[str, r.Rule] = {}
     optional: dict[str, r.Rule] = {}
     docs: dict[str, str] = {}
@@ -604,6 +613,28 @@ class Metadata:
             return HouseSpec.from_dict(self.house)
         except (TypeError, KeyError, AttributeError) as exc:
             raise ValueError(f"{type(exc).__name__}: {exc}") from None
+
+    def sim_episode(self) -> Episode | None:
+        """The sim episode (house seed, index, seed, start, task, goals); None for a robot's."""
+        from doraemon_replay.world.episodes import Episode
+
+        return Episode.from_dict(self.episode) if self.episode is not None else None
+
+    def goat_episode(self) -> GoatEpisode | None:
+        """A GOAT log's lifelong episode; None for any other log."""
+        from doraemon_replay.world.goat import GoatEpisode
+
+        if self.task_kind != "goat" or self.episode is None:
+            return None
+        return GoatEpisode.from_dict(self.episode)
+
+    def intrinsics(self) -> CameraIntrinsics | None:
+        """The camera's intrinsics as recorded (None when the log names none)."""
+        c = self.camera
+        if c is None:
+            return None
+        return CameraIntrinsics(int(c["width"]), int(c["height"]), float(c["fx"]),
+                                float(c["fy"]), float(c["cx"]), float(c["cy"]))
 
     def goal_ids(self) -> list[int]:
         return [int(g) for g in (self.episode or {}).get("goal_ids", [])]

@@ -121,7 +121,8 @@ class LogWriter:
             sid = self._mcap.register_schema(JSON_SCHEMAS[topic]["title"], "jsonschema",
                                              schema_bytes(topic))
             self._channels[topic] = self._mcap.register_channel(topic, "json", sid)
-        self._mcap.flush()  # metadata and channels are on disk before the first step
+        # Metadata and channels are on disk before the first step.
+        self._mcap.flush()  # type: ignore[no-untyped-call]
         self._queue: queue.Queue[Any] = queue.Queue(maxsize=16)
         self._error: BaseException | None = None
         self._closed = False
@@ -169,7 +170,7 @@ class LogWriter:
         self._thread.join()
         try:
             if self._error is None:
-                self._mcap.finish()
+                self._mcap.finish()  # type: ignore[no-untyped-call]
                 self._fh.flush()
                 os.fsync(self._fh.fileno())
         except OSError as exc:
@@ -250,4 +251,4 @@ class LogWriter:
             _, topic, t, payload = item
             self._add(topic, t, dumps(payload))
         elif kind == "flush":
-            self._mcap.flush()
+            self._mcap.flush()  # type: ignore[no-untyped-call]

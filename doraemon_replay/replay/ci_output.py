@@ -19,6 +19,8 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+from doraemon_replay.log.records import Metadata
+
 SUITE_NAME = "doraemon replay"
 # XML 1.0 cannot carry most control characters, not even escaped.
 _NOT_XML = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\ud800-\udfff\ufffe\uffff]")
@@ -26,11 +28,10 @@ _NOT_XML = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\ud800-\udfff\ufffe\uffff]")
 
 def classname_of(metadata: Mapping[str, Any]) -> str:
     """``house<seed>.<task>`` for a sim log, ``<source>.<task>`` for a robot or live one."""
-    task = metadata.get("task")
-    category = str((task.get("category") if isinstance(task, dict) else None) or "no-task")
-    seeds = metadata.get("seeds")
-    house = seeds.get("house_seed") if isinstance(seeds, dict) else None
-    source = str(metadata.get("source", "sim"))
+    meta = Metadata.from_json(metadata)
+    task = meta.task_of()
+    category = task.category if task else "no-task"
+    house, source = meta.seeds_of().house_seed, meta.source
     if source == "sim" and house is not None:
         return f"house{house}.{category}"
     return f"{source}.{category}"

@@ -23,7 +23,6 @@ from doraemon_replay.vlm.cache import CachedVlm, ResponseCache
 from doraemon_replay.vlm.keys import base_payload, canonical, request_key
 from doraemon_replay.vlm.types import VlmBackend, VlmRequest, VlmResponse
 from doraemon_replay.world.parts import detector_labels
-from doraemon_replay.world.spec import HouseSpec
 
 
 @contextlib.contextmanager
@@ -138,15 +137,13 @@ class Rebuilt:
 
 
 def rebuild(log: EpisodeLog, overrides: Iterable[str] = ()) -> Rebuilt:
-    meta = log.metadata
-    if "config" not in meta or not isinstance(meta["config"], dict):
+    logged = log.logged_config
+    if logged is None:
         raise InputError(f"{log.path}: the log holds no agent config, so there is no agent to replay")
-    config = apply_overrides(Config.from_dict(meta["config"]), overrides)
-    task_d = meta.get("task") or {}
-    task = Task(task_d.get("category", ""), task_d.get("instruction"))
-    seeds = meta.get("seeds") or {}
-    seed = int(seeds.get("episode_seed", 0))
-    model = str((meta.get("vlm") or {}).get("model", ""))
+    config = apply_overrides(logged, overrides)
+    task = log.task or Task("")
+    seed = log.seeds.episode_seed or 0
+    model = log.vlm_model or ""
     vectors: dict[str, np.ndarray] = {}
     records: list[dict[str, Any]] = []
     rebuilds: dict[Any, Any] = {}
@@ -158,15 +155,14 @@ def rebuild(log: EpisodeLog, overrides: Iterable[str] = ()) -> Rebuilt:
                 rebuilds[m.data.get("step")] = m.data.get("tree")
         elif "text" in m.data:
             vectors[m.data["text"]] = embedding_from(m.data)
-    name = str(meta.get("embedder", "logged"))
+    name = log.embedder or "logged"
     emb = LoggedEmbedder(vectors, name) if config.ablation.dorsal_stream else None
-    labels = None
-    if isinstance(meta.get("house"), dict):
-        try:
-            labels = detector_labels(HouseSpec.from_dict(meta["house"]))
-        except (TypeError, ValueError) as exc:  # an edited or damaged house spec
-            raise InputError(f"{log.path}: the metadata's house spec is malformed ({exc}); "
-                             "'doraemon doctor' lists what is wrong") from None
+    house = log.house  # a malformed spec is an input error naming the log
+    try:
+        labels = detector_labels(house) if house is not None else None
+    except (TypeError, ValueError) as exc:  # an edited or damaged house spec
+        raise InputError(f"{log.path}: the metadata's house spec is malformed ({exc}); "
+                         "'doraemon doctor' lists what is wrong") from None
     return Rebuilt(config, task, seed, model, emb, records, labels, rebuilds)
 
 

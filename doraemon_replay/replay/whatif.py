@@ -105,9 +105,7 @@ def _pose_only(log: EpisodeLog, report: WhatIfReport, overrides: list[str]) -> W
     from doraemon_replay.config import apply_overrides
     from doraemon_replay.metrics import score_window, stuck_flags_consecutive, stuck_flags_rolling
 
-    base = log.metadata.get("config")
-    cfg = apply_overrides(Config.from_dict(base) if isinstance(base, dict) else Config(),
-                          overrides)
+    cfg = apply_overrides(log.config, overrides)
     s, a = cfg.stuck, cfg.aori
     position = AoriPosition(grid=a.position_grid, radius=a.position_radius, w_c=a.w_c, w_d=a.w_d)
     xy: list[tuple[float, float]] = []

@@ -37,10 +37,6 @@ def rerun() -> Any:
     return rr
 
 
-def _dict(value: Any) -> dict[str, Any]:
-    return value if isinstance(value, dict) else {}
-
-
 def log_episode(rec: Any, path: Path, *, prefix: str = "", marks: dict[int, str] | None = None,
                 whatif: list[dict[str, Any]] | None = None) -> int:
     """Log one episode under ``prefix``; returns the number of steps."""
@@ -49,12 +45,11 @@ def log_episode(rec: Any, path: Path, *, prefix: str = "", marks: dict[int, str]
     rr = rerun()
     p = prefix
     with EpisodeLog(path) as log:
-        meta = log.metadata
-        goals = {int(g) for g in _dict(meta.get("episode")).get("goal_ids", [])}
-        series = SeriesStage(rr, rec, p, log_config(log), log.episode(), meta)
+        meta = log.meta
+        goals = set(log.goal_ids)
+        series = SeriesStage(rr, rec, p, log_config(log), log.episode(), meta.to_json())
         camera = CameraStage(rr, rec, p)
-        top = MapStage(rr, rec, p, meta.get("house") if isinstance(meta.get("house"), dict)
-                       else None, goals, series.position_aori)
+        top = MapStage(rr, rec, p, meta.house, goals, series.position_aori)
         memory = MemoryStage(rr, rec, p)
         text = TextStage(rr, rec, p, path, meta, log.source)
         n = 0

@@ -14,6 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from doraemon_replay.log.records import Metadata
 from doraemon_replay.viz.bundles import StepBundle
 from doraemon_replay.vlm.parsing import parse_action, parse_done, parse_json_object
 
@@ -54,15 +55,14 @@ def _latency(v: dict[str, Any]) -> str:
 
 
 class TextStage:
-    def __init__(self, rr: Any, rec: Any, prefix: str, path: Path, meta: dict[str, Any],
+    def __init__(self, rr: Any, rec: Any, prefix: str, path: Path, meta: Metadata,
                  source: str) -> None:
         self.rr, self.rec, self.p = rr, rec, prefix
-        vlm = meta.get("vlm") if isinstance(meta.get("vlm"), dict) else {}
-        task = meta.get("task") if isinstance(meta.get("task"), dict) else {}
+        task = meta.task_of()
         rec.log(f"{prefix}agent/source", rr.TextDocument(
-            f"log {path.name}\nsource {source}\ntask {task.get('category')}\n"
-            f"vlm {vlm.get('backend')} {vlm.get('model', '')}\nembedder {meta.get('embedder')}\n"
-            f"preset {meta.get('preset')}\nconfig {meta.get('config_hash')}"), static=True)
+            f"log {path.name}\nsource {source}\ntask {task.category if task else None}\n"
+            f"vlm {meta.vlm_backend} {meta.vlm_model or ''}\nembedder {meta.embedder}\n"
+            f"preset {meta.preset}\nconfig {meta.config_hash}"), static=True)
 
     def step(self, b: StepBundle, marks: dict[int, str] | None,
              whatif: dict[str, Any] | None) -> None:
