@@ -91,17 +91,15 @@ def end_time(result: EpisodeResult, t_ns: int) -> int:
     return t_ns
 
 
-def episode_record(result: EpisodeResult, **fields: Any) -> EpisodeRecord:
-    """The ``/doraemon/episode`` record of a simulated episode (``fields`` override)."""
+def episode_record(result: EpisodeResult) -> EpisodeRecord:
+    """The ``/doraemon/episode`` record of a simulated episode."""
     ep = result.episode
-    values: dict[str, Any] = {
-        "success": result.success, "spl": result.spl, "path_length": result.path_length,
-        "geodesic_distance": ep.geodesic_distance, "steps": result.steps,
-        "stop_reason": result.stop_reason, "target": ep.task.category,
-        "final_pose": result.final_pose, "found_object": result.found_object,
-        "house_seed": ep.house_seed, "episode": ep.index,
-        "interrupted": result.stop_reason == "interrupted"}
-    return EpisodeRecord(**{**values, **fields})
+    return EpisodeRecord(
+        success=result.success, spl=result.spl, path_length=result.path_length,
+        geodesic_distance=ep.geodesic_distance, steps=result.steps,
+        stop_reason=result.stop_reason, target=ep.task.category, final_pose=result.final_pose,
+        found_object=result.found_object, house_seed=ep.house_seed, episode=ep.index,
+        interrupted=result.stop_reason == "interrupted")
 
 
 class McapRecorder(EpisodeObserver):

@@ -1,0 +1,242 @@
+"""The record model (``doraemon_replay/log/records.py``): every record type round-trips
+through JSON, the JSON Schema a new log carries is the one generated from the dataclasses,
+older logs read through the same records, and a log from the live API replays strictly."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from doraemon_replay.config import Config
+from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.log.records import (
+    JSON_SCHEMAS,
+    RECORD_TYPES,
+    EmbeddingRecord,
+    EpisodeRecord,
+    MemoryRecord,
+    Metadata,
+    Record,
+    SubgoalRecord,
+    TimingRecord,
+    VlmRecord,
+    schema_bytes,
+    step_record,
+)
+from doraemon_replay.log.schema import STEP
+from doraemon_replay.log.validate import problem
+from doraemon_replay.log.writer import LogWriter
+from doraemon_replay.types import Action, Decision, Pose
+
+ROOT = Path(__file__).resolve().parents[1]
+GOLDENS = sorted((ROOT / "fixtures" / "golden").glob("*.mcap"))
+GOLDENS_1_0 = sorted((ROOT / "fixtures" / "golden-1.0").glob("*.mcap"))
+
+POSE = {"x": 1.0, "y": -2.5, "z": 0.0, "yaw": 0.25}
+NODE = {"id": 3, "x": 1.0, "y": 2.0, "yaw": 0.5, "step": 4, "neighbors": [1, 2],
+        "caption": "a kitchen", "embedded_text": "a kitchen", "keywords": ["sink"],
+        "target_likelihood": 0.25}
+TREE = {"root": "r", "nodes": [{"id": "r", "level": 3, "children": ["a"], "label": "house",
+                                "x": 0.0, "y": 0.0, "hull": [[0.0, 0.0], [1.0, 0.0]]},
+                               {"id": "a", "level": 2, "children": None, "label": None,
+                                "x": 1.0, "y": 1.0, "hull": None}]}
+
+
+def _decision() -> Decision:
+    return Decision(
+        step=2, t_ns=4_000_000_000, pose=POSE, action=Action.move(0.5, 0.25), chosen=1,
+        candidates=[{"id": 1, "kind": "free", "r": 0.5, "theta": 0.25, "r_free": 2.0,
+                     "endpoint_xy": [1.0, 2.0], "endpoint_px": [10.0, 20.0], "explored": False}],
+        vlm=[{"key": "abc"}], memory_added={**NODE, "embedding": [0.5, -0.25, 1.0]},
+        rebuild=TREE, retrieval={"best": 0.5, "ranked": [{"id": "a", "score": 0.5}],
+                                 "expanded": None, "failed": False},
+        stuck={"eta": 0.1, "rho": None, "rho_infinite": True, "score": 0.3, "area_gain": 0.0,
+               "flag": False},
+        escape={"kind": "turn_around", "action": None},
+        query={"text": "chair", "embedding": [0.25, 0.5, 0.75]}, stop_votes=[0, 1])
+
+
+def samples() -> list[Record]:
+    """One instance of every record type (with its optional fields set and unset)."""
+    t_wc = np.arange(16, dtype=np.float64).reshape(4, 4)
+    return [
+        step_record(step=2, t_ns=4_000_000_000, pose=Pose(1.0, -2.5, 0.0, 0.25),
+                    decision=_decision(), pose_after=Pose(1.5, -2.5, 0.0, 0.5), moved=0.5,
+                    collided=False, t_world_camera=t_wc, visible_objects=[7, 9]),
+        step_record(step=0, t_ns=0, pose=Pose(0.0, 0.0), subgoal=1),
+        step_record(step=5, t_ns=10, pose=Pose(0.0, 0.0), stamp_ns=1_700_000_000_000_000_000),
+        VlmRecord(role="exec", model="m", key="k", prompt="p", answer="a", source="standin",
+                  tokens={"input": 3, "output": 4}, step=2, ordinal=1, images=["00ff"],
+                  generation={"temperature": 0.0}, latency_ms=None, origin="standin",
+                  injected=[{"kind": "drop", "detail": "x"}]),
+        VlmRecord(role="caption", model="m", key="k", prompt="p", answer="a", source="live",
+                  tokens={"input": 0, "output": 0}),
+        MemoryRecord(kind="node", step=4, node=NODE),
+        MemoryRecord(kind="rebuild", step=4, tree=TREE),
+        EmbeddingRecord.of(-1, np.array([0.1, 0.2, 0.3], np.float32), "chair"),
+        EpisodeRecord(steps=10, stop_reason="agent_stop", path_length=3.5, success=True,
+                      spl=0.5, geodesic_distance=2.0, target="chair", final_pose=POSE,
+                      found_object=7, interrupted=False, house_seed=3, episode=1),
+        EpisodeRecord(steps=10, stop_reason="completed", path_length=3.5, task_kind="goat",
+                      subgoals=2, subgoals_succeeded=1, subgoal_success_rate=0.5, spl=0.25),
+        SubgoalRecord(index=0, kind="image", goal="the red chair", start_step=0, end_step=4,
+                      outcome="agent_stop", category="chair", object_ids=[7], steps=4,
+                      start_pose=POSE, geodesic_distance=1.5, path_length=2.0, success=True,
+                      spl=0.75, found_object=7),
+        TimingRecord(step=3),
+    ]
+
+
+@pytest.mark.parametrize("record", samples(), ids=lambda rec: type(rec).__name__)
+def test_every_record_type_round_trips_through_json(record: Record) -> None:
+    data = json.loads(json.dumps(record.to_json(), allow_nan=False))
+    again = type(record).from_json(data)
+    assert again == record
+    assert again.to_json() == data
+    assert problem(record.TOPIC, data) is None, problem(record.TOPIC, data)
+
+
+def test_every_record_type_has_a_sample_and_a_schema() -> None:
+    assert {type(rec) for rec in samples()} == set(RECORD_TYPES.values())
+    assert set(JSON_SCHEMAS) == set(RECORD_TYPES)
+
+
+def test_the_generated_schema_accepts_the_records_and_refuses_what_validation_refuses() -> None:
+    jsonschema = pytest.importorskip("jsonschema")
+    for rec in samples():
+        schema = JSON_SCHEMAS[rec.TOPIC]
+        jsonschema.Draft202012Validator.check_schema(schema)
+        jsonschema.validate(rec.to_json(), schema)
+    bad_step = {**samples()[0].to_json(), "pose": {"x": 1.0}}
+    assert problem(STEP, bad_step) is not None
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(bad_step, JSON_SCHEMAS[STEP])
+    memory_without_node = {"kind": "node", "step": 1}
+    assert problem("/doraemon/memory", memory_without_node) is not None
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(memory_without_node, JSON_SCHEMAS["/doraemon/memory"])
+
+
+def test_metadata_round_trips_through_its_mcap_strings() -> None:
+    config = Config()
+    meta = Metadata.of(source="robot", config=config, task={"category": "chair",
+                                                            "instruction": None},
+                       robot={"name": "tb4"}, vlm={"backend": "standin", "model": "m"},
+                       embedder="none", camera={"width": 4, "height": 3, "fx": 2.0, "fy": 2.0,
+                                                "cx": 1.5, "cy": 1.0},
+                       task_kind="goat", tasks=[{"index": 0, "kind": "category"}])
+    meta = meta.with_(recovered="true", recovered_from="x.mcap")
+    strings = meta.to_mcap()
+    assert all(isinstance(v, str) for v in strings.values())
+    assert strings["config"] == config.to_json()  # one encoding: sorted keys, compact
+    again = Metadata.from_mcap(strings)
+    assert again == meta
+    assert Metadata.from_json(meta.to_json()) == meta
+    assert again.logged_config() == config and again.task_of() is not None
+    assert again.recovered and again.note("recovered_from") == "x.mcap"
+    assert again.intrinsics() is not None and again.intrinsics().width == 4  # type: ignore[union-attr]
+    assert Metadata.problems(Metadata.decode(strings)) == []
+
+
+def test_a_new_log_carries_the_generated_schemas(tmp_path: Path) -> None:
+    path = tmp_path / "new.mcap"
+    meta = Metadata.of(source="robot", config=Config(), task={"category": "chair",
+                                                               "instruction": None})
+    with LogWriter(path, meta) as w:
+        for rec in samples():
+            w.record(0, rec)
+        w.end_step()
+    with path.open("rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    carried = {ch.topic: summary.schemas[ch.schema_id] for ch in summary.channels.values()
+               if ch.message_encoding == "json"}
+    assert set(carried) == set(JSON_SCHEMAS)
+    for topic, schema in carried.items():
+        assert schema.encoding == "jsonschema"
+        assert schema.data == schema_bytes(topic)
+        assert json.loads(schema.data) == RECORD_TYPES[topic].json_schema()
+        assert schema.name == RECORD_TYPES[topic].TITLE
+    with EpisodeLog(path) as log:  # and the reader gives the records back
+        read = [type(rec).from_json(m.data) for rec, m in zip(samples(), log.messages(
+            list(JSON_SCHEMAS)), strict=True)]
+        assert log.task is not None and log.task.category == "chair"
+        assert log.seeds.house_seed is None and log.house is None
+    assert read == samples()
+
+
+@pytest.mark.parametrize("path", GOLDENS + GOLDENS_1_0, ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_older_logs_read_through_the_records_unchanged(path: Path) -> None:
+    with EpisodeLog(path) as log:
+        assert log.meta.schema_version in ("1.0", "1.1", "1.2")
+        assert log.house is not None and log.sim_episode is not None
+        assert log.task is not None and log.seeds.house_seed is not None
+        assert Metadata.from_mcap(log.raw_metadata).to_json() == log.meta.to_json()
+        counts: dict[str, int] = {}
+        for m in log.messages(list(RECORD_TYPES)):
+            kind = RECORD_TYPES[m.topic]
+            out = kind.from_json(m.data).to_json()
+            # Nothing read is lost or changed; a field an older shape lacks takes its default.
+            assert {k: out.get(k) for k in m.data} == m.data, m.topic
+            defaults = {f.name: f.default if f.default is not dataclasses.MISSING
+                        else f.default_factory()  # type: ignore[misc]
+                        for f in dataclasses.fields(kind) if f.name in set(out) - set(m.data)}
+            assert {k: out[k] for k in defaults} == defaults, m.topic
+            counts[m.topic] = counts.get(m.topic, 0) + 1
+        assert counts[STEP] > 0 and log.episode_record() is not None
+
+
+def _steps_of(path: Path) -> list[dict[str, Any]]:
+    with EpisodeLog(path) as log:
+        return list(log.steps())
+
+
+def test_a_live_recorder_log_replays_strictly(tmp_path: Path) -> None:
+    """examples/ros2_like_loop.py (the live recorder API) writes a log that
+    ``doraemon replay`` replays strictly: the retrieval query's embedding is logged."""
+    out = tmp_path / "robot_run.mcap"
+    env = {"MUJOCO_GL": "egl", "HF_HUB_OFFLINE": "1", "TRANSFORMERS_OFFLINE": "1",
+           "PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"}
+    rec = subprocess.run([sys.executable, str(ROOT / "examples" / "ros2_like_loop.py"),
+                          "--out", str(out), "--steps", "6"], capture_output=True, text=True,
+                         env=env, cwd=tmp_path, timeout=600)
+    assert rec.returncode == 0, rec.stderr[-2000:]
+    with EpisodeLog(out) as log:
+        nodes = [e.node for e in log.records(EmbeddingRecord)]
+        assert -1 in nodes  # the retrieval query, as the sim recorder writes it
+        assert log.source == "robot" and log.episode_record() is not None
+    steps = _steps_of(out)
+    assert steps and all(s["decision"] is not None for s in steps)
+    rep = subprocess.run([sys.executable, "-m", "doraemon_replay.cli.main", "replay", str(out)],
+                         capture_output=True, text=True, env=env, cwd=tmp_path, timeout=600)
+    assert rep.returncode == 0, rep.stdout[-2000:] + rep.stderr[-2000:]
+    assert "match" in rep.stdout
+
+
+def test_every_producer_writes_the_step_record_through_one_builder() -> None:
+    """No producer builds the step, episode or metadata record as a dict of its own."""
+    producers = [ROOT / "recorders" / n for n in ("mcap_recorder.py", "live.py", "goat_record.py",
+                                                  "goat_runner.py", "ros2_import.py")]
+    producers.append(ROOT / "doraemon_replay" / "replay" / "agent_pass.py")
+    for p in producers:
+        text = p.read_text()
+        for needle in ('"pose_after":', '"final_pose":', '"schema_version":', '.json(',
+                       '"kind": "node"', '.embedding('):
+            assert needle not in text, f"{p.name} builds a record by hand ({needle})"
+
+
+def test_a_step_record_keeps_the_decision_replay_compares() -> None:
+    d = _decision()
+    rec = step_record(step=d.step, t_ns=d.t_ns, pose=Pose.from_dict(d.pose), decision=d)
+    assert rec.decision == d.as_logged()
+    assert rec.stuck is not None and rec.stuck["escape"] == "turn_around"
+    assert rec.precision_mode is False and rec.action == d.as_logged()["action"]
+    assert dataclasses.replace(rec, subgoal=None).to_json().get("subgoal", "absent") == "absent"
