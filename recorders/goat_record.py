@@ -25,7 +25,7 @@ from doraemon_replay.world.goat import GoatEpisode, make_goat_episode
 from recorders.goat_runner import GoalImage, GoatObserver, GoatResult, SubgoalResult, run_goat_episode
 from recorders.mcap_recorder import McapRecorder, cfg_suffix, episode_record
 from recorders.runner import EpisodeResult
-from recorders.sim_record import _env, recorder_and_agent
+from recorders.sim_record import EpisodeJob, _env, recorder_and_agent
 
 
 def goat_log_name(goat: GoatEpisode, config: Config | None = None) -> str:
@@ -98,18 +98,10 @@ class GoatRecorder(McapRecorder, GoatObserver):
 
 
 @dataclass(frozen=True)
-class GoatJob:
-    house_seed: int
-    index: int
-    out_dir: str
-    config: dict[str, Any]
+class GoatJob(EpisodeJob):
+    """A GOAT lifelong episode of ``subgoals`` goals."""
+
     subgoals: int = 6
-    vlm: str = "standin"
-    vlm_model: str | None = None
-    vlm_base_url: str | None = None
-    cache_mode: str = "record"
-    embedder: str = "minilm"
-    overwrite: bool = False
 
 
 def goat_episode_of(job: GoatJob) -> GoatEpisode:

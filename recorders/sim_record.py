@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol, TypeVar
+from typing import Any, TypeVar
 
 from doraemon_replay.agent.core import Agent
 from doraemon_replay.config import Config, standin_label
@@ -27,7 +27,10 @@ from recorders.runner import run_episode
 
 
 @dataclass(frozen=True)
-class RecordJob:
+class EpisodeJob:
+    """What every recording job names: the episode, where its log goes, the agent's config
+    and the VLM and embedder that serve it."""
+
     house_seed: int
     index: int
     out_dir: str
@@ -38,6 +41,12 @@ class RecordJob:
     cache_mode: str = "record"
     embedder: str = "minilm"
     overwrite: bool = False
+
+
+@dataclass(frozen=True)
+class RecordJob(EpisodeJob):
+    """An ObjectNav episode."""
+
     timing: bool = False
 
 
@@ -98,20 +107,10 @@ def record_episode(job: RecordJob) -> dict[str, Any]:
         got.release()
 
 
-class _Job(Protocol):
-    out_dir: str
-    vlm: str
-    vlm_model: str | None
-    vlm_base_url: str | None
-    cache_mode: str
-    embedder: str
-    overwrite: bool
-
-
 R = TypeVar("R", bound=McapRecorder)
 
 
-def recorder_and_agent(job: _Job, config: Config, env: NavEnv, kind: type[R], *,
+def recorder_and_agent(job: EpisodeJob, config: Config, env: NavEnv, kind: type[R], *,
                        timing: bool = False) -> tuple[R, Agent]:
     """The job's recorder (of ``kind``) and the agent it records, answered by the job's VLM
     through the response cache, whose records reach the log as they are answered."""

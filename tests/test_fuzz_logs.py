@@ -21,7 +21,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from doraemon_replay.cli.main import main
-from doraemon_replay.log.schema import JSON_SCHEMAS
+from doraemon_replay.log.records import JSON_SCHEMAS
 from doraemon_replay.log.validate import metadata_problems, problem
 from tests.log_surgery import BaseLog, load, write
 

@@ -28,7 +28,9 @@ table says so.
 from __future__ import annotations
 
 import argparse
-from typing import Any
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from tqdm import tqdm
 
@@ -44,6 +46,9 @@ from doraemon_replay.cli.common import (
 )
 from doraemon_replay.errors import InputError
 from doraemon_replay.outputs import make_folder
+
+if TYPE_CHECKING:
+    from doraemon_replay.config import Config
 
 
 def house_seeds(text: str) -> list[int]:
@@ -112,23 +117,13 @@ def run(args: argparse.Namespace) -> int:
         from doraemon_replay.cli.record_goat import run_goat
 
         return run_goat(args, configs, seeds, out)
-    jobs = []
-    for config in configs:
-        for seed in seeds:
-            for index in range(args.first_episode, args.first_episode + args.episodes):
-                job = RecordJob(seed, index, str(out), config.to_dict(), vlm=args.vlm,
-                                vlm_model=args.vlm_model, vlm_base_url=args.vlm_base_url,
-                                cache_mode=args.vlm_cache, embedder=args.embedder,
-                                overwrite=args.force, timing=args.timing)
-                path = planned_path(job)
-                if path.exists() and not args.force:
-                    print(f"skip {path}: it exists (pass --force to overwrite it)")
-                    continue
-                jobs.append(job)
+    jobs = planned_jobs(args, configs, seeds, lambda config, seed, index: RecordJob(
+        seed, index, str(out), config.to_dict(), **job_options(args), timing=args.timing),
+        planned_path)
     failures = []
     note = " (stand-in, not a VLM)" if args.vlm == "standin" else ""
     with tqdm(total=len(jobs), desc="record", unit="ep") as bar:
-        ex = executor_from(args, files=_files, requests_per_minute=config.vlm.requests_per_minute)
+        ex = executor_from(args, files=_files, requests_per_minute=configs[-1].vlm.requests_per_minute)
         for _, res in ex.run(record_episode, jobs):
             bar.update(1)
             if "skipped" in res:
@@ -148,6 +143,32 @@ def run(args: argparse.Namespace) -> int:
         raise _Failed(f"{len(failures)} of {len(jobs)} episodes failed; first: "
                       f"{failures[0]['error']}", worst)
     return 0
+
+
+def job_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The recording options every job takes from the command line (VLM, embedder, force)."""
+    return {"vlm": args.vlm, "vlm_model": args.vlm_model, "vlm_base_url": args.vlm_base_url,
+            "cache_mode": args.vlm_cache, "embedder": args.embedder, "overwrite": args.force}
+
+
+J = TypeVar("J")
+
+
+def planned_jobs(args: argparse.Namespace, configs: list[Config], seeds: list[int],
+                 make_job: Callable[[Config, int, int], J], planned: Callable[[J], Path]) -> list[J]:
+    """A job for every (config, house, episode), less those whose log exists (without
+    --force), each named on standard output."""
+    jobs = []
+    for config in configs:
+        for seed in seeds:
+            for index in range(args.first_episode, args.first_episode + args.episodes):
+                job = make_job(config, seed, index)
+                path = planned(job)
+                if path.exists() and not args.force:
+                    print(f"skip {path}: it exists (pass --force to overwrite it)")
+                    continue
+                jobs.append(job)
+    return jobs
 
 
 def _files(job: Any) -> Any:

@@ -14,29 +14,21 @@ from doraemon_replay.world.goat import MAX_SUBGOALS, MIN_SUBGOALS
 
 
 def run_goat(args: argparse.Namespace, configs: list[Config], seeds: list[int], out: Path) -> int:
+    from doraemon_replay.cli.record import job_options, planned_jobs
     from recorders.goat_record import GoatJob, planned_goat_path, record_goat_episode, subgoal_line
 
     if args.subgoals is not None and not MIN_SUBGOALS <= args.subgoals <= MAX_SUBGOALS:
         raise UsageError(f"--subgoals must be {MIN_SUBGOALS} to {MAX_SUBGOALS}, "
                          f"got {args.subgoals}")
-    jobs = []
     for config in configs:
         g = config.goat
         if g.max_steps_per_subgoal < 1 or g.max_steps < 1:
             raise UsageError(f"goat.max_steps_per_subgoal and goat.max_steps must be at least 1, "
                              f"got {g.max_steps_per_subgoal} and {g.max_steps}")
-        n = args.subgoals if args.subgoals is not None else config.goat.subgoals
-        for seed in seeds:
-            for index in range(args.first_episode, args.first_episode + args.episodes):
-                job = GoatJob(seed, index, str(out), config.to_dict(), subgoals=n, vlm=args.vlm,
-                              vlm_model=args.vlm_model, vlm_base_url=args.vlm_base_url,
-                              cache_mode=args.vlm_cache, embedder=args.embedder,
-                              overwrite=args.force)
-                path = planned_goat_path(job)
-                if path.exists() and not args.force:
-                    print(f"skip {path}: it exists (pass --force to overwrite it)")
-                    continue
-                jobs.append(job)
+    jobs = planned_jobs(args, configs, seeds, lambda config, seed, index: GoatJob(
+        seed, index, str(out), config.to_dict(), **job_options(args),
+        subgoals=args.subgoals if args.subgoals is not None else config.goat.subgoals),
+        planned_goat_path)
     failures = []
     note = " (stand-in, not a VLM)" if args.vlm == "standin" else ""
     with tqdm(total=len(jobs), desc="record goat", unit="ep") as bar:
