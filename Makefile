@@ -30,6 +30,8 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check doraemon_replay recorders evaluators tests bench fixtures examples docs
+	$(VENV)/bin/lint-imports --no-logo
+	$(VENV)/bin/mypy
 
 bench: $(STAMP)
 	$(PY) bench/run.py

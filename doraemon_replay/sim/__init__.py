@@ -1,7 +1,8 @@
 """The MuJoCo simulator: house compilation, RGB-D + segmentation rendering, motion, environment.
 
-This is the only package that imports ``mujoco``; evaluators and the viewer
-read logs and never import it (enforced by ruff's banned-api rule).
+This is the only package that imports ``mujoco``; the agent, the world
+layer, the log, replay, evaluators and the viewer never import it
+(import-linter contracts in pyproject.toml, run by ``make lint``).
 """
 
 import os
