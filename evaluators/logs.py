@@ -12,11 +12,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from doraemon_replay.config import Config
 from doraemon_replay.log import schema as topics
 from doraemon_replay.log.reader import EpisodeLog, image_pixels, intrinsics_from
 from doraemon_replay.quantize import mm_to_depth
-
 from evaluators.measures import DEFAULT_MEASURES, EvalStep, Measure, evaluate_episode
 
 

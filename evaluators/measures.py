@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
+
 from doraemon_replay.config import Config
 from doraemon_replay.metrics import (
     AoriPaper,
@@ -61,11 +62,13 @@ class EvalStep:
 
     @property
     def pose(self) -> Record:
-        return self.record["pose"]
+        pose: Record = self.record["pose"]
+        return pose
 
     @property
     def pose_after(self) -> Record:
-        return self.record.get("pose_after") or self.record["pose"]
+        pose: Record = self.record.get("pose_after") or self.record["pose"]
+        return pose
 
 
 def as_steps(records: Iterable[Record]) -> Iterable[EvalStep]:

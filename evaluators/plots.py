@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from doraemon_replay.errors import UsageError
 from doraemon_replay.world.parts import house_parts
 from doraemon_replay.world.spec import HouseSpec
@@ -64,7 +65,7 @@ def trajectory(out: Path, name: str, result: Mapping[str, Any], house: Mapping[s
                 ax.add_patch(plt.Polygon(corners, closed=True, color=color, lw=0))
             else:
                 ax.add_patch(plt.Circle((p.x, p.y), p.half[0], color=color, lw=0))
-    path = [tuple(map(float, p)) for p in result.get("path_xy", [])]
+    path = [(float(p[0]), float(p[1])) for p in result.get("path_xy", [])]
     cell = 0.2
     for (i, j), n in revisit_grid(path, cell).items():
         if n > 1:

@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.log.subgoals import is_goat, subgoal_records
-
 from evaluators.logs import eval_steps, log_config
 from evaluators.measures import RetrievalStats
 

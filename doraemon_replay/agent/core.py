@@ -339,7 +339,7 @@ class Agent:
         return retrieve(self.hierarchy, self.topo.nodes, q, self.config.retrieval)
 
     def _memory_text(self, result: RetrievalResult, obs: Observation) -> list[str]:
-        lines = []
+        lines: list[str] = []
         if result.failed:
             return lines
         by_id = {f"L3:{n.id}": n for n in self.topo.nodes}

@@ -50,7 +50,7 @@ class Candidate:
     @classmethod
     def from_dict(cls, d: dict[str, object]) -> Candidate:
         px = d.get("endpoint_px")
-        return cls(int(d["id"]), float(d["r"]), float(d["theta"]), float(d["r_free"]),  # type: ignore[arg-type]
+        return cls(int(d["id"]), float(d["r"]), float(d["theta"]), float(d["r_free"]),  # type: ignore[arg-type, call-overload]
                    tuple(d["endpoint_xy"]), tuple(px) if px else None,  # type: ignore[arg-type]
                    bool(d["explored"]), str(d.get("kind", "arrow")))
 

@@ -21,7 +21,7 @@ from doraemon_replay.log.writer import embedding_from
 from doraemon_replay.types import Task
 from doraemon_replay.vlm.cache import CachedVlm, ResponseCache
 from doraemon_replay.vlm.keys import base_payload, canonical, request_key
-from doraemon_replay.vlm.types import VlmBackend, VlmRequest, VlmResponse
+from doraemon_replay.vlm.types import Source, VlmBackend, VlmRequest, VlmResponse
 from doraemon_replay.world.parts import detector_labels
 from doraemon_replay.world.spec import HouseSpec
 
@@ -85,7 +85,7 @@ class WhatIfVlm:
     stand-in) the changed request is answered by it instead, so the decision can change."""
 
     name = "what-if"
-    source = "cache"
+    source: Source = "cache"
 
     def __init__(self, records: Iterable[dict[str, Any]], answerer: VlmBackend | None = None
                  ) -> None:

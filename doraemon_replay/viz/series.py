@@ -14,6 +14,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from doraemon_replay.config import Config
+from doraemon_replay.viz.bundles import StepBundle
 from evaluators.measures import (
     AoriPaperMeasure,
     AoriPositionMeasure,
@@ -22,9 +24,6 @@ from evaluators.measures import (
     StuckAnalysis,
     ordered,
 )
-
-from doraemon_replay.config import Config
-from doraemon_replay.viz.bundles import StepBundle
 
 
 @dataclass(frozen=True)

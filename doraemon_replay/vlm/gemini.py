@@ -13,7 +13,7 @@ from doraemon_replay.errors import ServiceError, UsageError
 from doraemon_replay.pacing import PACED
 from doraemon_replay.vlm.images import png_bytes
 from doraemon_replay.vlm.secrets import api_key, redact
-from doraemon_replay.vlm.types import VlmRequest, VlmResponse
+from doraemon_replay.vlm.types import Source, VlmRequest, VlmResponse
 
 DEFAULT_MODEL = "gemini-2.5-pro"
 RETRY_STATUS = [408, 429, 500, 502, 503, 504]
@@ -21,7 +21,7 @@ RETRY_STATUS = [408, 429, 500, 502, 503, 504]
 
 class GeminiBackend:
     name = "gemini"
-    source = "live"
+    source: Source = "live"
 
     def __init__(self, model: str = DEFAULT_MODEL, *, base_url: str | None = None,
                  timeout_s: float = 60.0, max_retries: int = 4, retry_initial_s: float = 1.0,

@@ -13,14 +13,14 @@ from doraemon_replay.errors import ServiceError, UsageError
 from doraemon_replay.pacing import PACED
 from doraemon_replay.vlm.images import data_url
 from doraemon_replay.vlm.secrets import api_key, redact
-from doraemon_replay.vlm.types import VlmRequest, VlmResponse
+from doraemon_replay.vlm.types import Source, VlmRequest, VlmResponse
 
 DEFAULT_MODEL = "gpt-4o"
 
 
 class OpenAIBackend:
     name = "openai"
-    source = "live"
+    source: Source = "live"
 
     def __init__(self, model: str = DEFAULT_MODEL, *, base_url: str | None = None,
                  timeout_s: float = 60.0, max_retries: int = 4) -> None:

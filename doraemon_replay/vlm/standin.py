@@ -39,7 +39,7 @@ from doraemon_replay.vlm.commonsense import (
 from doraemon_replay.vlm.keys import base_payload, canonical
 from doraemon_replay.vlm.perception import DOORWAY
 from doraemon_replay.vlm.prompts import GOAL_IMAGE_TASK
-from doraemon_replay.vlm.types import VlmRequest, VlmResponse
+from doraemon_replay.vlm.types import Source, VlmRequest, VlmResponse
 
 STANDIN_VERSION = 1
 STOP_NEAR_M = 1.2  # "within about one metre", by the stand-in's own depth estimate
@@ -219,7 +219,7 @@ def _want(request: VlmRequest, target: str, known: list[str]) -> _Want:
 class StandinVlm:
     """Answers every role from the request: prompt, images and their perception."""
 
-    source = "standin"
+    source: Source = "standin"
 
     def __init__(self, config: VlmConfig | None = None) -> None:
         cfg = config or VlmConfig()
