@@ -422,7 +422,8 @@ class RetrievalStats(Measure):
 
 
 class FirstTargetVisible(Measure):
-    """The first step whose logged segmentation shows a goal object (sim logs only)."""
+    """The first step whose logged segmentation shows a goal object over at least
+    ``success.min_visible_pixels`` pixels, the success check's rule (sim logs only)."""
 
     name = "first_target_visible_step"
     needs = frozenset({"segmentation"})
@@ -447,7 +448,8 @@ class FirstTargetVisible(Measure):
             self.available = False
             return
         ids, counts = np.unique(seg, return_counts=True)
-        if any(int(i) in self.goals and int(c) >= 50 for i, c in zip(ids, counts, strict=True)):
+        least = self.config.success.min_visible_pixels  # the success check's visibility rule
+        if any(int(i) in self.goals and int(c) >= least for i, c in zip(ids, counts, strict=True)):
             self.first = int(step.record["step"])
 
     def result(self, results: Mapping[str, Any]) -> int | None:

@@ -1,7 +1,8 @@
 """What-if re-evaluation: the logged trajectory (open loop) under changed parameters.
 
 The parts that need no new VLM answer run again: memory, hierarchy,
-retrieval, stuck detection, escape choice, the precision trigger, and AORI.
+retrieval, stuck detection, escape choice, the precision trigger, and AORI
+(the evaluators' measures, under the log's config with the overrides).
 Where a changed decision would need an answer the cache lacks, the step is
 counted and reported, and the logged answer of the same step and role stands
 in for it.
@@ -9,19 +10,25 @@ in for it.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from doraemon_replay.config import Config
 from doraemon_replay.errors import UsageError
 from doraemon_replay.log.reader import EpisodeLog
-from doraemon_replay.metrics import AoriPaper, AoriPosition, visible_cells
 from doraemon_replay.replay.session import one_blas_thread, rebuild, replay_agent
 from doraemon_replay.replay.subgoals import SubgoalDriver
+from evaluators.logs import log_config
+from evaluators.measures import (
+    AoriPaperMeasure,
+    AoriPositionMeasure,
+    EvalStep,
+    Steps,
+    StuckAnalysis,
+    evaluate_episode,
+)
 
 
 def _top1(decision: dict[str, Any]) -> str | None:
@@ -101,36 +108,16 @@ class WhatIfReport:
 
 
 def _pose_only(log: EpisodeLog, report: WhatIfReport, overrides: list[str]) -> WhatIfReport:
-    """A log without agent decisions (a robot's run): stuck detection and AORI on its poses."""
+    """A log without agent decisions (a robot's run): stuck detection and AORI on its poses,
+    by the evaluators' measures under the log's own config with the overrides."""
     from doraemon_replay.config import apply_overrides
-    from doraemon_replay.metrics import score_window, stuck_flags_consecutive, stuck_flags_rolling
 
-    base = log.metadata.get("config")
-    cfg = apply_overrides(Config.from_dict(base) if isinstance(base, dict) else Config(),
-                          overrides)
-    s, a = cfg.stuck, cfg.aori
-    position = AoriPosition(grid=a.position_grid, radius=a.position_radius, w_c=a.w_c, w_d=a.w_d)
-    xy: list[tuple[float, float]] = []
-    yaw: list[float] = []
-    scores: list[float | None] = []
-    aori_pos = None
-    for step in log.steps():
-        report.steps += 1
-        p = step["pose"]
-        xy.append((float(p["x"]), float(p["y"])))
-        yaw.append(float(p["yaw"]))
-        after = step.get("pose_after") or p
-        aori_pos = position.update(float(after["x"]), float(after["y"]))
-        if len(xy) < s.window:
-            scores.append(None)
-            continue
-        arr = np.array(xy)
-        scores.append(score_window(s, arr[-s.window:], np.array(yaw[-s.window:]), arr[:-s.window]).score)
-    flags = (stuck_flags_consecutive(scores, s.score_threshold, s.consecutive)
-             if s.rule == "consecutive" else
-             stuck_flags_rolling(scores, s.score_threshold, s.rolling_windows))
-    report.stuck_whatif = [i for i, f in enumerate(flags) if f]
-    report.aori = {"aori_paper": None, "aori_position": aori_pos}
+    cfg = apply_overrides(log_config(log), overrides)
+    res = evaluate_episode(log.steps(), None, cfg, (Steps, AoriPositionMeasure, StuckAnalysis),
+                           context=log.metadata)
+    report.steps = int(res["steps"])
+    report.stuck_whatif = [i for i, f in enumerate(res["stuck"]["flags"]) if f]
+    report.aori = {"aori_paper": None, "aori_position": res["aori_position"]}
     return report
 
 
@@ -160,38 +147,36 @@ def whatif_log(path: str | Path, overrides: Iterable[str], *, vlm: str | None = 
         subgoals = SubgoalDriver.of(log, rb.task, rb.seed)  # GOAT: one task per subgoal
         subgoals.reset(agent)
         cfg: Config = rb.config
-        a = cfg.aori
-        paper = AoriPaper(grid=a.grid, explore_threshold=a.explore_threshold,
-                          density_eta=a.density_eta, map_size_m=a.map_size_m, w_c=a.w_c, w_d=a.w_d)
-        position = AoriPosition(grid=a.position_grid, radius=a.position_radius, w_c=a.w_c, w_d=a.w_d)
-        aori_paper = aori_pos = None
-        for step, obs in log.frames(segmentation=answerer is not None):
-            report.steps += 1
-            logged = step.get("decision") or {}
-            new = agent.step(obs, subgoals.task_for(agent, step)).as_logged()
-            report.decisions.append(new)
-            k = obs.step
-            if _top1(logged) != _top1(new):
-                report.top1_changed.append(k)
-            if _flag(logged):
-                report.stuck_logged.append(k)
-            if _flag(new):
-                report.stuck_whatif.append(k)
-            if logged.get("escape"):
-                report.escapes_logged.append(k)
-            if new.get("escape"):
-                report.escapes_whatif.append(k)
-            if report.precision_logged is None and (logged.get("precision") or {}).get("active"):
-                report.precision_logged = k
-            if report.precision_whatif is None and new["precision"]["active"]:
-                report.precision_whatif = k
-            if logged.get("chosen") != new.get("chosen"):
-                report.chosen_changed.append(k)
-            cells = visible_cells(obs.depth, obs.intrinsics.matrix(), obs.t_world_camera,
-                                  grid=a.grid, stride=a.pixel_stride, max_depth=a.max_depth)
-            aori_paper = paper.update(cells)
-            pose = step.get("pose_after") or step["pose"]
-            aori_pos = position.update(float(pose["x"]), float(pose["y"]))
+
+        def compared() -> Iterator[EvalStep]:
+            """Each step stepped and compared, then handed to the measures (the AORIs)."""
+            for step, obs in log.frames(segmentation=answerer is not None):
+                report.steps += 1
+                logged = step.get("decision") or {}
+                new = agent.step(obs, subgoals.task_for(agent, step)).as_logged()
+                report.decisions.append(new)
+                k = obs.step
+                if _top1(logged) != _top1(new):
+                    report.top1_changed.append(k)
+                if _flag(logged):
+                    report.stuck_logged.append(k)
+                if _flag(new):
+                    report.stuck_whatif.append(k)
+                if logged.get("escape"):
+                    report.escapes_logged.append(k)
+                if new.get("escape"):
+                    report.escapes_whatif.append(k)
+                if report.precision_logged is None and (logged.get("precision") or {}).get("active"):
+                    report.precision_logged = k
+                if report.precision_whatif is None and new["precision"]["active"]:
+                    report.precision_whatif = k
+                if logged.get("chosen") != new.get("chosen"):
+                    report.chosen_changed.append(k)
+                yield EvalStep(step, _depth=lambda obs=obs: obs.depth,
+                               intrinsics=obs.intrinsics.matrix())
+
+        res = evaluate_episode(compared(), None, cfg, (AoriPaperMeasure, AoriPositionMeasure),
+                               context=log.metadata)
         report.needs_vlm = backend.misses
-        report.aori = {"aori_paper": aori_paper, "aori_position": aori_pos}
+        report.aori = {"aori_paper": res["aori_paper"], "aori_position": res["aori_position"]}
     return report

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from doraemon_replay.log import schema as topics
-from doraemon_replay.quantize import depth_to_mm
+from doraemon_replay.quantize import DEPTH_SCALE_MM, depth_to_mm
 from doraemon_replay.viz.bundles import StepBundle
 
 CHOSEN = (40, 220, 60)
@@ -43,7 +43,7 @@ class CameraStage:
             rec.log(f"{p}camera/rgb", rr.Image(obs.rgb))
         if obs is None:
             return
-        rec.log(f"{p}camera/depth", rr.DepthImage(depth_to_mm(obs.depth), meter=1000.0,
+        rec.log(f"{p}camera/depth", rr.DepthImage(depth_to_mm(obs.depth), meter=DEPTH_SCALE_MM,
                                                   colormap="turbo"))
         if obs.segmentation is not None:
             rec.log(f"{p}camera/segmentation", rr.SegmentationImage(
