@@ -8,6 +8,8 @@ wrong, where, and what to do.
 
 from __future__ import annotations
 
+from typing import Any
+
 # The CLI's documented exit-code table, in one place.
 EXIT_OK = 0
 EXIT_CHECK_FAILED = 1
@@ -18,9 +20,25 @@ EXIT_INTERRUPTED = 130
 
 
 class DoraemonError(Exception):
-    """Base class of every error the toolkit raises on purpose."""
+    """Base class of every error the toolkit raises on purpose.
+
+    Every subclass pickles, whatever its constructor takes: a worker's error travels back
+    to the CLI (a process pool, Ray) with its message, exit code and attributes intact.
+    """
 
     exit_code: int = EXIT_INPUT
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (_rebuilt, (type(self), self.args, dict(self.__dict__)))
+
+
+def _rebuilt(cls: type[DoraemonError], args: tuple[Any, ...], state: dict[str, Any]
+             ) -> DoraemonError:
+    """A pickled error as it was raised, without calling its class's own ``__init__``."""
+    exc = cls.__new__(cls, *args)
+    Exception.__init__(exc, *args)
+    exc.__dict__.update(state)
+    return exc
 
 
 class UsageError(DoraemonError):

@@ -18,6 +18,8 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
+from doraemon_replay.errors import DoraemonError
+
 T = TypeVar("T")
 R = TypeVar("R")
 
@@ -146,6 +148,36 @@ def _handling(signals: Sequence[int], handler: Callable[[int, Any], None]) -> It
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+
+
+@dataclass(frozen=True)
+class _Failed:
+    """A task's DoraemonError, as its worker returns it."""
+
+    error: DoraemonError
+
+
+class _CarryErrors:
+    """``fn``, returning the DoraemonError it raises instead of raising it in the worker."""
+
+    def __init__(self, fn: Callable[[Any], Any]) -> None:
+        self.fn = fn
+
+    def __call__(self, item: Any) -> Any:
+        try:
+            return self.fn(item)
+        except DoraemonError as exc:
+            return _Failed(exc)
+
+
+def each(executor: Executor, fn: Callable[[T], R], items: Sequence[T]
+         ) -> Iterator[tuple[int, R | DoraemonError]]:
+    """``executor.run(fn, items)``, where an item whose task raises a :class:`DoraemonError`
+    yields that exception (raised in the worker, carried back pickled, exit code intact) and
+    the other items go on; any other exception (a bug) or an interrupt still ends the run.
+    """
+    for index, result in executor.run(_CarryErrors(fn), items):
+        yield index, result.error if isinstance(result, _Failed) else result
 
 
 def make_executor(workers: int) -> Executor:

@@ -48,7 +48,7 @@ def test_an_out_of_range_set_is_a_usage_error_naming_the_field_and_range(
     err = capsys.readouterr().err
     assert field in err and rng in err and "Traceback" not in err
     assert not list(out.glob("*")) if out.exists() else True  # nothing recorded
-    assert main(["replay", str(GOLDEN[0]), "--set", override]) == 2
+    assert main(["whatif", str(GOLDEN[0]), "--set", override]) == 2
     assert main(["sweep", str(GOLDEN[0]), "--grid", f"{override.replace('=', '=1,')}",
                  "--out", str(tmp_path / "s.parquet")]) == 2
     capsys.readouterr()

@@ -37,7 +37,7 @@ def test_doctor_and_whatif(capsys):
     for log in FROZEN:
         assert main(["doctor", str(log)]) == 0
         assert "healthy" in capsys.readouterr().out
-        assert main(["replay", str(log), "--set", "retrieval.top_k=4"]) == 0
+        assert main(["whatif", str(log), "--set", "retrieval.top_k=4"]) == 0
         assert "retrieval top-1" in capsys.readouterr().out
-        assert main(["replay", str(log), "--set", "retrieval.top_k=4", "--vlm", "standin"]) == 0
+        assert main(["whatif", str(log), "--set", "retrieval.top_k=4", "--vlm", "standin"]) == 0
         assert "answered by standin" in capsys.readouterr().out

@@ -376,7 +376,7 @@ def test_refresh_replays_a_robot_golden_and_refuses_bad_staging(tmp_path, capsys
     before = tree_digest(d)
     assert main(["golden", "refresh", str(d)]) == 3
     out = capsys.readouterr().out
-    assert "robot.mcap" in out and "failed" in out and "--agent-pass" in out
+    assert "robot.mcap" in out and "failed" in out and "doraemon agent-pass" in out
     assert tree_digest(d) == before
     assert main(["golden", "refresh", str(d), "--accept"]) == 3
     assert "not accepting" in capsys.readouterr().out and tree_digest(d) == before

@@ -72,9 +72,9 @@ def test_cli_exit_codes_and_report(tmp_path):
     junk.write_bytes(b"junk")
     res = cli("replay", str(GOLDEN[0]), str(junk))
     assert res.returncode == 3 and "unreadable" in res.stdout + res.stderr
-    res = cli("replay", str(GOLDEN[0]), "--set", "retrieval.topk=3")
+    res = cli("whatif", str(GOLDEN[0]), "--set", "retrieval.topk=3")
     assert res.returncode == 2 and "retrieval.top_k" in res.stderr
-    res = cli("replay", str(GOLDEN[0]), "--set", "retrieval.top_k=many")
+    res = cli("whatif", str(GOLDEN[0]), "--set", "retrieval.top_k=many")
     assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1
 
 
@@ -166,5 +166,5 @@ def test_whatif_on_a_log_that_spins_in_place(tmp_path, monkeypatch):
         assert report.stuck_whatif[0] == first, (k, report.stuck_whatif)
         assert report.stuck_logged == []  # nav-ensurance was off when recording
         assert report.escapes_whatif[0] == first
-    assert main(["replay", str(path), "--set", "stuck.consecutive=2",
+    assert main(["whatif", str(path), "--set", "stuck.consecutive=2",
                  "--set", "ablation.nav_ensurance=true"]) == 0

@@ -68,7 +68,7 @@ def test_nav2_log_works_with_eval_view_and_whatif(tmp_path):
     assert row["spl"] is None and row["success"] is None and row["aori_position"] is not None
     assert row["aori_paper"] is None  # no depth, no intrinsics
     assert main(["view", str(out), "--save", str(tmp_path / "n.rrd")]) == 0
-    res = cli("replay", str(out), "--set", "stuck.window=5")
+    res = cli("whatif", str(out), "--set", "stuck.window=5")
     assert res.returncode == 0 and "stuck flagged" in res.stdout
     res = cli("resim", str(out), "--out", str(tmp_path / "r"))
     assert res.returncode == 3 and "no house" in res.stderr
@@ -110,7 +110,7 @@ def test_image_bag_gives_the_paper_aori_and_the_agent_pass_runs(tmp_path):
     row = episode_row(log)
     assert row["aori_paper"] is not None and 0.0 <= row["aori_paper"] <= 1.0
     passed = tmp_path / "pass.mcap"
-    res = cli("replay", str(log), "--agent-pass", "--task", "chair", "--vlm", "standin",
+    res = cli("agent-pass", str(log), "--task", "chair", "--vlm", "standin",
               "--out", str(passed))
     assert res.returncode == 0, res.stderr
     assert "cannot caption" in res.stdout
@@ -120,7 +120,7 @@ def test_image_bag_gives_the_paper_aori_and_the_agent_pass_runs(tmp_path):
     assert len(steps) == summary.steps and all(s["stuck"] is not None for s in steps)
     assert any(m["kind"] == "node" for m in memory) and steps[-1]["retrieval"]["ranked"]
     assert main(["view", str(passed), "--save", str(tmp_path / "p.rrd")]) == 0
-    res = cli("replay", str(bag), "--agent-pass", "--out", str(tmp_path / "z.mcap"))
+    res = cli("agent-pass", str(bag), "--out", str(tmp_path / "z.mcap"))
     assert res.returncode == 3  # a bag, not one of our logs: import it first
 
 
@@ -174,7 +174,7 @@ def test_a_bare_humble_db3_with_odometry_imports_and_eval_and_view_accept_it(tmp
     assert main(["eval", str(out)]) == 0
     assert episode_row(out)["path_length"] == pytest.approx(truth["path_length"], rel=1e-6)
     assert main(["view", str(out), "--save", str(tmp_path / "robot.rrd")]) == 0
-    res = cli("replay", str(out), "--agent-pass", "--task", "chair", "--out",
+    res = cli("agent-pass", str(out), "--task", "chair", "--out",
               str(tmp_path / "pass.mcap"))
     assert res.returncode == 3 and "needs camera images" in res.stderr  # refused, as for MCAP
     assert not (tmp_path / "pass.mcap").exists()
@@ -228,7 +228,7 @@ def test_an_images_db3_bag_imports_like_its_mcap_twin_and_the_agent_pass_runs(tm
     assert row["aori_paper"] is not None and 0.0 <= row["aori_paper"] <= 1.0
     assert main(["view", str(log), "--save", str(tmp_path / "cam.rrd")]) == 0
     passed = tmp_path / "pass.mcap"
-    res = cli("replay", str(log), "--agent-pass", "--task", "chair", "--vlm", "standin",
+    res = cli("agent-pass", str(log), "--task", "chair", "--vlm", "standin",
               "--out", str(passed))
     assert res.returncode == 0, res.stderr
     with EpisodeLog(passed) as out:

@@ -68,7 +68,7 @@ def test_a_bad_record_is_one_input_error_in_every_reading_verb(base, tmp_path, c
                  # the viewer, like eval, never reads the embeddings
                  *([["view", str(log), "--save", str(tmp_path / f"{case}.rrd")]]
                    if topic != topics.EMBEDDING else []),
-                 ["replay", str(log), "--set", "stuck.window=5"],
+                 ["whatif", str(log), "--set", "stuck.window=5"],
                  *([["cache", "export", str(log), "--out", str(tmp_path / f"{case}.jsonl")]]
                    if topic == topics.VLM else [])):
         code = main(argv)

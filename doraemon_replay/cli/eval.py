@@ -89,10 +89,7 @@ def _one(job: tuple[str, bool]) -> dict[str, Any]:
     from evaluators.logs import evaluate_row
 
     path, paper = job
-    try:
-        row, res, meta = evaluate_row(path, paper_aori=paper)
-    except DoraemonError as exc:
-        return {"path": path, "error": str(exc)}
+    row, res, meta = evaluate_row(path, paper_aori=paper)  # a DoraemonError travels back raised
     return {"path": path, "row": row, "result": res, "meta": meta}
 
 
@@ -107,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
 
     from doraemon_replay.cli.replay import reads_first
     from doraemon_replay.config import Config
+    from doraemon_replay.executor import each
     from evaluators.table import differences, format_summary, summarise
 
     for target, flag in ((args.out, "--out"), (args.csv, "--csv"), (args.subgoals, "--subgoals")):
@@ -124,8 +122,9 @@ def run(args: argparse.Namespace) -> int:
     done: list[dict[str, Any]] = [{}] * len(jobs)
     with tqdm(total=len(jobs), desc="eval", unit="log", disable=len(jobs) < 3,
               file=sys.stderr) as bar:
-        for i, res in executor_from(args, files=reads_first).run(_one, jobs):
-            done[i] = res
+        for i, res in each(executor_from(args, files=reads_first), _one, jobs):
+            done[i] = ({"path": jobs[i][0], "error": str(res)} if isinstance(res, DoraemonError)
+                       else res)
             bar.update(1)
     bad = [d for d in done if "error" in d]
     good = [d for d in done if "row" in d]

@@ -30,6 +30,8 @@ VERBS: dict[str, str] = {
     "doctor": "doctor",
     "cache": "cache",
     "replay": "replay",
+    "whatif": "whatif",
+    "agent-pass": "agent_pass",
     "resim": "resim",
     "sweep": "sweep",
     "eval": "eval",

@@ -1,24 +1,25 @@
-"""Re-run the agent against logs: strict replay (exit 1 at the first divergent step), or a
-what-if with --set along the logged trajectory.
+"""Strict replay: re-run the agent against logs; exit 1 at the first divergent step.
 
 Example:
 
     doraemon replay logs/*.mcap                                   # CI: every decision compared
     doraemon replay logs/*.mcap --report replay.json --workers 2
     doraemon replay goldens/*.mcap --junit replay-junit.xml --format github   # CI reporters
-    doraemon replay logs/a.mcap --set retrieval.top_k=12 --set stuck.window=5   # what-if
-    doraemon replay logs/a.mcap --set retrieval.top_k=4 --vlm standin  # changed requests answered
+    doraemon replay logs/a.mcap --tolerance 1e-9                  # floats within 1e-9
 
 Strict replay serves every VLM request from the log's /doraemon/vlm stream
 and every embedding from /doraemon/embedding (no model is loaded) and
 compares candidates, prompts (by cache key), the chosen action, memory,
 retrieval, stuck metrics, escapes, precision mode and stop votes, floats
-exactly unless --tolerance. With --set it re-evaluates instead and exits 0; a
-request that the change alters gets the logged answer of the same step and
-role, or with --vlm standin the stand-in's answer, so changed decisions show.
---junit writes one JUnit test case per log (GitLab, Jenkins and GitHub's
-test reporters read it); --format github prints a GitHub Actions ::error
-annotation per diverged or unreadable log.
+exactly unless --tolerance. --junit writes one JUnit test case per log
+(GitLab, Jenkins and GitHub's test reporters read it); --format github prints
+a GitHub Actions ::error annotation per diverged or unreadable log. Exit 0
+when every log matched, 1 when one diverged, 3 when one could not be read.
+
+A what-if is `doraemon whatif LOG --set KEY=VALUE`, an agent pass over a
+robot's run `doraemon agent-pass LOG --out NEW.mcap`; their old spellings
+(`replay --set`, `replay --agent-pass`) still work for one release, with a
+notice on standard error.
 """
 
 from __future__ import annotations
@@ -35,11 +36,9 @@ from tqdm import tqdm
 from doraemon_replay.cli.common import (
     add_debug_flag,
     add_executor_flags,
-    add_vlm_flags,
     distinct_paths,
     executor_from,
     positive_int,
-    vlm_name,
 )
 from doraemon_replay.errors import EXIT_CHECK_FAILED, EXIT_INPUT, DoraemonError, UsageError
 from doraemon_replay.outputs import check_output, write_bytes
@@ -47,39 +46,37 @@ from doraemon_replay.outputs import check_output, write_bytes
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("logs", nargs="+", metavar="LOG")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="what-if: re-evaluate with this override (repeatable); exits 0")
     p.add_argument("--tolerance", type=float, default=0.0, metavar="ABS",
                    help="compare floats within this absolute tolerance (default: exactly)")
     p.add_argument("--report", default=None, metavar="JSON", help="write the full comparison")
     p.add_argument("--junit", default=None, metavar="XML",
-                   help="strict replay: write a JUnit report, one test case per log")
+                   help="write a JUnit report, one test case per log")
     p.add_argument("--format", dest="output_format", default="text", choices=["text", "github"],
-                   help="strict replay: 'github' prints ::error annotations for GitHub Actions")
+                   help="'github' prints ::error annotations for GitHub Actions")
     p.add_argument("--workers", type=positive_int, default=1, metavar="K")
-    p.add_argument("--agent-pass", action="store_true",
-                   help="run the dorsal stream and the stuck detector along a robot's recorded "
-                        "path (needs --out); see also --task and --vlm")
-    p.add_argument("--out", default=None, metavar="LOG", help="with --agent-pass: the new log")
-    p.add_argument("--task", default=None, metavar="CATEGORY",
-                   help="with --agent-pass: the target the memory serves")
-    p.add_argument("--force", action="store_true",
-                   help="overwrite an existing --report or --out file")
-    add_vlm_flags(p, default_cache="record", cache_choices=("record",), default_vlm=None)
+    p.add_argument("--force", action="store_true", help="overwrite an existing --report file")
+    # The old spellings of `whatif` and `agent-pass`, kept for one release (not in --help).
+    hidden = argparse.SUPPRESS
+    p.add_argument("--set", dest="overrides", action="append", default=[], help=hidden)
+    p.add_argument("--agent-pass", action="store_true", help=hidden)
+    p.add_argument("--out", default=None, help=hidden)
+    p.add_argument("--task", default=None, help=hidden)
+    p.add_argument("--vlm", default=None, choices=["standin", "oracle", "gemini", "openai"],
+                   help=hidden)
+    p.add_argument("--vlm-model", default=None, help=hidden)
+    p.add_argument("--vlm-base-url", default=None, help=hidden)
+    p.add_argument("--vlm-cache", default="record", choices=["record"], help=hidden)
     add_executor_flags(p)
     add_debug_flag(p)
 
 
-def _strict(job: tuple[str, float]) -> dict[str, Any]:
+def strict_job(job: tuple[str, float]) -> dict[str, Any]:
+    """One log's strict replay, as a worker runs it (a DoraemonError travels back raised)."""
     from doraemon_replay.replay.strict import replay_log
 
     path, tol = job
     start = time.perf_counter()
-    try:
-        report = replay_log(path, tolerance=tol)
-    except DoraemonError as exc:
-        return {"log": path, "unreadable": str(exc), "seconds": time.perf_counter() - start,
-                "classname": _classname(path)}
+    report = replay_log(path, tolerance=tol)
     out = report.to_dict()
     out["seconds"] = time.perf_counter() - start  # the JUnit case's time: wall clock on purpose
     out["text"] = report.first.describe() if report.first else ""
@@ -98,44 +95,28 @@ def _classname(path: str) -> str:
         return "unreadable"
 
 
-def _whatif(job: tuple[str, list[str], str | None]) -> dict[str, Any]:
-    from doraemon_replay.replay.whatif import whatif_log
-
-    path, overrides, vlm = job
-    try:
-        report = whatif_log(path, overrides, vlm=vlm)
-    except DoraemonError as exc:
-        return {"log": path, "unreadable": str(exc)}
-    return {"log": path, "lines": report.lines(), "row": report.row()}
-
-
 def run(args: argparse.Namespace) -> int:
-    from doraemon_replay.config import Config, apply_overrides
+    from doraemon_replay.executor import each
     from doraemon_replay.replay.ci_output import github_annotation, write_junit
 
+    if args.overrides or args.agent_pass:
+        return _old_spelling(args)
     if args.tolerance < 0:
         raise UsageError("--tolerance must be >= 0")
-    if (args.junit or args.output_format != "text") and (args.overrides or args.agent_pass):
-        raise UsageError("--junit and --format github report strict replay; drop --set and "
-                         "--agent-pass")
-    if args.agent_pass:
-        return _agent_pass(args)
+    for flag, value, verbs in (("--out", args.out, "'doraemon agent-pass'"),
+                               ("--task", args.task, "'doraemon agent-pass'"),
+                               ("--vlm", args.vlm, "'doraemon whatif' and 'doraemon agent-pass'")):
+        if value is not None:
+            raise UsageError(f"strict replay takes no {flag} (every answer comes from the log); "
+                             f"{flag} belongs to {verbs}")
     args.logs = distinct_paths(args.logs)
-    if args.overrides:
-        apply_overrides(Config(), args.overrides)  # refuse a bad key before reading any log
     if args.report:
         check_output(args.report, force=args.force, inputs=args.logs, flag="--report")
-    jobs: list[Any]
-    if args.overrides:
-        jobs = [(p, list(args.overrides), vlm_name(args)) for p in args.logs]
-        fn: Any = _whatif
-    else:
-        jobs = [(p, args.tolerance) for p in args.logs]
-        fn = _strict
+    jobs = [(p, args.tolerance) for p in args.logs]
     results: list[dict[str, Any] | None] = [None] * len(jobs)
     with tqdm(total=len(jobs), desc="replay", unit="log", disable=len(jobs) < 2) as bar:
-        for i, res in executor_from(args, files=reads_first).run(fn, jobs):
-            results[i] = res
+        for i, res in each(executor_from(args, files=reads_first), strict_job, jobs):
+            results[i] = _unreadable(jobs[i][0], res) if isinstance(res, DoraemonError) else res
             bar.update(1)
     done = [r for r in results if r is not None]
     unreadable = [r for r in done if "unreadable" in r]
@@ -143,22 +124,17 @@ def run(args: argparse.Namespace) -> int:
         tqdm.write(f"{r['log']}: unreadable: {r['unreadable']}", file=sys.stderr)
         if args.output_format == "github":
             print(github_annotation(r))
-    if args.overrides:
-        for r in done:
-            if "lines" in r:
-                print("\n".join(r["lines"]))
-    else:
-        for r in done:
-            if "unreadable" in r:
-                continue
-            if r["ok"]:
-                print(f"{r['log']}: all {r['steps']} steps match")
-            elif args.output_format == "github":
-                print(github_annotation(r))
-            else:
-                print(f"{r['log']}: DIVERGED at {r['text']}")
-        if args.tolerance:
-            print(f"(floats compared within {args.tolerance} absolute; prompts and keys exactly)")
+    for r in done:
+        if "unreadable" in r:
+            continue
+        if r["ok"]:
+            print(f"{r['log']}: all {r['steps']} steps match")
+        elif args.output_format == "github":
+            print(github_annotation(r))
+        else:
+            print(f"{r['log']}: DIVERGED at {r['text']}")
+    if args.tolerance:
+        print(f"(floats compared within {args.tolerance} absolute; prompts and keys exactly)")
     if args.report:
         # The report is the same whatever ran it (local or Ray): no wall-clock times in it
         # (the JUnit file keeps each case's time, as test reporters expect).
@@ -177,11 +153,35 @@ def run(args: argparse.Namespace) -> int:
     matched = [r for r in done if r.get("ok")]
     if len(done) > 1:
         print(f"{len(matched)} matched, {len(diverged)} diverged, {len(unreadable)} unreadable")
-    if args.overrides:
-        return EXIT_INPUT if len(unreadable) == len(done) else 0
     if diverged:
         return EXIT_CHECK_FAILED
     return EXIT_INPUT if unreadable else 0
+
+
+def _unreadable(path: str, exc: DoraemonError) -> dict[str, Any]:
+    """The report row of a log whose replay raised (the worker's error, carried back)."""
+    return {"log": path, "unreadable": str(exc), "seconds": 0.0, "classname": _classname(path)}
+
+
+def _old_spelling(args: argparse.Namespace) -> int:
+    """``replay --set`` and ``replay --agent-pass``: one notice, then the verb they became."""
+    if args.junit or args.output_format != "text":
+        raise UsageError("--junit and --format github report strict replay; drop --set and "
+                         "--agent-pass")
+    if args.agent_pass:
+        print("note: 'doraemon replay --agent-pass' is now 'doraemon agent-pass LOG --out NEW' "
+              "(the old spelling goes in the next release)", file=sys.stderr)
+        from doraemon_replay.cli import agent_pass
+
+        if len(args.logs) != 1 or not args.out:
+            raise UsageError("--agent-pass takes one LOG and --out NEW.mcap")
+        args.log = args.logs[0]
+        return agent_pass.run(args)
+    print("note: 'doraemon replay --set' is now 'doraemon whatif LOG --set KEY=VALUE' "
+          "(the old spelling goes in the next release)", file=sys.stderr)
+    from doraemon_replay.cli import whatif
+
+    return whatif.run(args)
 
 
 def reads_first(job: tuple[Any, ...]) -> Any:
@@ -189,37 +189,3 @@ def reads_first(job: tuple[Any, ...]) -> Any:
     from doraemon_replay.executor_ray import Files
 
     return Files(reads=(job[0],))
-
-
-def _pass_files(job: tuple[Any, ...], force: bool) -> Any:
-    from doraemon_replay.executor_ray import Files
-
-    return Files(reads=(job[0],), writes=job[1], force=force)
-
-
-def _agent_pass_job(job: tuple[str, str, str, dict[str, Any]]) -> dict[str, Any]:
-    from doraemon_replay.replay.agent_pass import agent_pass
-
-    log, folder, name, kwargs = job
-    res = agent_pass(log, Path(folder) / name, **kwargs)
-    return {**res, "out": str(res["out"])}
-
-
-def _agent_pass(args: argparse.Namespace) -> int:
-    if len(args.logs) != 1 or not args.out:
-        raise UsageError("--agent-pass takes one LOG and --out NEW.mcap")
-    from doraemon_replay.config import Config, apply_overrides
-
-    out = Path(args.out)
-    job = (args.logs[0], str(out.parent), out.name, dict(task=args.task,
-           vlm=vlm_name(args) or "standin",
-           vlm_model=args.vlm_model, vlm_base_url=args.vlm_base_url, overrides=args.overrides,
-           force=args.force))
-    rpm = apply_overrides(Config(), args.overrides).vlm.requests_per_minute
-    ex = executor_from(args, files=lambda j: _pass_files(j, args.force), requests_per_minute=rpm)
-    res = next(r for _, r in ex.run(_agent_pass_job, [job]))
-    if res["note"]:
-        print(f"note: {res['note']}")
-    print(f"agent pass over {args.logs[0]}: {res['steps']} steps, {res['nodes']} memory nodes "
-          f"(vlm {res['vlm']}) -> {res['out']}")
-    return 0

@@ -46,10 +46,7 @@ def _one(job: tuple[str, str, dict[str, Any]]) -> dict[str, Any]:
     from recorders.resim import resim
 
     log, out, kwargs = job
-    try:
-        path, result = resim(log, out, **kwargs)
-    except DoraemonError as exc:
-        return {"log": log, "error": str(exc), "exit_code": exc.exit_code}
+    path, result = resim(log, out, **kwargs)  # a DoraemonError travels back raised
     return {"log": log, "path": str(path), "success": result.success, "spl": result.spl,
             "steps": result.steps, "stop_reason": result.stop_reason}
 
@@ -62,32 +59,33 @@ def _files(job: tuple[str, str, dict[str, Any]]) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     from doraemon_replay.config import Config, apply_overrides
+    from doraemon_replay.executor import each
 
     vlm = args.vlm if args.vlm_cache == "fallback" else None
     kwargs = dict(overrides=args.overrides, cache_mode=args.vlm_cache, vlm=vlm,
                   vlm_model=args.vlm_model, vlm_base_url=args.vlm_base_url, force=args.force)
     rpm = apply_overrides(Config(), args.overrides).vlm.requests_per_minute
     jobs = [(log, args.out, kwargs) for log in args.logs]
-    results: list[dict[str, Any]] = [{}] * len(jobs)
+    results: list[dict[str, Any] | DoraemonError] = [{}] * len(jobs)
     ex = executor_from(args, files=_files, requests_per_minute=rpm)
     with tqdm(total=len(jobs), desc="resim", unit="log", disable=len(jobs) < 2) as bar:
-        for i, res in ex.run(_one, jobs):
+        for i, res in each(ex, _one, jobs):
             results[i] = res
             bar.update(1)
-    failures = [r for r in results if "error" in r]
-    for r in results:
-        if "error" in r:
+    failures = [r for r in results if isinstance(r, DoraemonError)]
+    for (log, _, _), r in zip(jobs, results, strict=True):
+        if isinstance(r, DoraemonError):
             if len(jobs) > 1:
-                print(f"{r['log']}: error: {r['error']}")
+                print(f"{log}: error: {r}")
             continue
         spl = "-" if r["spl"] is None else f"{r['spl']:.2f}"
         print(f"resimulated {r['log']}: success={r['success']} spl={spl} steps={r['steps']} "
               f"{r['stop_reason']} -> {r['path']}")
+    if len(failures) == 1 and len(jobs) == 1:
+        raise failures[0]  # the worker's own error, exit code and all
     if failures:
-        first = str(failures[0]["error"])
-        raise _Failed(first if len(jobs) == 1 else
-                      f"{len(failures)} of {len(jobs)} logs failed; first: {first}",
-                      max(int(r["exit_code"]) for r in failures))
+        raise _Failed(f"{len(failures)} of {len(jobs)} logs failed; first: {failures[0]}",
+                      max(f.exit_code for f in failures))
     return 0
 
 

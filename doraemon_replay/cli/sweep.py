@@ -49,13 +49,11 @@ def settings(grid: list[str]) -> list[list[str]]:
 
 
 def _one(job: tuple[str, list[str], str | None]) -> dict[str, Any]:
+    """One log under one setting, as a worker runs it (a DoraemonError travels back raised)."""
     from doraemon_replay.replay.whatif import whatif_log
 
     path, overrides, vlm = job
-    try:
-        return whatif_log(path, overrides, vlm=vlm).row()
-    except DoraemonError as exc:
-        return {"log": Path(path).name, "overrides": " ".join(overrides), "error": str(exc)}
+    return whatif_log(path, overrides, vlm=vlm).row()
 
 
 def run(args: argparse.Namespace) -> int:
@@ -63,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
 
     from doraemon_replay.cli.replay import reads_first
     from doraemon_replay.config import Config, apply_overrides
+    from doraemon_replay.executor import each
 
     combos = settings(args.grid)
     for combo in combos:
@@ -70,15 +69,14 @@ def run(args: argparse.Namespace) -> int:
     out = check_output(args.out, force=args.force, inputs=args.logs)
     vlm = "standin" if args.vlm in ("standin", "oracle") else None
     jobs = [(p, combo, vlm) for p in args.logs for combo in combos]
-    rows: list[dict[str, Any]] = []
+    good: list[dict[str, Any]] = []
     with tqdm(total=len(jobs), desc="sweep", unit="run") as bar:
-        for _, row in executor_from(args, files=reads_first).run(_one, jobs):
-            rows.append(row)
+        for i, row in each(executor_from(args, files=reads_first), _one, jobs):
+            if isinstance(row, DoraemonError):
+                tqdm.write(f"{Path(jobs[i][0]).name}: {row}")
+            else:
+                good.append(row)
             bar.update(1)
-    errors = [r for r in rows if "error" in r]
-    for r in errors:
-        tqdm.write(f"{r['log']}: {r['error']}")
-    good = [r for r in rows if "error" not in r]
     if not good:
         raise InputError("no log could be swept")
     table = pd.DataFrame(good).sort_values(["log", "overrides"]).reset_index(drop=True)

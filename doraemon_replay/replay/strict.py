@@ -83,7 +83,7 @@ def replay_log(path: str | Path, *, overrides: Iterable[str] = (), tolerance: fl
     with EpisodeLog(path) as log, one_blas_thread():
         if log.source != "sim" and not any(True for _ in log.messages(["/doraemon/vlm"])):
             raise InputError(f"{path}: a {log.source} log without agent decisions; use "
-                             "'doraemon replay --agent-pass' instead")
+                             "'doraemon agent-pass' or 'doraemon whatif' instead")
         rb = rebuild(log, overrides)
         agent, standin = replay_agent(rb)
         subgoals = SubgoalDriver.of(log, rb.task, rb.seed)  # GOAT: one task per subgoal

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -172,7 +173,7 @@ def whatif_log(path: str | Path, overrides: Iterable[str], *, vlm: str | None = 
                     report.precision_whatif = k
                 if logged.get("chosen") != new.get("chosen"):
                     report.chosen_changed.append(k)
-                yield EvalStep(step, _depth=lambda obs=obs: obs.depth,
+                yield EvalStep(step, _depth=partial(getattr, obs, "depth"),
                                intrinsics=obs.intrinsics.matrix())
 
         res = evaluate_episode(compared(), None, cfg, (AoriPaperMeasure, AoriPositionMeasure),
