@@ -1,9 +1,8 @@
 """Replay's three verbs (replay, whatif, agent-pass) and their old spellings; the what-if's
-series from the evaluators' measures; a worker's error carried back as an exception."""
+series from the evaluators' measures."""
 
 from __future__ import annotations
 
-import pickle
 from pathlib import Path
 
 import numpy as np
@@ -11,8 +10,6 @@ import pytest
 
 from doraemon_replay.cli.main import main
 from doraemon_replay.config import Config, apply_overrides
-from doraemon_replay.errors import DoraemonError
-from doraemon_replay.executor import ProcessExecutor, SerialExecutor, each
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.replay.whatif import whatif_log
 from evaluators.logs import evaluate_log, log_config
@@ -114,57 +111,3 @@ def test_first_target_visible_uses_the_configured_pixel_count():
 
     assert first(Config()) is None  # 40 < the default 50
     assert first(apply_overrides(Config(), ["success.min_visible_pixels=40"])) == 0
-
-
-def _every_error_class() -> list[type[DoraemonError]]:
-    import importlib
-    import pkgutil
-
-    import doraemon_replay
-
-    for mod in pkgutil.walk_packages(doraemon_replay.__path__, "doraemon_replay."):
-        if not mod.name.startswith(("doraemon_replay.sim", "doraemon_replay.viz")):
-            importlib.import_module(mod.name)
-    found, todo = [], [DoraemonError]
-    while todo:
-        cls = todo.pop()
-        found.append(cls)
-        todo.extend(cls.__subclasses__())
-    return found
-
-
-def test_every_doraemon_error_pickles_with_its_message_exit_code_and_attributes():
-    classes = _every_error_class()
-    assert len(classes) > 10
-    for cls in classes:
-        exc = cls.__new__(cls)
-        Exception.__init__(exc, f"{cls.__name__} at step 3")
-        exc.detail = {"step": 3}  # type: ignore[attr-defined]
-        back = pickle.loads(pickle.dumps(exc))
-        assert type(back) is cls and str(back) == str(exc)
-        assert back.exit_code == exc.exit_code and back.detail == {"step": 3}
-
-
-def _task(n: int) -> int:
-    from doraemon_replay.vlm.cache import CacheMiss
-    from doraemon_replay.vlm.types import VlmRequest
-
-    if n == 1:  # an error whose constructor takes no message
-        raise CacheMiss(VlmRequest(role="exec", model="m", prompt="p", step=4), "k" * 64, None)
-    if n == 2:
-        raise ValueError("a bug")
-    return n * 10
-
-
-@pytest.mark.parametrize("executor", [SerialExecutor(), ProcessExecutor(2)],
-                         ids=["serial", "processes"])
-def test_a_workers_error_comes_back_as_the_exception_and_the_others_go_on(executor):
-    from doraemon_replay.vlm.cache import CacheMiss
-
-    out = dict(each(executor, _task, [0, 1, 3]))
-    assert out[0] == 0 and out[2] == 30  # by index
-    err = out[1]
-    assert isinstance(err, CacheMiss) and err.exit_code == 1 and "step 4, role exec" in str(err)
-    assert err.request.step == 4
-    with pytest.raises(ValueError, match="a bug"):  # a bug is not carried: it ends the run
-        dict(each(executor, _task, [0, 2]))

@@ -27,7 +27,7 @@ from mcap.records import Message as McapMessage
 from mcap.stream_reader import breakup_chunk
 
 from doraemon_replay.log import foxglove as fx
-from doraemon_replay.log.errors import DamagedLog, NewerSchema, NotOurLog
+from doraemon_replay.log.errors import BadImage, DamagedLog, NewerSchema, NotOurLog
 from doraemon_replay.log.schema import (
     CALIBRATION,
     DEPTH,
@@ -255,10 +255,13 @@ def json_record(path: Path, topic: str, data: bytes, log_time: int) -> Any:
                         "'doraemon doctor' lists every bad record") from None
 
 
+DAMAGED = "; the log is damaged or was edited: 'doraemon doctor' lists every bad record"
+
+
 def decode_png(data: bytes, *, rgb: bool) -> np.ndarray:
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
-        raise ValueError("an image does not decode")
+        raise BadImage("an image does not decode" + DAMAGED)
     return np.ascontiguousarray(img[..., ::-1]) if rgb else img
 
 
@@ -273,13 +276,13 @@ def decode_raw(msg: Any) -> np.ndarray:
     try:
         dtype, channels = RAW_DTYPES[msg.encoding]
     except KeyError:
-        raise ValueError(f"raw image encoding {msg.encoding!r} is not one this toolkit "
-                         "writes") from None
+        raise BadImage(f"raw image encoding {msg.encoding!r} is not one this toolkit "
+                       "writes" + DAMAGED) from None
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     item = np.dtype(dtype).itemsize
     if step % item or step < w * channels * item or len(msg.data) < step * h:
-        raise ValueError(f"a {w}x{h} {msg.encoding} image holds {len(msg.data)} bytes "
-                         f"(row step {step})")
+        raise BadImage(f"a {w}x{h} {msg.encoding} image holds {len(msg.data)} bytes "
+                       f"(row step {step})" + DAMAGED)
     arr = np.frombuffer(msg.data, dtype=dtype, count=h * step // item).reshape(h, step // item)
     arr = arr[:, :w * channels]
     return arr.reshape(h, w, channels) if channels > 1 else arr
