@@ -111,3 +111,16 @@ def test_first_target_visible_uses_the_configured_pixel_count():
 
     assert first(Config()) is None  # 40 < the default 50
     assert first(apply_overrides(Config(), ["success.min_visible_pixels=40"])) == 0
+
+
+def test_every_verb_has_a_pasteable_example_and_a_readme_row():
+    import importlib
+
+    from doraemon_replay.cli.main import VERBS
+
+    readme = (ROOT / "README.md").read_text()
+    for verb, module in VERBS.items():
+        doc = importlib.import_module(f"doraemon_replay.cli.{module}").__doc__ or ""
+        example = doc[doc.index("Example:"):] if "Example:" in doc else ""
+        assert f"    doraemon {verb} " in example, verb
+        assert f"| `{verb}` |" in readme, verb

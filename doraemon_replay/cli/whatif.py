@@ -86,13 +86,13 @@ def run(args: argparse.Namespace) -> int:
             results[i] = res
             bar.update(1)
     rows: list[dict[str, Any]] = []
-    for (path, _, _), res in zip(jobs, results, strict=True):
-        if isinstance(res, DoraemonError):
-            tqdm.write(f"{path}: unreadable: {res}", file=sys.stderr)
-            rows.append({"log": path, "unreadable": str(res)})
-        elif res is not None:
-            print("\n".join(res["lines"]))
-            rows.append(res)
+    for (path, _, _), done in zip(jobs, results, strict=True):
+        if isinstance(done, DoraemonError):
+            tqdm.write(f"{path}: unreadable: {done}", file=sys.stderr)
+            rows.append({"log": path, "unreadable": str(done)})
+        elif done is not None:
+            print("\n".join(done["lines"]))
+            rows.append(done)
     if args.report:
         write_bytes(args.report, (json.dumps(rows, indent=1, sort_keys=True, default=str)
                                   + "\n").encode(), force=args.force, inputs=logs, flag="--report")
