@@ -159,7 +159,7 @@ def evaluate_row(path: str | Path, *,
         **{f"vlm_injected_{kind}": vlm["injected"].get(kind, 0) for kind in INJECTED_KINDS},
         **overridden_keys(cfg),
     })
-    if (episode or {}).get("task_kind") == "goat":
+    if episode is not None and episode.get("task_kind") == "goat":
         # A GOAT episode: SR and SPL averaged over its subgoals (per-subgoal rows: eval
         # --subgoals); AORI over the whole episode.
         row.update({"task_kind": "goat", "success": episode.get("subgoal_success_rate"),
