@@ -19,8 +19,3 @@ class NewerSchema(LogError):
 
 class DamagedLog(LogError):
     """A truncated or corrupted log; ``doraemon doctor LOG --recover OUT`` salvages it."""
-
-
-class BadImage(LogError, ValueError):
-    """An image record whose pixels do not decode (exit 3); a ValueError too, as the image
-    decoders raised before."""

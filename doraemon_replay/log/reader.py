@@ -27,7 +27,7 @@ from mcap.records import Message as McapMessage
 from mcap.stream_reader import breakup_chunk
 
 from doraemon_replay.log import foxglove as fx
-from doraemon_replay.log.errors import BadImage, DamagedLog, NewerSchema, NotOurLog
+from doraemon_replay.log.errors import DamagedLog, NewerSchema, NotOurLog
 from doraemon_replay.log.schema import (
     CALIBRATION,
     DEPTH,
@@ -256,6 +256,11 @@ def json_record(path: Path, topic: str, data: bytes, log_time: int) -> Any:
 
 
 DAMAGED = "; the log is damaged or was edited: 'doraemon doctor' lists every bad record"
+
+
+class BadImage(BadRecord, ValueError):
+    """An image record whose pixels do not decode (exit 3); a ValueError too, as the image
+    decoders raised before."""
 
 
 def decode_png(data: bytes, *, rgb: bool) -> np.ndarray:
