@@ -12,11 +12,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from doraemon_replay.config import Config
 from doraemon_replay.log import schema as topics
 from doraemon_replay.log.reader import EpisodeLog, image_pixels, intrinsics_from
 from doraemon_replay.quantize import mm_to_depth
-
 from evaluators.measures import DEFAULT_MEASURES, EvalStep, Measure, evaluate_episode
 
 
@@ -148,7 +148,7 @@ def evaluate_row(path: str | Path, *,
         **{f"vlm_injected_{kind}": vlm["injected"].get(kind, 0) for kind in INJECTED_KINDS},
         **overridden_keys(cfg),
     })
-    if (episode or {}).get("task_kind") == "goat":
+    if episode is not None and episode.get("task_kind") == "goat":
         # A GOAT episode: SR and SPL averaged over its subgoals (per-subgoal rows: eval
         # --subgoals); AORI over the whole episode.
         row.update({"task_kind": "goat", "success": episode.get("subgoal_success_rate"),

@@ -341,10 +341,18 @@ def json_record(path: Path, topic: str, data: bytes, log_time: int) -> Any:
                         "'doraemon doctor' lists every bad record") from None
 
 
+DAMAGED = "; the log is damaged or was edited: 'doraemon doctor' lists every bad record"
+
+
+class BadImage(BadRecord, ValueError):
+    """An image record whose pixels do not decode (exit 3); a ValueError too, as the image
+    decoders raised before."""
+
+
 def decode_png(data: bytes, *, rgb: bool) -> np.ndarray:
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
-        raise ValueError("an image does not decode")
+        raise BadImage("an image does not decode" + DAMAGED)
     return np.ascontiguousarray(img[..., ::-1]) if rgb else img
 
 
@@ -359,13 +367,13 @@ def decode_raw(msg: Any) -> np.ndarray:
     try:
         dtype, channels = RAW_DTYPES[msg.encoding]
     except KeyError:
-        raise ValueError(f"raw image encoding {msg.encoding!r} is not one this toolkit "
-                         "writes") from None
+        raise BadImage(f"raw image encoding {msg.encoding!r} is not one this toolkit "
+                       "writes" + DAMAGED) from None
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     item = np.dtype(dtype).itemsize
     if step % item or step < w * channels * item or len(msg.data) < step * h:
-        raise ValueError(f"a {w}x{h} {msg.encoding} image holds {len(msg.data)} bytes "
-                         f"(row step {step})")
+        raise BadImage(f"a {w}x{h} {msg.encoding} image holds {len(msg.data)} bytes "
+                       f"(row step {step})" + DAMAGED)
     arr = np.frombuffer(msg.data, dtype=dtype, count=h * step // item).reshape(h, step // item)
     arr = arr[:, :w * channels]
     return arr.reshape(h, w, channels) if channels > 1 else arr
