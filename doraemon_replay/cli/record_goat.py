@@ -40,7 +40,7 @@ def run_goat(args: argparse.Namespace, configs: list[Config], seeds: list[int], 
     failures = []
     note = " (stand-in, not a VLM)" if args.vlm == "standin" else ""
     with tqdm(total=len(jobs), desc="record goat", unit="ep") as bar:
-        for _, res in make_executor(args.workers).run(record_goat_episode, jobs):
+        for _, res in make_executor(args.workers or 1).run(record_goat_episode, jobs):
             bar.update(1)
             if "error" in res:
                 failures.append(res)
