@@ -3,7 +3,9 @@
 It opens paused on the ``step`` timeline. Rerun 0.41 cannot place the time
 cursor from a blueprint, so a replay's first divergence is marked instead:
 the time panel's selection starts there, and ``replay/diverged`` steps up in
-the decision plot.
+the decision plot. A GOAT log (``goat``) adds the goal image beside depth and
+segmentation, the goal text and the subgoal rows above the plots, and the
+subgoal index as a plot of its own.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from typing import Any
 from doraemon_replay.viz.series import PLOTS
 
 
-def entities(prefixes: Sequence[str]) -> list[str]:
+def entities(prefixes: Sequence[str], *, goat: bool = False) -> list[str]:
     """The entity paths (roots of subtrees) the blueprint's views show, for checks."""
     out = []
     for p in prefixes:
@@ -22,20 +24,24 @@ def entities(prefixes: Sequence[str]) -> list[str]:
                 f"/{p}world", f"/{p}vlm", f"/{p}vlm/exchange", f"/{p}agent/events",
                 f"/{p}agent/knowledge_graph"]
         out += [f"/{p}metrics/{plot.group}" for plot in PLOTS]
+        if goat:
+            out += [f"/{p}goal/image", f"/{p}goal/text", f"/{p}goal/events", f"/{p}goal/index"]
     return out
 
 
 def blueprint(prefixes: Sequence[str], *, first_divergence: int | None = None,
-              last_step: int | None = None) -> Any:
+              last_step: int | None = None, goat: bool = False) -> Any:
     import rerun.blueprint as rrb
 
     columns = []
     for p in prefixes:
+        small = [rrb.Spatial2DView(origin=f"{p}camera/depth", name=f"{p}depth"),
+                 rrb.Spatial2DView(origin=f"{p}camera/segmentation", name=f"{p}segmentation")]
+        if goat:
+            small.append(rrb.Spatial2DView(origin=f"{p}goal/image", name=f"{p}goal image"))
         columns.append(rrb.Vertical(
             rrb.Spatial2DView(origin=f"{p}camera/rgb", name=f"{p}camera + arrows (chosen green)"),
-            rrb.Horizontal(rrb.Spatial2DView(origin=f"{p}camera/depth", name=f"{p}depth"),
-                           rrb.Spatial2DView(origin=f"{p}camera/segmentation",
-                                             name=f"{p}segmentation")),
+            rrb.Horizontal(*small),
             rrb.Tabs(rrb.Spatial2DView(origin=f"{p}map", name=f"{p}map (top-down)"),
                      rrb.Spatial3DView(origin=f"{p}world", name=f"{p}3D")),
             row_shares=[3, 2, 5]))
@@ -59,7 +65,17 @@ def blueprint(prefixes: Sequence[str], *, first_divergence: int | None = None,
                              name="knowledge graph"),
         rrb.TextLogView(origin="replay", name="replay"),
         rrb.TextLogView(origin="whatif", name="what-if"))
-    side = rrb.Vertical(rrb.Vertical(*plots), text, row_shares=[3, 2])
+    if goat:
+        plots.append(rrb.TimeSeriesView(origin="/", contents=[f"{p}goal/index" for p in prefixes],
+                                        name="subgoal index (its steps: the subgoal boundaries)",
+                                        plot_legend=rrb.PlotLegend(corner="LeftTop")))
+        goal = rrb.Horizontal(
+            *[rrb.TextDocumentView(origin=f"{p}goal/text", name=f"{p}goal") for p in prefixes],
+            rrb.Tabs(*[rrb.TextLogView(origin=f"{p}goal", name=f"{p}subgoals")
+                       for p in prefixes]))
+        side = rrb.Vertical(goal, rrb.Vertical(*plots), text, row_shares=[1, 3, 2])
+    else:
+        side = rrb.Vertical(rrb.Vertical(*plots), text, row_shares=[3, 2])
     selection = None
     if first_divergence is not None:
         selection = rrb.components.AbsoluteTimeRange(

@@ -4,7 +4,8 @@ One pass over the log feeds five stages, each in its own module: camera
 (``camera/*``, ``world/camera``), map (the top-down ``map/*`` and the 3D
 ``world/*``), memory (``map/memory/*``, ``map/retrieval``), series
 (``metrics/*``, from the evaluators' measures with the log's config) and text
-(``vlm/*``, ``agent/*``, ``replay/*``, ``whatif/*``). Every stage's work and
+(``vlm/*``, ``agent/*``, ``replay/*``, ``whatif/*``); a GOAT log adds a sixth, goals
+(``goal/*``, ``map/goal``, ``map/retrieved/*``). Every stage's work and
 output per step is bounded, so the time and the recording grow linearly
 with the number of steps. Timelines: ``step`` and ``sim_time``.
 """
@@ -18,9 +19,11 @@ from typing import Any
 from doraemon_replay.errors import UsageError
 from doraemon_replay.log import schema as topics
 from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.log.subgoals import is_goat
 from doraemon_replay.viz.blueprint import blueprint
 from doraemon_replay.viz.bundles import step_bundles
 from doraemon_replay.viz.camera import CameraStage
+from doraemon_replay.viz.goals import GoalStage, goal_ids
 from doraemon_replay.viz.map import MapStage
 from doraemon_replay.viz.memory import MemoryStage
 from doraemon_replay.viz.series import SeriesStage
@@ -51,11 +54,13 @@ def log_episode(rec: Any, path: Path, *, prefix: str = "", marks: dict[int, str]
     with EpisodeLog(path) as log:
         meta = log.metadata
         goals = {int(g) for g in _dict(meta.get("episode")).get("goal_ids", [])}
+        house = meta.get("house") if isinstance(meta.get("house"), dict) else None
         series = SeriesStage(rr, rec, p, log_config(log), log.episode(), meta)
         camera = CameraStage(rr, rec, p)
-        top = MapStage(rr, rec, p, meta.get("house") if isinstance(meta.get("house"), dict)
-                       else None, goals, series.position_aori)
         memory = MemoryStage(rr, rec, p)
+        subgoals = GoalStage.of(rr, rec, p, log, memory, house)
+        top = MapStage(rr, rec, p, house, goals if subgoals is None else goal_ids(log),
+                       series.position_aori)
         text = TextStage(rr, rec, p, path, meta, log.source)
         n = 0
         for b in step_bundles(log):
@@ -65,11 +70,15 @@ def log_episode(rec: Any, path: Path, *, prefix: str = "", marks: dict[int, str]
             camera.step(b)
             top.step(b)
             memory.step(b)
+            if subgoals is not None:
+                subgoals.step(b)  # after memory: this step's new nodes are placed
             text.step(b, marks, whatif[b.step] if whatif is not None and 0 <= b.step < len(whatif)
                       else None)
             n += 1
         for stage in (series, camera, top, memory, text):
             stage.finish()
+        if subgoals is not None:
+            subgoals.finish()
         if marks:
             series.send_marks(sorted(marks), "replay/diverged")
             rec.log("replay/diverged", rr.SeriesLines(
@@ -82,6 +91,11 @@ def _last_step(path: Path) -> int | None:
     with EpisodeLog(path) as log:
         count = log.topics().get(topics.STEP, 0)
     return count - 1 if count else None
+
+
+def _is_goat(path: Path) -> bool:
+    with EpisodeLog(path) as log:
+        return is_goat(log)
 
 
 def build(logs: Sequence[Path], *, save: Path | None, spawn: bool,
@@ -98,7 +112,8 @@ def build(logs: Sequence[Path], *, save: Path | None, spawn: bool,
         group_marks = [k for path in group for k in (marks or {}).get(str(path), {})]
         first = min(group_marks) if group_marks else None
         bp = blueprint(prefixes, first_divergence=first,
-                       last_step=_last_step(group[-1]) if first is not None else None)
+                       last_step=_last_step(group[-1]) if first is not None else None,
+                       goat=any(_is_goat(path) for path in group))
         target = None
         if save is not None:
             target = save if len(groups) == 1 else save.with_name(f"{save.stem}_{g}{save.suffix}")

@@ -1,0 +1,225 @@
+"""The goal stage (GOAT logs): subgoal boundaries, the goal text and image, retrieval per subgoal.
+
+Only a GOAT log (metadata ``task_kind`` = ``goat`` with its ``tasks``) gets
+these entities; an ObjectNav log views exactly as before.
+
+- ``goal/events``: a text-log row at each subgoal's first step ("subgoal 2
+  (image): goal image of chair #12 — start") and at its last step ("... end:
+  success (agent_stop, 9 steps, SPL 0.41)"); subgoals the episode's budget
+  skipped, at the last step;
+- ``goal/text``: a markdown document, current for every step of its subgoal:
+  the goal, what the agent is told, the outcome;
+- ``goal/image``: the image goal's frame (from ``/doraemon/subgoal/image``),
+  shown while its subgoal is active and cleared when a non-image subgoal starts;
+- ``goal/index``: the subgoal index as a step series (its steps are the
+  boundaries on the timeline);
+- ``map/goal``: the current subgoal's target instance(s) on the map;
+- ``map/retrieved/subgoal_K/NNN``: every memory node retrieved during subgoal
+  ``K`` (in pieces of :data:`PIECE` nodes, rewritten only while they grow),
+  coloured by ``K``; each label says where the node was recorded (an earlier
+  subgoal: memory kept across subgoals paying off).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from doraemon_replay.log import schema as topics
+from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.log.subgoals import is_goat, log_tasks, subgoal_records
+from doraemon_replay.viz.bundles import StepBundle
+from doraemon_replay.viz.camera import MEDIA_TYPES
+from doraemon_replay.viz.map import xy
+from doraemon_replay.viz.memory import MemoryStage
+from doraemon_replay.world.spec import HouseSpec
+
+PIECE = 64  # retrieved nodes per entity of one subgoal
+# One colour per subgoal index (a GOAT episode has at most 10), apart from the map's own
+# colours (nodes yellow, retrieval green, targets magenta, robot blue).
+SUBGOAL_COLORS = ((230, 120, 20), (20, 170, 200), (200, 40, 40), (140, 90, 200), (120, 80, 50),
+                  (240, 110, 180), (110, 110, 110), (170, 170, 30), (20, 120, 90), (60, 60, 160))
+GOAL = (255, 0, 140)
+
+
+def goal_ids(log: EpisodeLog) -> set[int]:
+    """Every subgoal's target instances (the map labels them all as targets)."""
+    return {int(i) for t in log_tasks(log) for i in t.get("object_ids") or []}
+
+
+def subgoal_color(index: int) -> tuple[int, int, int]:
+    return SUBGOAL_COLORS[index % len(SUBGOAL_COLORS)]
+
+
+def outcome_text(record: dict[str, Any]) -> str:
+    """``success (agent_stop, 9 steps, SPL 0.41)`` from a ``/doraemon/subgoal`` record."""
+    spl = record.get("spl")
+    verdict = "success" if record.get("success") else "failure"
+    return (f"{verdict} ({record.get('outcome')}, {record.get('steps')} steps"
+            + ("" if spl is None else f", SPL {float(spl):.2f}") + ")")
+
+
+class GoalStage:
+    """Draws a GOAT log's subgoals; :meth:`of` gives ``None`` for any other log."""
+
+    def __init__(self, rr: Any, rec: Any, prefix: str, tasks: list[dict[str, Any]],
+                 records: list[dict[str, Any]], images: list[Any],
+                 objects: dict[int, tuple[float, float, str]], memory: MemoryStage) -> None:
+        self.rr, self.rec, self.p = rr, rec, prefix
+        self.tasks = {int(t.get("index", k)): t for k, t in enumerate(tasks)}
+        self.records = {int(r["index"]): r for r in records if "index" in r}
+        # The goal images are written in the order of the image subgoals that started.
+        image_subgoals = [k for k in sorted(self.tasks) if self.tasks[k].get("kind") == "image"]
+        self.images = dict(zip(image_subgoals, images, strict=False))
+        self.objects = objects
+        self.memory = memory
+        self.current: int | None = None
+        self.ended: set[int] = set()
+        self.showing_image = False
+        self.node_subgoal: dict[int, int] = {}  # node id -> the subgoal it was recorded in
+        self.retrieved: dict[int, dict[int, list[tuple[int, int]]]] = {}  # k -> piece -> nodes
+        self.seen: dict[int, set[int]] = {}
+        self.steps: list[int] = []
+        self.times: list[int] = []
+        self.index: list[float] = []
+
+    @classmethod
+    def of(cls, rr: Any, rec: Any, prefix: str, log: EpisodeLog, memory: MemoryStage,
+           house: dict[str, Any] | None) -> GoalStage | None:
+        """The stage for a GOAT log (its subgoal records and goal images read up front: one
+        small topic each), ``None`` for any other log."""
+        if not is_goat(log):
+            return None
+        images = [m.data for m in log.messages([topics.SUBGOAL_IMAGE])]
+        objects = {o.id: (o.x, o.y, o.category) for o in HouseSpec.from_dict(house).objects} \
+            if house else {}
+        return cls(rr, rec, prefix, log_tasks(log), subgoal_records(log), images, objects,
+                   memory)
+
+    def label(self, k: int) -> str:
+        task = self.tasks.get(k, {})
+        return f"subgoal {k} ({task.get('kind', '?')}): {task.get('text', '?')}"
+
+    def step(self, b: StepBundle) -> None:
+        """After the memory stage: this step's new nodes are known."""
+        k = b.record.get("subgoal")
+        if k is None:
+            return
+        k = int(k)
+        for mem in b.memory:
+            if mem.get("kind") == "node":
+                self.node_subgoal.setdefault(int(mem["node"]["id"]), k)
+        if k != self.current:
+            if self.current is not None and self.current not in self.ended:
+                self._end(self.current)  # a log without the previous subgoal's record
+            self.current = k
+            self._start(k, b.step)
+        self._retrieved(k, b)
+        self.steps.append(b.step)
+        self.times.append(b.t_ns)
+        self.index.append(float(k))
+        record = self.records.get(k)
+        if record is not None and b.step >= int(record.get("end_step", 0)) - 1:
+            self._end(k)
+
+    def _start(self, k: int, step: int) -> None:
+        rr, rec, p = self.rr, self.rec, self.p
+        task = self.tasks.get(k, {})
+        rec.log(f"{p}goal/events", rr.TextLog(f"step {step}: {self.label(k)} \u2014 start",
+                                              level="INFO"))
+        rec.log(f"{p}goal/text", rr.TextDocument(self._document(k), media_type=rr.MediaType.MARKDOWN))
+        image = self.images.get(k)
+        media = MEDIA_TYPES.get(str(getattr(image, "format", "")).lower())
+        if image is not None and media is not None:
+            rec.log(f"{p}goal/image", rr.EncodedImage(contents=image.data, media_type=media))
+            self.showing_image = True
+        elif self.showing_image:
+            rec.log(f"{p}goal/image", rr.Clear(recursive=False))
+            self.showing_image = False
+        ids = [int(i) for i in task.get("object_ids") or [] if int(i) in self.objects]
+        if ids:
+            rec.log(f"{p}map/goal", rr.Points2D(
+                [xy(*self.objects[i][:2]) for i in ids], radii=0.3, colors=GOAL,
+                labels=[f"subgoal {k} goal: {self.objects[i][2]} #{i}" for i in ids],
+                show_labels=False, draw_order=15.0))
+        else:
+            rec.log(f"{p}map/goal", rr.Clear(recursive=False))
+
+    def _document(self, k: int) -> str:
+        task = self.tasks.get(k, {})
+        told = (task.get("task") or {}).get("instruction") or task.get("category")
+        lines = [f"# Subgoal {k} of {len(self.tasks)}: {task.get('kind', '?')}", "",
+                 f"**{task.get('text', '?')}**", "", f"the agent is told: {told}"]
+        record = self.records.get(k)
+        if record is not None:
+            geo = record.get("geodesic_distance")
+            lines += ["", f"steps {record.get('start_step')}..{int(record.get('end_step', 0)) - 1}"
+                      f"; outcome: {outcome_text(record)}"
+                      + ("" if geo is None else f"; geodesic distance from its start "
+                         f"{float(geo):.2f} m")]
+        if k in self.images:
+            lines += ["", "the goal image is in the goal image view"]
+        return "\n".join(lines)
+
+    def _end(self, k: int) -> None:
+        self.ended.add(k)
+        record = self.records.get(k)
+        if record is None:
+            self.rec.log(f"{self.p}goal/events", self.rr.TextLog(
+                f"{self.label(k)} \u2014 end: no subgoal record (the log stops here)",
+                level="WARN"))
+            return
+        step = int(record.get("end_step", 0)) - 1
+        self.rec.log(f"{self.p}goal/events", self.rr.TextLog(
+            f"step {step}: {self.label(k)} \u2014 end: {outcome_text(record)}",
+            level="INFO" if record.get("success") else "WARN"))
+
+    def _retrieved(self, k: int, b: StepBundle) -> None:
+        ranked = (b.record.get("retrieval") or {}).get("ranked") or []
+        seen = self.seen.setdefault(k, set())
+        grown: set[int] = set()
+        pieces = self.retrieved.setdefault(k, {})
+        for r in ranked:
+            rid = str(r.get("id", ""))
+            if not rid.startswith("L3:"):
+                continue
+            i = int(rid[3:])
+            if i in seen or i not in self.memory.nodes:
+                continue
+            seen.add(i)
+            piece = (len(seen) - 1) // PIECE
+            pieces.setdefault(piece, []).append((i, b.step))
+            grown.add(piece)
+        for piece in sorted(grown):
+            self._piece(k, piece)
+
+    def _piece(self, k: int, piece: int) -> None:
+        rr, nodes = self.rr, self.memory.nodes  # the node's caption is on the node itself
+        held = self.retrieved[k][piece]
+        labels = []
+        for i, step in held:
+            origin = self.node_subgoal.get(i, k)
+            where = "this subgoal" if origin == k else f"subgoal {origin}"
+            labels.append(f"subgoal {k}: L3:{i} (recorded in {where}; first retrieved at "
+                          f"step {step})")
+        self.rec.log(f"{self.p}map/retrieved/subgoal_{k}/{piece:03d}", rr.Points2D(
+            [xy(*nodes[i][:2]) for i, _ in held], radii=0.13, colors=subgoal_color(k),
+            labels=labels, show_labels=False, draw_order=19.5))
+
+    def finish(self) -> None:
+        """The last subgoal's end, the subgoals the budget skipped, the index series."""
+        rr, rec, p = self.rr, self.rec, self.p
+        if self.current is not None and self.current not in self.ended:
+            self._end(self.current)
+        for k in sorted(self.records):
+            record = self.records[k]
+            if k not in self.ended and not record.get("steps"):
+                rec.log(f"{p}goal/events", rr.TextLog(
+                    f"{self.label(k)} \u2014 skipped: {record.get('outcome')}", level="WARN"))
+        if self.steps:
+            rec.send_columns(f"{p}goal/index", indexes=[
+                rr.TimeColumn("step", sequence=self.steps),
+                rr.TimeColumn("sim_time", duration=[t / 1e9 for t in self.times])],
+                columns=rr.Scalars.columns(scalars=self.index))
+            rec.log(f"{p}goal/index", rr.SeriesLines(
+                colors=[(60, 60, 60)], names=["subgoal index"], interpolation_mode="StepAfter"),
+                static=True)
