@@ -16,6 +16,7 @@ from doraemon_replay.log import schema as topics
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.log.subgoals import log_tasks, subgoal_records
 from doraemon_replay.viz.blueprint import entities as blueprint_entities
+from doraemon_replay.viz.goals import mark_position
 
 ROOT = Path(__file__).resolve().parents[1]
 HOUSE = "77"  # a house no other test uses
@@ -81,7 +82,7 @@ def goat_view(tmp_path_factory):
         for m in opened.messages([topics.MEMORY]):
             if m.data.get("kind") == "node":
                 n = m.data["node"]
-                nodes[int(n["id"])] = (float(n["x"]), -float(n["y"]))  # map coordinates
+                nodes[int(n["id"])] = (float(n["x"]), float(n["y"]))
                 node_step[int(n["id"])] = int(m.data["step"])
     return {"log": log, "rrd": rrd, "rows": rows(rrd), "tasks": tasks, "subs": subs,
             "steps": steps, "images": images, "nodes": nodes, "node_step": node_step}
@@ -157,8 +158,8 @@ def test_retrieved_nodes_are_marked_per_subgoal(goat_view):
             last[e] = (cols["Points2D:positions"], cols["Points2D:labels"])
         positions = [tuple(round(v, 4) for v in p) for e in last for p in last[e][0]]
         labels = [lab for e in last for lab in last[e][1]]
-        assert sorted(positions) == sorted(tuple(round(v, 4) for v in nodes[i])
-                                           for i in expected)
+        assert sorted(positions) == sorted(
+            tuple(round(v, 4) for v in mark_position(*nodes[i], k)) for i in expected)
         for lab in labels:
             assert lab.startswith(f"subgoal {k}: L3:")
             i = int(lab.split("L3:")[1].split(" ")[0])
@@ -169,8 +170,8 @@ def test_retrieved_nodes_are_marked_per_subgoal(goat_view):
     # Memory kept across subgoals: a later subgoal retrieved nodes of an earlier one.
     assert earlier_marks > 0
     # The current subgoal's target instance(s) on the map, per subgoal.
-    goal = {step: cols["Points2D:labels"] for step, cols in got["/map/goal"]
-            if "Points2D:labels" in cols}
+    goal = {step: cols["LineStrips2D:labels"] for step, cols in got["/map/goal"]
+            if "LineStrips2D:labels" in cols}
     for s in subs:
         assert goal[s["start_step"]] and all(lab.startswith(f"subgoal {s['index']} goal: ")
                                              for lab in goal[s["start_step"]])

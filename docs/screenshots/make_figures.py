@@ -158,7 +158,9 @@ def main(argv: list[str] | None = None) -> int:
         rrd = Path(tmp) / "view.rrd"
         if doraemon(["view", str(args.log), "--save", str(rrd)]) != 0:
             return 1
-        report = shoot(rrd, args.out, settle_ms=args.settle_ms, click_time=args.click_time)
+        # shoot.mjs runs in this folder: a relative --out is the caller's
+        report = shoot(rrd, args.out.resolve(), settle_ms=args.settle_ms,
+                       click_time=args.click_time)
     print(json.dumps(report, indent=2))
     ok = report["canvas"] and report["overlay"] is None and report.get("ready", True)
     print(f"wrote {args.out}" if ok else "the viewer did not render; see the report above")

@@ -72,7 +72,8 @@ def blueprint(prefixes: Sequence[str], *, first_divergence: int | None = None,
         goal = rrb.Horizontal(
             *[rrb.TextDocumentView(origin=f"{p}goal/text", name=f"{p}goal") for p in prefixes],
             rrb.Tabs(*[rrb.TextLogView(origin=f"{p}goal", name=f"{p}subgoals")
-                       for p in prefixes]))
+                       for p in prefixes]),
+            column_shares=[2 * len(prefixes), 3])
         side = rrb.Vertical(goal, rrb.Vertical(*plots), text, row_shares=[1, 3, 2])
     else:
         side = rrb.Vertical(rrb.Vertical(*plots), text, row_shares=[3, 2])

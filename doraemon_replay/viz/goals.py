@@ -13,15 +13,18 @@ these entities; an ObjectNav log views exactly as before.
   shown while its subgoal is active and cleared when a non-image subgoal starts;
 - ``goal/index``: the subgoal index as a step series (its steps are the
   boundaries on the timeline);
-- ``map/goal``: the current subgoal's target instance(s) on the map;
+- ``map/goal``: a ring around the current subgoal's target instance(s) on the map;
 - ``map/retrieved/subgoal_K/NNN``: every memory node retrieved during subgoal
   ``K`` (in pieces of :data:`PIECE` nodes, rewritten only while they grow),
-  coloured by ``K``; each label says where the node was recorded (an earlier
+  a dot beside the node coloured by ``K`` at clock position ``K``
+  (:func:`mark_position`), so a node retrieved for several subgoals carries one
+  dot per subgoal; each label says where the node was recorded (an earlier
   subgoal: memory kept across subgoals paying off).
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from doraemon_replay.log import schema as topics
@@ -36,9 +39,27 @@ from doraemon_replay.world.spec import HouseSpec
 PIECE = 64  # retrieved nodes per entity of one subgoal
 # One colour per subgoal index (a GOAT episode has at most 10), apart from the map's own
 # colours (nodes yellow, retrieval green, targets magenta, robot blue).
-SUBGOAL_COLORS = ((230, 120, 20), (20, 170, 200), (200, 40, 40), (140, 90, 200), (120, 80, 50),
-                  (240, 110, 180), (110, 110, 110), (170, 170, 30), (20, 120, 90), (60, 60, 160))
+SUBGOAL_COLORS = ((255, 140, 0), (0, 170, 255), (220, 30, 30), (150, 60, 230), (40, 40, 40),
+                  (255, 100, 190), (0, 150, 140), (160, 110, 40), (120, 120, 255), (190, 190, 0))
 GOAL = (255, 0, 140)
+MARK_OFFSET = 0.22  # metres from the node: one clock position per subgoal index
+MARK_RADIUS = 0.07
+GOAL_RING = 0.4  # metres: the ring drawn around the current subgoal's target instance(s)
+
+
+def mark_position(x: float, y: float, index: int) -> list[float]:
+    """Where subgoal ``index``'s mark of the node at world ``(x, y)`` sits on the map: beside
+    the node at clock position ``index`` (0 at twelve o'clock, then clockwise, ten places),
+    so a node retrieved for several subgoals carries one coloured dot per subgoal."""
+    u, v = xy(x, y)
+    a = 2 * math.pi * (index % len(SUBGOAL_COLORS)) / len(SUBGOAL_COLORS)
+    return [u + MARK_OFFSET * math.sin(a), v - MARK_OFFSET * math.cos(a)]  # map +y is down
+
+
+def ring(x: float, y: float) -> list[list[float]]:
+    u, v = xy(x, y)
+    return [[u + GOAL_RING * math.cos(a), v + GOAL_RING * math.sin(a)]
+            for a in (2 * math.pi * t / 24 for t in range(25))]
 
 
 def goal_ids(log: EpisodeLog) -> set[int]:
@@ -137,8 +158,8 @@ class GoalStage:
             self.showing_image = False
         ids = [int(i) for i in task.get("object_ids") or [] if int(i) in self.objects]
         if ids:
-            rec.log(f"{p}map/goal", rr.Points2D(
-                [xy(*self.objects[i][:2]) for i in ids], radii=0.3, colors=GOAL,
+            rec.log(f"{p}map/goal", rr.LineStrips2D(
+                [ring(*self.objects[i][:2]) for i in ids], radii=0.035, colors=GOAL,
                 labels=[f"subgoal {k} goal: {self.objects[i][2]} #{i}" for i in ids],
                 show_labels=False, draw_order=15.0))
         else:
@@ -202,8 +223,8 @@ class GoalStage:
             labels.append(f"subgoal {k}: L3:{i} (recorded in {where}; first retrieved at "
                           f"step {step})")
         self.rec.log(f"{self.p}map/retrieved/subgoal_{k}/{piece:03d}", rr.Points2D(
-            [xy(*nodes[i][:2]) for i, _ in held], radii=0.13, colors=subgoal_color(k),
-            labels=labels, show_labels=False, draw_order=19.5))
+            [mark_position(*nodes[i][:2], k) for i, _ in held], radii=MARK_RADIUS,
+            colors=subgoal_color(k), labels=labels, show_labels=False, draw_order=21.5))
 
     def finish(self) -> None:
         """The last subgoal's end, the subgoals the budget skipped, the index series."""
