@@ -124,12 +124,19 @@ def test_bad_mjcf_and_bad_targets_exit_3(tmp_path):
 
 def test_demo_replaces_only_its_own_output(tmp_path, capsys):
     out = tmp_path / "demo"
-    small = ["--set", "sim.width=160", "--set", "sim.height=90", "--set", "sim.max_steps=8"]
+    small = ["--set", "sim.width=160", "--set", "sim.height=90", "--set", "sim.max_steps=8",
+             "--set", "goat.max_steps_per_subgoal=4"]
     assert main(["demo", "--out", str(out), "--episodes", "2", *small]) == 0
     text = capsys.readouterr().out
     logs = sorted((out / "logs").glob("*.mcap"))
     assert len(logs) == 2 and (out / "house.png").exists()
-    assert text.count("steps match") == 2 and "not a VLM" in text and "next:" in text
+    # 2 ObjectNav logs and the GOAT episode (3 subgoals: one of each kind) replay exactly
+    assert text.count("steps match") == 3 and "not a VLM" in text and "next:" in text
+    assert len(list((out / "goat").glob("house3_goat000_*.mcap"))) == 1
+    assert "doctor: healthy" in text and (out / "goat.rrd").exists()
+    subgoals = __import__("pandas").read_parquet(out / "subgoals.parquet")
+    assert sorted(subgoals["kind"]) == ["category", "image", "language"]
+    assert "retrieval_followed_rate" in text and "per goal kind" in text
     assert (out / "results.parquet").exists() and (out / "plots" / "groups.png").exists()
     assert len(list(out.glob("demo_*.rrd"))) == 2
     assert main(["demo", "--out", str(out), "--episodes", "1", *small]) == 0

@@ -3,14 +3,16 @@
 Example:
 
     doraemon demo
-    doraemon demo --out demo-output --house-seed 3 --episodes 3
+    doraemon demo --out demo-output --house-seed 3 --episodes 3 --goat-subgoals 3
 
 It generates a house, records episodes with the offline stand-in VLM (it
 answers from each request alone: the prompt, the images and what a detector
 sees in them; not a VLM) and the offline embedder, replays them strictly (all
 must match), runs what-ifs (a smaller retrieval TopK, CoDe-VLM off) whose
 changed requests the stand-in answers, evaluates the logs, and writes a Rerun
-recording. It prints
+recording. Then one GOAT lifelong episode (``--goat-subgoals``, default 3:
+a category, a language and an image goal, with a small step budget) is recorded,
+replayed strictly, evaluated per subgoal and viewed. It prints
 where each file went and what to run next. It replaces its own previous
 output in --out and nothing else: a folder it did not make is never emptied.
 """
@@ -20,6 +22,7 @@ from __future__ import annotations
 import argparse
 import shutil
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import cv2
 
@@ -32,13 +35,20 @@ from doraemon_replay.cli.common import (
 )
 from doraemon_replay.errors import CheckFailed, InputError, UsageError
 
+if TYPE_CHECKING:
+    from doraemon_replay.config import Config
+
 MARKER = ".doraemon-demo"
+# The GOAT episode's budgets: a few subgoals stay quick (``--set goat.*`` overrides them).
+DEMO_GOAT = ("goat.max_steps_per_subgoal=15", "goat.max_steps=45")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--house-seed", type=non_negative_int, default=3, metavar="S")
     p.add_argument("--episodes", type=positive_int, default=3, metavar="N",
                    help="episodes to record (default: 3)")
+    p.add_argument("--goat-subgoals", type=non_negative_int, default=3, metavar="N",
+                   help="subgoals of the GOAT episode, 0 to 10 (0: none; default: 3)")
     p.add_argument("--out", default="demo-output", metavar="DIR",
                    help="output folder (default: demo-output)")
     add_config_flags(p)
@@ -64,21 +74,26 @@ def run(args: argparse.Namespace) -> int:
     from doraemon_replay.replay.strict import replay_log
     from doraemon_replay.replay.whatif import whatif_log
     from doraemon_replay.sim.houses import open_house
+    from doraemon_replay.world.goat import MAX_SUBGOALS
     from doraemon_replay.world.topdown import render_topdown
     from recorders.sim_record import RecordJob, record_episode
 
+    if args.goat_subgoals > MAX_SUBGOALS:
+        raise UsageError(f"--goat-subgoals must be 0 to {MAX_SUBGOALS}, got {args.goat_subgoals}")
     config = config_from(args)
+    goat_config = config_from(argparse.Namespace(**{**vars(args), "overrides": [
+        *DEMO_GOAT, *args.overrides]}))
     out = Path(args.out)
     house = open_house(config, house_seed=args.house_seed)  # a bad seed fails before any write
     prepare_out(out)
     logs_dir = out / "logs"
     logs_dir.mkdir()
     cv2.imwrite(str(out / "house.png"), render_topdown(house.spec, goal_ids=()))
-    print(f"[1/5] house {args.house_seed}: {len(house.spec.rooms)} rooms, "
+    print(f"[1/6] house {args.house_seed}: {len(house.spec.rooms)} rooms, "
           f"{len(house.spec.objects)} objects -> {out / 'house.png'}")
     logs = []
     rows = []
-    for index in tqdm(range(args.episodes), desc="[2/5] record", unit="ep"):
+    for index in tqdm(range(args.episodes), desc="[2/6] record", unit="ep"):
         res = record_episode(RecordJob(args.house_seed, index, str(logs_dir), config.to_dict()))
         if "error" in res:
             raise InputError(res["error"])
@@ -89,18 +104,24 @@ def run(args: argparse.Namespace) -> int:
         print(f"      episode {r['index']}: find {r['target']:<11} success={r['success']!s:<5} "
               f"spl={spl} steps={r['steps']:>2} ({r['stop_reason']})")
     print(f"      vlm = standin:{standin_label(config.vlm)}: the offline stand-in, not a VLM")
-    reports = [replay_log(p) for p in tqdm(logs, desc="[3/5] replay", unit="log")]
+    reports = [replay_log(p) for p in tqdm(logs, desc="[3/6] replay", unit="log")]
     for rep in reports:
         print(f"      {rep.path.name}: " + ("all " + str(rep.steps) + " steps match" if rep.ok
                                             else "DIVERGED: " + rep.first.describe()))
-    print("[4/5] what-ifs along the logged trajectories (changed requests answered by the "
+    print("[4/6] what-ifs along the logged trajectories (changed requests answered by the "
           "stand-in): a smaller retrieval TopK, and CoDe-VLM off")
     for p in logs:
         for setting in (["retrieval.top_k=2"], ["ablation.code_vlm=false"]):
             lines = whatif_log(p, setting, vlm="standin").lines()
             print("\n".join("      " + ln for ln in lines))
-    print("[5/5] evaluate and view")
+    print("[5/6] evaluate and view")
     written = _evaluate(logs, out)
+    goat = None
+    if args.goat_subgoals:
+        goat, goat_written = _goat(args.house_seed, args.goat_subgoals, goat_config, out)
+        written += goat_written
+    else:
+        print("[6/6] GOAT: skipped (--goat-subgoals 0)")
     print(f"\nwrote {out}/house.png, {out}/logs/*.mcap, " + ", ".join(written))
     print("next:")
     print(f"  doraemon replay {logs_dir}/*.mcap")
@@ -108,9 +129,69 @@ def run(args: argparse.Namespace) -> int:
     print(f"  doraemon sweep {logs_dir}/*.mcap --grid retrieval.top_k=4,8,12 --out sweep.parquet")
     print(f"  doraemon eval {logs_dir}/*.mcap --plots plots/")
     print(f"  rerun {out}/demo_0.rrd    # or: rerun {logs[0]} (the standard schemas alone)")
-    if not all(r.ok for r in reports):
+    if goat is not None:
+        print(f"  doraemon eval {goat.path} --subgoals subgoals.parquet")
+        print(f"  rerun {out}/goat.rrd    # the subgoals on the timeline, goal text and image")
+    if not all(r.ok for r in reports) or (goat is not None and not goat.ok):
         raise CheckFailed("a demo log did not replay exactly")
     return 0
+
+
+def _goat(house_seed: int, subgoals: int, config: Config, out: Path) -> tuple[Any, list[str]]:
+    """Record, replay, evaluate per subgoal and view one GOAT episode; its replay report and
+    the files written."""
+    from tqdm import tqdm
+
+    from doraemon_replay.log.doctor import check
+    from doraemon_replay.replay.strict import replay_log
+    from evaluators.subgoals import by_subgoal_index, kind_summary, subgoal_table
+    from recorders.goat_record import GoatJob, record_goat_episode, subgoal_line
+
+    print(f"[6/6] GOAT: one lifelong episode of {subgoals} subgoals in house {house_seed} "
+          f"(at most {config.goat.max_steps_per_subgoal} steps each, "
+          f"{config.goat.max_steps} in all): record, replay, evaluate per subgoal, view")
+    goat_dir = out / "goat"
+    with tqdm(total=3, desc="[6/6] goat", unit="stage") as bar:
+        res = record_goat_episode(GoatJob(house_seed, 0, str(goat_dir), config.to_dict(),
+                                          subgoals=subgoals))
+        if "error" in res:
+            raise InputError(res["error"])
+        path = Path(res["path"])
+        bar.update(1)
+        report = replay_log(path)
+        health = check(path).status
+        bar.update(1)
+        table = subgoal_table([path])
+        table.to_parquet(out / "subgoals.parquet", index=False)
+        bar.update(1)
+    print(f"      {path.name}: SR {100 * res['success_rate']:.0f}% SPL {100 * res['spl']:.1f}% "
+          f"steps={res['steps']} ({res['stop_reason']})")
+    for sub in res["subgoals"]:
+        print("    " + subgoal_line(sub))
+    print("      replay: " + (f"all {report.steps} steps match" if report.ok
+                               else "DIVERGED: " + report.first.describe())
+          + f"; doctor: {health}")
+    shown = table[["subgoal", "kind", "goal", "success", "spl", "steps",
+                   "retrieval_followed_rate"]]
+    print("      per subgoal (eval --subgoals):")
+    print("\n".join("        " + ln for ln in shown.to_string(
+        index=False, float_format=lambda v: f"{v:.2f}").splitlines()))
+    print("      per goal kind (the shape of the paper's Table 1(b); a stand-in's numbers on a "
+          "MuJoCo house):")
+    print("\n".join("        " + ln for ln in kind_summary(table).to_string(
+        index=False, float_format=lambda v: f"{v:.1f}").splitlines()))
+    earlier = by_subgoal_index(table)["top node from earlier subgoals (%)"].tolist()
+    print("      best retrieved node recorded during an earlier subgoal (%), per subgoal: "
+          + ", ".join("-" if v != v else f"{v:.0f}" for v in earlier))
+    written = [f"{goat_dir}/{path.name}", f"{out}/subgoals.parquet"]
+    try:
+        from doraemon_replay.viz.rerun_view import build
+
+        build([path], save=out / "goat.rrd", spawn=False, compare=False)
+        written.append(f"{out}/goat.rrd")
+    except UsageError as exc:
+        print(f"      (Rerun recording skipped: {exc})")
+    return report, written
 
 
 def _evaluate(logs: list[Path], out: Path) -> list[str]:
