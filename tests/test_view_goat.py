@@ -199,3 +199,20 @@ def test_skipped_subgoals_are_listed_and_objectnav_logs_have_no_goal_entities(tm
     plain = tmp_path / "plain.rrd"
     assert main(["view", str(golden), "--save", str(plain)]) == 0
     assert not [e for e in rows(plain) if e.startswith(("/goal", "/map/goal", "/map/retrieved"))]
+
+
+def test_a_goat_log_cut_before_its_last_subgoal_record_still_views(goat_view, tmp_path):
+    from tests.log_surgery import load, write
+
+    base = load(goat_view["log"])
+    last = max(i for i in range(len(base.messages)) if base.topic(i) == topics.SUBGOAL)
+    base.messages = base.messages[:last]  # as a recorder killed in the last subgoal's end
+    cut = write(base, tmp_path / "cut.mcap", {})
+    rrd = tmp_path / "cut.rrd"
+    assert main(["view", str(cut), "--save", str(rrd)]) == 0
+    events = [t for ts in texts(rows(rrd)["/goal/events"], "TextLog:text").values() for t in ts]
+    k = goat_view["subs"][-1]["index"]
+    task = goat_view["tasks"][k]
+    assert f"subgoal {k} ({task['kind']}): {task['text']} \u2014 end: no subgoal record " \
+           "(the log stops here)" in events
+    assert sum("\u2014 end: success" in e or "\u2014 end: failure" in e for e in events) == k

@@ -61,7 +61,8 @@ def log_episode(rec: Any, path: Path, *, prefix: str = "", marks: dict[int, str]
         subgoals = GoalStage.of(rr, rec, p, log, memory, house)
         top = MapStage(rr, rec, p, house, goals if subgoals is None else goal_ids(log),
                        series.position_aori)
-        text = TextStage(rr, rec, p, path, meta, log.source)
+        text = TextStage(rr, rec, p, path, meta, log.source,
+                         None if subgoals is None else len(subgoals.tasks))
         n = 0
         for b in step_bundles(log):
             rec.set_time("step", sequence=b.step)

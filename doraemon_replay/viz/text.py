@@ -55,12 +55,15 @@ def _latency(v: dict[str, Any]) -> str:
 
 class TextStage:
     def __init__(self, rr: Any, rec: Any, prefix: str, path: Path, meta: dict[str, Any],
-                 source: str) -> None:
+                 source: str, subgoals: int | None = None) -> None:
+        """``subgoals``: a GOAT log's subgoal count (None for any other log)."""
         self.rr, self.rec, self.p = rr, rec, prefix
         vlm = meta.get("vlm") if isinstance(meta.get("vlm"), dict) else {}
         task = meta.get("task") if isinstance(meta.get("task"), dict) else {}
+        what = task.get("category") if subgoals is None else \
+            f"goat, {subgoals} subgoals (goal/text)"
         rec.log(f"{prefix}agent/source", rr.TextDocument(
-            f"log {path.name}\nsource {source}\ntask {task.get('category')}\n"
+            f"log {path.name}\nsource {source}\ntask {what}\n"
             f"vlm {vlm.get('backend')} {vlm.get('model', '')}\nembedder {meta.get('embedder')}\n"
             f"preset {meta.get('preset')}\nconfig {meta.get('config_hash')}"), static=True)
 
