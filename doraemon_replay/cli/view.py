@@ -14,7 +14,9 @@ Without a display, pass --save (Rerun's own spelling) and open the file with
 (page on --port, data on --grpc-port, default the next one) until Ctrl-C;
 the URL and an SSH tunnel line for both ports are printed. A robot log (no
 house spec, perhaps no images) still shows its trajectory, poses and
-whatever else it holds.
+whatever else it holds. A GOAT log also shows its subgoal boundaries on the
+timeline, each subgoal's goal text and goal image, and the memory nodes
+retrieved for each subgoal on the map (``doraemon_replay/viz/goals.py``).
 """
 
 from __future__ import annotations
