@@ -168,9 +168,9 @@ def _goat(house_seed: int, subgoals: int, config: Config, out: Path) -> tuple[An
           f"steps={res['steps']} ({res['stop_reason']})")
     for sub in res["subgoals"]:
         print("    " + subgoal_line(sub))
-    print("      replay: " + (f"all {report.steps} steps match" if report.ok
-                               else "DIVERGED: " + report.first.describe())
-          + f"; doctor: {health}")
+    verdict = f"all {report.steps} steps match" if report.ok else "DIVERGED: " + (
+        report.first.describe() if report.first else f"doraemon replay {path}")
+    print(f"      replay: {verdict}; doctor: {health}")
     shown = table[["subgoal", "kind", "goal", "success", "spl", "steps",
                    "retrieval_followed_rate"]]
     print("      per subgoal (eval --subgoals):")
