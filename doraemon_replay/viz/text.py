@@ -56,11 +56,14 @@ def _latency(v: dict[str, Any]) -> str:
 
 class TextStage:
     def __init__(self, rr: Any, rec: Any, prefix: str, path: Path, meta: Metadata,
-                 source: str) -> None:
+                 source: str, subgoals: int | None = None) -> None:
+        """``subgoals``: a GOAT log's subgoal count (None for any other log)."""
         self.rr, self.rec, self.p = rr, rec, prefix
         task = meta.task_of()
+        what = (task.category if task else None) if subgoals is None else \
+            f"goat, {subgoals} subgoals (goal/text)"
         rec.log(f"{prefix}agent/source", rr.TextDocument(
-            f"log {path.name}\nsource {source}\ntask {task.category if task else None}\n"
+            f"log {path.name}\nsource {source}\ntask {what}\n"
             f"vlm {meta.vlm_backend} {meta.vlm_model or ''}\nembedder {meta.embedder}\n"
             f"preset {meta.preset}\nconfig {meta.config_hash}"), static=True)
 
