@@ -21,7 +21,6 @@ from doraemon_replay.errors import UsageError
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.replay.session import one_blas_thread, rebuild, replay_agent
 from doraemon_replay.replay.subgoals import SubgoalDriver
-from evaluators.logs import log_config
 from evaluators.measures import (
     AoriPaperMeasure,
     AoriPositionMeasure,
