@@ -23,7 +23,7 @@ from __future__ import annotations
 import base64
 import dataclasses
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol, Self
 
@@ -381,11 +381,6 @@ def schema_bytes(topic: str) -> bytes:
     return json.dumps(JSON_SCHEMAS[topic], sort_keys=True).encode()
 
 
-def parse(topic: str, data: Mapping[str, Any]) -> Record:
-    """A validated JSON message of ``topic`` as its record."""
-    return RECORD_TYPES[topic].from_json(data)
-
-
 # -- writing a decision -----------------------------------------------------------------------
 class JsonSink(Protocol):
     """What :func:`write_decision` writes to (a :class:`~doraemon_replay.log.writer.LogWriter`)."""
@@ -675,14 +670,3 @@ class Metadata:
 
 def _int_or_none(value: Any) -> int | None:
     return int(value) if isinstance(value, int) and not isinstance(value, bool) else None
-
-
-def metadata_schema() -> JSON:
-    """The documented JSON fields of the metadata, as one JSON Schema (for the docs and tests)."""
-    props = {f.name: f.metadata["rule"].schema() for f in _record_fields(Metadata)
-             if f.name in Metadata.JSON_FIELDS}
-    return {"title": "doraemon.episode", "type": "object", "properties": props}
-
-
-def all_record_types() -> Sequence[type[Record]]:
-    return tuple(RECORD_TYPES.values())
