@@ -240,3 +240,23 @@ def test_a_step_record_keeps_the_decision_replay_compares() -> None:
     assert rec.stuck is not None and rec.stuck["escape"] == "turn_around"
     assert rec.precision_mode is False and rec.action == d.as_logged()["action"]
     assert dataclasses.replace(rec, subgoal=None).to_json().get("subgoal", "absent") == "absent"
+
+
+def test_record_goat_from_the_cli_writes_a_log_that_replays(tmp_path: Path) -> None:
+    """``record --task goat`` runs through the same job planner and executor flags as ObjectNav
+    (it crashed without --workers before)."""
+    from doraemon_replay.cli.main import main
+
+    out = tmp_path / "goat"
+    assert main(["record", "--house-seed", "9", "--episodes", "1", "--out", str(out),
+                 "--task", "goat", "--subgoals", "2", "--set", "goat.max_steps=4",
+                 "--set", "goat.max_steps_per_subgoal=2", "--set", "sim.width=160",
+                 "--set", "sim.height=90"]) == 0
+    (log_path,) = sorted(out.glob("house9_goat000_*.mcap"))
+    with EpisodeLog(log_path) as log:
+        assert log.is_goat and len(log.goat_tasks) == 2
+        assert [s.index for s in log.subgoal_records()] == [0, 1]
+        assert {s.get("subgoal") for s in log.steps()} <= {0, 1}
+        episode = log.episode_record()
+        assert episode is not None and episode.task_kind == "goat" and episode.subgoals == 2
+    assert main(["replay", str(log_path)]) == 0

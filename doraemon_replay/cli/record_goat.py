@@ -7,13 +7,14 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from doraemon_replay.cli.common import executor_from
 from doraemon_replay.config import Config
 from doraemon_replay.errors import InputError, UsageError
-from doraemon_replay.executor import make_executor
 from doraemon_replay.world.goat import MAX_SUBGOALS, MIN_SUBGOALS
 
 
 def run_goat(args: argparse.Namespace, configs: list[Config], seeds: list[int], out: Path) -> int:
+    from doraemon_replay.cli.record import _files as files_of
     from doraemon_replay.cli.record import job_options, planned_jobs
     from recorders.goat_record import GoatJob, planned_goat_path, record_goat_episode, subgoal_line
 
@@ -32,7 +33,9 @@ def run_goat(args: argparse.Namespace, configs: list[Config], seeds: list[int], 
     failures = []
     note = " (stand-in, not a VLM)" if args.vlm == "standin" else ""
     with tqdm(total=len(jobs), desc="record goat", unit="ep") as bar:
-        for _, res in make_executor(args.workers).run(record_goat_episode, jobs):
+        ex = executor_from(args, files=files_of,
+                           requests_per_minute=configs[-1].vlm.requests_per_minute)
+        for _, res in ex.run(record_goat_episode, jobs):
             bar.update(1)
             if "error" in res:
                 failures.append(res)
