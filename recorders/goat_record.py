@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Any
 
 from doraemon_replay.config import Config
-from doraemon_replay.errors import DoraemonError
 from doraemon_replay.log.records import EpisodeRecord, Metadata, SubgoalRecord
 from doraemon_replay.log.schema import SUBGOAL_IMAGE
 from doraemon_replay.world.episodes import Episode
@@ -114,15 +113,13 @@ def planned_goat_path(job: GoatJob) -> Path:
 
 
 def record_goat_episode(job: GoatJob) -> dict[str, Any]:
-    """Record one GOAT episode; a summary dict (``error`` and ``exit_code`` set on failure)."""
-    try:
-        config = Config.from_dict(job.config)
-        env = _env(job.house_seed, config)
-        goat = make_goat_episode(env.world, job.index, job.subgoals)
-        recorder, agent = recorder_and_agent(job, config, env, GoatRecorder)
-        result = run_goat_episode(env, agent, goat, observers=[recorder], keep_records=False)
-    except DoraemonError as exc:
-        return {"index": job.index, "error": str(exc), "exit_code": exc.exit_code}
+    """Record one GOAT episode; a summary dict. A failure raises its :class:`DoraemonError`
+    (an executor carries it back from a worker with :func:`~doraemon_replay.executor.each`)."""
+    config = Config.from_dict(job.config)
+    env = _env(job.house_seed, config)
+    goat = make_goat_episode(env.world, job.index, job.subgoals)
+    recorder, agent = recorder_and_agent(job, config, env, GoatRecorder)
+    result = run_goat_episode(env, agent, goat, observers=[recorder], keep_records=False)
     return {"index": job.index, "house_seed": job.house_seed, "path": str(recorder.path),
             "subgoals": [s.to_dict() for s in result.subgoals], "steps": result.steps,
             "success_rate": result.success_rate, "spl": result.mean_spl,

@@ -14,7 +14,6 @@ from typing import Any, TypeVar
 from doraemon_replay.agent.core import Agent
 from doraemon_replay.config import Config, standin_label
 from doraemon_replay.embedders import TextEmbedder, make_embedder
-from doraemon_replay.errors import DoraemonError
 from doraemon_replay.outputs import Holder, claim, partial_path
 from doraemon_replay.sim.env import NavEnv
 from doraemon_replay.sim.houses import open_house
@@ -81,19 +80,17 @@ def backend_label(config: Config) -> str:
 
 
 def record_episode(job: RecordJob) -> dict[str, Any]:
-    """Record one episode; a summary dict (``error`` and ``exit_code`` set on failure,
-    ``skipped`` when the log exists or another live run is recording it).
+    """Record one episode; a summary dict (``skipped`` set when the log exists or another
+    live run is recording it). A failure raises its :class:`DoraemonError` (an executor
+    carries it back from a worker with :func:`~doraemon_replay.executor.each`).
 
     The episode is claimed first (an exclusive ``NAME.mcap.claim``), so concurrent
     runs into one folder each record their own episodes; the log is written as
     ``NAME.mcap.partial`` and renamed when finished, so a failed run leaves no
     ``NAME.mcap`` and a re-run records the episode again.
     """
-    try:
-        target = planned_path(job)
-        got = claim(target)
-    except DoraemonError as exc:
-        return {"index": job.index, "error": str(exc), "exit_code": exc.exit_code}
+    target = planned_path(job)
+    got = claim(target)
     if isinstance(got, Holder):
         return {"index": job.index, "skipped": f"{target}: being recorded by {got.describe()}"}
     try:
@@ -134,9 +131,6 @@ def _record_claimed(job: RecordJob) -> dict[str, Any]:
         env = _env(job.house_seed, config)
         recorder, agent = recorder_and_agent(job, config, env, McapRecorder, timing=job.timing)
         result = run_episode(env, agent, job.index, observers=[recorder], keep_records=False)
-    except DoraemonError as exc:
-        _abandon(recorder)
-        return {"index": job.index, "error": str(exc), "exit_code": exc.exit_code}
     except BaseException:
         _abandon(recorder)
         raise

@@ -95,8 +95,6 @@ def run(args: argparse.Namespace) -> int:
     rows = []
     for index in tqdm(range(args.episodes), desc="[2/6] record", unit="ep"):
         res = record_episode(RecordJob(args.house_seed, index, str(logs_dir), config.to_dict()))
-        if "error" in res:
-            raise InputError(res["error"])
         logs.append(Path(res["path"]))
         rows.append(res)
     for r in rows:
@@ -154,8 +152,6 @@ def _goat(house_seed: int, subgoals: int, config: Config, out: Path) -> tuple[An
     with tqdm(total=3, desc="[6/6] goat", unit="stage") as bar:
         res = record_goat_episode(GoatJob(house_seed, 0, str(goat_dir), config.to_dict(),
                                           subgoals=subgoals))
-        if "error" in res:
-            raise InputError(res["error"])
         path = Path(res["path"])
         bar.update(1)
         report = replay_log(path)

@@ -44,7 +44,8 @@ from doraemon_replay.cli.common import (
     positive_int,
     seed_int,
 )
-from doraemon_replay.errors import InputError
+from doraemon_replay.errors import DoraemonError, InputError
+from doraemon_replay.executor import each
 from doraemon_replay.outputs import make_folder
 
 if TYPE_CHECKING:
@@ -124,14 +125,14 @@ def run(args: argparse.Namespace) -> int:
     note = " (stand-in, not a VLM)" if args.vlm == "standin" else ""
     with tqdm(total=len(jobs), desc="record", unit="ep") as bar:
         ex = executor_from(args, files=_files, requests_per_minute=configs[-1].vlm.requests_per_minute)
-        for _, res in ex.run(record_episode, jobs):
+        for i, res in each(ex, record_episode, jobs):
             bar.update(1)
+            if isinstance(res, DoraemonError):
+                failures.append(res)
+                tqdm.write(f"episode {jobs[i].index}: error: {res}")
+                continue
             if "skipped" in res:
                 tqdm.write(f"skip {res['skipped']}")
-                continue
-            if "error" in res:
-                failures.append(res)
-                tqdm.write(f"episode {res['index']}: error: {res['error']}")
                 continue
             spl = "-" if res["spl"] is None else f"{res['spl']:.2f}"
             tqdm.write(f"house {res['house_seed']} episode {res['index']:>3} {res['target']:<11} "
@@ -139,9 +140,9 @@ def run(args: argparse.Namespace) -> int:
                        f" spl={spl} steps={res['steps']:>2} {res['stop_reason']:<10}"
                        f" -> {res['path']}{note}")
     if failures:
-        worst = max(f["exit_code"] for f in failures)
+        worst = max(f.exit_code for f in failures)
         raise _Failed(f"{len(failures)} of {len(jobs)} episodes failed; first: "
-                      f"{failures[0]['error']}", worst)
+                      f"{failures[0]}", worst)
     return 0
 
 

@@ -9,7 +9,8 @@ from tqdm import tqdm
 
 from doraemon_replay.cli.common import executor_from
 from doraemon_replay.config import Config
-from doraemon_replay.errors import InputError, UsageError
+from doraemon_replay.errors import DoraemonError, InputError, UsageError
+from doraemon_replay.executor import each
 from doraemon_replay.world.goat import MAX_SUBGOALS, MIN_SUBGOALS
 
 
@@ -35,11 +36,11 @@ def run_goat(args: argparse.Namespace, configs: list[Config], seeds: list[int], 
     with tqdm(total=len(jobs), desc="record goat", unit="ep") as bar:
         ex = executor_from(args, files=files_of,
                            requests_per_minute=configs[-1].vlm.requests_per_minute)
-        for _, res in ex.run(record_goat_episode, jobs):
+        for i, res in each(ex, record_goat_episode, jobs):
             bar.update(1)
-            if "error" in res:
+            if isinstance(res, DoraemonError):
                 failures.append(res)
-                tqdm.write(f"episode {res['index']}: error: {res['error']}")
+                tqdm.write(f"episode {jobs[i].index}: error: {res}")
                 continue
             tqdm.write(f"house {res['house_seed']} GOAT episode {res['index']:>3}: "
                        f"SR {100 * res['success_rate']:.0f}% SPL {100 * res['spl']:.1f}% "
@@ -47,9 +48,9 @@ def run_goat(args: argparse.Namespace, configs: list[Config], seeds: list[int], 
             for sub in res["subgoals"]:
                 tqdm.write(subgoal_line(sub))
     if failures:
-        worst = max(f["exit_code"] for f in failures)
+        worst = max(f.exit_code for f in failures)
         err = InputError(f"{len(failures)} of {len(jobs)} GOAT episodes failed; first: "
-                         f"{failures[0]['error']}")
+                         f"{failures[0]}")
         err.exit_code = worst
         raise err
     return 0
