@@ -101,6 +101,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_debug_flag(p)
 
 
+J = TypeVar("J")
+
+
 def run(args: argparse.Namespace) -> int:
     from doraemon_replay.cli.sweep import settings
     from recorders.sim_record import RecordJob, planned_path, record_episode
@@ -121,29 +124,39 @@ def run(args: argparse.Namespace) -> int:
     jobs = planned_jobs(args, configs, seeds, lambda config, seed, index: RecordJob(
         seed, index, str(out), config.to_dict(), **job_options(args), timing=args.timing),
         planned_path)
-    failures = []
     note = " (stand-in, not a VLM)" if args.vlm == "standin" else ""
+
+    def say(res: dict[str, Any]) -> None:
+        spl = "-" if res["spl"] is None else f"{res['spl']:.2f}"
+        tqdm.write(f"house {res['house_seed']} episode {res['index']:>3} {res['target']:<11} "
+                   f"success={res['success']!s:<5}"
+                   f" spl={spl} steps={res['steps']:>2} {res['stop_reason']:<10}"
+                   f" -> {res['path']}{note}")
+
+    run_jobs(args, configs, record_episode, jobs, say, what="episodes")
+    return 0
+
+
+def run_jobs(args: argparse.Namespace, configs: list[Config],
+             record: Callable[[J], dict[str, Any]], jobs: list[J],
+             say: Callable[[dict[str, Any]], None], *, what: str) -> None:
+    """Record every job on the executor the flags name, one line per episode through ``say``
+    (or its error, or why it was skipped); raises when any failed, with the worst exit code."""
+    failures: list[DoraemonError] = []
     with tqdm(total=len(jobs), desc="record", unit="ep") as bar:
         ex = executor_from(args, files=_files, requests_per_minute=configs[-1].vlm.requests_per_minute)
-        for i, res in each(ex, record_episode, jobs):
+        for i, res in each(ex, record, jobs):
             bar.update(1)
             if isinstance(res, DoraemonError):
                 failures.append(res)
-                tqdm.write(f"episode {jobs[i].index}: error: {res}")
-                continue
-            if "skipped" in res:
+                tqdm.write(f"episode {getattr(jobs[i], 'index', i)}: error: {res}")
+            elif "skipped" in res:
                 tqdm.write(f"skip {res['skipped']}")
-                continue
-            spl = "-" if res["spl"] is None else f"{res['spl']:.2f}"
-            tqdm.write(f"house {res['house_seed']} episode {res['index']:>3} {res['target']:<11} "
-                       f"success={res['success']!s:<5}"
-                       f" spl={spl} steps={res['steps']:>2} {res['stop_reason']:<10}"
-                       f" -> {res['path']}{note}")
+            else:
+                say(res)
     if failures:
         worst = max(f.exit_code for f in failures)
-        raise _Failed(f"{len(failures)} of {len(jobs)} episodes failed; first: "
-                      f"{failures[0]}", worst)
-    return 0
+        raise _Failed(f"{len(failures)} of {len(jobs)} {what} failed; first: {failures[0]}", worst)
 
 
 def job_options(args: argparse.Namespace) -> dict[str, Any]:
@@ -151,8 +164,6 @@ def job_options(args: argparse.Namespace) -> dict[str, Any]:
     return {"vlm": args.vlm, "vlm_model": args.vlm_model, "vlm_base_url": args.vlm_base_url,
             "cache_mode": args.vlm_cache, "embedder": args.embedder, "overwrite": args.force}
 
-
-J = TypeVar("J")
 
 
 def planned_jobs(args: argparse.Namespace, configs: list[Config], seeds: list[int],

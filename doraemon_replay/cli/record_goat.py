@@ -4,19 +4,17 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 from tqdm import tqdm
 
-from doraemon_replay.cli.common import executor_from
 from doraemon_replay.config import Config
-from doraemon_replay.errors import DoraemonError, InputError, UsageError
-from doraemon_replay.executor import each
+from doraemon_replay.errors import UsageError
 from doraemon_replay.world.goat import MAX_SUBGOALS, MIN_SUBGOALS
 
 
 def run_goat(args: argparse.Namespace, configs: list[Config], seeds: list[int], out: Path) -> int:
-    from doraemon_replay.cli.record import _files as files_of
-    from doraemon_replay.cli.record import job_options, planned_jobs
+    from doraemon_replay.cli.record import job_options, planned_jobs, run_jobs
     from recorders.goat_record import GoatJob, planned_goat_path, record_goat_episode, subgoal_line
 
     if args.subgoals is not None and not MIN_SUBGOALS <= args.subgoals <= MAX_SUBGOALS:
@@ -31,26 +29,14 @@ def run_goat(args: argparse.Namespace, configs: list[Config], seeds: list[int], 
         seed, index, str(out), config.to_dict(), **job_options(args),
         subgoals=args.subgoals if args.subgoals is not None else config.goat.subgoals),
         planned_goat_path)
-    failures = []
     note = " (stand-in, not a VLM)" if args.vlm == "standin" else ""
-    with tqdm(total=len(jobs), desc="record goat", unit="ep") as bar:
-        ex = executor_from(args, files=files_of,
-                           requests_per_minute=configs[-1].vlm.requests_per_minute)
-        for i, res in each(ex, record_goat_episode, jobs):
-            bar.update(1)
-            if isinstance(res, DoraemonError):
-                failures.append(res)
-                tqdm.write(f"episode {jobs[i].index}: error: {res}")
-                continue
-            tqdm.write(f"house {res['house_seed']} GOAT episode {res['index']:>3}: "
-                       f"SR {100 * res['success_rate']:.0f}% SPL {100 * res['spl']:.1f}% "
-                       f"steps={res['steps']} {res['stop_reason']} -> {res['path']}{note}")
-            for sub in res["subgoals"]:
-                tqdm.write(subgoal_line(sub))
-    if failures:
-        worst = max(f.exit_code for f in failures)
-        err = InputError(f"{len(failures)} of {len(jobs)} GOAT episodes failed; first: "
-                         f"{failures[0]}")
-        err.exit_code = worst
-        raise err
+
+    def say(res: dict[str, Any]) -> None:
+        tqdm.write(f"house {res['house_seed']} GOAT episode {res['index']:>3}: "
+                   f"SR {100 * res['success_rate']:.0f}% SPL {100 * res['spl']:.1f}% "
+                   f"steps={res['steps']} {res['stop_reason']} -> {res['path']}{note}")
+        for sub in res["subgoals"]:
+            tqdm.write(subgoal_line(sub))
+
+    run_jobs(args, configs, record_goat_episode, jobs, say, what="GOAT episodes")
     return 0
