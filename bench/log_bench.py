@@ -33,7 +33,9 @@ from recorders.mcap_recorder import McapRecorder
 from recorders.runner import run_episode
 from recorders.sim_record import embedder
 
-LONG = ["stop.consecutive_votes=1000", "ablation.nav_ensurance=false"]
+# The range maximum: no 100 consecutive stop votes fit a 40-step episode, so it runs
+# to max_steps (config_ranges caps the value at 100).
+LONG = ["stop.consecutive_votes=100", "ablation.nav_ensurance=false"]
 PNG_1_0 = [cv2.IMWRITE_PNG_COMPRESSION, 1]  # what the 1.0 writer used
 
 
