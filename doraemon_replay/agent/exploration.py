@@ -7,18 +7,34 @@ import math
 import cv2
 import numpy as np
 
+TILE = 256  # cells per side of one stored tile
+
 
 class ExplorationMap:
-    """Visit counts on a square grid centred on the episode's start position."""
+    """Visit counts on a square grid centred on the episode's start position.
+
+    The grid (5 000 x 5 000 cells by default) is stored as tiles made on first touch: an
+    episode sees a few square metres of it, and zeroing 25 MB at every reset cost more
+    than the whole step.
+    """
 
     def __init__(self, origin: tuple[float, float], *, resolution: float = 0.01,
                  size_m: float = 50.0, thickness_m: float = 0.6, threshold: int = 3) -> None:
         self.res = resolution
         self.n = int(round(size_m / resolution))
         self.origin = (origin[0] - size_m / 2, origin[1] - size_m / 2)
-        self.counts = np.zeros((self.n, self.n), dtype=np.uint8)
+        self.tiles: dict[tuple[int, int], np.ndarray] = {}
         self.thickness = max(1, int(round(thickness_m / resolution)))
         self.threshold = threshold
+
+    @property
+    def counts(self) -> np.ndarray:
+        """The whole grid as one array (a copy: for inspection, not for the hot path)."""
+        out = np.zeros((self.n, self.n), dtype=np.uint8)
+        for (tj, ti), tile in self.tiles.items():
+            j, i = tj * TILE, ti * TILE
+            out[j:j + TILE, i:i + TILE] = tile[:self.n - j, :self.n - i]
+        return out
 
     def cell(self, x: float, y: float) -> tuple[int, int]:
         return (int(math.floor((y - self.origin[1]) / self.res)),
@@ -27,7 +43,8 @@ class ExplorationMap:
     def count(self, x: float, y: float) -> int:
         j, i = self.cell(x, y)
         if 0 <= j < self.n and 0 <= i < self.n:
-            return int(self.counts[j, i])
+            tile = self.tiles.get((j // TILE, i // TILE))
+            return int(tile[j % TILE, i % TILE]) if tile is not None else 0
         return 0
 
     def explored(self, x: float, y: float) -> bool:
@@ -37,7 +54,6 @@ class ExplorationMap:
         """Count once every cell covered by the thick segments from (x, y) to each end."""
         if not ends:
             return
-        pts = [(x, y), *ends]
         reach = max(math.hypot(ex - x, ey - y) for ex, ey in ends) + self.thickness * self.res
         j0, i0 = self.cell(x - reach, y - reach)
         j1, i1 = self.cell(x + reach, y + reach)
@@ -45,10 +61,29 @@ class ExplorationMap:
         j1, i1 = min(self.n - 1, j1), min(self.n - 1, i1)
         if j1 <= j0 or i1 <= i0:
             return
+        cells = [self.cell(px, py) for px, py in ((x, y), *ends)]
+        # Only the box around the segments (a thick line reaches thickness / 2 past them)
+        # is drawn and added: the same cells as the square of side 2 * reach, a third of it.
+        pad = self.thickness + 2
+        j0 = max(j0, min(c[0] for c in cells) - pad)
+        j1 = min(j1, max(c[0] for c in cells) + pad)
+        i0 = max(i0, min(c[1] for c in cells) - pad)
+        i1 = min(i1, max(c[1] for c in cells) + pad)
+        if j1 < j0 or i1 < i0:  # every segment lies off the map
+            return
         mask = np.zeros((j1 - j0 + 1, i1 - i0 + 1), dtype=np.uint8)
-        cells = [self.cell(px, py) for px, py in pts]
         start = (cells[0][1] - i0, cells[0][0] - j0)
         for cj, ci in cells[1:]:
             cv2.line(mask, start, (ci - i0, cj - j0), 1, self.thickness, lineType=cv2.LINE_8)
-        window = self.counts[j0:j1 + 1, i0:i1 + 1]
-        np.add(window, mask, out=window, where=window < np.iinfo(np.uint8).max)
+        for tj in range(j0 // TILE, j1 // TILE + 1):
+            for ti in range(i0 // TILE, i1 // TILE + 1):
+                a0, a1 = max(j0, tj * TILE), min(j1 + 1, (tj + 1) * TILE)
+                b0, b1 = max(i0, ti * TILE), min(i1 + 1, (ti + 1) * TILE)
+                part = mask[a0 - j0:a1 - j0, b0 - i0:b1 - i0]
+                tile = self.tiles.get((tj, ti))
+                if tile is None:
+                    if not part.any():
+                        continue
+                    tile = self.tiles[(tj, ti)] = np.zeros((TILE, TILE), dtype=np.uint8)
+                window = tile[a0 - tj * TILE:a1 - tj * TILE, b0 - ti * TILE:b1 - ti * TILE]
+                np.add(window, part, out=window, where=window < np.iinfo(np.uint8).max)
