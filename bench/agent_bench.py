@@ -12,7 +12,7 @@ import numpy as np
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from bench.workload import Workload
-from doraemon_replay.agent.hierarchy import build_hierarchy
+from doraemon_replay.agent.hierarchy import HierarchyCache, build_hierarchy
 from doraemon_replay.agent.memory import MemoryNode
 from doraemon_replay.agent.retrieval import Query, retrieve
 from doraemon_replay.config import Config
@@ -56,6 +56,22 @@ def agent_step_ms(work: Workload, passes: int = 3) -> tuple[float, float]:
     return best, best_cpu
 
 
+def _incremental_rebuild_s(nodes: list[MemoryNode], cfg: Config) -> float:
+    """CPU seconds of one rebuild as the agent makes it: with its episode's cache, after the
+    nodes one rebuild interval adds (a node every ``update_interval`` steps), mean of five."""
+    per = max(1, math.ceil(cfg.memory.rebuild_interval / cfg.memory.update_interval))
+    start = len(nodes) - 6 * per
+    cache = HierarchyCache()
+    build_hierarchy(nodes[:start], cfg.memory, step=start, cache=cache)
+    cpu = 0.0
+    for k in range(1, 6):
+        upto = start + k * per
+        c0 = time.process_time()
+        build_hierarchy(nodes[:upto], cfg.memory, step=upto, cache=cache)
+        cpu += time.process_time() - c0
+    return cpu / 5
+
+
 def run(work: Workload) -> dict[str, tuple[float, str]]:
     cfg = Config()
     wall, cpu = agent_step_ms(work)
@@ -66,6 +82,8 @@ def run(work: Workload) -> dict[str, tuple[float, str]]:
         t0 = time.perf_counter()
         h = build_hierarchy(nodes, cfg.memory, step=n)
         figs[f"hierarchy_rebuild_s_{n}_nodes"] = (time.perf_counter() - t0, "s")
+        figs[f"hierarchy_rebuild_s_{n}_nodes_as_the_agent_runs_it"] = (
+            _incremental_rebuild_s(nodes, cfg), "s")
         q = Query(nodes[0].embedding, ("chair",), 1.0, 1.0, n * 3.0, n)
         retrieve(h, nodes, q, cfg.retrieval)
         t0 = time.perf_counter()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import json
 import math
 
 import numpy as np
@@ -12,7 +13,7 @@ from hypothesis import strategies as st
 
 from doraemon_replay.agent.ensurance import StuckDetector, choose_escape
 from doraemon_replay.agent.exploration import ExplorationMap
-from doraemon_replay.agent.hierarchy import MAX_LINKAGE_NODES, build_hierarchy
+from doraemon_replay.agent.hierarchy import MAX_LINKAGE_NODES, HierarchyCache, build_hierarchy
 from doraemon_replay.agent.memory import MemoryNode, TopologicalMap, caption_keywords
 from doraemon_replay.agent.proposer import ActionProposer, ground_points
 from doraemon_replay.agent.retrieval import Query, retrieve, score
@@ -170,6 +171,24 @@ def test_big_rebuilds_are_bounded_by_tiles():
     h = build_hierarchy(nodes, Config().memory, step=n)
     leaves = [c for a in h.nodes.values() if a.level == 2 for c in a.children]
     assert len(leaves) == n and len(set(leaves)) == n
+
+
+def _tree(h):
+    return json.dumps(h.to_dict()), [h.nodes[k].embedding.tobytes() for k in sorted(h.nodes)]
+
+
+@pytest.mark.parametrize("sizes", [range(1, 40), range(MAX_LINKAGE_NODES - 4, MAX_LINKAGE_NODES + 60, 7)])
+def test_a_rebuild_with_the_cache_is_the_same_tree(sizes):
+    rng = np.random.default_rng(5)
+    n = max(sizes)
+    side = 40.0 if n > MAX_LINKAGE_NODES else 6.0
+    nodes = [node(i, float(rng.uniform(0, side)), float(rng.uniform(0, side)),
+                  rng.normal(size=8), kw=("bed",) if i % 3 else ("sofa", "kitchen"), step=i)
+             for i in range(n)]
+    cache = HierarchyCache()
+    for k in sizes:
+        cached = build_hierarchy(nodes[:k], Config().memory, step=k, cache=cache)
+        assert _tree(cached) == _tree(build_hierarchy(nodes[:k], Config().memory, step=k))
 
 
 def test_caption_keywords():

@@ -24,7 +24,7 @@ from doraemon_replay.agent.annotate import annotate, label_positions
 from doraemon_replay.agent.decision import Decision
 from doraemon_replay.agent.ensurance import StuckDetector, choose_escape
 from doraemon_replay.agent.exploration import ExplorationMap
-from doraemon_replay.agent.hierarchy import Hierarchy, build_hierarchy
+from doraemon_replay.agent.hierarchy import Hierarchy, HierarchyCache, build_hierarchy
 from doraemon_replay.agent.memory import MemoryNode, TopologicalMap, caption_keywords
 from doraemon_replay.agent.proposer import ActionProposer, Candidate
 from doraemon_replay.agent.retrieval import Query, RetrievalResult, retrieve
@@ -84,6 +84,7 @@ class Agent:
         self.vlm.new_episode()
         self.topo = TopologicalMap(self.config.memory)
         self.hierarchy: Hierarchy | None = None
+        self._hierarchy_cache = HierarchyCache()  # what the next rebuild can reuse
         self.proposer: ActionProposer | None = None
         self.last_pose: Pose | None = None
         self.last_action: Action | None = None
@@ -327,7 +328,8 @@ class Agent:
         due = (self.hierarchy is None
                or obs.step - self.hierarchy.built_at_step >= cfg.rebuild_interval)
         if due:
-            self.hierarchy = build_hierarchy(self.topo.nodes, cfg, step=obs.step)
+            self.hierarchy = build_hierarchy(self.topo.nodes, cfg, step=obs.step,
+                                             cache=self._hierarchy_cache)
             decision.rebuild = self.hierarchy.to_dict()
         return True
 

@@ -9,13 +9,18 @@ the union of keywords and a convex-hull boundary, so retrieval scores every
 level the same way.
 
 Full linkage is O(n^2) in time and memory: above ``MAX_LINKAGE_NODES``
-observations the L2 clustering runs independently inside square spatial tiles
-of ``TILE_M`` metres, which bounds each linkage and keeps the rebuild near
-linear in the number of nodes (areas never straddle a tile edge).
+observations the L2 clustering and the L1 pre-clustering run independently
+inside square spatial tiles of ``TILE_M`` metres, which bounds each linkage
+(areas and rooms never straddle a tile edge). A :class:`HierarchyCache` (the
+agent keeps one per episode) carries each tile's clustering and each member
+set's summary from one rebuild to the next: only the tile a new observation
+fell in is clustered again, so a rebuild costs about the same at 10 000 nodes
+as at 2 000. With or without the cache the tree is the same, bit for bit.
 """
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -106,8 +111,18 @@ def _summary(node_id: str, level: int, children: list[str], members: list[Memory
                  latest.t_s, latest.step, kw, label or _label(kw), _hull(xy))
 
 
+def _unique_rows(xy: np.ndarray) -> np.ndarray:
+    """``np.unique(xy, axis=0)`` for two columns, without its structured-array sort."""
+    if len(xy) < 2:
+        return xy
+    xy = xy[np.lexsort((xy[:, 1], xy[:, 0]))]
+    keep = np.ones(len(xy), dtype=bool)
+    keep[1:] = (xy[1:, 0] != xy[:-1, 0]) | (xy[1:, 1] != xy[:-1, 1])
+    return xy[keep]
+
+
 def _hull(xy: np.ndarray) -> list[tuple[float, float]]:
-    pts = np.unique(np.round(xy, 6), axis=0)
+    pts = _unique_rows(np.round(xy, 6))
     if len(pts) >= 3:
         try:
             hull = ConvexHull(pts)
@@ -129,59 +144,195 @@ def _cluster(groups: list[int], dist: np.ndarray, threshold: float) -> list[int]
     return [first[r] for r in raw.tolist()]
 
 
-def _areas(nodes: list[MemoryNode], cfg: MemoryConfig) -> list[list[MemoryNode]]:
-    n = len(nodes)
+class HierarchyCache:
+    """What one rebuild hands the next: each tile's areas and room pre-clustering, keyed by
+    its member ids and the thresholds, and each member list's summary. An entry is used
+    only while it holds the very same node objects; entries the last rebuild did not use
+    are dropped, so the cache never outgrows the tree."""
+
+    def __init__(self) -> None:
+        self._old: dict[tuple[object, ...], tuple[list[MemoryNode], object]] = {}
+        self._new: dict[tuple[object, ...], tuple[list[MemoryNode], object]] = {}
+
+    def get(self, key: tuple[object, ...], members: list[MemoryNode]) -> object | None:
+        hit = self._new.get(key) or self._old.get(key)
+        if hit is None or len(hit[0]) != len(members) \
+                or any(a is not b for a, b in zip(hit[0], members, strict=True)):
+            return None
+        self._new[key] = hit
+        return hit[1]
+
+    def put(self, key: tuple[object, ...], members: list[MemoryNode], value: object) -> None:
+        self._new[key] = (members, value)
+
+    def next_build(self) -> None:
+        self._old, self._new = self._new, {}
+
+
+def _ids(members: Sequence[MemoryNode]) -> tuple[int, ...]:
+    return tuple(m.id for m in members)
+
+
+def _summary_key(level: int, label: str | None,
+                 members: Sequence[MemoryNode]) -> tuple[object, ...]:
+    return ("summary", level, label, _ids(members))
+
+
+def _renamed(hn: HNode, node_id: str, children: list[str]) -> HNode:
+    return HNode(node_id, hn.level, children, hn.embedding, hn.x, hn.y, hn.t_s, hn.step,
+                 hn.keywords, hn.label, hn.hull)
+
+
+def _summary_cached(cache: HierarchyCache | None, node_id: str, level: int,
+                    children: list[str], members: list[MemoryNode],
+                    label: str | None = None) -> HNode:
+    if cache is None:
+        return _summary(node_id, level, children, members, label)
+    key = _summary_key(level, label, members)
+    hit = cache.get(key, members)
+    if isinstance(hit, HNode):
+        return _renamed(hit, node_id, children)
+    hn = _summary(node_id, level, children, members, label)
+    cache.put(key, members, hn)
+    return hn
+
+
+@dataclass
+class _Part:
+    """One independently clustered node set: its areas (with summaries, ids as first
+    built) and, when the map is tiled, its rooms as area indices within the part."""
+
+    areas: list[list[MemoryNode]]
+    area_nodes: list[HNode]
+    rooms: list[list[int]]
+    room_nodes: list[HNode]
+    keys: list[tuple[object, ...]]  # the summaries' cache keys, areas then rooms
+
+
+def _build_part(part: list[MemoryNode], cfg: MemoryConfig, threshold: float,
+                cache: HierarchyCache | None, *, rooms: bool) -> _Part:
+    areas = _part_areas(part, cfg, threshold)
+    area_nodes = [_summary_cached(cache, f"L2:{i}", 2, [leaf_id(m) for m in members], members)
+                  for i, members in enumerate(areas)]
+    keys: list[tuple[object, ...]] = [_summary_key(2, None, m) for m in areas]
+    room_idx: list[list[int]] = []
+    room_nodes: list[HNode] = []
+    if rooms:
+        for idx, label in _rooms(area_nodes, cfg):
+            members = [m for i in idx for m in areas[i]]
+            room_idx.append(idx)
+            room_nodes.append(_summary_cached(cache, f"L1:{len(room_nodes)}", 1,
+                                              [area_nodes[i].id for i in idx], members, label))
+            keys.append(_summary_key(1, label, members))
+    return _Part(areas, area_nodes, room_idx, room_nodes, keys)
+
+
+def _rooms(areas: list[HNode], cfg: MemoryConfig) -> list[tuple[list[int], str]]:
+    """Areas pre-clustered spatially and split by label: (area indices, label) per room,
+    in the order of each room's first area."""
+    pre = _room_labels(areas, cfg)
+    rooms: dict[tuple[int, str], list[int]] = {}
+    for i, a in enumerate(areas):
+        rooms.setdefault((pre[i], a.label), []).append(i)
+    return [(rooms[k], k[1]) for k in sorted(rooms, key=lambda k: min(rooms[k]))]
+
+
+def _parts(nodes: list[MemoryNode]) -> list[list[MemoryNode]]:
+    """The node sets clustered independently: all of them, or the spatial tiles."""
+    if len(nodes) <= MAX_LINKAGE_NODES:
+        return [nodes]
+    tiles: dict[tuple[int, int], list[MemoryNode]] = {}
+    for m in nodes:
+        tiles.setdefault((math.floor(m.x / TILE_M), math.floor(m.y / TILE_M)), []).append(m)
+    # nodes are sorted by id, so a tile's first member is its smallest id
+    return [tiles[k] for k in sorted(tiles, key=lambda k: tiles[k][0].id)]
+
+
+def _part_areas(part: list[MemoryNode], cfg: MemoryConfig,
+                threshold: float) -> list[list[MemoryNode]]:
+    xy = np.array([[m.x, m.y] for m in part])
+    emb = np.stack([m.embedding for m in part]).astype(np.float64)
+    spatial = squareform(pdist(xy)) if len(part) > 1 else np.zeros((1, 1))
+    cos = np.clip(emb @ emb.T, -1.0, 1.0)
+    dist = cfg.spatial_weight * spatial + (1.0 - cfg.spatial_weight) * (1.0 - cos)
+    np.fill_diagonal(dist, 0.0)
+    labels = _cluster(list(range(len(part))), dist, threshold)
+    groups: dict[int, list[MemoryNode]] = {}
+    for m, lab in zip(part, labels, strict=True):
+        groups.setdefault(lab, []).append(m)
+    return [groups[k] for k in sorted(groups)]
+
+
+def _threshold(n: int, cfg: MemoryConfig) -> float:
     factor = (cfg.adaptive_high_factor if n > cfg.adaptive_high_count
               else cfg.adaptive_low_factor if n < cfg.adaptive_low_count else 1.0)
-    threshold = cfg.l2_threshold * factor
-    if n > MAX_LINKAGE_NODES:
-        tiles: dict[tuple[int, int], list[MemoryNode]] = {}
-        for m in nodes:
-            tiles.setdefault((int(np.floor(m.x / TILE_M)), int(np.floor(m.y / TILE_M))), []).append(m)
-        parts = [tiles[k] for k in sorted(tiles, key=lambda k: min(m.id for m in tiles[k]))]
-    else:
-        parts = [nodes]
-    areas: list[list[MemoryNode]] = []
-    for part in parts:
-        xy = np.array([[m.x, m.y] for m in part])
-        emb = np.stack([m.embedding for m in part]).astype(np.float64)
-        spatial = squareform(pdist(xy)) if len(part) > 1 else np.zeros((1, 1))
-        cos = np.clip(emb @ emb.T, -1.0, 1.0)
-        dist = cfg.spatial_weight * spatial + (1.0 - cfg.spatial_weight) * (1.0 - cos)
-        np.fill_diagonal(dist, 0.0)
-        labels = _cluster(list(range(len(part))), dist, threshold)
-        groups: dict[int, list[MemoryNode]] = {}
-        for m, lab in zip(part, labels, strict=True):
-            groups.setdefault(lab, []).append(m)
-        areas.extend(groups[k] for k in sorted(groups))
-    return areas
+    return cfg.l2_threshold * factor
 
 
-def build_hierarchy(nodes: Sequence[MemoryNode], cfg: MemoryConfig, *, step: int) -> Hierarchy:
-    """Rebuild the whole tree from the observation nodes (deterministic for equal inputs)."""
+def _areas(nodes: list[MemoryNode], cfg: MemoryConfig) -> list[list[MemoryNode]]:
+    threshold = _threshold(len(nodes), cfg)
+    return [a for part in _parts(nodes) for a in _part_areas(part, cfg, threshold)]
+
+
+def _room_labels(areas: list[HNode], cfg: MemoryConfig) -> list[int]:
+    xy = np.array([[a.x, a.y] for a in areas])
+    spatial = squareform(pdist(xy)) if len(areas) > 1 else np.zeros((1, 1))
+    return _cluster(list(range(len(areas))), spatial, cfg.room_cluster_distance)
+
+
+def build_hierarchy(nodes: Sequence[MemoryNode], cfg: MemoryConfig, *, step: int,
+                    cache: HierarchyCache | None = None) -> Hierarchy:
+    """Rebuild the whole tree from the observation nodes (deterministic for equal inputs).
+
+    ``cache`` (one per episode) makes the rebuild reuse what did not change since the last
+    one; the tree is the same with or without it.
+    """
     out: dict[str, HNode] = {}
     nodes = sorted(nodes, key=lambda m: m.id)
-    areas = _areas(list(nodes), cfg)
-    area_nodes = []
-    for i, members in enumerate(areas):
-        hn = _summary(f"L2:{i}", 2, [leaf_id(m) for m in members], members)
-        out[hn.id] = hn
-        area_nodes.append((hn, members))
-    xy = np.array([[a.x, a.y] for a, _ in area_nodes])
-    spatial = squareform(pdist(xy)) if len(area_nodes) > 1 else np.zeros((1, 1))
-    pre = _cluster(list(range(len(area_nodes))), spatial, cfg.room_cluster_distance)
-    rooms: dict[tuple[int, str], list[int]] = {}
-    for i, (a, _) in enumerate(area_nodes):
-        rooms.setdefault((pre[i], a.label), []).append(i)
-    room_ids = []
-    for j, key in enumerate(sorted(rooms, key=lambda k: min(rooms[k]))):
-        idx = rooms[key]
-        members = [m for i in idx for m in area_nodes[i][1]]
-        hn = _summary(f"L1:{j}", 1, [area_nodes[i][0].id for i in idx], members, key[1])
-        out[hn.id] = hn
-        room_ids.append(hn.id)
+    threshold = _threshold(len(nodes), cfg)
+    parts = _parts(list(nodes))
+    tiled = len(parts) > 1  # rooms then stay inside their tile too
+    areas: list[HNode] = []
+    members_of: list[list[MemoryNode]] = []
+    room_ids: list[str] = []
+    for part in parts:
+        key = ("part", threshold, cfg.spatial_weight, cfg.room_cluster_distance, tiled,
+               _ids(part))
+        hit = cache.get(key, part) if cache is not None else None
+        memo = hit if isinstance(hit, _Part) else _build_part(part, cfg, threshold, cache,
+                                                               rooms=tiled)
+        if cache is not None and hit is None:
+            cache.put(key, part, memo)
+        elif cache is not None:  # its summaries stay at hand for when the part changes
+            summaries = [*memo.area_nodes, *memo.room_nodes]
+            members_all = [*memo.areas, *([m for i in idx for m in memo.areas[i]]
+                                          for idx in memo.rooms)]
+            for k, hn, members in zip(memo.keys, summaries, members_all, strict=True):
+                cache.put(k, members, hn)
+        base = len(areas)
+        for j, (hn, members) in enumerate(zip(memo.area_nodes, memo.areas, strict=True)):
+            if hn.id != f"L2:{len(areas)}":  # numbered afresh when an earlier part changed
+                hn = memo.area_nodes[j] = _renamed(hn, f"L2:{len(areas)}", hn.children)
+            out[hn.id] = hn
+            areas.append(hn)
+            members_of.append(members)
+        for j, (idx, rn) in enumerate(zip(memo.rooms, memo.room_nodes, strict=True)):
+            if rn.id != f"L1:{len(room_ids)}" or rn.children[0] != f"L2:{base + idx[0]}":
+                rn = memo.room_nodes[j] = _renamed(rn, f"L1:{len(room_ids)}",
+                                                   [f"L2:{base + i}" for i in idx])
+            out[rn.id] = rn
+            room_ids.append(rn.id)
+    if not tiled:
+        for idx, label in _rooms(areas, cfg):
+            members = [m for i in idx for m in members_of[i]]
+            hn = _summary_cached(cache, f"L1:{len(room_ids)}", 1, [areas[i].id for i in idx],
+                                 members, label)
+            out[hn.id] = hn
+            room_ids.append(hn.id)
     root = _summary("L0:0", 0, room_ids, list(nodes), "environment")
     out[root.id] = root
+    if cache is not None:
+        cache.next_build()
     return Hierarchy(out, root.id, step, len(nodes))
 
 
