@@ -21,7 +21,7 @@ import numpy as np
 
 from doraemon_replay.agent.exploration import ExplorationMap
 from doraemon_replay.config import ProposerConfig, SimConfig
-from doraemon_replay.types import Observation
+from doraemon_replay.types import CameraIntrinsics, Observation
 
 DEPTH_STRIDE = 4
 DEFAULT_TURN = math.radians(60)
@@ -64,28 +64,56 @@ class PointCloud:
     valid_pixels: int
 
 
+_RAYS: dict[tuple[int, int, float, float, float, float], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _pixel_rays(h: int, w: int, k: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """``(u * stride - cx) / fx`` and ``(v * stride - cy) / fy`` of the subsampled pixels,
+    made once per image size and camera (the same values the per-frame formula gives)."""
+    key = (h, w, k.fx, k.fy, k.cx, k.cy)
+    hit = _RAYS.get(key)
+    if hit is None:
+        v, u = np.mgrid[0:h, 0:w]
+        hit = ((u * DEPTH_STRIDE - k.cx) / k.fx, (v * DEPTH_STRIDE - k.cy) / k.fy)
+        for a in hit:
+            a.flags.writeable = False
+        if len(_RAYS) > 8:
+            _RAYS.clear()
+        _RAYS[key] = hit
+    return hit
+
+
 def ground_points(obs: Observation, sim: SimConfig, tol: float) -> PointCloud:
     """Unproject the depth image; split points into floor and obstacles by height."""
     depth = np.asarray(obs.depth, dtype=np.float32)[::DEPTH_STRIDE, ::DEPTH_STRIDE]
     h, w = depth.shape
-    v, u = np.mgrid[0:h, 0:w]
     ok = np.isfinite(depth) & (depth > 0)
     n_valid = int(ok.sum())
     if n_valid == 0:
         empty = np.zeros((0, 2))
         return PointCloud(empty, empty, 0)
-    k = obs.intrinsics
+    ru, rv = _pixel_rays(h, w, obs.intrinsics)
     z = depth[ok].astype(np.float64)
-    x = (u[ok] * DEPTH_STRIDE - k.cx) / k.fx * z
-    y = (v[ok] * DEPTH_STRIDE - k.cy) / k.fy * z
-    world = np.stack([x, y, z], axis=1) @ obs.t_world_camera[:3, :3].T + obs.t_world_camera[:3, 3]
-    dx, dy = world[:, 0] - obs.pose.x, world[:, 1] - obs.pose.y
+    # The rotation as R @ [x; y; z] (rows of x, y, z): the matrix product of the
+    # (N, 3) @ R.T form transposed, bit for bit, and each world axis a contiguous row.
+    rot = obs.t_world_camera[:3, :3] @ np.stack([ru[ok] * z, rv[ok] * z, z])
+    t = obs.t_world_camera[:3, 3]
+    dx = (rot[0] + t[0]) - obs.pose.x
+    dy = (rot[1] + t[1]) - obs.pose.y
+    height = (rot[2] + t[2]) - obs.pose.z
     c, s = math.cos(obs.pose.yaw), math.sin(obs.pose.yaw)
-    local = np.stack([c * dx + s * dy, -s * dx + c * dy], axis=1)
-    height = world[:, 2] - obs.pose.z
-    floor = np.abs(height) < tol
-    obstacle = (height >= tol) & (height <= sim.agent_height + 0.1)
-    return PointCloud(local[floor], local[obstacle], n_valid)
+    floor = np.flatnonzero(np.abs(height) < tol)
+    obstacle = np.flatnonzero((height >= tol) & (height <= sim.agent_height + 0.1))
+    return PointCloud(_local(dx[floor], dy[floor], c, s), _local(dx[obstacle], dy[obstacle], c, s),
+                      n_valid)
+
+
+def _local(dx: np.ndarray, dy: np.ndarray, c: float, s: float) -> np.ndarray:
+    """World offsets in the agent frame (x forward, y left), one row per point."""
+    out = np.empty((len(dx), 2))
+    np.add(c * dx, s * dy, out=out[:, 0])
+    np.add(-s * dx, c * dy, out=out[:, 1])
+    return out
 
 
 def free_distances(cloud: PointCloud, thetas: np.ndarray, radius: float) -> np.ndarray:
@@ -166,9 +194,12 @@ def _corridor_extreme(pts: np.ndarray, d: np.ndarray, thetas: np.ndarray, radius
     return out
 
 
-def project(obs: Observation, xy: tuple[float, float]) -> tuple[float, float] | None:
-    """Pixel of a floor point, or None behind the camera."""
-    inv = np.linalg.inv(obs.t_world_camera)
+def project(obs: Observation, xy: tuple[float, float], inv: np.ndarray | None = None
+            ) -> tuple[float, float] | None:
+    """Pixel of a floor point, or None behind the camera (``inv``: the inverse of
+    ``obs.t_world_camera`` when the caller has it already)."""
+    if inv is None:
+        inv = np.linalg.inv(obs.t_world_camera)
     cam = inv @ np.array([xy[0], xy[1], obs.pose.z, 1.0])
     if cam[2] <= 1e-6:
         return None
@@ -227,6 +258,7 @@ class ActionProposer:
                 kept.append(row)
         kept.sort(key=lambda t: -t[0])  # numbered left to right in the image
         cands = []
+        inv = np.linalg.inv(obs.t_world_camera)  # once per frame for every projection
         for i, (theta, r, rf, _, explored) in enumerate(kept, start=1):
             r_step = max(min_step, r * scale) if scale < 1.0 else r
             r_step = min(r_step, r)
@@ -235,13 +267,13 @@ class ActionProposer:
             # theta stays the exact bin angle (k * 2 pi / bins): rounding it would make a
             # 30 deg bin 30.0000129 deg and cost an extra turn in the discrete step count.
             cands.append(Candidate(i, round(r_step, 4), theta, round(rf, 4), end,
-                                   project(obs, end), explored))
+                                   project(obs, end, inv), explored))
         if not cands:  # nothing viable: rotate in place to look elsewhere
             for i, theta in enumerate((DEFAULT_TURN, -DEFAULT_TURN), start=1):
                 yaw = pose.yaw + theta
                 mark = (pose.x + math.cos(yaw), pose.y + math.sin(yaw))
                 cands.append(Candidate(i, 0.0, theta, 0.0,
-                                       (round(pose.x, 4), round(pose.y, 4)), project(obs, mark),
+                                       (round(pose.x, 4), round(pose.y, 4)), project(obs, mark, inv),
                                        False, "rotate"))
         cooled = (self.last_turn_around is None
                   or obs.step - self.last_turn_around > cfg.turn_around_cooldown)
