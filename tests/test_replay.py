@@ -106,6 +106,44 @@ def _copy_without_one_vlm_record(src: Path, dst: Path, role: str) -> dict:
     return dropped
 
 
+def _copy_with_records_last(src: Path, dst: Path) -> None:
+    """The same log with its VLM, embedding and memory records after every frame."""
+    late = ("/doraemon/vlm", "/doraemon/embedding", "/doraemon/memory")
+    with src.open("rb") as fin, dst.open("wb") as fout:
+        reader = make_reader(fin)
+        w = Writer(fout)
+        w.start()
+        for m in reader.iter_metadata():
+            w.add_metadata(m.name, m.metadata)
+        schema_ids, channel_ids, deferred = {}, {}, []
+        for schema, channel, msg in reader.iter_messages(log_time_order=False):
+            if schema.id not in schema_ids:
+                schema_ids[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channel_ids:
+                channel_ids[channel.id] = w.register_channel(channel.topic,
+                                                             channel.message_encoding,
+                                                             schema_ids[schema.id])
+            if channel.topic in late:
+                deferred.append((channel_ids[channel.id], msg))
+                continue
+            w.add_message(channel_ids[channel.id], msg.log_time, msg.data, msg.publish_time)
+        for cid, msg in deferred:
+            w.add_message(cid, msg.log_time, msg.data, msg.publish_time)
+        w.finish()
+
+
+def test_records_written_after_the_frames_replay_the_same(tmp_path):
+    # Replay reads each log once, taking records in as it meets them: a log that holds
+    # them elsewhere (another writer's order) must replay to the same report.
+    moved = tmp_path / "moved.mcap"
+    _copy_with_records_last(GOLDEN[0], moved)
+    for kwargs in ({}, {"overrides": ["retrieval.top_k=4"], "keep_going": True}):
+        a, b = replay_log(GOLDEN[0], **kwargs).to_dict(), replay_log(moved, **kwargs).to_dict()
+        a.pop("log"), b.pop("log")
+        assert a == b
+    assert replay_log(moved).ok
+
+
 def test_a_missing_cache_entry_names_step_role_and_key(tmp_path):
     broken = tmp_path / "broken.mcap"
     dropped = _copy_without_one_vlm_record(GOLDEN[0], broken, "exec")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 from collections import defaultdict
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -15,13 +15,13 @@ from doraemon_replay.agent.core import Agent
 from doraemon_replay.config import Config, apply_overrides
 from doraemon_replay.embedders import TextEmbedder
 from doraemon_replay.errors import CheckFailed, InputError
-from doraemon_replay.log.reader import EpisodeLog
-from doraemon_replay.log.schema import EMBEDDING, MEMORY, VLM
+from doraemon_replay.log.reader import EpisodeLog, Message, observation_from
+from doraemon_replay.log.schema import CALIBRATION, DEPTH, EMBEDDING, MEMORY, RGB, STEP, VLM
 from doraemon_replay.log.writer import embedding_from
-from doraemon_replay.types import Task
+from doraemon_replay.types import Observation, Task
 from doraemon_replay.vlm.cache import CachedVlm, ResponseCache
 from doraemon_replay.vlm.keys import base_payload, canonical, request_key
-from doraemon_replay.vlm.types import VlmBackend, VlmRequest, VlmResponse
+from doraemon_replay.vlm.types import Source, VlmBackend, VlmRequest, VlmResponse
 from doraemon_replay.world.parts import detector_labels
 from doraemon_replay.world.spec import HouseSpec
 
@@ -64,9 +64,17 @@ class LoggedEmbedder:
         self.stand_in = False
         self.dim = next(iter(vectors.values())).size if vectors else 0
         self.misses: list[str] = []
+        # Streamed replay: read the rest of the log before calling a text a miss, and note
+        # what was served so the pass can check it against the whole file.
+        self.before_miss: Callable[[], bool] | None = None
+        self.served: dict[str, np.ndarray] | None = None
 
     def embed(self, text: str) -> np.ndarray:
+        if text not in self.vectors and self.before_miss is not None:
+            self.before_miss()
         if text in self.vectors:
+            if self.served is not None:
+                self.served[text] = self.vectors[text]
             return self.vectors[text].copy()
         self.misses.append(text)
         if self.fallback is not None:
@@ -85,19 +93,28 @@ class WhatIfVlm:
     stand-in) the changed request is answered by it instead, so the decision can change."""
 
     name = "what-if"
-    source = "cache"
+    source: Source = "cache"
 
     def __init__(self, records: Iterable[dict[str, Any]], answerer: VlmBackend | None = None
                  ) -> None:
         self.answerer = answerer
-        self.records = list(records)
-        self.by_key = {r["key"]: r for r in self.records}
-        self.by_step: dict[tuple[Any, str], list[dict[str, Any]]] = defaultdict(list)
-        for r in self.records:
-            self.by_step[(r.get("step"), r["role"])].append(r)
+        self.load(records)
         self._used: dict[tuple[Any, str], int] = defaultdict(int)
         self._seen: dict[str, int] = defaultdict(int)
         self.misses: list[dict[str, Any]] = []
+
+    def load(self, records: Iterable[dict[str, Any]]) -> None:
+        """Answer from these records (replacing any loaded before)."""
+        self.records: list[dict[str, Any]] = []
+        self.by_key: dict[str, dict[str, Any]] = {}
+        self.by_step: dict[tuple[Any, str], list[dict[str, Any]]] = defaultdict(list)
+        for r in records:
+            self.add(r)
+
+    def add(self, record: dict[str, Any]) -> None:
+        self.records.append(record)
+        self.by_key[record["key"]] = record
+        self.by_step[(record.get("step"), record["role"])].append(record)
 
     def new_episode(self) -> None:
         self._used.clear()
@@ -138,6 +155,15 @@ class Rebuilt:
 
 
 def rebuild(log: EpisodeLog, overrides: Iterable[str] = ()) -> Rebuilt:
+    rb = _setup(log, overrides)
+    take = _taker(rb)
+    for m in log.messages([EMBEDDING, VLM, MEMORY]):  # one pass over the chunks for all
+        take(m)
+    return rb
+
+
+def _setup(log: EpisodeLog, overrides: Iterable[str]) -> Rebuilt:
+    """The agent's config, task and seeds from the metadata; no records yet."""
     meta = log.metadata
     if "config" not in meta or not isinstance(meta["config"], dict):
         raise InputError(f"{log.path}: the log holds no agent config, so there is no agent to replay")
@@ -147,19 +173,8 @@ def rebuild(log: EpisodeLog, overrides: Iterable[str] = ()) -> Rebuilt:
     seeds = meta.get("seeds") or {}
     seed = int(seeds.get("episode_seed", 0))
     model = str((meta.get("vlm") or {}).get("model", ""))
-    vectors: dict[str, np.ndarray] = {}
-    records: list[dict[str, Any]] = []
-    rebuilds: dict[Any, Any] = {}
-    for m in log.messages([EMBEDDING, VLM, MEMORY]):  # one pass over the chunks for all
-        if m.topic == VLM:
-            records.append(m.data)
-        elif m.topic == MEMORY:
-            if isinstance(m.data, dict) and m.data.get("kind") == "rebuild":
-                rebuilds[m.data.get("step")] = m.data.get("tree")
-        elif "text" in m.data:
-            vectors[m.data["text"]] = embedding_from(m.data)
     name = str(meta.get("embedder", "logged"))
-    emb = LoggedEmbedder(vectors, name) if config.ablation.dorsal_stream else None
+    emb = LoggedEmbedder({}, name) if config.ablation.dorsal_stream else None
     labels = None
     if isinstance(meta.get("house"), dict):
         try:
@@ -167,7 +182,144 @@ def rebuild(log: EpisodeLog, overrides: Iterable[str] = ()) -> Rebuilt:
         except (TypeError, ValueError) as exc:  # an edited or damaged house spec
             raise InputError(f"{log.path}: the metadata's house spec is malformed ({exc}); "
                              "'doraemon doctor' lists what is wrong") from None
-    return Rebuilt(config, task, seed, model, emb, records, labels, rebuilds)
+    return Rebuilt(config, task, seed, model, emb, [], labels, {})
+
+
+def _taker(rb: Rebuilt, vlm: Callable[[dict[str, Any]], None] | None = None
+           ) -> Callable[[Message], None]:
+    """What takes one ``/doraemon/vlm``, ``/doraemon/embedding`` or ``/doraemon/memory``
+    record into ``rb`` (and hands each VLM record to ``vlm`` too)."""
+    vectors = rb.embedder.vectors if rb.embedder is not None else {}
+
+    def take(m: Message) -> None:
+        if m.topic == VLM:
+            rb.vlm_records.append(m.data)
+            if vlm is not None:
+                vlm(m.data)
+        elif m.topic == MEMORY:
+            if isinstance(m.data, dict) and m.data.get("kind") == "rebuild":
+                rb.rebuilds[m.data.get("step")] = m.data.get("tree")
+        elif "text" in m.data:
+            vectors[m.data["text"]] = embedding_from(m.data)
+            if rb.embedder is not None and not rb.embedder.dim:
+                rb.embedder.dim = vectors[m.data["text"]].size
+
+    return take
+
+
+class StreamedReplay:
+    """Strict replay's single pass over a log: the frames, and the records that answer
+    them (VLM answers, embeddings, logged hierarchy trees) taken in as the pass meets
+    them, so no chunk is read and decompressed twice.
+
+    The recorder writes a step's records before its step record, so each lookup finds
+    its record already read. A lookup that finds nothing reads the whole file's records
+    first (:meth:`finish`), so it is a miss only if the log has no such record; and
+    :meth:`consistent` checks, after the pass, that every answer, embedding and tree
+    used is the one the whole file holds (a log written in another order, or with a
+    key twice, is then replayed the two-pass way).
+    """
+
+    def __init__(self, log: EpisodeLog, overrides: Iterable[str] = ()) -> None:
+        self.log = log
+        self.rb = _setup(log, overrides)
+        self.complete = False
+        self.served: dict[str, dict[str, Any]] = {}
+        self.trees: dict[Any, Any] = {}  # step -> the logged tree it was compared with
+        self.cache = _StreamedCache(self)
+        self.standin = WhatIfVlm(())
+        self._take = _taker(self.rb, self._vlm)
+        if self.rb.embedder is not None:
+            self.rb.embedder.before_miss = self.finish
+            self.rb.embedder.served = {}
+
+    def _vlm(self, record: dict[str, Any]) -> None:
+        self.cache.add(record)
+        self.standin.add(record)
+
+    def agent(self) -> tuple[Agent, WhatIfVlm]:
+        """The agent answered from this log (as :func:`replay_agent`)."""
+        vlm = CachedVlm(self.standin, self.cache, mode="fallback")
+        if self.rb.embedder is not None:
+            self.rb.embedder.stand_in = True
+        return Agent(self.rb.config, vlm, self.rb.embedder, model=self.rb.model), self.standin
+
+    def frames(self) -> Iterator[tuple[dict[str, Any], Observation]]:
+        """``log.frames(segmentation=False)``, taking in the records on the way."""
+        from doraemon_replay.executor import prefetch
+
+        def bundles() -> Iterator[tuple[dict[str, Any], dict[str, Any]]]:
+            pending: dict[str, Any] = {}
+            for m in self.log.messages([RGB, DEPTH, CALIBRATION, STEP, EMBEDDING, VLM, MEMORY]):
+                if m.topic in (EMBEDDING, VLM, MEMORY):
+                    if not self.complete:
+                        self._take(m)
+                elif m.topic != STEP:
+                    pending[m.topic] = m.data
+                else:
+                    if RGB in pending and DEPTH in pending:
+                        yield m.data, pending
+                    pending = {}
+            self.complete = True  # the pass met every record
+
+        yield from prefetch(lambda b: (b[0], observation_from(*b)), bundles())
+
+    def tree(self, step: Any, replayed: Any) -> Any:
+        """The logged hierarchy of ``step`` (noted, for :meth:`consistent`)."""
+        logged = self.rb.rebuilds.get(step)
+        if logged is None and replayed is not None:
+            self.finish()
+            logged = self.rb.rebuilds.get(step)
+        self.trees[step] = logged
+        return logged
+
+    def finish(self) -> bool:
+        """Take in every record of the file (one more pass), replacing what was taken."""
+        if self.complete:
+            return False
+        self.complete = True
+        rb = self.rb
+        rb.vlm_records.clear()
+        rb.rebuilds.clear()
+        if rb.embedder is not None:
+            rb.embedder.vectors.clear()
+        ResponseCache.__init__(self.cache)
+        self.standin.load(())
+        take = _taker(rb, self._vlm)
+        for m in self.log.messages([EMBEDDING, VLM, MEMORY]):
+            take(m)
+        return True
+
+    def consistent(self) -> bool:
+        """Whether everything this pass served is what the whole file holds."""
+        self.finish()  # a no-op after a pass that met the end of the file
+        rb = self.rb
+        if any(rb.rebuilds.get(step) != tree for step, tree in self.trees.items()):
+            return False
+        if any(ResponseCache.get(self.cache, k) != r for k, r in self.served.items()):
+            return False
+        if rb.embedder is None or not rb.embedder.served:
+            return True
+        vectors = rb.embedder.vectors
+        return all(t in vectors and vectors[t].dtype == v.dtype and np.array_equal(vectors[t], v)
+                   for t, v in rb.embedder.served.items())
+
+
+class _StreamedCache(ResponseCache):
+    """The response cache of a :class:`StreamedReplay`: a key not read yet reads the rest
+    of the file before it counts as a miss; every answer served is noted."""
+
+    def __init__(self, stream: StreamedReplay) -> None:
+        super().__init__()
+        self._stream = stream
+
+    def get(self, key: str) -> dict[str, Any] | None:
+        hit = super().get(key)
+        if hit is None and self._stream.finish():
+            hit = super().get(key)
+        if hit is not None:
+            self._stream.served[key] = hit
+        return hit
 
 
 def replay_agent(rb: Rebuilt, answerer: VlmBackend | None = None) -> tuple[Agent, WhatIfVlm]:

@@ -9,16 +9,25 @@ reported as that divergence.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from doraemon_replay.agent.core import Agent
 from doraemon_replay.errors import InputError
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.replay.compare import first_difference, prompt_difference
-from doraemon_replay.replay.session import one_blas_thread, rebuild, replay_agent
+from doraemon_replay.replay.session import (
+    Rebuilt,
+    StreamedReplay,
+    WhatIfVlm,
+    one_blas_thread,
+    rebuild,
+    replay_agent,
+)
 from doraemon_replay.replay.subgoals import SubgoalDriver
+from doraemon_replay.types import Observation
 
 
 @dataclass
@@ -79,57 +88,74 @@ def replay_log(path: str | Path, *, overrides: Iterable[str] = (), tolerance: fl
                keep_going: bool = False) -> ReplayReport:
     """Strictly replay one log. ``keep_going`` compares every step even after a divergence."""
     path = Path(path)
-    report = ReplayReport(path, tolerance=tolerance)
     with EpisodeLog(path) as log, one_blas_thread():
         if log.source != "sim" and not any(True for _ in log.messages(["/doraemon/vlm"])):
             raise InputError(f"{path}: a {log.source} log without agent decisions; use "
                              "'doraemon replay --agent-pass' instead")
+        # One pass over the file; a log whose records come in another order than the
+        # recorder writes them is replayed again the two-pass way (the same report).
+        stream = StreamedReplay(log, overrides)
+        agent, standin = stream.agent()
+        report = _replay(log, path, stream.rb, agent, standin, stream.frames(), stream.tree,
+                         tolerance=tolerance, keep_going=keep_going)
+        if stream.consistent():
+            return report
         rb = rebuild(log, overrides)
         agent, standin = replay_agent(rb)
-        subgoals = SubgoalDriver.of(log, rb.task, rb.seed)  # GOAT: one task per subgoal
-        subgoals.reset(agent)
-        # Hierarchy rebuilds live on /doraemon/memory, not in the step record: compared too.
-        for step, obs in log.frames(segmentation=False):  # replay needs no ground truth
-            report.steps += 1
-            logged = step.get("decision")
-            if logged is None:
-                raise InputError(f"{path}: step {step['step']} has no decision to compare")
-            seen = len(standin.misses)
-            embed_seen = len(rb.embedder.misses) if rb.embedder else 0
-            decision = agent.step(obs, subgoals.task_for(agent, step))
-            replayed = decision.as_logged()
-            misses = standin.misses[seen:]
-            # Equal JSON values have no first difference: skip the walk for matching steps.
-            diff = None if logged == replayed else first_difference(logged, replayed,
-                                                                    tolerance=tolerance)
-            if diff is None:
-                tree = json.loads(json.dumps(decision.rebuild)) if decision.rebuild else None
-                logged_tree = rb.rebuilds.get(obs.step)
-                if logged_tree != tree:
-                    diff = first_difference({"rebuild": logged_tree}, {"rebuild": tree},
-                                            tolerance=tolerance)
-            if diff is None and not misses:
-                report.matched += 1
-                report.per_step.append({"step": obs.step, "ok": True})
-                continue
-            unanswered = [m for m in misses if m["logged_prompt"] is None]
-            if unanswered:  # nothing logged for this request: a missing cache entry
-                m = unanswered[0]
-                diff_field, a, b = f"vlm[{m['role']}] cache entry", "<none logged>", m["key"][:16]
-            elif diff is None:  # only possible with a tolerance: the prompts still differ
-                m = misses[0]
-                diff_field, a, b = f"vlm[{m['role']}] request", "logged prompt", "changed prompt"
-            else:
-                diff_field, a, b = diff.path, diff.logged, diff.replayed
-            detail = _vlm_detail(misses)
-            if rb.embedder and len(rb.embedder.misses) > embed_seen:
-                detail += ("\n  " if detail else "") + (
-                    f"the embedded text changed: {rb.embedder.misses[embed_seen][:60]!r} "
-                    "was never embedded in the log")
-            div = Divergence(obs.step, diff_field, a, b, detail)
-            report.per_step.append({"step": obs.step, "ok": False, "divergence": div.to_dict()})
-            if report.first is None:
-                report.first = div
-            if not keep_going:
-                break
+        return _replay(log, path, rb, agent, standin, log.frames(segmentation=False),
+                       lambda step, _tree: rb.rebuilds.get(step),
+                       tolerance=tolerance, keep_going=keep_going)
+
+
+def _replay(log: EpisodeLog, path: Path, rb: Rebuilt, agent: Agent, standin: WhatIfVlm,
+            frames: Iterable[tuple[dict[str, Any], Observation]],
+            logged_tree_of: Callable[[Any, Any], Any], *, tolerance: float,
+            keep_going: bool) -> ReplayReport:
+    report = ReplayReport(path, tolerance=tolerance)
+    subgoals = SubgoalDriver.of(log, rb.task, rb.seed)  # GOAT: one task per subgoal
+    subgoals.reset(agent)
+    # Hierarchy rebuilds live on /doraemon/memory, not in the step record: compared too.
+    for step, obs in frames:  # replay needs no ground truth
+        report.steps += 1
+        logged = step.get("decision")
+        if logged is None:
+            raise InputError(f"{path}: step {step['step']} has no decision to compare")
+        seen = len(standin.misses)
+        embed_seen = len(rb.embedder.misses) if rb.embedder else 0
+        decision = agent.step(obs, subgoals.task_for(agent, step))
+        replayed = decision.as_logged()
+        misses = standin.misses[seen:]
+        # Equal JSON values have no first difference: skip the walk for matching steps.
+        diff = None if logged == replayed else first_difference(logged, replayed,
+                                                                tolerance=tolerance)
+        if diff is None:
+            tree = json.loads(json.dumps(decision.rebuild)) if decision.rebuild else None
+            logged_tree = logged_tree_of(obs.step, tree)
+            if logged_tree != tree:
+                diff = first_difference({"rebuild": logged_tree}, {"rebuild": tree},
+                                        tolerance=tolerance)
+        if diff is None and not misses:
+            report.matched += 1
+            report.per_step.append({"step": obs.step, "ok": True})
+            continue
+        unanswered = [m for m in misses if m["logged_prompt"] is None]
+        if unanswered:  # nothing logged for this request: a missing cache entry
+            m = unanswered[0]
+            diff_field, a, b = f"vlm[{m['role']}] cache entry", "<none logged>", m["key"][:16]
+        elif diff is None:  # only possible with a tolerance: the prompts still differ
+            m = misses[0]
+            diff_field, a, b = f"vlm[{m['role']}] request", "logged prompt", "changed prompt"
+        else:
+            diff_field, a, b = diff.path, diff.logged, diff.replayed
+        detail = _vlm_detail(misses)
+        if rb.embedder and len(rb.embedder.misses) > embed_seen:
+            detail += ("\n  " if detail else "") + (
+                f"the embedded text changed: {rb.embedder.misses[embed_seen][:60]!r} "
+                "was never embedded in the log")
+        div = Divergence(obs.step, diff_field, a, b, detail)
+        report.per_step.append({"step": obs.step, "ok": False, "divergence": div.to_dict()})
+        if report.first is None:
+            report.first = div
+        if not keep_going:
+            break
     return report
