@@ -256,16 +256,33 @@ def visible_keys(
     ok = np.isfinite(z) & (z > 0) & (z <= max_depth)
     if not np.any(ok):
         return np.zeros(0, dtype=np.int64)
-    r = t_world_camera[:3, :3]
-    # The same (N, 3) product as ``rays[ok] * z[ok, None]``, built from 1-D selections
-    # (a boolean row selection of an (N, 3) array is several times slower).
-    zk = z[ok]
-    pts = np.empty((len(zk), 3))
+    # The rays times depth as rows (x, y, z), taken by index (faster than boolean
+    # selections), and the rotation as R[:2] @ [x; y; z]: the (N, 3) @ R[:2].T product of
+    # the points transposed, bit for bit, with each world axis a contiguous row.
+    idx = np.flatnonzero(ok)
+    zk = z[idx]
+    pts = np.empty((3, len(idx)))
     for j in range(3):
-        np.multiply(cols[j][ok], zk, out=pts[:, j])
-    world_xy = pts @ r[:2, :].T + t_world_camera[:2, 3]
-    cells = np.floor(world_xy / grid).astype(np.int64)
-    return np.unique((cells[:, 0] << 32) + (cells[:, 1] & 0xFFFFFFFF))
+        np.multiply(cols[j].take(idx), zk, out=pts[j])
+    world_xy = t_world_camera[:2, :3] @ pts
+    ix = np.floor((world_xy[0] + t_world_camera[0, 3]) / grid).astype(np.int64)
+    iy = np.floor((world_xy[1] + t_world_camera[1, 3]) / grid).astype(np.int64)
+    return _unique_keys(ix, iy)
+
+
+def _unique_keys(ix: np.ndarray, iy: np.ndarray) -> np.ndarray:
+    """``np.unique((ix << 32) + (iy & 0xFFFFFFFF))``: a step sees a few hundred cells
+    of a small box, so the cells are marked in the box and only those are sorted."""
+    x0, y0 = int(ix.min()), int(iy.min())
+    width, height = int(iy.max()) - y0 + 1, int(ix.max()) - x0 + 1
+    if width * height > 4 * len(ix) + 4096:  # a sparse box: sorting is cheaper
+        return np.unique((ix << 32) + (iy & 0xFFFFFFFF))
+    seen = np.zeros(width * height, dtype=bool)
+    seen[(ix - x0) * width + (iy - y0)] = True
+    cell = np.flatnonzero(seen)
+    keys = ((cell // width + x0) << 32) + ((cell % width + y0) & 0xFFFFFFFF)
+    keys.sort()  # negative iy sort after positive ones within a column, as in np.unique
+    return keys
 
 
 @functools.lru_cache(maxsize=16)
