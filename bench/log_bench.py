@@ -80,7 +80,9 @@ def as_format_1_0(src: Path, dst: Path) -> None:
         w.finish()
 
 
-def _episode(out: Path | None, overrides: list[str], index: int = 0) -> tuple[float, int, Path | None]:
+def _episode(out: Path | None, overrides: list[str], index: int = 0
+             ) -> tuple[float, int, Path | None, float]:
+    """(wall s, steps, log path, CPU s of the process: the writer's threads included)."""
     config = apply_overrides(Config(), overrides)
     env = NavEnv(generate_house(3), config)
     emb = embedder("minilm")
@@ -90,11 +92,11 @@ def _episode(out: Path | None, overrides: list[str], index: int = 0) -> tuple[fl
            if out else None)
     vlm = CachedVlm(backend, mode="record", sink=rec.vlm_sink if rec else None)
     agent = Agent(config, vlm, emb, model=backend.model, labels=detector_labels(env.spec))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     result = run_episode(env, agent, index, observers=[rec] if rec else [], keep_records=False)
-    dt = time.perf_counter() - t0
+    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     env.close()
-    return dt, result.steps, rec.path if rec else None
+    return dt, result.steps, rec.path if rec else None, cpu
 
 
 READ_SNIPPET = """
@@ -124,14 +126,18 @@ def run(work: Workload, rounds: int = 3) -> dict[str, tuple[float, str]]:
         tmpd = Path(tmp)
         steps_cfg = [*LONG, "sim.max_steps=40"]
         _episode(None, steps_cfg)  # warm-up: embedder, GL
-        off, on = [], []
+        off, on, off_cpu, on_cpu = [], [], [], []
         path = None
         for _ in range(rounds):  # the same episode, alternating, best of each
-            off.append(_episode(None, steps_cfg)[0])
-            dt, _, path = _episode(tmpd, steps_cfg)
+            dt, _, _, cpu = _episode(None, steps_cfg)
+            off.append(dt)
+            off_cpu.append(cpu)
+            dt, _, path, cpu = _episode(tmpd, steps_cfg)
             on.append(dt)
+            on_cpu.append(cpu)
         assert path is not None
         figs["record_overhead_ratio"] = (min(on) / min(off), "x")
+        figs["record_overhead_cpu_ratio"] = (min(on_cpu) / min(off_cpu), "x")
         figs["episode_s_recording_off_40_steps"] = (min(off), "s")
         many = tmpd / "many"
         many.mkdir()
@@ -144,7 +150,7 @@ def run(work: Workload, rounds: int = 3) -> dict[str, tuple[float, str]]:
         figs["summary_read_1000_logs_s"] = (time.perf_counter() - t0, "s")
         figs["read_peak_rss_mib_40_steps"] = (_read_rss(path), "MiB")
         (tmpd / "long").mkdir()
-        _, long_steps, long_path = _episode(tmpd / "long", [*LONG, "sim.max_steps=500"])
+        _, long_steps, long_path, _ = _episode(tmpd / "long", [*LONG, "sim.max_steps=500"])
         assert long_path is not None
         figs["read_peak_rss_mib_500_steps"] = (_read_rss(long_path), "MiB")
         figs["long_log_steps"] = (float(long_steps), "steps")
