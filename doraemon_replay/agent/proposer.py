@@ -145,10 +145,10 @@ def _corridor_extreme(pts: np.ndarray, d: np.ndarray, thetas: np.ndarray, radius
 
     Only the (point, direction) pairs that can lie in a corridor are tested: a point
     farther than 1.5 radii lies in one only within ``asin(radius / distance)`` of its
-    bearing (bounded here by ``pi / 2 * radius / distance``, plus a margin far above
-    rounding), which is two or three of the directions instead of all of them. The tests
-    themselves are the dense formulas' (``along`` from the same matrix product, ``perp``
-    elementwise), so the result is bit-identical to testing every pair.
+    bearing (plus a margin far above rounding), which is two or three of the directions
+    instead of all of them. The tests themselves are the dense formulas' (``along`` from
+    the same matrix product, ``perp`` elementwise), so the result is bit-identical to
+    testing every pair.
     """
     along = pts @ d  # (N, K), exactly as the dense test computes it
     k_all = len(thetas)
@@ -161,8 +161,10 @@ def _corridor_extreme(pts: np.ndarray, d: np.ndarray, thetas: np.ndarray, radius
     rho = np.sqrt(x * x + y * y)
     phi = np.arctan2(y, x)
     near = rho <= 1.5 * radius
-    # asin(u) <= u * pi / 2 on [0, 1]: a wider window than needed, never a narrower one.
-    half = np.minimum(np.pi, (0.5 * np.pi) * radius / np.maximum(rho, 1e-12)) + 1e-6
+    # Beyond 1.5 radii a point is in a corridor only within asin(radius / rho) of its
+    # bearing (behind it, along <= -radius). The margin is far above rounding (a pair
+    # outside it has perp >= radius + 7e-7 * rho) and far below a bin.
+    half = np.arcsin(np.minimum(1.0, radius / np.maximum(rho, 1e-12))) + 1e-6
     lo = np.searchsorted(thetas, phi - half, side="left")
     hi = np.searchsorted(thetas, phi + half, side="right")
     lo[near], hi[near] = 0, k_all
@@ -181,8 +183,9 @@ def _corridor_extreme(pts: np.ndarray, d: np.ndarray, thetas: np.ndarray, radius
     i = np.repeat(owner, count)
     flat = np.repeat(owner * k_all + start - (np.cumsum(count) - count), count) + np.arange(total)
     k = flat - i * k_all
-    a = along.ravel()[flat]
-    perp = np.abs(pts[i, 0] * d[1, k] - pts[i, 1] * d[0, k])
+    a = along.ravel().take(flat)
+    xs, ys = np.ascontiguousarray(x), np.ascontiguousarray(y)
+    perp = np.abs(xs.take(i) * d[1].take(k) - ys.take(i) * d[0].take(k))
     if floor:
         ok = (perp < radius) & (a > 0)
         out = np.zeros(k_all)
