@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from doraemon_replay.agent.proposer import PointCloud, free_distances
+from doraemon_replay.agent.proposer import PointCloud, free_distances, ray_distances
 from doraemon_replay.metrics import AoriPaper, aori, visible_cells, visible_keys
 from doraemon_replay.quantize import mm_to_depth
 from doraemon_replay.vlm.keys import FrameHashes, image_hash
@@ -41,6 +41,31 @@ def test_free_distances_equal_the_dense_test(seed):
                    np.array([0.4]), np.array([0.3, -0.2, 0.1])):  # the last one unsorted
         got = free_distances(cloud, thetas, 0.17)
         np.testing.assert_array_equal(got, _dense_free_distances(cloud, thetas, 0.17))
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_corridors_of_large_clouds_equal_the_dense_test(seed):
+    # Thousands of points (as a 640x360 frame gives): the two-pass corridor test settles
+    # most directions on the farthest floor and the nearest obstacles first.
+    rng = np.random.default_rng(100 + seed)
+    n = int(rng.integers(300, 6000))
+    rr = rng.uniform(0.1, 5.0, n) ** rng.uniform(0.5, 2.0)
+    ph = rng.uniform(-1.2, 1.2, n)
+    floor = np.stack([rr * np.cos(ph), rr * np.sin(ph)], axis=1)
+    wall_y = rng.uniform(-3.0, 3.0, n)
+    wall_x = rng.uniform(0.3, 4.0) + 0.4 * np.sin(wall_y * rng.uniform(0.0, 3.0)) \
+        + rng.normal(0.0, 0.05, n)
+    obstacles = np.concatenate([np.stack([wall_x, wall_y], axis=1),
+                                rng.normal(scale=1.5, size=(n // 10, 2))])
+    cloud = PointCloud(floor, obstacles, len(floor) + len(obstacles))
+    thetas = np.arange(-16, 17) * 2 * math.pi / 60
+    got, nearest = ray_distances(cloud, thetas, 0.17)
+    np.testing.assert_array_equal(got, _dense_free_distances(cloud, thetas, 0.17))
+    d = np.stack([np.cos(thetas), np.sin(thetas)], axis=0)
+    along = obstacles @ d
+    perp = np.abs(obstacles[:, :1] * d[1] - obstacles[:, 1:] * d[0])
+    dense = np.where((perp < 0.17) & (along > -0.17), along, np.inf).min(axis=0)
+    assert nearest.tobytes() == dense.tobytes()
 
 
 class _LoopAori:

@@ -157,7 +157,7 @@ def _corridor_extreme(pts: np.ndarray, d: np.ndarray, thetas: np.ndarray, radius
         if floor:
             return np.where((perp < radius) & (along > 0), along, 0.0).max(axis=0)
         return np.where((perp < radius) & (along > -radius), along, np.inf).min(axis=0)
-    x, y = pts[:, 0], pts[:, 1]
+    x, y = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
     rho = np.sqrt(x * x + y * y)
     phi = np.arctan2(y, x)
     near = rho <= 1.5 * radius
@@ -168,33 +168,68 @@ def _corridor_extreme(pts: np.ndarray, d: np.ndarray, thetas: np.ndarray, radius
     lo = np.searchsorted(thetas, phi - half, side="left")
     hi = np.searchsorted(thetas, phi + half, side="right")
     lo[near], hi[near] = 0, k_all
-    starts, counts, owners = [lo], [hi - lo], [np.arange(len(pts))]
-    wrap = np.flatnonzero(~near & (np.abs(phi) + half > np.pi))  # windows across +-pi
-    for shift in (2 * np.pi, -2 * np.pi):
-        w_lo = np.searchsorted(thetas, phi[wrap] + shift - half[wrap], side="left")
-        w_hi = np.searchsorted(thetas, phi[wrap] + shift + half[wrap], side="right")
-        starts.append(w_lo)
-        counts.append(w_hi - w_lo)
-        owners.append(wrap)
-    start, count, owner = (np.concatenate(a) for a in (starts, counts, owners))
-    keep = count > 0
-    start, count, owner = start[keep], count[keep], owner[keep]
-    total = int(count.sum())
-    i = np.repeat(owner, count)
-    flat = np.repeat(owner * k_all + start - (np.cumsum(count) - count), count) + np.arange(total)
-    k = flat - i * k_all
-    a = along.ravel().take(flat)
-    xs, ys = np.ascontiguousarray(x), np.ascontiguousarray(y)
-    perp = np.abs(xs.take(i) * d[1].take(k) - ys.take(i) * d[0].take(k))
-    if floor:
-        ok = (perp < radius) & (a > 0)
-        out = np.zeros(k_all)
-        np.maximum.at(out, k[ok], a[ok])
+    wraps = ~near & (np.abs(phi) + half > np.pi)  # windows across +-pi
+
+    def extreme(sel: np.ndarray) -> np.ndarray:
+        """The answer over the pairs of the points ``sel`` alone."""
+        starts, counts, owners = [lo[sel]], [hi[sel] - lo[sel]], [sel]
+        wrap = sel[wraps[sel]]
+        for shift in (2 * np.pi, -2 * np.pi):
+            w_lo = np.searchsorted(thetas, phi[wrap] + shift - half[wrap], side="left")
+            w_hi = np.searchsorted(thetas, phi[wrap] + shift + half[wrap], side="right")
+            starts.append(w_lo)
+            counts.append(w_hi - w_lo)
+            owners.append(wrap)
+        start, count, owner = (np.concatenate(a) for a in (starts, counts, owners))
+        keep = count > 0
+        start, count, owner = start[keep], count[keep], owner[keep]
+        total = int(count.sum())
+        i = np.repeat(owner, count)
+        flat = (np.repeat(owner * k_all + start - (np.cumsum(count) - count), count)
+                + np.arange(total))
+        k = flat - i * k_all
+        a = along.ravel().take(flat)
+        perp = np.abs(x.take(i) * d[1].take(k) - y.take(i) * d[0].take(k))
+        if floor:
+            ok = (perp < radius) & (a > 0)
+            out = np.zeros(k_all)
+            np.maximum.at(out, k[ok], a[ok])
+            return out
+        ok = (perp < radius) & (a > -radius)
+        out = np.full(k_all, np.inf)
+        np.minimum.at(out, k[ok], a[ok])
         return out
-    ok = (perp < radius) & (a > -radius)
-    out = np.full(k_all, np.inf)
-    np.minimum.at(out, k[ok], a[ok])
-    return out
+
+    n = len(pts)
+    if n < 256:
+        return extreme(np.arange(n))
+    # Two passes, exact: the points likeliest to answer first (the farthest half of the
+    # floor, the nearest third of the obstacles); a direction whose answer no other point
+    # can beat is settled, and the other points are tested only where some direction of
+    # their window is not. A floor point has along <= its distance; an obstacle point
+    # beyond sqrt(2) radii inside a corridor has along > sqrt(distance^2 - radius^2).
+    if floor:
+        split = float(np.partition(rho, n // 2)[n // 2])
+        first = rho >= split
+        out = extreme(np.flatnonzero(first))
+        settled = out >= split + BOUND_SLACK
+    else:
+        split = float(np.partition(rho, n // 3)[n // 3])
+        first = rho <= split
+        out = extreme(np.flatnonzero(first))
+        beyond = math.sqrt(split * split - radius * radius) if split > 1.5 * radius else -math.inf
+        settled = out < beyond - BOUND_SLACK
+    if settled.all():
+        return out
+    open_dirs = np.concatenate([[0], np.cumsum(~settled)])
+    rest = ~first & ((open_dirs[hi] - open_dirs[lo] > 0) | wraps)
+    if not rest.any():
+        return out
+    other = extreme(np.flatnonzero(rest))
+    return np.maximum(out, other) if floor else np.minimum(out, other)
+
+
+BOUND_SLACK = 1e-9  # m: far above the rounding of a distance, far below any decision
 
 
 def project(obs: Observation, xy: tuple[float, float], inv: np.ndarray | None = None
