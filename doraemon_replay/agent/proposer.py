@@ -226,7 +226,8 @@ def _corridor_extreme(pts: np.ndarray, d: np.ndarray, thetas: np.ndarray, radius
     if not rest.any():
         return out
     other = extreme(np.flatnonzero(rest))
-    return np.maximum(out, other) if floor else np.minimum(out, other)
+    both: np.ndarray = np.maximum(out, other) if floor else np.minimum(out, other)
+    return both
 
 
 BOUND_SLACK = 1e-9  # m: far above the rounding of a distance, far below any decision
