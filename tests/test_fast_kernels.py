@@ -131,3 +131,22 @@ def test_each_frame_image_is_hashed_once_per_step_and_again_in_a_later_step():
     for i in range(20):  # bounded: old frames fall out
         hashes.get(np.full((2, 2), i, dtype=np.uint8), 2)
     assert len(hashes._entries) <= hashes.size
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_a_drawn_copy_of_a_frame_hashes_as_itself(seed):
+    rng = np.random.default_rng(seed)
+    shape = [(360, 640, 3), (37, 21, 3), (17, 16), (1, 9, 3)][seed % 4]
+    frame = rng.integers(0, 256, size=shape, dtype=np.uint8)
+    hashes = FrameHashes()
+    assert hashes.get(frame, 3) == image_hash(frame)
+    drawn = frame.copy()
+    if seed % 3:  # some rows drawn on (none at all for the others)
+        rows = rng.integers(0, shape[0], size=int(rng.integers(1, 4)))
+        drawn[rows] = 255 - drawn[rows]
+    hashes.derived(drawn, frame)
+    assert hashes.get(drawn, 3) == image_hash(drawn)
+    other = frame.copy()  # a later step: the frame's saved states are not used
+    other[-1] ^= 1
+    hashes.derived(other, frame)
+    assert hashes.get(other, 4) == image_hash(other)

@@ -33,6 +33,7 @@ from doraemon_replay.embedders import TextEmbedder, first_words
 from doraemon_replay.errors import InputError
 from doraemon_replay.types import Action, Observation, Pose, Task
 from doraemon_replay.vlm.cache import CachedVlm
+from doraemon_replay.vlm.keys import FRAME_HASHES
 from doraemon_replay.vlm.knowledge import KnowledgeGraph, category_graph, graph_from_answer
 from doraemon_replay.vlm.parsing import parse_action, parse_done, parse_json_object
 from doraemon_replay.vlm.perception import perceive, with_arrows
@@ -362,6 +363,7 @@ class Agent:
               decision: Decision) -> tuple[Candidate, bool]:
         cfg = self.config
         image = annotate(obs.rgb, cands)
+        FRAME_HASHES.derived(image, obs.rgb)  # its key hashes only the rows drawn on
         cand_dicts = [c.to_dict() for c in cands]
         if cfg.ablation.ventral_stream:
             assert self.graph is not None

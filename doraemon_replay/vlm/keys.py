@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from typing import Any
 
 import numpy as np
 
@@ -31,9 +32,38 @@ def image_hash(image: np.ndarray) -> str:
     """SHA-256 of decoded pixels, their dtype and shape."""
     arr = np.ascontiguousarray(image)
     h = hashlib.sha256()
-    h.update(f"{arr.dtype.str}|{'x'.join(map(str, arr.shape))}|".encode())
-    h.update(memoryview(arr).cast("B"))  # no copy of the pixels
+    h.update(_header(arr))
+    h.update(arr.data.cast("B"))  # no copy of the pixels
     return h.hexdigest()
+
+
+def _header(arr: np.ndarray) -> bytes:
+    return f"{arr.dtype.str}|{'x'.join(map(str, arr.shape))}|".encode()
+
+
+BLOCK_ROWS = 16  # rows between the saved hash states of a frame
+
+
+def _hash_in_blocks(arr: np.ndarray) -> tuple[str, list[Any]]:
+    """:func:`image_hash` of a C-contiguous image, with the hash state before each block
+    of ``BLOCK_ROWS`` rows (SHA-256 of the pieces in order is SHA-256 of the whole)."""
+    h = hashlib.sha256()
+    h.update(_header(arr))
+    rows = arr.reshape(arr.shape[0], -1)
+    states = []
+    for r in range(0, len(rows), BLOCK_ROWS):
+        states.append(h.copy())
+        h.update(rows[r:r + BLOCK_ROWS].data.cast("B"))
+    return h.hexdigest(), states
+
+
+def _first_changed_row(a: np.ndarray, b: np.ndarray) -> int | None:
+    """The first row where two C-contiguous images of one shape and dtype differ."""
+    ra, rb = a.reshape(a.shape[0], -1).view(np.uint8), b.reshape(b.shape[0], -1).view(np.uint8)
+    if ra.shape[1] % 8 == 0:  # compare eight bytes at a time
+        ra, rb = ra.view(np.uint64), rb.view(np.uint64)
+    changed = np.flatnonzero((ra != rb).any(axis=1))
+    return int(changed[0]) if len(changed) else None
 
 
 class FrameHashes:
@@ -42,11 +72,23 @@ class FrameHashes:
     An entry is the image object itself (held, so its ``id`` cannot be reused) and the
     step it was hashed at: the same array in a later step (a robot loop refilling its
     buffer) is hashed again. Within a step the agent never writes to its frame.
+
+    An image drawn on a copy of a frame (the arrows Exec-VLM sees) can be declared
+    with :meth:`derived`: its hash then resumes from the frame's saved hash state at
+    the first row the drawing changed, instead of hashing the unchanged rows again
+    (the rows are compared, so the digest is the image's own, whatever was drawn).
     """
 
     def __init__(self, size: int = 8) -> None:
         self.size = size
-        self._entries: dict[int, tuple[np.ndarray, int, str]] = {}
+        self._entries: dict[int, tuple[np.ndarray, int, str, list[Any] | None]] = {}
+        self._bases: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def derived(self, image: np.ndarray, base: np.ndarray) -> None:
+        """Declare ``image`` a copy of ``base`` with some rows drawn on."""
+        self._bases[id(image)] = (image, base)
+        while len(self._bases) > self.size:
+            del self._bases[next(iter(self._bases))]
 
     def get(self, image: np.ndarray, step: int | None) -> str:
         if step is None:
@@ -54,12 +96,29 @@ class FrameHashes:
         hit = self._entries.get(id(image))
         if hit is not None and hit[0] is image and hit[1] == step:
             return hit[2]
-        digest = image_hash(image)
+        digest, states = self._hash(image, step)
         self._entries.pop(id(image), None)
-        self._entries[id(image)] = (image, step, digest)
+        self._entries[id(image)] = (image, step, digest, states)
         while len(self._entries) > self.size:
             del self._entries[next(iter(self._entries))]
         return digest
+
+    def _hash(self, image: np.ndarray, step: int) -> tuple[str, list[Any] | None]:
+        if not (image.flags.c_contiguous and image.ndim >= 2 and len(image)):
+            return image_hash(image), None
+        pair = self._bases.get(id(image))
+        base = self._entries.get(id(pair[1])) if pair is not None and pair[0] is image else None
+        if pair is not None and base is not None and base[0] is pair[1] and base[1] == step \
+                and base[3] is not None and base[0].shape == image.shape \
+                and base[0].dtype == image.dtype:
+            first = _first_changed_row(image, base[0])
+            if first is None:
+                return base[2], base[3]
+            block = first // BLOCK_ROWS
+            h = base[3][block].copy()
+            h.update(image.reshape(len(image), -1)[block * BLOCK_ROWS:].data.cast("B"))
+            return h.hexdigest(), None
+        return _hash_in_blocks(image)
 
 
 FRAME_HASHES = FrameHashes()
