@@ -72,9 +72,13 @@ class ExplorationMap:
         if j1 < j0 or i1 < i0:  # every segment lies off the map
             return
         mask = np.zeros((j1 - j0 + 1, i1 - i0 + 1), dtype=np.uint8)
-        start = (cells[0][1] - i0, cells[0][0] - j0)
-        for cj, ci in cells[1:]:
-            cv2.line(mask, start, (ci - i0, cj - j0), 1, self.thickness, lineType=cv2.LINE_8)
+        # One open two-point polyline per ray: each is drawn as cv2.line draws a segment
+        # (the same thick line with both ends capped), in one call for all of them.
+        xy = np.array([(ci - i0, cj - j0) for cj, ci in cells], dtype=np.int32)
+        segments = np.empty((len(xy) - 1, 2, 2), dtype=np.int32)
+        segments[:, 0] = xy[0]
+        segments[:, 1] = xy[1:]
+        cv2.polylines(mask, list(segments), False, 1, self.thickness, lineType=cv2.LINE_8)
         for tj in range(j0 // TILE, j1 // TILE + 1):
             for ti in range(i0 // TILE, i1 // TILE + 1):
                 a0, a1 = max(j0, tj * TILE), min(j1 + 1, (tj + 1) * TILE)
