@@ -172,15 +172,17 @@ def _corridor_extreme(pts: np.ndarray, d: np.ndarray, thetas: np.ndarray, radius
 
     def extreme(sel: np.ndarray) -> np.ndarray:
         """The answer over the pairs of the points ``sel`` alone."""
-        starts, counts, owners = [lo[sel]], [hi[sel] - lo[sel]], [sel]
+        start, count, owner = lo[sel], hi[sel] - lo[sel], sel
         wrap = sel[wraps[sel]]
-        for shift in (2 * np.pi, -2 * np.pi):
-            w_lo = np.searchsorted(thetas, phi[wrap] + shift - half[wrap], side="left")
-            w_hi = np.searchsorted(thetas, phi[wrap] + shift + half[wrap], side="right")
-            starts.append(w_lo)
-            counts.append(w_hi - w_lo)
-            owners.append(wrap)
-        start, count, owner = (np.concatenate(a) for a in (starts, counts, owners))
+        if len(wrap):  # windows across +-pi: their other side too
+            starts, counts, owners = [start], [count], [owner]
+            for shift in (2 * np.pi, -2 * np.pi):
+                w_lo = np.searchsorted(thetas, phi[wrap] + shift - half[wrap], side="left")
+                w_hi = np.searchsorted(thetas, phi[wrap] + shift + half[wrap], side="right")
+                starts.append(w_lo)
+                counts.append(w_hi - w_lo)
+                owners.append(wrap)
+            start, count, owner = (np.concatenate(a) for a in (starts, counts, owners))
         keep = count > 0
         start, count, owner = start[keep], count[keep], owner[keep]
         total = int(count.sum())
