@@ -153,6 +153,7 @@ class HierarchyCache:
     def __init__(self) -> None:
         self._old: dict[tuple[object, ...], tuple[list[MemoryNode], object]] = {}
         self._new: dict[tuple[object, ...], tuple[list[MemoryNode], object]] = {}
+        self.root = _RootRows()
 
     def get(self, key: tuple[object, ...], members: list[MemoryNode]) -> object | None:
         hit = self._new.get(key) or self._old.get(key)
@@ -167,6 +168,58 @@ class HierarchyCache:
 
     def next_build(self) -> None:
         self._old, self._new = self._new, {}
+
+
+class _RootRows:
+    """The root's per-node data, extended as nodes are appended (nodes only ever are):
+    positions and embeddings in growing arrays, the keyword union and the latest node."""
+
+    def __init__(self) -> None:
+        self.nodes: list[MemoryNode] = []
+        self.xy = np.zeros((0, 2))
+        self.emb: np.ndarray | None = None
+        self.keywords: dict[str, None] = {}
+        self.latest: MemoryNode | None = None
+
+    def extend(self, nodes: list[MemoryNode]) -> bool:
+        """Take in ``nodes`` (the old ones first, as before); False when that cannot be."""
+        n0, n = len(self.nodes), len(nodes)
+        if n0 > n or any(a is not b for a, b in zip(self.nodes, nodes[:n0], strict=True)):
+            return False
+        new = nodes[n0:]
+        if not new:
+            return n > 0
+        emb = np.stack([m.embedding for m in new])
+        if self.emb is not None and (emb.dtype != self.emb.dtype
+                                     or emb.shape[1:] != self.emb.shape[1:]):
+            return False  # np.stack over all of them would give another array
+        if self.emb is None or n > len(self.emb):
+            cap = max(2 * n, 64)
+            grown_xy = np.zeros((cap, 2))
+            grown_xy[:n0] = self.xy[:n0]
+            grown = np.zeros((cap, *emb.shape[1:]), dtype=emb.dtype)
+            if self.emb is not None:
+                grown[:n0] = self.emb[:n0]
+            self.xy, self.emb = grown_xy, grown
+        self.xy[n0:n] = [[m.x, m.y] for m in new]
+        self.emb[n0:n] = emb
+        for m in new:
+            for k in m.keywords:
+                self.keywords.setdefault(k)
+            if self.latest is None or (m.t_s, m.step) > (self.latest.t_s, self.latest.step):
+                self.latest = m  # the first of equal ones stays, as max() keeps it
+        self.nodes.extend(new)
+        return True
+
+    def summary(self, children: list[str]) -> HNode:
+        """``_summary("L0:0", 0, children, nodes, "environment")``, from the rows."""
+        n = len(self.nodes)
+        assert self.emb is not None and self.latest is not None
+        xy = self.xy[:n]
+        emb = _unit(np.mean(self.emb[:n], axis=0))
+        kw = tuple(self.keywords)
+        return HNode("L0:0", 0, children, emb, float(xy[:, 0].mean()), float(xy[:, 1].mean()),
+                     self.latest.t_s, self.latest.step, kw, "environment", _hull(xy))
 
 
 def _ids(members: Sequence[MemoryNode]) -> tuple[int, ...]:
@@ -329,7 +382,11 @@ def build_hierarchy(nodes: Sequence[MemoryNode], cfg: MemoryConfig, *, step: int
                                  members, label)
             out[hn.id] = hn
             room_ids.append(hn.id)
-    root = _summary("L0:0", 0, room_ids, list(nodes), "environment")
+    if cache is not None and not cache.root.extend(list(nodes)):
+        cache.root = _RootRows()  # another node list than last time: start afresh
+        cache.root.extend(list(nodes))
+    root = (cache.root.summary(room_ids) if cache is not None and nodes
+            else _summary("L0:0", 0, room_ids, list(nodes), "environment"))
     out[root.id] = root
     if cache is not None:
         cache.next_build()
