@@ -8,6 +8,7 @@ evaluation stays cheap.
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -117,8 +118,18 @@ def episode_row(path: str | Path, *, paper_aori: bool = True) -> dict[str, Any]:
     return evaluate_row(path, paper_aori=paper_aori)[0]
 
 
+@dataclass(frozen=True)
+class PlotInputs:
+    """What one log's figures take from its metadata: the house spec (its JSON, as
+    :func:`evaluators.plots.trajectory` draws it), the targets, the stuck threshold."""
+
+    house: dict[str, Any] | None
+    goal_ids: list[int]
+    stuck_threshold: float
+
+
 def evaluate_row(path: str | Path, *,
-                 paper_aori: bool = True) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+                 paper_aori: bool = True) -> tuple[dict[str, Any], dict[str, Any], PlotInputs]:
     """(table row, full measure results, the metadata plots need) of one log."""
     measures = DEFAULT_MEASURES if paper_aori else tuple(
         m for m in DEFAULT_MEASURES if m.name != "aori_paper")
@@ -129,8 +140,7 @@ def evaluate_row(path: str | Path, *,
         res = evaluate_episode(eval_steps(log, needs), episode, cfg, measures,
                                context=log.metadata)
         row = metadata_columns(log)
-        plot_meta = {"house": log.meta.house, "goal_ids": log.goal_ids,
-                     "stuck_threshold": cfg.stuck.score_threshold}
+        plot_meta = PlotInputs(log.meta.house, log.goal_ids, cfg.stuck.score_threshold)
     stuck, vlm, ret = res["stuck"], res["vlm"], res["retrieval"]
     row.update({
         "success": res["success"], "spl": res["spl"], "path_length": res["path_length"],

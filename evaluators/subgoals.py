@@ -12,6 +12,7 @@ memory paying off later in the same house.
 from __future__ import annotations
 
 from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from doraemon_replay.log.reader import EpisodeLog
-from doraemon_replay.log.subgoals import is_goat, subgoal_records
+from doraemon_replay.log.records import EpisodeRecord, SubgoalRecord
 from evaluators.logs import eval_steps, log_config
 from evaluators.measures import RetrievalStats
 
@@ -30,6 +31,35 @@ SUBGOAL_COLUMNS: tuple[str, ...] = (
 )
 
 
+@dataclass(frozen=True)
+class _Outcome:
+    """What a row takes from a subgoal record (GOAT) or the episode record (ObjectNav: one
+    category subgoal; a log cut before its end has no outcome)."""
+
+    index: int
+    kind: str | None = None
+    goal: str | None = None
+    success: bool | None = None
+    spl: float | None = None
+    steps: int | None = None
+    path_length: float | None = None
+    geodesic_distance: float | None = None
+    outcome: str | None = None
+
+    @classmethod
+    def of_subgoal(cls, s: SubgoalRecord) -> _Outcome:
+        return cls(s.index, s.kind, s.goal, s.success, s.spl, s.steps, s.path_length,
+                   s.geodesic_distance, s.outcome)
+
+    @classmethod
+    def of_episode(cls, ep: EpisodeRecord | None, category: str | None) -> _Outcome:
+        goal = str(category or (ep.target if ep else None) or "")
+        if ep is None:
+            return cls(0, "category", goal)
+        return cls(0, "category", goal, ep.success, ep.spl, ep.steps, ep.path_length,
+                   ep.geodesic_distance, ep.stop_reason)
+
+
 def subgoal_rows(path: str | Path) -> list[dict[str, Any]]:
     """The per-subgoal rows of one log."""
     path = Path(path)
@@ -38,18 +68,13 @@ def subgoal_rows(path: str | Path) -> list[dict[str, Any]]:
         seeds = log.seeds
         common = {"log": path.name, "house_seed": seeds.house_seed,
                   "episode": seeds.episode_index, "vlm_backend": log.vlm_backend}
-        goat = is_goat(log)
+        goat = log.is_goat
         if goat:
-            subs = subgoal_records(log)
+            subs = [_Outcome.of_subgoal(s) for s in log.subgoal_records()]
         else:
-            ep = log.episode() or {}
             task = log.task
-            subs = [{"index": 0, "kind": "category",
-                     "goal": str((task.category if task else None) or ep.get("target") or ""),
-                     "success": ep.get("success"), "spl": ep.get("spl"),
-                     "steps": ep.get("steps"), "path_length": ep.get("path_length"),
-                     "geodesic_distance": ep.get("geodesic_distance"),
-                     "outcome": ep.get("stop_reason")}]
+            subs = [_Outcome.of_episode(log.episode_record(),
+                                        task.category if task else None)]
         stats: dict[int, RetrievalStats] = {}
         node_subgoal: dict[str, int] = {}
         earlier: dict[int, list[bool]] = {}
@@ -70,18 +95,17 @@ def subgoal_rows(path: str | Path) -> list[dict[str, Any]]:
                 earlier.setdefault(k, []).append(node_subgoal.get(ranked[0]["id"], k) < k)
     rows = []
     for s in subs:
-        k = int(s["index"])
+        k = s.index
         ret = stats[k].result({}) if k in stats else {"found_rate": None, "followed_rate": None}
         hits = earlier.get(k)
-        rows.append({**common, "subgoal": k, "kind": s.get("kind"), "goal": s.get("goal"),
-                     "success": bool(s["success"]) if s.get("success") is not None else None,
-                     "spl": s.get("spl"), "steps": s.get("steps"),
-                     "path_length": s.get("path_length"),
-                     "geodesic_distance": s.get("geodesic_distance"),
+        rows.append({**common, "subgoal": k, "kind": s.kind, "goal": s.goal,
+                     "success": bool(s.success) if s.success is not None else None,
+                     "spl": s.spl, "steps": s.steps, "path_length": s.path_length,
+                     "geodesic_distance": s.geodesic_distance,
                      "retrieval_followed_rate": ret["followed_rate"],
                      "retrieval_found_rate": ret["found_rate"],
                      "retrieval_earlier_rate": float(np.mean(hits)) if hits else None,
-                     "outcome": s.get("outcome")})
+                     "outcome": s.outcome})
     return rows
 
 

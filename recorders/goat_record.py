@@ -17,7 +17,7 @@ from typing import Any
 
 from doraemon_replay.config import Config
 from doraemon_replay.errors import DoraemonError
-from doraemon_replay.log.records import EpisodeRecord, Metadata, SubgoalRecord
+from doraemon_replay.log.records import EpisodeRecord, GoatTask, Metadata, SubgoalRecord
 from doraemon_replay.log.schema import SUBGOAL_IMAGE
 from doraemon_replay.world.episodes import Episode
 from doraemon_replay.world.goals import Goal
@@ -39,8 +39,7 @@ def tasks_metadata(goat: GoatEpisode, images: dict[int, GoalImage]) -> list[dict
     out = []
     for k, goal in enumerate(goat.subgoals):
         image = images.get(k)
-        out.append({"index": k, **goal.to_dict(), "task": goal.task().to_dict(),
-                    "goal_perception": image.perception if image else None})
+        out.append(GoatTask.of(k, goal, perception=image.perception if image else None).to_json())
     return out
 
 

@@ -37,6 +37,7 @@ from doraemon_replay.config import Config
 from doraemon_replay.errors import InputError
 from doraemon_replay.log.records import (
     EpisodeRecord,
+    GoatTask,
     Metadata,
     StepRecord,
     SubgoalRecord,
@@ -47,7 +48,7 @@ from doraemon_replay.log.records import (
 from doraemon_replay.log.schema import SUBGOAL_IMAGE
 from doraemon_replay.log.writer import LogWriter
 from doraemon_replay.quantize import depth_to_mm
-from doraemon_replay.types import CameraIntrinsics, Decision, Observation, Pose
+from doraemon_replay.types import CameraIntrinsics, Decision, Observation, Pose, Task
 
 
 class LiveRecorder:
@@ -69,11 +70,10 @@ class LiveRecorder:
                 raise InputError(f"a subgoal needs a kind (category, language or image) and a "
                                  f"text, got {g!r}")
         if self.subgoals:
-            meta = meta.with_(task_kind="goat", tasks=[
-                {"index": k, "kind": g["kind"], "text": g["text"],
-                 "category": g.get("category", ""), "object_ids": [], "view": None,
-                 "task": {"category": g.get("category", ""), "instruction": g["text"]},
-                 "goal_perception": None} for k, g in enumerate(self.subgoals)])
+            meta = meta.with_(task_kind="goat", tasks=[GoatTask(
+                kind=g["kind"], index=k, category=g.get("category", ""), text=g["text"],
+                task=Task(g.get("category", ""), g["text"]).to_dict()).to_json()
+                for k, g in enumerate(self.subgoals)])
         self._subgoal: dict[str, Any] | None = None
         self._closing: dict[str, Any] | None = None  # ended, waiting for its last step's move
         self._subgoal_index = -1

@@ -114,10 +114,10 @@ def test_goat_log_names_its_subgoals_everywhere(goat_log):
     assert path.name.startswith("house9_goat000_seed")
     with EpisodeLog(path) as log:
         assert is_goat(log)
-        tasks = log_tasks(log)
+        tasks = [t.to_json() for t in log_tasks(log)]
         kinds = [t["kind"] for t in tasks]
         assert len(tasks) == 4 and set(kinds[:3]) == {"category", "language", "image"}
-        subs = subgoal_records(log)
+        subs = [s.to_json() for s in subgoal_records(log)]
         steps = list(log.steps())
         images = list(log.messages([topics.SUBGOAL_IMAGE]))
         episode = log.episode()
@@ -152,7 +152,7 @@ def test_memory_persists_across_subgoals(goat_log):
     from doraemon_replay.log.subgoals import subgoal_records
 
     with EpisodeLog(goat_log[0]) as log:
-        subs = subgoal_records(log)
+        subs = [s.to_json() for s in subgoal_records(log)]
         nodes = {f"L3:{m.data['node']['id']}": m.data["step"] for m in log.messages([topics.MEMORY])
                  if m.data.get("kind") == "node"}
         steps = list(log.steps())
@@ -236,7 +236,7 @@ def test_live_recorder_takes_a_subgoal_sequence(tmp_path):
             rec.record_step(pose=Pose(float(i), 0.0), t_ns=i * 10**9)
     with EpisodeLog(path) as log:
         assert is_goat(log)
-        subs = subgoal_records(log)
+        subs = [s.to_json() for s in subgoal_records(log)]
         steps = list(log.steps())
     assert [s["steps"] for s in subs] == [3, 2]
     assert [st["subgoal"] for st in steps] == [0, 0, 0, 1, 1]

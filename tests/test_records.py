@@ -22,6 +22,7 @@ from doraemon_replay.log.records import (
     RECORD_TYPES,
     EmbeddingRecord,
     EpisodeRecord,
+    GoatTask,
     MemoryRecord,
     Metadata,
     Record,
@@ -34,7 +35,7 @@ from doraemon_replay.log.records import (
 from doraemon_replay.log.schema import STEP
 from doraemon_replay.log.validate import problem
 from doraemon_replay.log.writer import LogWriter
-from doraemon_replay.types import Action, Decision, Pose
+from doraemon_replay.types import Action, Decision, Pose, Task
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDENS = sorted((ROOT / "fixtures" / "golden").glob("*.mcap"))
@@ -221,6 +222,48 @@ def test_a_live_recorder_log_replays_strictly(tmp_path: Path) -> None:
     assert "match" in rep.stdout
 
 
+def test_a_goat_task_round_trips_and_holds_the_world_goal() -> None:
+    from doraemon_replay.world.goals import IMAGE_INSTRUCTION, Goal
+
+    goal = Goal("image", "chair", "goal image of chair #12", (12,), Pose(1.0, 2.0, 0.0, 0.5))
+    perception = {"objects": [{"category": "chair", "pixels": 120}]}
+    entry = GoatTask.of(3, goal, perception=perception)
+    data = entry.to_json()
+    # What the GOAT recorder writes: the goal's own fields, its index, its task, its perception.
+    assert data == {"index": 3, **goal.to_dict(), "task": goal.task().to_dict(),
+                    "goal_perception": perception}
+    assert GoatTask.from_json(json.loads(json.dumps(data))) == entry
+    assert entry.goal() == goal
+    assert entry.agent_task() == Task("chair", IMAGE_INSTRUCTION) == goal.task()
+    assert entry.instruction == IMAGE_INSTRUCTION
+    assert GoatTask.problem(data) is None
+    import jsonschema
+
+    jsonschema.validate(data, GoatTask.json_schema())
+    assert GoatTask.problem({"index": 0, "text": "chair"}) is not None  # no kind
+    meta = Metadata(schema_version="1.2", toolkit_version="x", task_kind="goat",
+                    tasks=[{"index": 0, "text": "chair"}])
+    assert any("tasks" in p for p in Metadata.problems(meta.to_json()))
+
+
+def test_a_goat_task_of_an_older_shape_reads_without_loss() -> None:
+    """An entry an early 1.2 writer left short (no index, task, view or perception) and one
+    with a key this version does not know: defaults fill in, nothing read is dropped."""
+    short = {"kind": "category", "category": "bed", "text": "bed", "object_ids": [4, 7],
+             "colour_hint": "blue"}
+    entry = GoatTask.from_json(short)
+    assert entry.index is None and entry.extra == {"colour_hint": "blue"}
+    assert entry.agent_task() == Task("bed")  # no task: the category is what the agent is told
+    assert entry.goal().object_ids == (4, 7)
+    again = entry.to_json()
+    assert {k: again[k] for k in short} == short
+    assert {k for k in again if k not in short} == {"view", "task", "goal_perception"}
+    assert all(again[k] is None for k in ("view", "task", "goal_perception"))
+    meta = Metadata(schema_version="1.2", toolkit_version="x", task_kind="goat",
+                    tasks=[short, "not an entry", {"text": "no kind"}])
+    assert meta.goat_tasks() == [entry] and meta.is_goat
+
+
 def test_every_producer_writes_the_step_record_through_one_builder() -> None:
     """No producer builds the step, episode or metadata record as a dict of its own."""
     producers = [ROOT / "recorders" / n for n in ("mcap_recorder.py", "live.py", "goat_record.py",
@@ -255,6 +298,14 @@ def test_record_goat_from_the_cli_writes_a_log_that_replays(tmp_path: Path) -> N
     (log_path,) = sorted(out.glob("house9_goat000_*.mcap"))
     with EpisodeLog(log_path) as log:
         assert log.is_goat and len(log.goat_tasks) == 2
+        # The metadata's tasks read through GoatTask without loss, and hold the episode's goals.
+        written = json.loads(log.raw_metadata["tasks"])
+        assert [t.to_json() for t in log.goat_tasks] == written
+        goat = log.goat_episode
+        assert goat is not None
+        assert [t.goal() for t in log.goat_tasks] == list(goat.subgoals)
+        assert [t.agent_task() for t in log.goat_tasks] == [g.task() for g in goat.subgoals]
+        assert [t.index for t in log.goat_tasks] == [0, 1]
         assert [s.index for s in log.subgoal_records()] == [0, 1]
         assert {s.get("subgoal") for s in log.steps()} <= {0, 1}
         episode = log.episode_record()

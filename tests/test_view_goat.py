@@ -74,8 +74,8 @@ def goat_view(tmp_path_factory):
     rrd = tmp / "goat.rrd"
     assert main(["view", str(log), "--save", str(rrd)]) == 0
     with EpisodeLog(log) as opened:
-        tasks = log_tasks(opened)
-        subs = subgoal_records(opened)
+        tasks = [t.to_json() for t in log_tasks(opened)]
+        subs = [s.to_json() for s in subgoal_records(opened)]
         steps = list(opened.steps())
         images = [m.data for m in opened.messages([topics.SUBGOAL_IMAGE])]
         nodes, node_step = {}, {}
@@ -189,7 +189,7 @@ def test_skipped_subgoals_are_listed_and_objectnav_logs_have_no_goal_entities(tm
     assert main(["view", str(log), "--save", str(rrd)]) == 0
     got = rows(rrd)
     with EpisodeLog(log) as opened:
-        skipped = [s for s in subgoal_records(opened) if not s["steps"]]
+        skipped = [s.to_json() for s in subgoal_records(opened) if not s.steps]
     assert skipped  # the episode's budget of 2 steps leaves the last subgoal(s) no step
     events = [t for ts in texts(got["/goal/events"], "TextLog:text").values() for t in ts]
     for s in skipped:

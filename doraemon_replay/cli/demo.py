@@ -216,8 +216,8 @@ def _evaluate(logs: list[Path], out: Path) -> list[str]:
         (out / "plots").mkdir()
         for path, (row, res, meta) in zip(logs, evaluated, strict=True):
             plots.trajectory(out / "plots", path.name, {**res, "success": row["success"]},
-                             meta["house"], meta["goal_ids"])
-            plots.series(out / "plots", path.name, res, meta["stuck_threshold"])
+                             meta.house, meta.goal_ids)
+            plots.series(out / "plots", path.name, res, meta.stuck_threshold)
         plots.group_bars(out / "plots", summary, ["vlm_backend", "config_hash"])
         written.append(f"{out}/plots/*.png")
     except UsageError as exc:

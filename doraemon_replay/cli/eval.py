@@ -180,8 +180,8 @@ def run(args: argparse.Namespace) -> int:
         try:
             for d, name in zip(good, names, strict=True):
                 plots.trajectory(staging, name, {**d["result"], "success": d["row"]["success"]},
-                                 d["meta"]["house"], d["meta"]["goal_ids"])
-                plots.series(staging, name, d["result"], d["meta"]["stuck_threshold"])
+                                 d["meta"].house, d["meta"].goal_ids)
+                plots.series(staging, name, d["result"], d["meta"].stuck_threshold)
             plots.group_bars(staging, summary, by)
             for fig in figures:
                 publish(staging / fig.name, fig)

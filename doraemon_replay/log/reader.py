@@ -28,7 +28,14 @@ from mcap.stream_reader import breakup_chunk
 
 from doraemon_replay.log import foxglove as fx
 from doraemon_replay.log.errors import DamagedLog, NewerSchema, NotOurLog
-from doraemon_replay.log.records import EpisodeRecord, Metadata, Record, Seeds, SubgoalRecord
+from doraemon_replay.log.records import (
+    EpisodeRecord,
+    GoatTask,
+    Metadata,
+    Record,
+    Seeds,
+    SubgoalRecord,
+)
 from doraemon_replay.log.schema import (
     CALIBRATION,
     DEPTH,
@@ -221,7 +228,7 @@ class EpisodeLog:
         return self.meta.goal_ids()
 
     @property
-    def goat_tasks(self) -> list[dict[str, Any]]:
+    def goat_tasks(self) -> list[GoatTask]:
         """A GOAT log's subgoal sequence (metadata ``tasks``); empty for an ObjectNav log."""
         return self.meta.goat_tasks()
 

@@ -44,6 +44,7 @@ from doraemon_replay.types import CameraIntrinsics, Decision, Pose, Task
 if TYPE_CHECKING:
     from doraemon_replay.config import Config
     from doraemon_replay.world.episodes import Episode
+    from doraemon_replay.world.goals import Goal
     from doraemon_replay.world.goat import GoatEpisode
     from doraemon_replay.world.spec import HouseSpec
 
@@ -438,6 +439,60 @@ _ABLATION = r.Obj(optional={k: r.BOOLEAN for k in (
     "dorsal_stream", "ventral_stream", "code_vlm", "nav_ensurance")})
 
 
+@dataclass
+class GoatTask(Record):
+    """One entry of a GOAT log's metadata ``tasks``: the subgoal's goal (the world's
+    :class:`~doraemon_replay.world.goals.Goal` fields: kind, category, text, object_ids, view),
+    what the agent is told, and what a detector sees in an image goal's frame.
+
+    Only ``kind`` is required: a live recorder's subgoal names no objects, and an entry an
+    older 1.2 writer left short reads with the defaults (``index`` None: its position)."""
+
+    TITLE: ClassVar[str] = "doraemon.GoatTask"
+    DESCRIPTION: ClassVar[str] = (
+        "GOAT: one subgoal of the metadata's tasks: the goal, what the agent is told, an image "
+        "goal's perception")
+
+    kind: str = spec(r.OneOf("category", "language", "image"))
+    index: int | None = spec(r.Integer(0, r.MAX_STEP), None, omit_none=True)
+    category: str = spec(r.STRING, "")
+    text: str = spec(r.STRING, "", doc="the goal as a person reads it")
+    object_ids: list[int] = spec(r.Array(r.Integer(0, 2**31)), factory=list,
+                                 doc="every reachable instance (category), the one instance")
+    view: dict[str, float] | None = spec(NULLABLE_POSE, None, doc="an image goal's camera pose")
+    task: JSON | None = spec(r.Nullable(_TASK), None, doc="what the agent is told")
+    goal_perception: JSON | None = spec(r.Nullable(r.Obj()), None,
+                                        doc="what a detector sees in the goal image")
+    extra: JSON = _extra()
+
+    @classmethod
+    def of(cls, index: int, goal: Goal, *, perception: JSON | None = None) -> GoatTask:
+        """The entry of subgoal ``index``: ``goal`` and the task it gives the agent."""
+        g = goal.to_dict()
+        return cls(kind=g["kind"], index=index, category=g["category"], text=g["text"],
+                   object_ids=g["object_ids"], view=g["view"], task=goal.task().to_dict(),
+                   goal_perception=perception)
+
+    def goal(self) -> Goal:
+        """The world's goal this entry holds."""
+        from doraemon_replay.world.goals import Goal
+
+        return Goal.from_dict({"kind": self.kind, "category": self.category, "text": self.text,
+                               "object_ids": self.object_ids, "view": self.view})
+
+    def agent_task(self) -> Task:
+        """What the agent is told (an entry without ``task``: the goal's category)."""
+        told = self.task or {}
+        instruction = told.get("instruction")
+        return Task(str(told.get("category", self.category)),
+                    str(instruction) if instruction is not None else None)
+
+    @property
+    def instruction(self) -> str | None:
+        """The words the agent is told beyond the category (None for a category goal)."""
+        return self.agent_task().instruction
+
+
 @dataclass(frozen=True)
 class Seeds:
     """The seeds a sim episode came from (None where a log has none: a robot's)."""
@@ -473,7 +528,8 @@ class Metadata:
     robot: JSON | None = spec(r.Nullable(r.Obj()), None)
     provenance: JSON | None = spec(r.Nullable(r.Obj()), None)
     task_kind: str | None = spec(r.STRING, None)
-    tasks: list[JSON] | None = spec(r.Nullable(r.Array(r.Obj())), None)
+    tasks: list[JSON] | None = spec(r.Nullable(r.Array(GoatTask.rule())), None,
+                                    doc="GOAT: the subgoal sequence (GoatTask entries)")
     extra: dict[str, Any] = _extra()  # plain-string keys: recovered*, agent_pass*, ...
 
     JSON_FIELDS: ClassVar[tuple[str, ...]] = (
@@ -634,9 +690,14 @@ class Metadata:
     def goal_ids(self) -> list[int]:
         return [int(g) for g in (self.episode or {}).get("goal_ids", [])]
 
-    def goat_tasks(self) -> list[JSON]:
-        """A GOAT log's subgoal sequence; empty for an ObjectNav log."""
-        return [t for t in self.tasks or [] if isinstance(t, dict)]
+    def goat_tasks(self) -> list[GoatTask]:
+        """A GOAT log's subgoal sequence; empty for an ObjectNav log. An entry that is no
+        object or names no kind (an unvalidated, edited log) is left out."""
+        out = []
+        for t in self.tasks or []:
+            if isinstance(t, dict) and isinstance(t.get("kind"), str):
+                out.append(GoatTask.from_json(t))
+        return out
 
     @property
     def is_goat(self) -> bool:

@@ -1,16 +1,17 @@
 """Reading a GOAT log's subgoals: the sequence from the metadata, the per-subgoal records.
 
-An ObjectNav log has no ``tasks``: it is one category subgoal.
+An ObjectNav log has no ``tasks``: it is one category subgoal. Both come typed
+(:class:`~doraemon_replay.log.records.GoatTask`,
+:class:`~doraemon_replay.log.records.SubgoalRecord`), as the reader's accessors give them.
 """
 
 from __future__ import annotations
 
-from typing import Any
-
 from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.log.records import GoatTask, SubgoalRecord
 
 
-def log_tasks(log: EpisodeLog) -> list[dict[str, Any]]:
+def log_tasks(log: EpisodeLog) -> list[GoatTask]:
     """A GOAT log's subgoal sequence (metadata ``tasks``); empty for an ObjectNav log."""
     return log.goat_tasks
 
@@ -19,6 +20,6 @@ def is_goat(log: EpisodeLog) -> bool:
     return log.is_goat
 
 
-def subgoal_records(log: EpisodeLog) -> list[dict[str, Any]]:
+def subgoal_records(log: EpisodeLog) -> list[SubgoalRecord]:
     """The ``/doraemon/subgoal`` records by index (a crashed log lacks its last ones)."""
-    return [rec.to_json() for rec in log.subgoal_records()]
+    return log.subgoal_records()

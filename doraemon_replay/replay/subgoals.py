@@ -15,8 +15,8 @@ import numpy as np
 
 from doraemon_replay.agent.core import Agent
 from doraemon_replay.log.reader import EpisodeLog, decode_png
+from doraemon_replay.log.records import GoatTask
 from doraemon_replay.log.schema import SUBGOAL_IMAGE
-from doraemon_replay.log.subgoals import is_goat, log_tasks
 from doraemon_replay.types import Task
 
 
@@ -26,26 +26,24 @@ class SubgoalDriver:
 
     task: Task
     seed: int
-    tasks: list[dict[str, Any]] = field(default_factory=list)
+    tasks: list[GoatTask] = field(default_factory=list)
     images: dict[int, np.ndarray] = field(default_factory=dict)
     current: int = 0
 
     @classmethod
     def of(cls, log: EpisodeLog, task: Task, seed: int) -> SubgoalDriver:
-        tasks = log_tasks(log) if is_goat(log) else []
+        tasks = log.goat_tasks if log.is_goat else []
         images: dict[int, np.ndarray] = {}
         if tasks:
-            wanted = [k for k, t in enumerate(tasks) if t.get("kind") == "image"]
+            wanted = [k for k, t in enumerate(tasks) if t.kind == "image"]
             frames = [decode_png(m.data.data, rgb=True) for m in log.messages([SUBGOAL_IMAGE])]
             images = dict(zip(wanted, frames, strict=False))
         return cls(task, seed, tasks, images)
 
     def _goal(self, k: int) -> tuple[Task, dict[str, Any]]:
         t = self.tasks[k]
-        task = t.get("task") or {}
-        per = t.get("goal_perception")
-        return (Task(str(task.get("category", t.get("category", ""))), task.get("instruction")),
-                {"goal_image": self.images.get(k), "goal_perception": per})
+        return t.agent_task(), {"goal_image": self.images.get(k),
+                                "goal_perception": t.goal_perception}
 
     def reset(self, agent: Agent) -> None:
         if not self.tasks:

@@ -29,7 +29,7 @@ from typing import Any
 
 from doraemon_replay.log import schema as topics
 from doraemon_replay.log.reader import EpisodeLog
-from doraemon_replay.log.subgoals import is_goat, log_tasks, subgoal_records
+from doraemon_replay.log.records import GoatTask, SubgoalRecord
 from doraemon_replay.viz.bundles import StepBundle
 from doraemon_replay.viz.camera import MEDIA_TYPES
 from doraemon_replay.viz.map import xy
@@ -64,32 +64,32 @@ def ring(x: float, y: float) -> list[list[float]]:
 
 def goal_ids(log: EpisodeLog) -> set[int]:
     """Every subgoal's target instances (the map labels them all as targets)."""
-    return {int(i) for t in log_tasks(log) for i in t.get("object_ids") or []}
+    return {int(i) for t in log.goat_tasks for i in t.object_ids}
 
 
 def subgoal_color(index: int) -> tuple[int, int, int]:
     return SUBGOAL_COLORS[index % len(SUBGOAL_COLORS)]
 
 
-def outcome_text(record: dict[str, Any]) -> str:
+def outcome_text(record: SubgoalRecord) -> str:
     """``success (agent_stop, 9 steps, SPL 0.41)`` from a ``/doraemon/subgoal`` record."""
-    spl = record.get("spl")
-    verdict = "success" if record.get("success") else "failure"
-    return (f"{verdict} ({record.get('outcome')}, {record.get('steps')} steps"
+    spl = record.spl
+    verdict = "success" if record.success else "failure"
+    return (f"{verdict} ({record.outcome}, {record.steps} steps"
             + ("" if spl is None else f", SPL {float(spl):.2f}") + ")")
 
 
 class GoalStage:
     """Draws a GOAT log's subgoals; :meth:`of` gives ``None`` for any other log."""
 
-    def __init__(self, rr: Any, rec: Any, prefix: str, tasks: list[dict[str, Any]],
-                 records: list[dict[str, Any]], images: list[Any],
+    def __init__(self, rr: Any, rec: Any, prefix: str, tasks: list[GoatTask],
+                 records: list[SubgoalRecord], images: list[Any],
                  objects: dict[int, tuple[float, float, str]], memory: MemoryStage) -> None:
         self.rr, self.rec, self.p = rr, rec, prefix
-        self.tasks = {int(t.get("index", k)): t for k, t in enumerate(tasks)}
-        self.records = {int(r["index"]): r for r in records if "index" in r}
+        self.tasks = {k if t.index is None else t.index: t for k, t in enumerate(tasks)}
+        self.records = {r.index: r for r in records}
         # The goal images are written in the order of the image subgoals that started.
-        image_subgoals = [k for k in sorted(self.tasks) if self.tasks[k].get("kind") == "image"]
+        image_subgoals = [k for k in sorted(self.tasks) if self.tasks[k].kind == "image"]
         self.images = dict(zip(image_subgoals, images, strict=False))
         self.objects = objects
         self.memory = memory
@@ -108,17 +108,18 @@ class GoalStage:
            house: dict[str, Any] | None) -> GoalStage | None:
         """The stage for a GOAT log (its subgoal records and goal images read up front: one
         small topic each), ``None`` for any other log."""
-        if not is_goat(log):
+        if not log.is_goat:
             return None
         images = [m.data for m in log.messages([topics.SUBGOAL_IMAGE])]
         objects = {o.id: (o.x, o.y, o.category) for o in HouseSpec.from_dict(house).objects} \
             if house else {}
-        return cls(rr, rec, prefix, log_tasks(log), subgoal_records(log), images, objects,
+        return cls(rr, rec, prefix, log.goat_tasks, log.subgoal_records(), images, objects,
                    memory)
 
     def label(self, k: int) -> str:
-        task = self.tasks.get(k, {})
-        return f"subgoal {k} ({task.get('kind', '?')}): {task.get('text', '?')}"
+        task = self.tasks.get(k)
+        kind, text = (task.kind, task.text) if task is not None else ("?", "?")
+        return f"subgoal {k} ({kind}): {text}"
 
     def step(self, b: StepBundle) -> None:
         """After the memory stage: this step's new nodes are known."""
@@ -139,12 +140,12 @@ class GoalStage:
         self.times.append(b.t_ns)
         self.index.append(float(k))
         record = self.records.get(k)
-        if record is not None and b.step >= int(record.get("end_step", 0)) - 1:
+        if record is not None and b.step >= record.end_step - 1:
             self._end(k)
 
     def _start(self, k: int, step: int) -> None:
         rr, rec, p = self.rr, self.rec, self.p
-        task = self.tasks.get(k, {})
+        task = self.tasks.get(k)
         rec.log(f"{p}goal/events", rr.TextLog(f"step {step}: {self.label(k)} \u2014 start",
                                               level="INFO"))
         rec.log(f"{p}goal/text", rr.TextDocument(self._document(k), media_type=rr.MediaType.MARKDOWN))
@@ -156,7 +157,7 @@ class GoalStage:
         elif self.showing_image:
             rec.log(f"{p}goal/image", rr.Clear(recursive=False))
             self.showing_image = False
-        ids = [int(i) for i in task.get("object_ids") or [] if int(i) in self.objects]
+        ids = [int(i) for i in (task.object_ids if task else []) if int(i) in self.objects]
         if ids:
             rec.log(f"{p}map/goal", rr.LineStrips2D(
                 [ring(*self.objects[i][:2]) for i in ids], radii=0.035, colors=GOAL,
@@ -166,14 +167,15 @@ class GoalStage:
             rec.log(f"{p}map/goal", rr.Clear(recursive=False))
 
     def _document(self, k: int) -> str:
-        task = self.tasks.get(k, {})
-        told = (task.get("task") or {}).get("instruction") or task.get("category")
-        lines = [f"# Subgoal {k} of {len(self.tasks)}: {task.get('kind', '?')}", "",
-                 f"**{task.get('text', '?')}**", "", f"the agent is told: {told}"]
+        task = self.tasks.get(k)
+        told = (task.instruction or task.category) if task is not None else None
+        kind, text = (task.kind, task.text) if task is not None else ("?", "?")
+        lines = [f"# Subgoal {k} of {len(self.tasks)}: {kind}", "",
+                 f"**{text}**", "", f"the agent is told: {told}"]
         record = self.records.get(k)
         if record is not None:
-            geo = record.get("geodesic_distance")
-            lines += ["", f"steps {record.get('start_step')}..{int(record.get('end_step', 0)) - 1}"
+            geo = record.geodesic_distance
+            lines += ["", f"steps {record.start_step}..{record.end_step - 1}"
                       f"; outcome: {outcome_text(record)}"
                       + ("" if geo is None else f"; geodesic distance from its start "
                          f"{float(geo):.2f} m")]
@@ -189,10 +191,10 @@ class GoalStage:
                 f"{self.label(k)} \u2014 end: no subgoal record (the log stops here)",
                 level="WARN"))
             return
-        step = int(record.get("end_step", 0)) - 1
+        step = record.end_step - 1
         self.rec.log(f"{self.p}goal/events", self.rr.TextLog(
             f"step {step}: {self.label(k)} \u2014 end: {outcome_text(record)}",
-            level="INFO" if record.get("success") else "WARN"))
+            level="INFO" if record.success else "WARN"))
 
     def _retrieved(self, k: int, b: StepBundle) -> None:
         ranked = (b.record.get("retrieval") or {}).get("ranked") or []
@@ -233,9 +235,9 @@ class GoalStage:
             self._end(self.current)
         for k in sorted(self.records):
             record = self.records[k]
-            if k not in self.ended and not record.get("steps"):
+            if k not in self.ended and not record.steps:
                 rec.log(f"{p}goal/events", rr.TextLog(
-                    f"{self.label(k)} \u2014 skipped: {record.get('outcome')}", level="WARN"))
+                    f"{self.label(k)} \u2014 skipped: {record.outcome}", level="WARN"))
         if self.steps:
             rec.send_columns(f"{p}goal/index", indexes=[
                 rr.TimeColumn("step", sequence=self.steps),
