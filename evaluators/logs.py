@@ -17,6 +17,7 @@ import numpy as np
 from doraemon_replay.config import Config
 from doraemon_replay.log import schema as topics
 from doraemon_replay.log.reader import EpisodeLog, image_pixels, intrinsics_from
+from doraemon_replay.log.records import EpisodeRecord
 from doraemon_replay.quantize import mm_to_depth
 from evaluators.measures import DEFAULT_MEASURES, EvalStep, Measure, evaluate_episode
 
@@ -141,13 +142,14 @@ def evaluate_row(path: str | Path, *,
                                context=log.metadata)
         row = metadata_columns(log)
         plot_meta = PlotInputs(log.meta.house, log.goal_ids, cfg.stuck.score_threshold)
+    ended = EpisodeRecord.from_json(episode) if episode is not None else None
     stuck, vlm, ret = res["stuck"], res["vlm"], res["retrieval"]
     row.update({
         "success": res["success"], "spl": res["spl"], "path_length": res["path_length"],
-        "geodesic_distance": (episode or {}).get("geodesic_distance"), "steps": res["steps"],
+        "geodesic_distance": ended.geodesic_distance if ended else None, "steps": res["steps"],
         "discrete_steps": res["discrete_steps"], "aori_paper": res.get("aori_paper"),
         "aori_position": res["aori_position"], "net_displacement": res["net_displacement"],
-        "stop_reason": (episode or {}).get("stop_reason"),
+        "stop_reason": ended.stop_reason if ended else None,
         "first_target_visible_step": res.get("first_target_visible_step"),
         "stuck_steps": sum(stuck["flags"]), "stuck_spells": len(stuck["spells"]),
         "vlm_calls": vlm["total"], "vlm_cache_hits": vlm["cache_hits"],
