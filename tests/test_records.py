@@ -264,6 +264,22 @@ def test_a_goat_task_of_an_older_shape_reads_without_loss() -> None:
     assert meta.goat_tasks() == [entry] and meta.is_goat
 
 
+def test_goat_metadata_and_subgoal_records_are_read_typed_only() -> None:
+    """The GOAT consumers read ``log.goat_tasks`` (GoatTask) and ``log.subgoal_records()``
+    (SubgoalRecord); none picks a task entry, a subgoal record or the metadata apart as a dict
+    (the step records, a hot path, stay dicts)."""
+    import re
+
+    by_hand = re.compile(r'(?<![\w.])(task|t|s|record|meta|ep)\.get\(|(?<![\w.])(meta|s|t)\[|'
+                         r'\["meta"\]\[|\(episode or \{\}\)\.get\(')
+    consumers = [ROOT / "doraemon_replay" / p for p in (
+        "viz/goals.py", "replay/subgoals.py", "cli/demo.py", "cli/eval.py", "log/subgoals.py")]
+    consumers += [ROOT / "evaluators" / p for p in ("subgoals.py", "logs.py")]
+    for p in consumers:
+        for n, line in enumerate(p.read_text().splitlines(), 1):
+            assert not by_hand.search(line), f"{p.name}:{n} reads a record by hand: {line.strip()}"
+
+
 def test_every_producer_writes_the_step_record_through_one_builder() -> None:
     """No producer builds the step, episode or metadata record as a dict of its own."""
     producers = [ROOT / "recorders" / n for n in ("mcap_recorder.py", "live.py", "goat_record.py",
