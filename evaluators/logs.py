@@ -8,6 +8,7 @@ evaluation stays cheap.
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +17,7 @@ import numpy as np
 from doraemon_replay.config import Config
 from doraemon_replay.log import schema as topics
 from doraemon_replay.log.reader import EpisodeLog, image_pixels, intrinsics_from
+from doraemon_replay.log.records import EpisodeRecord
 from doraemon_replay.quantize import mm_to_depth
 from evaluators.measures import DEFAULT_MEASURES, EvalStep, Measure, evaluate_episode
 
@@ -117,8 +119,18 @@ def episode_row(path: str | Path, *, paper_aori: bool = True) -> dict[str, Any]:
     return evaluate_row(path, paper_aori=paper_aori)[0]
 
 
+@dataclass(frozen=True)
+class PlotInputs:
+    """What one log's figures take from its metadata: the house spec (its JSON, as
+    :func:`evaluators.plots.trajectory` draws it), the targets, the stuck threshold."""
+
+    house: dict[str, Any] | None
+    goal_ids: list[int]
+    stuck_threshold: float
+
+
 def evaluate_row(path: str | Path, *,
-                 paper_aori: bool = True) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+                 paper_aori: bool = True) -> tuple[dict[str, Any], dict[str, Any], PlotInputs]:
     """(table row, full measure results, the metadata plots need) of one log."""
     measures = DEFAULT_MEASURES if paper_aori else tuple(
         m for m in DEFAULT_MEASURES if m.name != "aori_paper")
@@ -129,15 +141,15 @@ def evaluate_row(path: str | Path, *,
         res = evaluate_episode(eval_steps(log, needs), episode, cfg, measures,
                                context=log.metadata)
         row = metadata_columns(log)
-        plot_meta = {"house": log.meta.house, "goal_ids": log.goal_ids,
-                     "stuck_threshold": cfg.stuck.score_threshold}
+        plot_meta = PlotInputs(log.meta.house, log.goal_ids, cfg.stuck.score_threshold)
+    ended = EpisodeRecord.from_json(episode) if episode is not None else None
     stuck, vlm, ret = res["stuck"], res["vlm"], res["retrieval"]
     row.update({
         "success": res["success"], "spl": res["spl"], "path_length": res["path_length"],
-        "geodesic_distance": (episode or {}).get("geodesic_distance"), "steps": res["steps"],
+        "geodesic_distance": ended.geodesic_distance if ended else None, "steps": res["steps"],
         "discrete_steps": res["discrete_steps"], "aori_paper": res.get("aori_paper"),
         "aori_position": res["aori_position"], "net_displacement": res["net_displacement"],
-        "stop_reason": (episode or {}).get("stop_reason"),
+        "stop_reason": ended.stop_reason if ended else None,
         "first_target_visible_step": res.get("first_target_visible_step"),
         "stuck_steps": sum(stuck["flags"]), "stuck_spells": len(stuck["spells"]),
         "vlm_calls": vlm["total"], "vlm_cache_hits": vlm["cache_hits"],
