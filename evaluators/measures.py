@@ -21,6 +21,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from doraemon_replay.config import Config
+from doraemon_replay.log.records import Metadata
 from doraemon_replay.metrics import (
     AoriPaper,
     AoriPosition,
@@ -430,8 +431,8 @@ class FirstTargetVisible(Measure):
 
     def reset(self, episode: Record | None, context: Record) -> None:
         super().reset(episode, context)
-        ep = context.get("episode") if isinstance(context, Mapping) else None
-        self.goals = set(ep.get("goal_ids", [])) if isinstance(ep, Mapping) else set()
+        self.goals = set(Metadata.from_json(context).goal_ids()) \
+            if isinstance(context, Mapping) else set()
         self.first: int | None = None
         self.available = bool(self.goals)
 
