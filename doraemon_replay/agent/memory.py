@@ -53,7 +53,9 @@ class TopologicalMap:
     def __init__(self, cfg: MemoryConfig) -> None:
         self.cfg = cfg
         self.nodes: list[MemoryNode] = []
-        self._xy = np.zeros((0, 2))
+        # Node positions in a buffer that doubles when full: an add is amortised O(1)
+        # where restacking copied every position each time.
+        self._xy = np.zeros((16, 2))
 
     def __len__(self) -> int:
         return len(self.nodes)
@@ -66,15 +68,21 @@ class TopologicalMap:
                 or math.hypot(x - last.x, y - last.y) > self.cfg.sample_distance)
 
     def add(self, node: MemoryNode) -> MemoryNode:
-        if self.nodes:
-            d = np.hypot(self._xy[:, 0] - node.x, self._xy[:, 1] - node.y)
+        n = len(self.nodes)
+        if n:
+            xy = self._xy[:n]
+            d = np.hypot(xy[:, 0] - node.x, xy[:, 1] - node.y)
             near = set(np.flatnonzero(d <= self.cfg.connect_distance).tolist())
             near.add(len(self.nodes) - 1)  # the predecessor
             node.neighbors = sorted(self.nodes[i].id for i in near)
             for i in near:
                 self.nodes[i].neighbors.append(node.id)
+        if n == len(self._xy):
+            grown = np.zeros((2 * n, 2))
+            grown[:n] = self._xy
+            self._xy = grown
+        self._xy[n] = (node.x, node.y)
         self.nodes.append(node)
-        self._xy = np.vstack([self._xy, [[node.x, node.y]]])
         return node
 
     def edges(self) -> list[tuple[int, int]]:

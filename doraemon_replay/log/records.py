@@ -94,8 +94,14 @@ class Record:
     @classmethod
     def problem(cls, data: Any) -> str | None:
         """What is wrong with ``data`` as this record (None when it is fine)."""
+        rule = cls.rule()
         try:
-            cls.rule().check(data, "")
+            if rule.ok(data):  # the fast path; the raising check words what is wrong
+                return None
+        except RecursionError:
+            pass
+        try:
+            rule.check(data, "")
         except r.Bad as exc:
             return str(exc)
         return None

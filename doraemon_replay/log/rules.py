@@ -69,11 +69,41 @@ def finite_everywhere(v: Any, where: str) -> None:
             finite_everywhere(x, f"{where}[{i}]")
 
 
+def finite_ok(v: Any) -> bool:
+    """:func:`finite_everywhere` as a predicate: no paths built, no exception raised."""
+    t = type(v)
+    if t is float:
+        return -MAX_NUMBER <= v <= MAX_NUMBER  # NaN compares false
+    if t is str or t is bool or v is None:
+        return True
+    if t is int:
+        return -MAX_INT <= v <= MAX_INT
+    if t is dict:
+        return all(finite_ok(x) for x in v.values())
+    if t is list:
+        return all(finite_ok(x) for x in v)
+    try:  # anything else (a subclass): the raising walk decides
+        finite_everywhere(v, "")
+    except Bad:
+        return False
+    return True
+
+
 class Rule:
     """Checks one value (:meth:`check`) and describes it as JSON Schema (:meth:`schema`)."""
 
     def check(self, v: Any, where: str) -> None:
         raise NotImplementedError
+
+    def ok(self, v: Any) -> bool:
+        """Whether ``v`` passes :meth:`check`, answered without building error paths: the
+        readers' fast path. It may answer False for a value :meth:`check` accepts (the
+        caller then runs :meth:`check`), never True for one it rejects."""
+        try:
+            self.check(v, "")
+        except Bad:
+            return False
+        return True
 
     def schema(self) -> dict[str, Any]:
         raise NotImplementedError
@@ -92,6 +122,11 @@ class Integer(Rule):
         if not self.lo <= v <= self.hi:
             raise Bad(where, f"{describe(v)} is outside [{self.lo}, {self.hi}]")
 
+    def ok(self, v: Any) -> bool:
+        if type(v) is int:
+            return self.lo <= v <= self.hi
+        return super().ok(v)
+
     def schema(self) -> dict[str, Any]:
         return {"type": "integer", "minimum": self.lo, "maximum": self.hi}
 
@@ -99,6 +134,7 @@ class Integer(Rule):
 class Number(Rule):
     def __init__(self, lo: float = -MAX_NUMBER, hi: float = MAX_NUMBER) -> None:
         self.lo, self.hi = lo, hi
+        self.finite_bounds = math.isfinite(lo) and math.isfinite(hi)
 
     def check(self, v: Any, where: str) -> None:
         if isinstance(v, bool) or not isinstance(v, int | float):
@@ -107,6 +143,12 @@ class Number(Rule):
             raise Bad(where, f"{v!r} is not a finite number")
         if not self.lo <= v <= self.hi:
             raise Bad(where, f"{describe(v)} is outside [{self.lo:g}, {self.hi:g}]")
+
+    def ok(self, v: Any) -> bool:
+        t = type(v)
+        if (t is float or t is int) and self.finite_bounds:
+            return self.lo <= v <= self.hi  # NaN compares false; finite bounds exclude inf
+        return super().ok(v)
 
     def schema(self) -> dict[str, Any]:
         return {"type": "number", "minimum": self.lo, "maximum": self.hi}
@@ -117,6 +159,9 @@ class Boolean(Rule):
         if not isinstance(v, bool):
             raise Bad(where, f"expected true or false, got {describe(v)}")
 
+    def ok(self, v: Any) -> bool:
+        return v is True or v is False
+
     def schema(self) -> dict[str, Any]:
         return {"type": "boolean"}
 
@@ -125,6 +170,9 @@ class String(Rule):
     def check(self, v: Any, where: str) -> None:
         if not isinstance(v, str):
             raise Bad(where, f"expected a string, got {describe(v)}")
+
+    def ok(self, v: Any) -> bool:
+        return isinstance(v, str)
 
     def schema(self) -> dict[str, Any]:
         return {"type": "string"}
@@ -140,6 +188,9 @@ class Base64(String):
         except (binascii.Error, ValueError):
             raise Bad(where, "not valid base64") from None
 
+    def ok(self, v: Any) -> bool:
+        return Rule.ok(self, v)
+
     def schema(self) -> dict[str, Any]:
         return {"type": "string", "contentEncoding": "base64"}
 
@@ -151,6 +202,9 @@ class OneOf(Rule):
     def check(self, v: Any, where: str) -> None:
         if not isinstance(v, str) or v not in self.values:
             raise Bad(where, f"expected one of {', '.join(self.values)}, got {describe(v)}")
+
+    def ok(self, v: Any) -> bool:
+        return isinstance(v, str) and v in self.values
 
     def schema(self) -> dict[str, Any]:
         return {"enum": list(self.values)}
@@ -164,6 +218,9 @@ class Nullable(Rule):
         if v is not None:
             self.inner.check(v, where)
 
+    def ok(self, v: Any) -> bool:
+        return v is None or self.inner.ok(v)
+
     def schema(self) -> dict[str, Any]:
         return {"anyOf": [self.inner.schema(), {"type": "null"}]}
 
@@ -173,6 +230,9 @@ class Anything(Rule):
 
     def check(self, v: Any, where: str) -> None:
         finite_everywhere(v, where)
+
+    def ok(self, v: Any) -> bool:
+        return finite_ok(v)
 
     def schema(self) -> dict[str, Any]:
         return {}
@@ -193,6 +253,14 @@ class Array(Rule):
         for i, x in enumerate(v):
             self.item.check(x, f"{where}[{i}]")
 
+    def ok(self, v: Any) -> bool:
+        if not isinstance(v, list):
+            return False
+        if (self.length is not None and len(v) != self.length) or len(v) > self.max_length:
+            return False
+        item = self.item.ok
+        return all(item(x) for x in v)
+
     def schema(self) -> dict[str, Any]:
         out: dict[str, Any] = {"type": "array", "items": self.item.schema(),
                                "maxItems": self.max_length}
@@ -211,6 +279,9 @@ class Obj(Rule):
         self.required, self.optional = dict(required or {}), dict(optional or {})
         self.title, self.description = title, description
         self.descriptions = dict(descriptions or {})
+        # The fast path's tables: a known key's predicate, and the keys that must be there.
+        self._oks = {k: r.ok for k, r in (self.optional | self.required).items()}
+        self._needed = frozenset(self.required)
 
     def check(self, v: Any, where: str) -> None:
         if not isinstance(v, dict):
@@ -225,6 +296,16 @@ class Obj(Rule):
         for key, value in v.items():
             if key not in self.required and key not in self.optional:
                 finite_everywhere(value, join(where, key))
+
+    def ok(self, v: Any) -> bool:
+        if not isinstance(v, dict) or not self._needed <= v.keys():
+            return False
+        oks = self._oks
+        for key, value in v.items():
+            rule_ok = oks.get(key)
+            if not (finite_ok(value) if rule_ok is None else rule_ok(value)):
+                return False
+        return True
 
     def schema(self) -> dict[str, Any]:
         props = {}
@@ -251,6 +332,13 @@ class Tagged(Rule):
     def check(self, v: Any, where: str) -> None:
         self.base.check(v, where)
         self.cases[v[self.tag]].check(v, where)
+
+    def ok(self, v: Any) -> bool:
+        if not self.base.ok(v):
+            return False
+        tag = v.get(self.tag)
+        case = self.cases.get(tag) if isinstance(tag, str) else None
+        return case is not None and case.ok(v)
 
     def schema(self) -> dict[str, Any]:
         out = self.base.schema()
