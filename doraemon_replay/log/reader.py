@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import struct
+import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,11 +21,12 @@ from typing import TYPE_CHECKING, Any, TypeVar
 import cv2
 import numpy as np
 from mcap.data_stream import ReadDataStream
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, McapError
+from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import Chunk
 from mcap.records import Message as McapMessage
-from mcap.stream_reader import breakup_chunk
+from mcap.stream_reader import CRCValidationError, get_chunk_data_stream
 
 from doraemon_replay.log import foxglove as fx
 from doraemon_replay.log.errors import DamagedLog, NewerSchema, NotOurLog
@@ -276,10 +278,9 @@ class EpisodeLog:
                 continue  # no message of these topics in this chunk
             self._fh.seek(index.chunk_start_offset + 1 + 8)  # past the opcode and length
             chunk = Chunk.read(ReadDataStream(self._fh))
-            for record in breakup_chunk(chunk, validate_crc=True):
-                if isinstance(record, McapMessage) and (ids is None or record.channel_id in ids):
-                    channel = summary.channels[record.channel_id]
-                    yield summary.schemas.get(channel.schema_id), channel, record
+            for record in chunk_messages(chunk, ids):
+                channel = summary.channels[record.channel_id]
+                yield summary.schemas.get(channel.schema_id), channel, record
 
     def records(self, kind: type[R]) -> Iterator[R]:
         """The records of one type (``log.records(StepRecord)``), in file order."""
@@ -329,6 +330,56 @@ class EpisodeLog:
                 pending = {}
 
         yield from prefetch(lambda b: (b[0], observation_from(*b)), bundles())
+
+
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def chunk_messages(chunk: Chunk, ids: set[int] | None) -> list[McapMessage]:
+    """The messages of ``chunk`` on the channels ``ids`` (all with None), its CRC checked.
+
+    What ``mcap``'s ``breakup_chunk(chunk, validate_crc=True)`` returns, less its other
+    records, but parsed in place: only the wanted messages' payloads are copied out, where
+    ``breakup_chunk`` copied every image of the chunk through a stream. The chunk is
+    parsed whole before any message is handed on, as ``breakup_chunk`` did.
+    """
+    if chunk.compression:
+        data = _uncompressed(chunk)
+    else:
+        data = chunk.data
+    if chunk.uncompressed_crc != 0:
+        crc = zlib.crc32(data)
+        if crc != chunk.uncompressed_crc:
+            raise CRCValidationError(expected=chunk.uncompressed_crc, actual=crc, record=chunk)
+    out: list[McapMessage] = []
+    head, message_head, message = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from, Opcode.MESSAGE
+    pos, end = 0, len(data)
+    while pos < end:
+        if pos + 9 > end:
+            raise EndOfFile()
+        opcode, length = head(data, pos)
+        body, pos = pos + 9, pos + 9 + length
+        if pos > end:
+            raise EndOfFile()
+        if opcode != message:
+            continue  # the chunk's schema and channel records: the summary holds them
+        if length < 22:
+            raise EndOfFile()
+        channel_id, sequence, log_time, publish_time = message_head(data, body)
+        if ids is None or channel_id in ids:
+            out.append(McapMessage(channel_id=channel_id, sequence=sequence, log_time=log_time,
+                                   publish_time=publish_time, data=data[body + 22:pos]))
+    return out
+
+
+def _uncompressed(chunk: Chunk) -> bytes:
+    """A compressed chunk's records, decompressed as ``mcap`` does it (its own errors)."""
+    raw = Chunk(compression=chunk.compression, data=chunk.data, message_end_time=0,
+                message_start_time=0, uncompressed_crc=0,
+                uncompressed_size=chunk.uncompressed_size)
+    stream, size = get_chunk_data_stream(raw, validate_crc=False)
+    return stream.read(size) if size else b""
 
 
 def json_record(path: Path, topic: str, data: bytes, log_time: int) -> Any:

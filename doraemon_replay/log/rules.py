@@ -73,15 +73,17 @@ def finite_ok(v: Any) -> bool:
     """:func:`finite_everywhere` as a predicate: no paths built, no exception raised."""
     t = type(v)
     if t is float:
-        return -MAX_NUMBER <= v <= MAX_NUMBER  # NaN compares false
+        f: float = v
+        return -MAX_NUMBER <= f <= MAX_NUMBER  # NaN compares false
     if t is str or t is bool or v is None:
         return True
     if t is int:
-        return -MAX_INT <= v <= MAX_INT
+        i: int = v
+        return -MAX_INT <= i <= MAX_INT
     if t is dict:
-        return all(finite_ok(x) for x in v.values())
+        return all(map(finite_ok, v.values()))
     if t is list:
-        return all(finite_ok(x) for x in v)
+        return all(map(finite_ok, v))
     try:  # anything else (a subclass): the raising walk decides
         finite_everywhere(v, "")
     except Bad:
@@ -147,7 +149,8 @@ class Number(Rule):
     def ok(self, v: Any) -> bool:
         t = type(v)
         if (t is float or t is int) and self.finite_bounds:
-            return self.lo <= v <= self.hi  # NaN compares false; finite bounds exclude inf
+            f: float = v
+            return self.lo <= f <= self.hi  # NaN compares false; finite bounds exclude inf
         return super().ok(v)
 
     def schema(self) -> dict[str, Any]:
@@ -258,8 +261,7 @@ class Array(Rule):
             return False
         if (self.length is not None and len(v) != self.length) or len(v) > self.max_length:
             return False
-        item = self.item.ok
-        return all(item(x) for x in v)
+        return all(map(self.item.ok, v))
 
     def schema(self) -> dict[str, Any]:
         out: dict[str, Any] = {"type": "array", "items": self.item.schema(),
