@@ -18,9 +18,18 @@ MAX_DEPTH_MM = 65535
 
 def depth_to_mm(depth: np.ndarray) -> np.ndarray:
     """Metres (float) to ``uint16`` millimetres; unknown (0, NaN, inf, negative) becomes 0."""
-    d = np.asarray(depth, dtype=np.float64)
-    mm = np.where(np.isfinite(d) & (d > 0), np.rint(d * DEPTH_SCALE_MM), 0.0)
-    return np.clip(mm, 0, MAX_DEPTH_MM).astype(np.uint16)
+    d = np.asarray(depth)
+    if d.dtype != np.float32 and d.dtype != np.float64:
+        d = d.astype(np.float64)
+    # In place, in float64 as before: the product of float32 input cast exactly, then
+    # rounded; a pixel that is not a positive finite number is 0 (NaN compares false), and
+    # the valid ones are >= 0 already, so only the upper clip is left.
+    mm = np.multiply(d, DEPTH_SCALE_MM, dtype=np.float64)
+    np.rint(mm, out=mm)
+    mm[~((d > 0) & (d < np.inf))] = 0.0
+    np.minimum(mm, MAX_DEPTH_MM, out=mm)
+    out: np.ndarray = mm.astype(np.uint16)
+    return out
 
 
 def mm_to_depth(mm: np.ndarray) -> np.ndarray:

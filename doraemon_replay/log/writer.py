@@ -55,9 +55,17 @@ LIBRARY = f"doraemon-replay/{__version__}"
 _STOP = object()
 
 
+# The "up" filter on every row instead of libpng's adaptive choice: the same pixels, a
+# third of the encoding time and no larger a chunk once zstd has compressed it (measured
+# on 640x360 frames). OpenCV before 4.10 lacks the flag and keeps the adaptive filter.
+PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL] + (
+    [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP] if hasattr(cv2, "IMWRITE_PNG_FILTER")
+    else [])
+
+
 def encode_png(image: np.ndarray, *, rgb: bool) -> bytes:
     arr = np.ascontiguousarray(image[..., ::-1] if rgb else image)
-    ok, buf = cv2.imencode(".png", arr, [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL])
+    ok, buf = cv2.imencode(".png", arr, PNG_PARAMS)
     if not ok:
         raise ValueError("PNG encoding failed")
     return buf.tobytes()
