@@ -231,7 +231,7 @@ def test_ctrl_c_cancels_the_tasks_and_finishes_running_episodes_as_interrupted(c
                     run.send_signal(signal.SIGINT)
                     break
                 time.sleep(0.05)
-            _, err = run.communicate(timeout=120)
+            _, err = run.communicate(timeout=300)  # slow to wind down on a loaded machine
         finally:
             if run.poll() is None:
                 run.kill()

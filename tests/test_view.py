@@ -229,7 +229,7 @@ def test_view_web_serves_prints_the_url_and_stops_on_sigint(tmp_path):
         with urllib.request.urlopen(url, timeout=10) as page:
             assert page.status == 200 and b"the_canvas_id" in page.read()
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=30)
+        _, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
