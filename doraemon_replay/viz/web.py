@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -65,6 +66,17 @@ def _listening(port: int) -> bool:
         return s.connect_ex((HOST, port)) == 0
 
 
+def _die_with_parent() -> None:
+    """In the server's child process (Linux): SIGTERM when the viewer's process dies, even by
+    SIGKILL, so no orphaned server keeps serving (and spinning) after its viewer is gone."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # 1: PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 @contextlib.contextmanager
 def serving(recordings: Sequence[Path], *, port: int, grpc_port: int, quiet: bool = True,
             timeout: float = 30.0) -> Iterator[subprocess.Popen[bytes]]:
@@ -76,7 +88,8 @@ def serving(recordings: Sequence[Path], *, port: int, grpc_port: int, quiet: boo
         [rerun_binary(), "--serve-web", *map(str, recordings), "--bind", HOST,
          "--web-viewer-port", str(port), "--port", str(grpc_port)],
         stdin=subprocess.DEVNULL, stdout=out, stderr=out,
-        start_new_session=True)  # our Ctrl-C handling stops it, not the terminal's signal
+        start_new_session=True,  # our Ctrl-C handling stops it, not the terminal's signal
+        preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
     try:
         deadline = time.monotonic() + timeout
         while not (_listening(port) and _listening(grpc_port)):
