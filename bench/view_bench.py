@@ -92,7 +92,8 @@ def synthetic_log(path: Path, steps: int, *, seed: int = 0) -> Path:
             nx, ny = x + r * math.cos(yaw + turn), y + r * math.sin(yaw + turn)
             if not (x0 + 0.5 < nx < x1 - 0.5 and y0 + 0.5 < ny < y1 - 0.5):
                 turn, r, nx, ny = math.pi, 0.0, x, y
-            after = Pose(nx, ny, 0.0, yaw + turn)
+            heading = math.remainder(yaw + turn, math.tau)  # a yaw in [-pi, pi], as a robot logs
+            after = Pose(nx, ny, 0.0, heading)
             if step % 3 == 0:
                 node = {"caption": f"I see a wall ({step}).", "embedded_text": f"wall {step}",
                         "id": len(nodes), "keywords": ["wall"],
@@ -133,7 +134,7 @@ def synthetic_log(path: Path, steps: int, *, seed: int = 0) -> Path:
                 "stuck": {"area_gain": None, "eta": None, "flag": False, "rho": None,
                           "rho_infinite": False, "score": None}})
             w.end_step()
-            x, y, yaw = nx, ny, yaw + turn
+            x, y, yaw = nx, ny, heading
         w.json(topics.EPISODE, steps * 2_000_000_000, {
             "episode": 0, "final_pose": {"x": x, "y": y, "yaw": yaw, "z": 0.0},
             "found_object": None, "geodesic_distance": None, "house_seed": None,
