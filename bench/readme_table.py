@@ -43,11 +43,18 @@ ROWS: list[tuple[str, str, tuple[str, ...], str]] = [
      "{:.3f} / {:.3f} / {:.3f} / {:.3f} s",
      ("hierarchy_rebuild_s_100_nodes", "hierarchy_rebuild_s_1000_nodes",
       "hierarchy_rebuild_s_2000_nodes", "hierarchy_rebuild_s_10000_nodes"), "< 0.1 s at 10 000"),
+    ("the same rebuild as the agent runs it (unchanged tiles reused) at 100 / 1 000 / 2 000 / "
+     "10 000 nodes", "{:.3f} / {:.3f} / {:.3f} / {:.3f} s",
+     ("hierarchy_rebuild_s_100_nodes_as_the_agent_runs_it",
+      "hierarchy_rebuild_s_1000_nodes_as_the_agent_runs_it",
+      "hierarchy_rebuild_s_2000_nodes_as_the_agent_runs_it",
+      "hierarchy_rebuild_s_10000_nodes_as_the_agent_runs_it"), "flat per step"),
     ("log bytes per step at 640x360: format 1.1 / the same steps in 1.0 (PNG depth)",
      "{:.1f} KB / {:.1f} KB",
      ("log_bytes_per_step_640x360", "log_bytes_per_step_640x360_format_1_0"), ""),
     ("record overhead (same episode, recording on / off)", "{:.3f}",
      ("record_overhead_ratio",), "< 1.05"),
+    ("the same in CPU time", "{:.3f}", ("record_overhead_cpu_ratio",), ""),
     ("summary-only read of 1 000 logs", "{:.2f} s", ("summary_read_1000_logs_s",), ""),
     ("peak memory reading a 40-step / 500-step log", "{:.0f} / {:.0f} MiB",
      ("read_peak_rss_mib_40_steps", "read_peak_rss_mib_500_steps"), "flat"),
@@ -96,7 +103,7 @@ def table(results: dict[str, Any]) -> str:
         BEGIN,
         f"`make bench` on {m.get('cores', '?')} cores ({m.get('cpu', '?')}), Python "
         f"{m.get('python', '?')}, {m.get('date_utc', '?')}, load average {load or '?'} "
-        "(1, 5, 15 min; the machine was shared). Every figure comes from that one run "
+        "(1, 5, 15 min). Every figure comes from that one run "
         "(`bench/results.json`, with the library versions); this table is generated from it "
         "by `python bench/readme_table.py --write`. Compare ratios, not absolute times, "
         "across machines.",
