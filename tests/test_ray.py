@@ -213,6 +213,12 @@ def test_killed_worker_is_retried_into_the_identical_log(cluster, tmp_path):
     assert len(files_of(shared)) == 1
 
 
+def _sigint_default() -> None:
+    """The child takes Ctrl-C as a terminal's job does: a shell that starts the suite in the
+    background leaves SIGINT ignored, and an ignored signal stays ignored across exec."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_cancels_the_tasks_and_finishes_running_episodes_as_interrupted(cluster, tmp_path):
     shared = tmp_path / "shared"
     # A slow live VLM that never stops the agent: the episode is surely running at Ctrl-C.
@@ -223,7 +229,7 @@ def test_ctrl_c_cancels_the_tasks_and_finishes_running_episodes_as_interrupted(c
                "--vlm-base-url", srv.url + "/v1", "--vlm-model", "m", "--out", str(shared),
                *ray_flags(cluster), "--workers", "1"]
         run = subprocess.Popen(cmd, env=_env(), cwd=ROOT, stdout=subprocess.PIPE,
-                               stderr=subprocess.PIPE, text=True)
+                               stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_default)
         try:
             deadline = time.monotonic() + 240
             while run.poll() is None and time.monotonic() < deadline:
@@ -231,7 +237,7 @@ def test_ctrl_c_cancels_the_tasks_and_finishes_running_episodes_as_interrupted(c
                     run.send_signal(signal.SIGINT)
                     break
                 time.sleep(0.05)
-            _, err = run.communicate(timeout=300)  # slow to wind down on a loaded machine
+            _, err = run.communicate(timeout=120)
         finally:
             if run.poll() is None:
                 run.kill()

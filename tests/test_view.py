@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -206,8 +207,13 @@ def _free_pair() -> int:
     pytest.skip("no two consecutive free ports on 127.0.0.1")
 
 
+def _sigint_default() -> None:
+    """The child takes Ctrl-C as a terminal's job does: a shell that starts the suite in the
+    background leaves SIGINT ignored, and an ignored signal stays ignored across exec."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_view_web_serves_prints_the_url_and_stops_on_sigint(tmp_path):
-    import signal
     import urllib.request
 
     port = _free_pair()
@@ -215,7 +221,8 @@ def test_view_web_serves_prints_the_url_and_stops_on_sigint(tmp_path):
            if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     proc = subprocess.Popen([sys.executable, "-m", "doraemon_replay.cli.main", "view",
                              str(GOLDEN[0]), "--web", "--port", str(port)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=_sigint_default)
     try:
         lines = []
         for line in proc.stdout:
@@ -229,7 +236,7 @@ def test_view_web_serves_prints_the_url_and_stops_on_sigint(tmp_path):
         with urllib.request.urlopen(url, timeout=10) as page:
             assert page.status == 200 and b"the_canvas_id" in page.read()
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=120)
+        _, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
