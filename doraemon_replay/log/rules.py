@@ -12,6 +12,7 @@ from __future__ import annotations
 import base64
 import binascii
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from typing import Any
 
@@ -91,11 +92,12 @@ def finite_ok(v: Any) -> bool:
     return True
 
 
-class Rule:
+class Rule(ABC):
     """Checks one value (:meth:`check`) and describes it as JSON Schema (:meth:`schema`)."""
 
+    @abstractmethod
     def check(self, v: Any, where: str) -> None:
-        raise NotImplementedError
+        """Raise :class:`Bad` naming ``where`` when ``v`` breaks the rule."""
 
     def ok(self, v: Any) -> bool:
         """Whether ``v`` passes :meth:`check`, answered without building error paths: the
@@ -107,8 +109,9 @@ class Rule:
             return False
         return True
 
+    @abstractmethod
     def schema(self) -> dict[str, Any]:
-        raise NotImplementedError
+        """The rule as a JSON Schema fragment."""
 
     def __call__(self, v: Any, where: str) -> None:
         self.check(v, where)
