@@ -250,24 +250,48 @@ def visible_keys(
     cols = _pixel_ray_columns(h, w, int(stride), float(k[0, 0]), float(k[1, 1]),
                               float(k[0, 2]), float(k[1, 2]))
     sub = d[::stride, ::stride].reshape(-1)
-    if sub.dtype == np.uint16:  # as quantize.mm_to_depth converts it, on the sampled pixels
-        sub = sub.astype(np.float32) / np.float32(1000.0)
-    z = sub.astype(np.float32).astype(np.float64)
-    ok = np.isfinite(z) & (z > 0) & (z <= max_depth)
-    if not np.any(ok):
-        return np.zeros(0, dtype=np.int64)
+    if sub.dtype == np.uint16:
+        # Millimetres: the metres of every possible value and whether it counts are two
+        # tables, so a pixel costs two lookups (the values quantize.mm_to_depth gives).
+        metres, usable = _mm_tables(float(max_depth))
+        idx = np.flatnonzero(usable.take(sub))
+        if not len(idx):
+            return np.zeros(0, dtype=np.int64)
+        zk = metres.take(sub.take(idx))
+    else:
+        z = sub.astype(np.float32).astype(np.float64)
+        ok = np.isfinite(z) & (z > 0) & (z <= max_depth)
+        if not np.any(ok):
+            return np.zeros(0, dtype=np.int64)
+        idx = np.flatnonzero(ok)
+        zk = z[idx]
     # The rays times depth as rows (x, y, z), taken by index (faster than boolean
     # selections), and the rotation as R[:2] @ [x; y; z]: the (N, 3) @ R[:2].T product of
     # the points transposed, bit for bit, with each world axis a contiguous row.
-    idx = np.flatnonzero(ok)
-    zk = z[idx]
     pts = np.empty((3, len(idx)))
     for j in range(3):
         np.multiply(cols[j].take(idx), zk, out=pts[j])
     world_xy = t_world_camera[:2, :3] @ pts
-    ix = np.floor((world_xy[0] + t_world_camera[0, 3]) / grid).astype(np.int64)
-    iy = np.floor((world_xy[1] + t_world_camera[1, 3]) / grid).astype(np.int64)
-    return _unique_keys(ix, iy)
+    # floor((xy + t) / grid), each operation in place on the product's own rows
+    for j in range(2):
+        row = world_xy[j]
+        np.add(row, t_world_camera[j, 3], out=row)
+        np.divide(row, grid, out=row)
+        np.floor(row, out=row)
+    return _unique_keys(world_xy[0].astype(np.int64), world_xy[1].astype(np.int64))
+
+
+@functools.lru_cache(maxsize=4)
+def _mm_tables(max_depth: float) -> tuple[np.ndarray, np.ndarray]:
+    """For every ``uint16`` millimetre value: its metres as float64 (float32 mm / 1000, as
+    quantize.mm_to_depth computes them, widened) and whether a pixel of it is usable
+    (finite, > 0, <= ``max_depth``)."""
+    metres = (np.arange(65536, dtype=np.uint16).astype(np.float32)
+              / np.float32(1000.0)).astype(np.float64)
+    usable = np.isfinite(metres) & (metres > 0) & (metres <= max_depth)
+    metres.setflags(write=False)
+    usable.setflags(write=False)
+    return metres, usable
 
 
 def _unique_keys(ix: np.ndarray, iy: np.ndarray) -> np.ndarray:
@@ -278,7 +302,11 @@ def _unique_keys(ix: np.ndarray, iy: np.ndarray) -> np.ndarray:
     if width * height > 4 * len(ix) + 4096:  # a sparse box: sorting is cheaper
         return np.unique((ix << 32) + (iy & 0xFFFFFFFF))
     seen = np.zeros(width * height, dtype=bool)
-    seen[(ix - x0) * width + (iy - y0)] = True
+    flat = ix - x0  # in place from here: one temporary instead of three
+    flat *= width
+    flat += iy
+    flat -= y0
+    seen[flat] = True
     cell = np.flatnonzero(seen)
     keys = ((cell // width + x0) << 32) + ((cell % width + y0) & 0xFFFFFFFF)
     keys.sort()  # negative iy sort after positive ones within a column, as in np.unique

@@ -7,6 +7,7 @@ evaluation stays cheap.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -176,10 +177,27 @@ def overridden_keys(cfg: Config) -> dict[str, Any]:
     """The config keys whose value differs from the config's own preset, by dotted name
     (``ablation.dorsal_stream``), so ``eval --by`` can group by any setting a grid varied.
     The backend is its own column (vlm_backend) and stays out."""
-    from doraemon_replay.config import PRESETS, all_keys, get_value, preset
+    from doraemon_replay.config import PRESETS, get_value
 
     if cfg.preset not in PRESETS:
         return {}
-    base = preset(cfg.preset)
-    return {k: get_value(cfg, k) for k in all_keys(cfg)
+    base = _preset(cfg.preset)
+    if cfg == base:  # the common case: nothing overridden, one comparison
+        return {}
+    return {k: get_value(cfg, k) for k in _keys()
             if k != "vlm.backend" and get_value(cfg, k) != get_value(base, k)}
+
+
+@functools.lru_cache(maxsize=8)
+def _preset(name: str) -> Config:
+    """A preset's config, built once (configs are frozen)."""
+    from doraemon_replay.config import preset
+
+    return preset(name)
+
+
+@functools.lru_cache(maxsize=1)
+def _keys() -> tuple[str, ...]:
+    from doraemon_replay.config import all_keys
+
+    return tuple(all_keys())

@@ -120,6 +120,27 @@ def test_visible_keys_from_millimetres_equal_the_cells_from_metres():
     np.testing.assert_array_equal(visible_keys(mm_to_depth(mm), k, pose, grid=0.1), keys)
 
 
+def test_the_millimetre_tables_hold_every_uint16_value_as_the_metres_path_sees_it():
+    from doraemon_replay.metrics import _mm_tables
+
+    every = np.arange(65536, dtype=np.uint16)
+    z = mm_to_depth(every).astype(np.float32).astype(np.float64)  # the float path's values
+    for max_depth in (5.0, 2.5, 65.535, 100.0):
+        metres, usable = _mm_tables(max_depth)
+        np.testing.assert_array_equal(metres, z)
+        np.testing.assert_array_equal(usable, np.isfinite(z) & (z > 0) & (z <= max_depth))
+    # a whole image through both paths, depths beyond max_depth and zeros included
+    rng = np.random.default_rng(4)
+    mm = rng.integers(0, 65536, size=(90, 160)).astype(np.uint16)
+    k = np.array([[40.0, 0, 79.5], [0, 40.0, 44.5], [0, 0, 1]])
+    pose = np.eye(4)
+    pose[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]
+    for max_depth in (5.0, 70.0):
+        np.testing.assert_array_equal(visible_keys(mm, k, pose, grid=0.1, max_depth=max_depth),
+                                      visible_keys(mm_to_depth(mm), k, pose, grid=0.1,
+                                                   max_depth=max_depth))
+
+
 def test_each_frame_image_is_hashed_once_per_step_and_again_in_a_later_step():
     hashes = FrameHashes()
     buf = np.zeros((4, 5, 3), dtype=np.uint8)
