@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -34,9 +35,16 @@ def label_positions(candidates: Sequence[Candidate], shape: tuple[int, ...]
     return out
 
 
+@lru_cache(maxsize=256)
+def _text_size(label: str, scale: float, thick: int) -> tuple[int, int]:
+    """A label's width and height as drawn (the same few labels every step)."""
+    (tw, th), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, scale, thick)
+    return int(tw), int(th)
+
+
 def annotate(rgb: np.ndarray, candidates: Sequence[Candidate]) -> np.ndarray:
     """A copy of the RGB frame with each candidate's arrow, numbered circle, and action 0."""
-    img = np.ascontiguousarray(rgb).copy()
+    img = np.array(rgb, order="C")  # always a copy: the frame itself is never drawn on
     h, w = img.shape[:2]
     radius = _radius(w)
     scale = radius / 14.0
@@ -49,7 +57,7 @@ def annotate(rgb: np.ndarray, candidates: Sequence[Candidate]) -> np.ndarray:
         cv2.circle(img, centre, radius, _WHITE, -1, lineType=cv2.LINE_8)
         cv2.circle(img, centre, radius, _RED, thick, lineType=cv2.LINE_8)
         label = str(cid)
-        (tw, th), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, scale, thick)
+        tw, th = _text_size(label, scale, thick)
         cv2.putText(img, label, (centre[0] - tw // 2, centre[1] + th // 2),
                     cv2.FONT_HERSHEY_SIMPLEX, scale, _BLACK, thick, cv2.LINE_8)
     return img

@@ -259,7 +259,7 @@ class Agent:
                 text = self.graph.description or self.graph.target
             self.query_embedding = self.embedder.embed(text)
             decision.query = {"text": text,
-                              "embedding": [float(v) for v in self.query_embedding]}
+                              "embedding": self.query_embedding.tolist()}
 
     def _goal_images(self, frame: dict[str, Any] | None = None
                      ) -> tuple[tuple[np.ndarray, ...], tuple[dict[str, Any] | None, ...] | None]:
@@ -276,9 +276,13 @@ class Agent:
         if depth.ndim != 2 or obs.rgb.ndim != 3 or obs.rgb.shape[:2] != depth.shape:
             raise AgentError(f"frame {obs.step}: rgb {obs.rgb.shape} and depth {depth.shape} "
                              "do not match")
-        # min/max are NaN, infinite or negative exactly when some pixel is: two reductions
-        # instead of the masks on the common clean frame.
-        lo, hi = (float(depth.min()), float(depth.max())) if depth.size else (0.0, 0.0)
+        hi = _clean_depth_max(depth)
+        if hi is None:
+            # min/max are NaN, infinite or negative exactly when some pixel is: two
+            # reductions before the masks.
+            lo, hi = (float(depth.min()), float(depth.max())) if depth.size else (0.0, 0.0)
+        else:
+            lo = 0.0
         bad = None if math.isfinite(lo) and math.isfinite(hi) and lo >= 0 else \
             ~np.isfinite(depth) | (depth < 0)
         if bad is not None and np.any(bad):
@@ -364,7 +368,7 @@ class Agent:
         cfg = self.config
         image = annotate(obs.rgb, cands)
         FRAME_HASHES.derived(image, obs.rgb)  # its key hashes only the rows drawn on
-        cand_dicts = [c.to_dict() for c in cands]
+        cand_dicts = decision.candidates  # the dicts of ``cands``, made once in step()
         if cfg.ablation.ventral_stream:
             assert self.graph is not None
             prompt = exec_prompt(task.text, cand_dicts, memory, self.graph.summary(),
@@ -400,6 +404,25 @@ class Agent:
         self.last_action = action
         self.n_steps += 1
         return decision
+
+
+_FLOAT32_INF_BITS = 0x7F800000  # +inf; every finite float32 with its sign bit clear is below
+
+
+def _clean_depth_max(depth: np.ndarray) -> float | None:
+    """``float(depth.max())`` of a float32 depth image whose every pixel is finite and not
+    negative (not -0.0 either), in one integer reduction; None for any other image.
+
+    The bits of a float32 with its sign bit clear, read as an unsigned integer, order as
+    the floats do, and only NaN and +inf reach the bits of +inf; a set sign bit reads
+    above them all.
+    """
+    if depth.dtype != np.float32 or not depth.size:
+        return None
+    top = depth.view(np.uint32).max()
+    if int(top) >= _FLOAT32_INF_BITS:
+        return None
+    return float(top.view(np.float32))
 
 
 def _fallback(cands: list[Candidate]) -> Candidate:

@@ -42,7 +42,7 @@ class MemoryNode:
             "yaw": self.yaw, "caption": self.caption, "keywords": list(self.keywords),
             "target_likelihood": self.target_likelihood, "neighbors": list(self.neighbors)}
         if with_embedding:
-            d["embedding"] = [float(v) for v in self.embedding]
+            d["embedding"] = self.embedding.tolist()  # the float32 values as floats, exactly
         return d
 
 

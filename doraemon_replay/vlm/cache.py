@@ -24,7 +24,7 @@ from typing import Any, Literal
 
 from doraemon_replay.config import VlmConfig
 from doraemon_replay.errors import CheckFailed, InputError, ServiceError, UsageError
-from doraemon_replay.vlm.keys import base_payload, canonical, key_from_payload
+from doraemon_replay.vlm.keys import base_payload, key_from_payload
 from doraemon_replay.vlm.types import VlmBackend, VlmRequest, VlmResponse
 
 CacheMode = Literal["record", "replay", "fallback", "off"]
@@ -159,6 +159,19 @@ class ResponseCache:
             raise InputError(f"{path}: damaged cache record ({exc})") from None
 
 
+def _identity(payload: dict[str, Any]) -> tuple[object, ...]:
+    """What tells identical requests apart for the ordinal: equal exactly when the payloads'
+    canonical JSON is (its values are strings, lists of strings and the version number), so
+    the ordinals are the same without writing the JSON a second time."""
+    return tuple((k, _frozen(v)) for k, v in sorted(payload.items()))
+
+
+def _frozen(value: Any) -> object:
+    if isinstance(value, dict):
+        return tuple(sorted(value.items()))
+    return tuple(value) if isinstance(value, list) else value
+
+
 class CachedVlm:
     """A backend behind the cache, with ordinals, budget and a record sink.
 
@@ -179,7 +192,7 @@ class CachedVlm:
         self.mode = mode
         self.sink = sink
         self.budget = budget or Budget()
-        self._seen: Counter[str] = Counter()
+        self._seen: Counter[tuple[object, ...]] = Counter()
 
     def new_episode(self) -> None:
         self._seen.clear()
@@ -187,7 +200,7 @@ class CachedVlm:
 
     def generate(self, request: VlmRequest) -> VlmResponse:
         payload = base_payload(request)  # hashes each image once for key and record alike
-        base = canonical(payload)
+        base = _identity(payload)
         ordinal = self._seen[base]
         self._seen[base] += 1
         key = key_from_payload(payload, ordinal)
