@@ -349,9 +349,16 @@ class Agent:
         lines: list[str] = []
         if result.failed:
             return lines
-        by_id = {f"L3:{n.id}": n for n in self.topo.nodes}
+        nodes = self.topo.nodes
+        by_id: dict[str, MemoryNode] | None = None
         for s in result.ranked[: self.config.retrieval.top_k]:
-            n = by_id.get(s.id)
+            i = int(s.id[3:]) if s.id.startswith("L3:") and s.id[3:].isdecimal() else -1
+            if 0 <= i < len(nodes) and f"L3:{nodes[i].id}" == s.id:  # an id is its place
+                n: MemoryNode | None = nodes[i]
+            else:  # ids the map numbered otherwise: look them all up
+                if by_id is None:
+                    by_id = {f"L3:{m.id}": m for m in nodes}
+                n = by_id.get(s.id)
             if n is None:
                 continue
             d = math.hypot(n.x - obs.pose.x, n.y - obs.pose.y)

@@ -26,7 +26,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.cluster.hierarchy import fcluster, linkage
+from scipy.cluster.hierarchy import linkage
 from scipy.spatial import ConvexHull, QhullError
 from scipy.spatial.distance import pdist, squareform
 
@@ -137,11 +137,33 @@ def _cluster(groups: list[int], dist: np.ndarray, threshold: float) -> list[int]
     if len(groups) == 1:
         return [0]
     z = linkage(squareform(dist, checks=False), method="complete")
-    raw = fcluster(z, t=threshold, criterion="distance")
+    raw = flat_clusters(z, threshold)
     first: dict[int, int] = {}
-    for r in raw.tolist():
+    for r in raw:
         first.setdefault(r, len(first))
-    return [first[r] for r in raw.tolist()]
+    return [first[r] for r in raw]
+
+
+def flat_clusters(z: np.ndarray, threshold: float) -> list[int]:
+    """The partition of ``fcluster(z, t=threshold, criterion="distance")`` for a linkage
+    matrix that :func:`linkage` made: each observation's label is the highest merge above
+    it whose subtree joins nothing farther apart than ``threshold`` (its own index when
+    there is none). The labels are other numbers than fcluster's, the clusters the same;
+    fcluster's check of the matrix costs more than the cut at the sizes the agent has."""
+    n = len(z) + 1
+    up = list(range(2 * n - 1))  # each node's formed parent, itself when it has none
+    worst: list[float] = []  # the largest merge distance in each merge's subtree
+    for i, (a, b, dist, _) in enumerate(z.tolist()):
+        a, b = int(a), int(b)
+        w = max(dist, worst[a - n] if a >= n else dist, worst[b - n] if b >= n else dist)
+        worst.append(w)
+        if w <= threshold:
+            up[a] = up[b] = n + i
+    top = list(range(2 * n - 1))
+    for node in range(2 * n - 2, -1, -1):  # a parent comes after its children
+        if up[node] != node:
+            top[node] = top[up[node]]
+    return top[:n]
 
 
 class HierarchyCache:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -17,9 +18,17 @@ OBJECT_WORDS = tuple(sorted({c.replace("_", " ") for c in USUAL_ROOMS} | {"tv", 
 
 def caption_keywords(caption: str, extra: tuple[str, ...] = ()) -> tuple[str, ...]:
     """Object and room words found in a caption, in vocabulary order."""
-    text = " " + re.sub(r"[^a-z ]+", " ", caption.lower().replace("_", " ")) + " "
-    vocab = dict.fromkeys((*OBJECT_WORDS, *ROOM_WORDS, *extra))
-    return tuple(w for w in vocab if w and f" {w} " in text)
+    text = " " + _NOT_WORD.sub(" ", caption.lower().replace("_", " ")) + " "
+    return tuple(w for w in _vocabulary(extra) if f" {w} " in text)
+
+
+_NOT_WORD = re.compile(r"[^a-z ]+")
+
+
+@lru_cache(maxsize=64)
+def _vocabulary(extra: tuple[str, ...]) -> tuple[str, ...]:
+    """The words looked for, in vocabulary order, once each, the empty word left out."""
+    return tuple(w for w in dict.fromkeys((*OBJECT_WORDS, *ROOM_WORDS, *extra)) if w)
 
 
 @dataclass

@@ -68,39 +68,34 @@ class RetrievalResult:
 
 def score(node: HNode | MemoryNode, node_id: str, level: int, q: Query,
           cfg: RetrievalConfig) -> Scored:
-    return _Scorer(q, cfg).score(node, node_id, level)
+    q64, task, n_task = _prepared(q)
+    cos = float(np.dot(node.embedding.astype(np.float64), q64))
+    if cos > 1.0:  # np.clip to [-1, 1] of a scalar (a NaN stays NaN, as there)
+        cos = 1.0
+    elif cos < -1.0:
+        cos = -1.0
+    sem = (1.0 + cos) / 2.0 if cfg.semantic_form == "normalized" else min(1.0, max(0.0, cos))
+    d = math.hypot(node.x - q.x, node.y - q.y)
+    spa = math.exp(-d / cfg.spatial_scale) if cfg.spatial_form == "exp" else 1.0 / (1.0 + d)
+    key = len(task.intersection(node.keywords)) / n_task
+    if cfg.time_form == "exp":
+        tim = math.exp(-max(0.0, q.t_s - node.t_s) / cfg.time_scale)
+    else:
+        tim = 1.0 / (1.0 + cfg.time_rate * max(0, q.step - node.step))
+    total = cfg.w_sem * sem + cfg.w_spa * spa + cfg.w_key * key + cfg.w_time * tim
+    return Scored(node_id, level, round(total, 12), round(sem, 12), round(spa, 12),
+                  round(key, 12), round(tim, 12))
 
 
-class _Scorer:
-    """:func:`score` with what depends on the query alone worked out once per retrieval
-    (the query's float64 embedding, its keyword set): the arithmetic per node is the same,
-    operation for operation."""
-
-    def __init__(self, q: Query, cfg: RetrievalConfig) -> None:
-        self.q = q
-        self.cfg = cfg
-        self.q64 = q.embedding.astype(np.float64)
-        self.task = set(q.keywords)
-        self.n_task = max(len(self.task), 1)
-
-    def score(self, node: HNode | MemoryNode, node_id: str, level: int) -> Scored:
-        q, cfg = self.q, self.cfg
-        cos = float(np.dot(node.embedding.astype(np.float64), self.q64))
-        if cos > 1.0:  # np.clip to [-1, 1] on a scalar (a NaN stays NaN, as there)
-            cos = 1.0
-        elif cos < -1.0:
-            cos = -1.0
-        sem = (1.0 + cos) / 2.0 if cfg.semantic_form == "normalized" else min(1.0, max(0.0, cos))
-        d = math.hypot(node.x - q.x, node.y - q.y)
-        spa = math.exp(-d / cfg.spatial_scale) if cfg.spatial_form == "exp" else 1.0 / (1.0 + d)
-        key = len(self.task.intersection(node.keywords)) / self.n_task
-        if cfg.time_form == "exp":
-            tim = math.exp(-max(0.0, q.t_s - node.t_s) / cfg.time_scale)
-        else:
-            tim = 1.0 / (1.0 + cfg.time_rate * max(0, q.step - node.step))
-        total = cfg.w_sem * sem + cfg.w_spa * spa + cfg.w_key * key + cfg.w_time * tim
-        return Scored(node_id, level, round(total, 12), round(sem, 12), round(spa, 12),
-                      round(key, 12), round(tim, 12))
+def _prepared(q: Query) -> tuple[np.ndarray, set[str], int]:
+    """What the score takes from the query alone (its float64 embedding, its keyword set),
+    worked out at its first score: a query is frozen and scored against many nodes."""
+    got = q.__dict__.get("_prepared")
+    if got is None:
+        task = set(q.keywords)
+        got = (q.embedding.astype(np.float64), task, max(len(task), 1))
+        object.__setattr__(q, "_prepared", got)
+    return got
 
 
 def _rank(items: list[Scored]) -> list[Scored]:
@@ -119,14 +114,12 @@ def retrieve(hierarchy: Hierarchy | None, nodes: Sequence[MemoryNode], q: Query,
         i = int(child[3:])
         return nodes[i] if 0 <= i < len(nodes) else None
 
-    scorer = _Scorer(q, cfg)
-    score_one = scorer.score
     expanded: list[list[Scored]] = []
     leaves: dict[str, Scored] = {}
     if hierarchy is not None:
         frontier = [hierarchy.root]
         for level in (1, 2):
-            scored = [score_one(c, c.id, level) for f in frontier for c in hierarchy.children(f)]
+            scored = [score(c, c.id, level, q, cfg) for f in frontier for c in hierarchy.children(f)]
             kept = _rank(scored)[: cfg.beam_width]
             expanded.append(kept)
             frontier = [s.id for s in kept]
@@ -134,11 +127,11 @@ def retrieve(hierarchy: Hierarchy | None, nodes: Sequence[MemoryNode], q: Query,
             for child in hierarchy.nodes[f].children:
                 n = leaf(child)
                 if n is not None:
-                    leaves[child] = score_one(n, child, 3)
+                    leaves[child] = score(n, child, 3, q, cfg)
     covered = hierarchy.n_observations if hierarchy is not None else 0
     for n in nodes[covered:]:  # added since the last rebuild: scored directly
         lid = leaf_id(n)
-        leaves[lid] = score_one(n, lid, 3)
+        leaves[lid] = score(n, lid, 3, q, cfg)
     ranked = _rank(list(leaves.values()))[: cfg.top_k]
     failed = not ranked or ranked[0].score < cfg.failure_threshold
     return RetrievalResult(ranked, expanded, failed)

@@ -159,19 +159,6 @@ class ResponseCache:
             raise InputError(f"{path}: damaged cache record ({exc})") from None
 
 
-def _identity(payload: dict[str, Any]) -> tuple[object, ...]:
-    """What tells identical requests apart for the ordinal: equal exactly when the payloads'
-    canonical JSON is (its values are strings, lists of strings and the version number), so
-    the ordinals are the same without writing the JSON a second time."""
-    return tuple((k, _frozen(v)) for k, v in sorted(payload.items()))
-
-
-def _frozen(value: Any) -> object:
-    if isinstance(value, dict):
-        return tuple(sorted(value.items()))
-    return tuple(value) if isinstance(value, list) else value
-
-
 class CachedVlm:
     """A backend behind the cache, with ordinals, budget and a record sink.
 
@@ -192,7 +179,7 @@ class CachedVlm:
         self.mode = mode
         self.sink = sink
         self.budget = budget or Budget()
-        self._seen: Counter[tuple[object, ...]] = Counter()
+        self._seen: Counter[str] = Counter()
 
     def new_episode(self) -> None:
         self._seen.clear()
@@ -200,10 +187,12 @@ class CachedVlm:
 
     def generate(self, request: VlmRequest) -> VlmResponse:
         payload = base_payload(request)  # hashes each image once for key and record alike
-        base = _identity(payload)
-        ordinal = self._seen[base]
-        self._seen[base] += 1
-        key = key_from_payload(payload, ordinal)
+        # The first key of a payload names it (its canonical JSON, hashed): identical
+        # requests share it, and the first of them (most are) needs no second key.
+        first = key_from_payload(payload, 0)
+        ordinal = self._seen[first]
+        self._seen[first] += 1
+        key = first if ordinal == 0 else key_from_payload(payload, ordinal)
         if self.mode in ("replay", "fallback"):
             hit = self.cache.get(key)
             if hit is not None:

@@ -40,6 +40,13 @@ class KnowledgeGraph:
 
     def keywords(self) -> tuple[str, ...]:
         """The words retrieval matches node keywords against: target, related objects, rooms."""
+        cached = self.__dict__.get("_keywords")  # a graph is frozen: worked out once
+        if cached is None:
+            cached = self._keywords_of()
+            object.__setattr__(self, "_keywords", cached)
+        return cached  # type: ignore[no-any-return]
+
+    def _keywords_of(self) -> tuple[str, ...]:
         words = [self.target, *self.related_objects, *self.rooms, *self.usual_locations]
         seen: dict[str, None] = {}
         for w in words:
@@ -50,6 +57,13 @@ class KnowledgeGraph:
 
     def summary(self) -> str:
         """A few lines for the exec prompt."""
+        cached = self.__dict__.get("_summary")
+        if cached is None:
+            cached = self._summary_of()
+            object.__setattr__(self, "_summary", cached)
+        return cached  # type: ignore[no-any-return]
+
+    def _summary_of(self) -> str:
         lines = [f"target: {self.target}"]
         if self.description:
             lines.append(f"description: {self.description}")

@@ -44,6 +44,18 @@ def json_objects(text: str) -> list[dict[str, Any]]:
     return found
 
 
+def _strict_object(text: str) -> Any:
+    """``json.loads(text)``, None where it fails; a text whose first character past the
+    whitespace is not ``{`` is no JSON object, so it is not parsed (JSON's whitespace is
+    a part of what :meth:`str.lstrip` strips)."""
+    if not text.lstrip().startswith("{"):
+        return None
+    try:
+        return json.loads(text)
+    except (ValueError, RecursionError):
+        return None
+
+
 def _as_int(value: Any) -> int | None:
     if isinstance(value, bool):
         return None
@@ -60,10 +72,7 @@ def _choose(text: str, field: str, valid: Sequence[int], pattern: re.Pattern[str
     if not isinstance(text, str) or not text.strip():
         return Parsed(None, "fallback", "empty answer")
     candidates: list[tuple[str, Any]] = []
-    try:
-        strict = json.loads(text)
-    except (ValueError, RecursionError):
-        strict = None
+    strict = _strict_object(text)
     if isinstance(strict, dict) and field in strict:
         candidates.append(("json", strict[field]))
     else:
@@ -104,10 +113,7 @@ def parse_json_object(text: str) -> tuple[dict[str, Any] | None, str]:
     """The answer's JSON object (strict, else the last embedded one) and how it was found."""
     if not isinstance(text, str):
         return None, "fallback"
-    try:
-        strict = json.loads(text)
-    except (ValueError, RecursionError):
-        strict = None
+    strict = _strict_object(text)
     if isinstance(strict, dict):
         return strict, "json"
     objs = json_objects(text)
