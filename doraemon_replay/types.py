@@ -172,6 +172,34 @@ class StepOutcome:
     duration_s: float
 
 
+class _NotPlain(Exception):
+    """A value :func:`_json_copy` leaves to the JSON round trip."""
+
+
+def _json_copy(value: Any) -> Any:
+    """``json.loads(json.dumps(value, allow_nan=False))`` for plain data (dicts with string
+    keys, lists, tuples, strings, ints, bools, None and finite floats, each of exactly its
+    built-in type), without writing the text: the same values, tuples as lists, every
+    container new. Anything else raises :class:`_NotPlain`."""
+    t = type(value)
+    if t is str or t is int or t is bool or value is None:
+        return value
+    if t is float:
+        if math.isfinite(value):
+            return value
+        raise _NotPlain
+    if t is dict:
+        out = {}
+        for k, v in value.items():
+            if type(k) is not str:
+                raise _NotPlain  # JSON would turn the key into a string
+            out[k] = _json_copy(v)
+        return out
+    if t is list or t is tuple:
+        return [_json_copy(v) for v in value]
+    raise _NotPlain
+
+
 @dataclass
 class Decision:
     """The step contract's output: it explains and replays one step.
@@ -222,8 +250,11 @@ class Decision:
         if d.get("query"):
             d["query"] = {"text": d["query"]["text"]}
         d["vlm"] = [v["key"] for v in d["vlm"]]
-        # Through JSON and back: tuples become lists, exactly as a reader sees the record.
-        return json.loads(json.dumps(d, allow_nan=False))
+        # As through JSON and back: tuples become lists, exactly as a reader sees the record.
+        try:
+            return _json_copy(d)  # type: ignore[no-any-return]
+        except (_NotPlain, RecursionError):  # let JSON convert (or refuse) it
+            return json.loads(json.dumps(d, allow_nan=False))  # type: ignore[no-any-return]
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True, allow_nan=False)

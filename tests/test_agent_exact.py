@@ -19,7 +19,7 @@ from doraemon_replay.agent.hierarchy import flat_clusters
 from doraemon_replay.agent.memory import OBJECT_WORDS, ROOM_WORDS, MemoryNode, caption_keywords
 from doraemon_replay.agent.retrieval import Query, RetrievalResult, Scored, score
 from doraemon_replay.config import Config, preset
-from doraemon_replay.types import CameraIntrinsics, Observation, Pose
+from doraemon_replay.types import Action, CameraIntrinsics, Decision, Observation, Pose
 from doraemon_replay.vlm.cache import CachedVlm
 from doraemon_replay.vlm.keys import request_key
 from doraemon_replay.vlm.knowledge import KnowledgeGraph, Relation, graph_from_answer
@@ -235,3 +235,56 @@ def test_memory_lines_name_the_ranked_nodes_by_id(ids):
     x_of = {i: float(k) for k, i in enumerate(ids)}
     assert all(f"({x_of[i]:.1f} m away" in line
                for line, i in zip(lines, [i for i in (2, 3, 9, 4) if i in ids], strict=True))
+
+
+# -- a decision as the log holds it ----------------------------------------------------------
+_PLAIN = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False, allow_infinity=False)
+    | st.text(max_size=5),
+    lambda inner: st.lists(inner, max_size=3) | st.tuples(inner, inner)
+    | st.dictionaries(st.text(max_size=3), inner, max_size=3),
+    max_leaves=12)
+
+
+def _decision(**fields):
+    base = dict(step=3, t_ns=5, pose={"x": 0.5, "y": -0.0, "z": 0.0, "yaw": 1e-300},
+                action=Action.move(0.5, -0.25), chosen=2,
+                candidates=[{"id": 2, "endpoint_px": (3, 4), "r": 0.1}],
+                vlm=[{"key": "k1", "prompt": "p"}],
+                memory_added={"id": 0, "embedding": [0.25], "keywords": ("tv",)},
+                query={"text": "find a tv", "embedding": [0.5]}, rebuild={"nodes": []})
+    base.update(fields)
+    return Decision(**base)
+
+
+@settings(max_examples=300, deadline=None)
+@given(_PLAIN, _PLAIN)
+def test_as_logged_is_the_json_round_trip(stuck, retrieval):
+    d = _decision(stuck={"window": stuck}, retrieval={"ranked": retrieval})
+    plain = {f.name: getattr(d, f.name) for f in dataclasses.fields(d) if f.name != "rebuild"}
+    plain.update(action=d.action.to_dict(), vlm=["k1"], query={"text": "find a tv"},
+                 memory_added={"id": 0, "keywords": ("tv",)})
+    expected = json.loads(json.dumps(plain, allow_nan=False))
+    got = d.as_logged()
+    assert got == expected and json.dumps(got) == json.dumps(expected)  # lists, not tuples
+
+
+def _outcome(fn):
+    try:
+        return json.dumps(fn())
+    except (TypeError, ValueError) as exc:
+        return type(exc)
+
+
+@pytest.mark.parametrize("odd", [np.float64(0.1), np.int64(3), {1: "int key"}, {True: 1},
+                                 (np.float32(0.5),), [1, {"a": np.bool_(True)}], {None: 2.5},
+                                 [math.nan], {"deep": (math.inf,)}])
+def test_as_logged_leaves_other_values_to_json(odd):
+    d = _decision(stuck={"odd": odd})
+    assert _outcome(lambda: d.as_logged()["stuck"]) == _outcome(
+        lambda: json.loads(json.dumps({"odd": odd}, allow_nan=False)))
+
+
+def test_as_logged_refuses_non_finite_floats_as_json_does():
+    with pytest.raises(ValueError, match="not JSON compliant"):
+        _decision(stuck={"score": [math.nan]}).as_logged()
