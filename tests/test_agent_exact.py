@@ -15,7 +15,7 @@ from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.spatial.distance import pdist
 
 from doraemon_replay.agent.core import Agent, _clean_depth_max
-from doraemon_replay.agent.hierarchy import flat_clusters
+from doraemon_replay.agent.hierarchy import _mean, _mean_rows, flat_clusters
 from doraemon_replay.agent.memory import OBJECT_WORDS, ROOM_WORDS, MemoryNode, caption_keywords
 from doraemon_replay.agent.retrieval import Query, RetrievalResult, Scored, score
 from doraemon_replay.config import Config, preset
@@ -288,3 +288,17 @@ def test_as_logged_leaves_other_values_to_json(odd):
 def test_as_logged_refuses_non_finite_floats_as_json_does():
     with pytest.raises(ValueError, match="not JSON compliant"):
         _decision(stuck={"score": [math.nan]}).as_logged()
+
+
+# -- the hierarchy's means --------------------------------------------------------------------
+@settings(max_examples=300, deadline=None)
+@given(st.integers(1, 70), st.integers(1, 12), st.floats(-6, 6), st.integers(0, 2**32 - 1),
+       st.sampled_from([np.float32, np.float64, np.float16]))
+def test_hierarchy_means_are_numpys_bit_for_bit(n, d, scale, seed, dtype):
+    rng = np.random.default_rng(seed)
+    with np.errstate(all="ignore"):  # float16 overflows at the larger scales, both ways alike
+        rows = (rng.standard_normal((n, d)) * 10.0 ** scale).astype(dtype)
+        assert _mean_rows(rows).tobytes() == np.mean(rows, axis=0).tobytes()
+        assert _mean_rows(rows).dtype == np.mean(rows, axis=0).dtype
+    xy = rng.standard_normal((n, 2)) * 10.0 ** scale
+    assert (_mean(xy[:, 0]), _mean(xy[:, 1])) == (float(xy[:, 0].mean()), float(xy[:, 1].mean()))

@@ -101,13 +101,28 @@ def _label(keywords: Sequence[str]) -> str:
     return sorted(votes.items(), key=lambda kv: (-kv[1], kv[0]))[0][0]
 
 
+def _mean_rows(a: np.ndarray) -> np.ndarray:
+    """``np.mean(a, axis=0)``: numpy's own sum and division (by an ``intp`` count, as there)
+    without its wrapper, which costs more than the arithmetic on a few rows."""
+    if a.dtype not in (np.float32, np.float64) or not len(a):
+        return np.asarray(np.mean(a, axis=0))
+    total: np.ndarray = np.add.reduce(a, axis=0)
+    np.true_divide(total, np.intp(len(a)), out=total, casting="unsafe", subok=False)
+    return total
+
+
+def _mean(v: np.ndarray) -> float:
+    """``float(v.mean())`` of a non-empty 1-D float64 array, likewise."""
+    return float(np.add.reduce(v) / np.intp(len(v)))
+
+
 def _summary(node_id: str, level: int, children: list[str], members: list[MemoryNode],
              label: str | None = None) -> HNode:
     xy = np.array([[m.x, m.y] for m in members])
-    emb = _unit(np.mean(np.stack([m.embedding for m in members]), axis=0))
+    emb = _unit(_mean_rows(np.stack([m.embedding for m in members])))
     kw = tuple(dict.fromkeys(k for m in members for k in m.keywords))
     latest = max(members, key=lambda m: (m.t_s, m.step))
-    return HNode(node_id, level, children, emb, float(xy[:, 0].mean()), float(xy[:, 1].mean()),
+    return HNode(node_id, level, children, emb, _mean(xy[:, 0]), _mean(xy[:, 1]),
                  latest.t_s, latest.step, kw, label or _label(kw), _hull(xy))
 
 
@@ -238,9 +253,9 @@ class _RootRows:
         n = len(self.nodes)
         assert self.emb is not None and self.latest is not None
         xy = self.xy[:n]
-        emb = _unit(np.mean(self.emb[:n], axis=0))
+        emb = _unit(_mean_rows(self.emb[:n]))
         kw = tuple(self.keywords)
-        return HNode("L0:0", 0, children, emb, float(xy[:, 0].mean()), float(xy[:, 1].mean()),
+        return HNode("L0:0", 0, children, emb, _mean(xy[:, 0]), _mean(xy[:, 1]),
                      self.latest.t_s, self.latest.step, kw, "environment", _hull(xy))
 
 
