@@ -26,7 +26,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.cluster.hierarchy import fcluster, linkage
+from scipy.cluster.hierarchy import linkage
 from scipy.spatial import ConvexHull, QhullError
 from scipy.spatial.distance import pdist, squareform
 
@@ -101,13 +101,28 @@ def _label(keywords: Sequence[str]) -> str:
     return sorted(votes.items(), key=lambda kv: (-kv[1], kv[0]))[0][0]
 
 
+def _mean_rows(a: np.ndarray) -> np.ndarray:
+    """``np.mean(a, axis=0)``: numpy's own sum and division (by an ``intp`` count, as there)
+    without its wrapper, which costs more than the arithmetic on a few rows."""
+    if a.dtype not in (np.float32, np.float64) or not len(a):
+        return np.asarray(np.mean(a, axis=0))
+    total: np.ndarray = np.add.reduce(a, axis=0)
+    np.true_divide(total, np.intp(len(a)), out=total, casting="unsafe", subok=False)
+    return total
+
+
+def _mean(v: np.ndarray) -> float:
+    """``float(v.mean())`` of a non-empty 1-D float64 array, likewise."""
+    return float(np.add.reduce(v) / np.intp(len(v)))
+
+
 def _summary(node_id: str, level: int, children: list[str], members: list[MemoryNode],
              label: str | None = None) -> HNode:
     xy = np.array([[m.x, m.y] for m in members])
-    emb = _unit(np.mean(np.stack([m.embedding for m in members]), axis=0))
+    emb = _unit(_mean_rows(np.stack([m.embedding for m in members])))
     kw = tuple(dict.fromkeys(k for m in members for k in m.keywords))
     latest = max(members, key=lambda m: (m.t_s, m.step))
-    return HNode(node_id, level, children, emb, float(xy[:, 0].mean()), float(xy[:, 1].mean()),
+    return HNode(node_id, level, children, emb, _mean(xy[:, 0]), _mean(xy[:, 1]),
                  latest.t_s, latest.step, kw, label or _label(kw), _hull(xy))
 
 
@@ -137,11 +152,33 @@ def _cluster(groups: list[int], dist: np.ndarray, threshold: float) -> list[int]
     if len(groups) == 1:
         return [0]
     z = linkage(squareform(dist, checks=False), method="complete")
-    raw = fcluster(z, t=threshold, criterion="distance")
+    raw = flat_clusters(z, threshold)
     first: dict[int, int] = {}
-    for r in raw.tolist():
+    for r in raw:
         first.setdefault(r, len(first))
-    return [first[r] for r in raw.tolist()]
+    return [first[r] for r in raw]
+
+
+def flat_clusters(z: np.ndarray, threshold: float) -> list[int]:
+    """The partition of ``fcluster(z, t=threshold, criterion="distance")`` for a linkage
+    matrix that :func:`linkage` made: each observation's label is the highest merge above
+    it whose subtree joins nothing farther apart than ``threshold`` (its own index when
+    there is none). The labels are other numbers than fcluster's, the clusters the same;
+    fcluster's check of the matrix costs more than the cut at the sizes the agent has."""
+    n = len(z) + 1
+    up = list(range(2 * n - 1))  # each node's formed parent, itself when it has none
+    worst: list[float] = []  # the largest merge distance in each merge's subtree
+    for i, (a, b, dist, _) in enumerate(z.tolist()):
+        a, b = int(a), int(b)
+        w = max(dist, worst[a - n] if a >= n else dist, worst[b - n] if b >= n else dist)
+        worst.append(w)
+        if w <= threshold:
+            up[a] = up[b] = n + i
+    top = list(range(2 * n - 1))
+    for node in range(2 * n - 2, -1, -1):  # a parent comes after its children
+        if up[node] != node:
+            top[node] = top[up[node]]
+    return top[:n]
 
 
 class HierarchyCache:
@@ -216,9 +253,9 @@ class _RootRows:
         n = len(self.nodes)
         assert self.emb is not None and self.latest is not None
         xy = self.xy[:n]
-        emb = _unit(np.mean(self.emb[:n], axis=0))
+        emb = _unit(_mean_rows(self.emb[:n]))
         kw = tuple(self.keywords)
-        return HNode("L0:0", 0, children, emb, float(xy[:, 0].mean()), float(xy[:, 1].mean()),
+        return HNode("L0:0", 0, children, emb, _mean(xy[:, 0]), _mean(xy[:, 1]),
                      self.latest.t_s, self.latest.step, kw, "environment", _hull(xy))
 
 

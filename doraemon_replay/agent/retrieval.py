@@ -68,13 +68,16 @@ class RetrievalResult:
 
 def score(node: HNode | MemoryNode, node_id: str, level: int, q: Query,
           cfg: RetrievalConfig) -> Scored:
-    cos = float(np.clip(np.dot(node.embedding.astype(np.float64), q.embedding.astype(np.float64)),
-                        -1.0, 1.0))
+    q64, task, n_task = _prepared(q)
+    cos = float(np.dot(node.embedding.astype(np.float64), q64))
+    if cos > 1.0:  # np.clip to [-1, 1] of a scalar (a NaN stays NaN, as there)
+        cos = 1.0
+    elif cos < -1.0:
+        cos = -1.0
     sem = (1.0 + cos) / 2.0 if cfg.semantic_form == "normalized" else min(1.0, max(0.0, cos))
     d = math.hypot(node.x - q.x, node.y - q.y)
     spa = math.exp(-d / cfg.spatial_scale) if cfg.spatial_form == "exp" else 1.0 / (1.0 + d)
-    task = set(q.keywords)
-    key = len(task & set(node.keywords)) / max(len(task), 1)
+    key = len(task.intersection(node.keywords)) / n_task
     if cfg.time_form == "exp":
         tim = math.exp(-max(0.0, q.t_s - node.t_s) / cfg.time_scale)
     else:
@@ -82,6 +85,17 @@ def score(node: HNode | MemoryNode, node_id: str, level: int, q: Query,
     total = cfg.w_sem * sem + cfg.w_spa * spa + cfg.w_key * key + cfg.w_time * tim
     return Scored(node_id, level, round(total, 12), round(sem, 12), round(spa, 12),
                   round(key, 12), round(tim, 12))
+
+
+def _prepared(q: Query) -> tuple[np.ndarray, set[str], int]:
+    """What the score takes from the query alone (its float64 embedding, its keyword set),
+    worked out at its first score: a query is frozen and scored against many nodes."""
+    got = q.__dict__.get("_prepared")
+    if got is None:
+        task = set(q.keywords)
+        got = (q.embedding.astype(np.float64), task, max(len(task), 1))
+        object.__setattr__(q, "_prepared", got)
+    return got
 
 
 def _rank(items: list[Scored]) -> list[Scored]:
@@ -116,7 +130,8 @@ def retrieve(hierarchy: Hierarchy | None, nodes: Sequence[MemoryNode], q: Query,
                     leaves[child] = score(n, child, 3, q, cfg)
     covered = hierarchy.n_observations if hierarchy is not None else 0
     for n in nodes[covered:]:  # added since the last rebuild: scored directly
-        leaves[leaf_id(n)] = score(n, leaf_id(n), 3, q, cfg)
+        lid = leaf_id(n)
+        leaves[lid] = score(n, lid, 3, q, cfg)
     ranked = _rank(list(leaves.values()))[: cfg.top_k]
     failed = not ranked or ranked[0].score < cfg.failure_threshold
     return RetrievalResult(ranked, expanded, failed)

@@ -24,7 +24,7 @@ from typing import Any, Literal
 
 from doraemon_replay.config import VlmConfig
 from doraemon_replay.errors import CheckFailed, InputError, ServiceError, UsageError
-from doraemon_replay.vlm.keys import base_payload, canonical, key_from_payload
+from doraemon_replay.vlm.keys import base_payload, key_from_payload
 from doraemon_replay.vlm.types import VlmBackend, VlmRequest, VlmResponse
 
 CacheMode = Literal["record", "replay", "fallback", "off"]
@@ -187,10 +187,12 @@ class CachedVlm:
 
     def generate(self, request: VlmRequest) -> VlmResponse:
         payload = base_payload(request)  # hashes each image once for key and record alike
-        base = canonical(payload)
-        ordinal = self._seen[base]
-        self._seen[base] += 1
-        key = key_from_payload(payload, ordinal)
+        # The first key of a payload names it (its canonical JSON, hashed): identical
+        # requests share it, and the first of them (most are) needs no second key.
+        first = key_from_payload(payload, 0)
+        ordinal = self._seen[first]
+        self._seen[first] += 1
+        key = first if ordinal == 0 else key_from_payload(payload, ordinal)
         if self.mode in ("replay", "fallback"):
             hit = self.cache.get(key)
             if hit is not None:
