@@ -126,113 +126,126 @@ def ray_distances(cloud: PointCloud, thetas: np.ndarray, radius: float
     """``(free distance, distance to the nearest obstacle)`` along each direction, in a
     corridor as wide as the body; the obstacle distance is ``inf`` where none was seen."""
     d = np.stack([np.cos(thetas), np.sin(thetas)], axis=0)  # (2, K)
-    nearest = np.full(len(thetas), np.inf)
+    k_all = len(thetas)
     if len(cloud.floor) == 0:
-        return np.zeros(len(thetas)), nearest
-    floor_reach = _corridor_extreme(cloud.floor, d, thetas, radius, floor=True)
-    if len(cloud.obstacles):
-        nearest = _corridor_extreme(cloud.obstacles, d, thetas, radius, floor=False)
-        out = np.minimum(floor_reach, nearest - radius)
+        return np.zeros(k_all), np.full(k_all, np.inf)
+    grid = _uniform_grid(thetas)
+    if grid is None:
+        floor_reach = _dense_extreme(cloud.floor, d, radius, floor=True)
+        nearest = (_dense_extreme(cloud.obstacles, d, radius, floor=False)
+                   if len(cloud.obstacles) else np.full(k_all, np.inf))
     else:
-        out = floor_reach
+        floor_reach, nearest = _pruned_extremes(cloud.floor, cloud.obstacles, d, grid, radius)
+    out = np.minimum(floor_reach, nearest - radius) if len(cloud.obstacles) else floor_reach
     return np.maximum(out, 0.0), nearest
 
 
-def _corridor_extreme(pts: np.ndarray, d: np.ndarray, thetas: np.ndarray, radius: float, *,
-                      floor: bool) -> np.ndarray:
+def _dense_extreme(pts: np.ndarray, d: np.ndarray, radius: float, *, floor: bool) -> np.ndarray:
     """Per direction: the farthest floor point (0 if none) or the nearest obstacle point
-    (inf if none) inside the body-wide corridor.
-
-    Only the (point, direction) pairs that can lie in a corridor are tested: a point
-    farther than 1.5 radii lies in one only within ``asin(radius / distance)`` of its
-    bearing (plus a margin far above rounding), which is two or three of the directions
-    instead of all of them. The tests themselves are the dense formulas' (``along`` from
-    the same matrix product, ``perp`` elementwise), so the result is bit-identical to
-    testing every pair.
-    """
-    along = pts @ d  # (N, K), exactly as the dense test computes it
-    k_all = len(thetas)
-    if k_all > 1 and not np.all(np.diff(thetas) > 0):  # the bearing windows need sorted thetas
-        perp = np.abs(pts[:, :1] * d[1] - pts[:, 1:] * d[0])
-        if floor:
-            return np.where((perp < radius) & (along > 0), along, 0.0).max(axis=0)
-        return np.where((perp < radius) & (along > -radius), along, np.inf).min(axis=0)
-    x, y = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
-    rho = np.sqrt(x * x + y * y)
-    phi = np.arctan2(y, x)
-    near = rho <= 1.5 * radius
-    # Beyond 1.5 radii a point is in a corridor only within asin(radius / rho) of its
-    # bearing (behind it, along <= -radius). The margin is far above rounding (a pair
-    # outside it has perp >= radius + 7e-7 * rho) and far below a bin.
-    half = np.arcsin(np.minimum(1.0, radius / np.maximum(rho, 1e-12))) + 1e-6
-    lo = np.searchsorted(thetas, phi - half, side="left")
-    hi = np.searchsorted(thetas, phi + half, side="right")
-    lo[near], hi[near] = 0, k_all
-    wraps = ~near & (np.abs(phi) + half > np.pi)  # windows across +-pi
-
-    def extreme(sel: np.ndarray) -> np.ndarray:
-        """The answer over the pairs of the points ``sel`` alone."""
-        start, count, owner = lo[sel], hi[sel] - lo[sel], sel
-        wrap = sel[wraps[sel]]
-        if len(wrap):  # windows across +-pi: their other side too
-            starts, counts, owners = [start], [count], [owner]
-            for shift in (2 * np.pi, -2 * np.pi):
-                w_lo = np.searchsorted(thetas, phi[wrap] + shift - half[wrap], side="left")
-                w_hi = np.searchsorted(thetas, phi[wrap] + shift + half[wrap], side="right")
-                starts.append(w_lo)
-                counts.append(w_hi - w_lo)
-                owners.append(wrap)
-            start, count, owner = (np.concatenate(a) for a in (starts, counts, owners))
-        keep = count > 0
-        start, count, owner = start[keep], count[keep], owner[keep]
-        total = int(count.sum())
-        i = np.repeat(owner, count)
-        flat = (np.repeat(owner * k_all + start - (np.cumsum(count) - count), count)
-                + np.arange(total))
-        k = flat - i * k_all
-        a = along.ravel().take(flat)
-        perp = np.abs(x.take(i) * d[1].take(k) - y.take(i) * d[0].take(k))
-        if floor:
-            ok = (perp < radius) & (a > 0)
-            out = np.zeros(k_all)
-            np.maximum.at(out, k[ok], a[ok])
-            return out
-        ok = (perp < radius) & (a > -radius)
-        out = np.full(k_all, np.inf)
-        np.minimum.at(out, k[ok], a[ok])
-        return out
-
-    n = len(pts)
-    if n < 256:
-        return extreme(np.arange(n))
-    # Two passes, exact: the points likeliest to answer first (the farthest half of the
-    # floor, the nearest third of the obstacles); a direction whose answer no other point
-    # can beat is settled, and the other points are tested only where some direction of
-    # their window is not. A floor point has along <= its distance; an obstacle point
-    # beyond sqrt(2) radii inside a corridor has along > sqrt(distance^2 - radius^2).
+    (inf if none) inside the body-wide corridor, testing every (point, direction) pair."""
+    along = pts @ d  # (N, K)
+    perp = np.abs(pts[:, :1] * d[1] - pts[:, 1:] * d[0])
     if floor:
-        split = float(np.partition(rho, n // 2)[n // 2])
-        first = rho >= split
-        out = extreme(np.flatnonzero(first))
-        settled = out >= split + BOUND_SLACK
-    else:
-        split = float(np.partition(rho, n // 3)[n // 3])
-        first = rho <= split
-        out = extreme(np.flatnonzero(first))
-        beyond = math.sqrt(split * split - radius * radius) if split > 1.5 * radius else -math.inf
-        settled = out < beyond - BOUND_SLACK
-    if settled.all():
-        return out
-    open_dirs = np.concatenate([[0], np.cumsum(~settled)])
-    rest = ~first & ((open_dirs[hi] - open_dirs[lo] > 0) | wraps)
-    if not rest.any():
-        return out
-    other = extreme(np.flatnonzero(rest))
-    both: np.ndarray = np.maximum(out, other) if floor else np.minimum(out, other)
-    return both
+        return np.where((perp < radius) & (along > 0), along, 0.0).max(axis=0)
+    return np.where((perp < radius) & (along > -radius), along, np.inf).min(axis=0)
 
 
-BOUND_SLACK = 1e-9  # m: far above the rounding of a distance, far below any decision
+WINDOW_MARGIN = 1e-3  # rad: far above the float32 window arithmetic's error (~1e-6 rad)
+
+
+def _uniform_grid(thetas: np.ndarray) -> tuple[float, float] | None:
+    """``(first, step)`` when ``thetas`` ascend on a uniform grid (to far below the
+    window margin), else None: the bearing windows are then plain arithmetic."""
+    k_all = len(thetas)
+    if k_all < 2:
+        return None
+    first, step = float(thetas[0]), float(thetas[-1] - thetas[0]) / (k_all - 1)
+    if not step > 0 or not np.all(np.abs(thetas - (first + step * np.arange(k_all))) < 1e-9):
+        return None
+    return first, step
+
+
+def _pruned_extremes(floor_pts: np.ndarray, obstacles: np.ndarray, d: np.ndarray,
+                     grid: tuple[float, float], radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """``_dense_extreme`` of the floor and of the obstacles, bit for bit, testing only the
+    (point, direction) pairs that can lie in a corridor.
+
+    Beyond 1.5 radii a point lies in a corridor only within ``asin(radius / distance)``
+    of its bearing (behind it, along <= -radius): outside that window plus
+    ``WINDOW_MARGIN`` its perp exceeds the radius by more than 1e-4 m, far above any
+    rounding, so the windows may come from float32 arithmetic on the uniform grid (a
+    superset of the pairs that pass). Nearer points keep every direction. The pairs that
+    remain get the dense tests themselves: ``along`` read from the same matrix product,
+    ``perp`` from the same elementwise formula. Both clouds go through one set of calls:
+    an obstacle's nearest is minus the largest ``-along`` (negation is exact).
+    """
+    k_all = d.shape[1]
+    n_floor = len(floor_pts)
+    xy = np.concatenate((floor_pts.T, obstacles.T), axis=1)  # (2, N): x and y contiguous
+    first, step = grid
+    x32, y32 = xy.astype(np.float32)
+    u = np.arctan2(y32, x32)  # bearing, then in bins of the grid
+    u -= np.float32(first)
+    u *= np.float32(1.0 / step)
+    rho = np.sqrt(x32 * x32 + y32 * y32)
+    near = rho <= np.float32(1.5 * radius)
+    np.divide(np.float32(radius), rho, out=rho)
+    np.minimum(rho, np.float32(1.0), out=rho)
+    hw = np.arcsin(rho)
+    hw += np.float32(WINDOW_MARGIN)
+    hw *= np.float32(1.0 / step)
+    lo, hi = u - hw, u + hw
+    period = np.float32(2 * np.pi / step)
+    owner: np.ndarray | None = None
+    if lo.min() < k_all - 1 - period or hi.max() > period:  # a window across +-pi:
+        far = np.flatnonzero(~near)  # its other side too, as a window of its own
+        lo = np.concatenate((lo, lo[far] + period, lo[far] - period))
+        hi = np.concatenate((hi, hi[far] + period, hi[far] - period))
+        owner = np.concatenate((np.arange(len(u)), far, far))
+        near = np.concatenate((near, np.zeros(2 * len(far), dtype=bool)))
+        order = np.argsort(owner, kind="stable")  # point order: the floor's pairs first
+        owner, lo, hi, near = owner[order], lo[order], hi[order], near[order]
+    np.ceil(lo, out=lo)
+    np.maximum(lo, np.float32(0), out=lo)
+    np.floor(hi, out=hi)
+    np.minimum(hi, np.float32(k_all - 1), out=hi)
+    if near.any():
+        lo[near] = 0
+        hi[near] = k_all - 1
+    hi -= lo
+    hi += np.float32(1)
+    count = np.fmax(hi, np.float32(0)).astype(np.int32)  # 0 where empty (or NaN)
+    ends = np.cumsum(count, dtype=np.intp)
+    total = int(ends[-1])
+    # Pair p of window w (of point i) is entry i * k_all + k of the stacked products,
+    # direction k = p - (ends[w] - count[w]) + lo[w].
+    rows = np.arange(len(u)) if owner is None else owner
+    base = lo.astype(np.intp)
+    base += rows * k_all - (ends - count)
+    flat = np.repeat(base, count)
+    flat += np.arange(total)
+    k = flat % k_all
+    x, y = (xy if owner is None else xy[:, owner])
+    x, y = np.repeat(x, count), np.repeat(y, count)
+    split = int(ends[np.searchsorted(rows, n_floor) - 1])
+    v = np.empty(total)  # along for the floor, -along for the obstacles
+    (floor_pts @ d).ravel().take(flat[:split], out=v[:split])
+    if split < total:
+        flat_o = flat[split:]
+        flat_o -= n_floor * k_all
+        np.negative((obstacles @ d).ravel().take(flat_o), out=v[split:])
+    ok = np.empty(total, dtype=bool)
+    np.greater(v[:split], 0.0, out=ok[:split])  # floor: along > 0
+    np.less(v[split:], radius, out=ok[split:])  # obstacles: along > -radius
+    x *= d[1].take(k)
+    y *= d[0].take(k)
+    x -= y
+    ok &= np.abs(x, out=x) < radius  # perp, as the dense formula computes it
+    k[split:] += k_all
+    out = np.zeros(2 * k_all)
+    out[k_all:] = -np.inf
+    np.maximum.at(out, k[ok], v[ok])
+    return out[:k_all], -out[k_all:]
 
 
 def project(obs: Observation, xy: tuple[float, float], inv: np.ndarray | None = None
