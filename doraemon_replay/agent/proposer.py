@@ -140,10 +140,13 @@ def ray_distances(cloud: PointCloud, thetas: np.ndarray, radius: float
     return np.maximum(out, 0.0), nearest
 
 
-def _dense_extreme(pts: np.ndarray, d: np.ndarray, radius: float, *, floor: bool) -> np.ndarray:
+def _dense_extreme(pts: np.ndarray, d: np.ndarray, radius: float, *, floor: bool,
+                   along: np.ndarray | None = None) -> np.ndarray:
     """Per direction: the farthest floor point (0 if none) or the nearest obstacle point
-    (inf if none) inside the body-wide corridor, testing every (point, direction) pair."""
-    along = pts @ d  # (N, K)
+    (inf if none) inside the body-wide corridor, testing every (point, direction) pair
+    (``along``: the rows of ``pts @ d`` when the caller has them)."""
+    if along is None:
+        along = pts @ d  # (N, K)
     perp = np.abs(pts[:, :1] * d[1] - pts[:, 1:] * d[0])
     if floor:
         return np.where((perp < radius) & (along > 0), along, 0.0).max(axis=0)
@@ -168,19 +171,24 @@ def _uniform_grid(thetas: np.ndarray) -> tuple[float, float] | None:
 def _pruned_extremes(floor_pts: np.ndarray, obstacles: np.ndarray, d: np.ndarray,
                      grid: tuple[float, float], radius: float) -> tuple[np.ndarray, np.ndarray]:
     """``_dense_extreme`` of the floor and of the obstacles, bit for bit, testing only the
-    (point, direction) pairs that can lie in a corridor.
+    (point, direction) pairs that can decide.
 
-    Beyond 1.5 radii a point lies in a corridor only within ``asin(radius / distance)``
-    of its bearing (behind it, along <= -radius): outside that window plus
-    ``WINDOW_MARGIN`` its perp exceeds the radius by more than 1e-4 m, far above any
-    rounding, so the windows may come from float32 arithmetic on the uniform grid (a
-    superset of the pairs that pass). Nearer points keep every direction. The pairs that
-    remain get the dense tests themselves: ``along`` read from the same matrix product,
-    ``perp`` from the same elementwise formula. Both clouds go through one set of calls:
-    an obstacle's nearest is minus the largest ``-along`` (negation is exact).
+    Beyond 1.5 radii a point lies in a corridor only within ``h = asin(radius / distance)``
+    of its bearing (behind it, along <= -radius): outside ``h + WINDOW_MARGIN`` its perp
+    exceeds the radius by more than 1e-4 m, far above any rounding, so the windows may
+    come from float32 arithmetic on the uniform grid (a superset of the pairs that pass).
+    A direction inside the window that is not its first or last lies almost a whole bin
+    inside ``h`` (its perp is below the radius by far more than rounding, its along far
+    above zero): it passes both tests. So only a window's two ends get the dense tests
+    (``along`` read from the same matrix product, ``perp`` from the same elementwise
+    formula), and every pair between passes. Nearer points get the dense tests on every
+    direction. Both clouds share the calls: an obstacle's nearest is minus the largest
+    ``-along`` (negation is exact).
     """
     k_all = d.shape[1]
     n_floor = len(floor_pts)
+    along_f = (floor_pts @ d).ravel()  # the dense tests' own products
+    along_o = (obstacles @ d).ravel() if len(obstacles) else along_f[:0]
     xy = np.concatenate((floor_pts.T, obstacles.T), axis=1)  # (2, N): x and y contiguous
     first, step = grid
     x32, y32 = xy.astype(np.float32)
@@ -196,56 +204,66 @@ def _pruned_extremes(floor_pts: np.ndarray, obstacles: np.ndarray, d: np.ndarray
     hw *= np.float32(1.0 / step)
     lo, hi = u - hw, u + hw
     period = np.float32(2 * np.pi / step)
-    owner: np.ndarray | None = None
+    owner = np.arange(len(u))
     if lo.min() < k_all - 1 - period or hi.max() > period:  # a window across +-pi:
         far = np.flatnonzero(~near)  # its other side too, as a window of its own
         lo = np.concatenate((lo, lo[far] + period, lo[far] - period))
         hi = np.concatenate((hi, hi[far] + period, hi[far] - period))
-        owner = np.concatenate((np.arange(len(u)), far, far))
-        near = np.concatenate((near, np.zeros(2 * len(far), dtype=bool)))
-        order = np.argsort(owner, kind="stable")  # point order: the floor's pairs first
-        owner, lo, hi, near = owner[order], lo[order], hi[order], near[order]
+        owner = np.concatenate((owner, far, far))
+        order = np.argsort(owner, kind="stable")  # point order: the floor's windows first
+        owner, lo, hi = owner[order], lo[order], hi[order]
     np.ceil(lo, out=lo)
     np.maximum(lo, np.float32(0), out=lo)
     np.floor(hi, out=hi)
     np.minimum(hi, np.float32(k_all - 1), out=hi)
-    if near.any():
-        lo[near] = 0
-        hi[near] = k_all - 1
-    hi -= lo
-    hi += np.float32(1)
-    count = np.fmax(hi, np.float32(0)).astype(np.int32)  # 0 where empty (or NaN)
-    ends = np.cumsum(count, dtype=np.intp)
-    total = int(ends[-1])
-    # Pair p of window w (of point i) is entry i * k_all + k of the stacked products,
-    # direction k = p - (ends[w] - count[w]) + lo[w].
-    rows = np.arange(len(u)) if owner is None else owner
-    base = lo.astype(np.intp)
-    base += rows * k_all - (ends - count)
-    flat = np.repeat(base, count)
-    flat += np.arange(total)
-    k = flat % k_all
-    x, y = (xy if owner is None else xy[:, owner])
-    x, y = np.repeat(x, count), np.repeat(y, count)
-    split = int(ends[np.searchsorted(rows, n_floor) - 1])
+    empty = ~(lo <= hi)  # (or NaN)
+    near_any = bool(near.any())
+    if near_any:
+        empty |= near[owner]  # the near points: below, on every direction
+    lo[empty], hi[empty] = 0, 0
+    split = int(np.searchsorted(owner, n_floor))  # windows of the floor, then of obstacles
+    lo_k, hi_k = lo.astype(np.intp), hi.astype(np.intp)
+    x, y = xy if len(owner) == len(u) else xy[:, owner]
+    # A window's ends: the dense perp test (along is far above zero on the whole window).
+    shrink_lo = np.abs(x * d[1].take(lo_k) - y * d[0].take(lo_k)) >= radius
+    shrink_hi = np.abs(x * d[1].take(hi_k) - y * d[0].take(hi_k)) >= radius
+    lo_k += shrink_lo  # each window shrinks past an end that fails;
+    hi_k -= shrink_hi  # what is left passes throughout
+    count = hi_k - lo_k
+    count += 1
+    count[empty] = 0
+    np.maximum(count, 0, out=count)
+    stops = np.cumsum(count)
+    total = int(stops[-1])
+    lo_k -= stops - count  # pair p of window w is direction p + lo_k[w] (this shifted lo_k)
+    key = np.repeat(lo_k, count)
+    key += np.arange(total)
+    rowbase = owner * k_all  # and entry rowbase[w] + direction of its cloud's product
+    rowbase[split:] -= n_floor * k_all
+    flat = np.repeat(rowbase, count)
+    flat += key
+    cut = int(stops[split - 1]) if split else 0  # the floor's pairs, then the obstacles'
     v = np.empty(total)  # along for the floor, -along for the obstacles
-    (floor_pts @ d).ravel().take(flat[:split], out=v[:split])
-    if split < total:
-        flat_o = flat[split:]
-        flat_o -= n_floor * k_all
-        np.negative((obstacles @ d).ravel().take(flat_o), out=v[split:])
-    ok = np.empty(total, dtype=bool)
-    np.greater(v[:split], 0.0, out=ok[:split])  # floor: along > 0
-    np.less(v[split:], radius, out=ok[split:])  # obstacles: along > -radius
-    x *= d[1].take(k)
-    y *= d[0].take(k)
-    x -= y
-    ok &= np.abs(x, out=x) < radius  # perp, as the dense formula computes it
-    k[split:] += k_all
+    along_f.take(flat[:cut], out=v[:cut])
+    np.negative(along_o.take(flat[cut:]), out=v[cut:])
+    key[cut:] += k_all
     out = np.zeros(2 * k_all)
     out[k_all:] = -np.inf
-    np.maximum.at(out, k[ok], v[ok])
-    return out[:k_all], -out[k_all:]
+    np.maximum.at(out, key, v)
+    floor_out, nearest = out[:k_all], -out[k_all:]
+    if near_any:  # the near points, every direction with the dense tests
+        rows = np.flatnonzero(near)
+        for sel, pts, along, is_floor in ((rows[rows < n_floor], floor_pts, along_f, True),
+                                          (rows[rows >= n_floor] - n_floor, obstacles,
+                                           along_o, False)):
+            if len(sel):
+                part = _dense_extreme(pts[sel], d, radius, floor=is_floor,
+                                      along=along.reshape(-1, k_all)[sel])
+                if is_floor:
+                    np.maximum(floor_out, part, out=floor_out)
+                else:
+                    np.minimum(nearest, part, out=nearest)
+    return floor_out, nearest
 
 
 def project(obs: Observation, xy: tuple[float, float], inv: np.ndarray | None = None
