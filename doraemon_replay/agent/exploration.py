@@ -61,23 +61,25 @@ class ExplorationMap:
         j1, i1 = min(self.n - 1, j1), min(self.n - 1, i1)
         if j1 <= j0 or i1 <= i0:
             return
-        cells = [self.cell(px, py) for px, py in ((x, y), *ends)]
+        # The cells of the start and of every end (``cell``'s formula, elementwise).
+        pts = np.array([(x, y), *ends], dtype=np.float64)
+        ci = np.floor((pts[:, 0] - self.origin[0]) / self.res).astype(np.int64)
+        cj = np.floor((pts[:, 1] - self.origin[1]) / self.res).astype(np.int64)
         # Only the box around the segments (a thick line reaches thickness / 2 past them)
         # is drawn and added: the same cells as the square of side 2 * reach, a third of it.
         pad = self.thickness + 2
-        j0 = max(j0, min(c[0] for c in cells) - pad)
-        j1 = min(j1, max(c[0] for c in cells) + pad)
-        i0 = max(i0, min(c[1] for c in cells) - pad)
-        i1 = min(i1, max(c[1] for c in cells) + pad)
+        j0 = max(j0, int(cj.min()) - pad)
+        j1 = min(j1, int(cj.max()) + pad)
+        i0 = max(i0, int(ci.min()) - pad)
+        i1 = min(i1, int(ci.max()) + pad)
         if j1 < j0 or i1 < i0:  # every segment lies off the map
             return
         mask = np.zeros((j1 - j0 + 1, i1 - i0 + 1), dtype=np.uint8)
         # One open two-point polyline per ray: each is drawn as cv2.line draws a segment
         # (the same thick line with both ends capped), in one call for all of them.
-        xy = np.array([(ci - i0, cj - j0) for cj, ci in cells], dtype=np.int32)
-        segments = np.empty((len(xy) - 1, 2, 2), dtype=np.int32)
-        segments[:, 0] = xy[0]
-        segments[:, 1] = xy[1:]
+        segments = np.empty((len(pts) - 1, 2, 2), dtype=np.int32)
+        segments[:, 0, 0], segments[:, 0, 1] = ci[0] - i0, cj[0] - j0
+        segments[:, 1, 0], segments[:, 1, 1] = ci[1:] - i0, cj[1:] - j0
         cv2.polylines(mask, list(segments), False, 1, self.thickness, lineType=cv2.LINE_8)
         for tj in range(j0 // TILE, j1 // TILE + 1):
             for ti in range(i0 // TILE, i1 // TILE + 1):
@@ -90,4 +92,5 @@ class ExplorationMap:
                         continue
                     tile = self.tiles[(tj, ti)] = np.zeros((TILE, TILE), dtype=np.uint8)
                 window = tile[a0 - tj * TILE:a1 - tj * TILE, b0 - ti * TILE:b1 - ti * TILE]
-                np.add(window, part, out=window, where=window < np.iinfo(np.uint8).max)
+                # Counts saturate at 255: cv2.add is that add (part is 0 or 1), in place.
+                cv2.add(window, part, dst=window)

@@ -64,19 +64,20 @@ class PointCloud:
     valid_pixels: int
 
 
-_RAYS: dict[tuple[int, int, float, float, float, float], tuple[np.ndarray, np.ndarray]] = {}
+_RAYS: dict[tuple[int, int, float, float, float, float], np.ndarray] = {}
 
 
-def _pixel_rays(h: int, w: int, k: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
-    """``(u * stride - cx) / fx`` and ``(v * stride - cy) / fy`` of the subsampled pixels,
-    made once per image size and camera (the same values the per-frame formula gives)."""
+def _pixel_rays(h: int, w: int, k: CameraIntrinsics) -> np.ndarray:
+    """``(u * stride - cx) / fx`` and ``(v * stride - cy) / fy`` of the subsampled pixels
+    as two rows of ``h * w``, made once per image size and camera (the same values the
+    per-frame formula gives)."""
     key = (h, w, k.fx, k.fy, k.cx, k.cy)
     hit = _RAYS.get(key)
     if hit is None:
         v, u = np.mgrid[0:h, 0:w]
-        hit = ((u * DEPTH_STRIDE - k.cx) / k.fx, (v * DEPTH_STRIDE - k.cy) / k.fy)
-        for a in hit:
-            a.flags.writeable = False
+        hit = np.stack([((u * DEPTH_STRIDE - k.cx) / k.fx).ravel(),
+                        ((v * DEPTH_STRIDE - k.cy) / k.fy).ravel()])
+        hit.flags.writeable = False
         if len(_RAYS) > 8:
             _RAYS.clear()
         _RAYS[key] = hit
@@ -87,25 +88,38 @@ def ground_points(obs: Observation, sim: SimConfig, tol: float) -> PointCloud:
     """Unproject the depth image; split points into floor and obstacles by height."""
     depth = np.asarray(obs.depth, dtype=np.float32)[::DEPTH_STRIDE, ::DEPTH_STRIDE]
     h, w = depth.shape
-    ok = np.isfinite(depth) & (depth > 0)
-    n_valid = int(ok.sum())
+    flat = depth.ravel()  # one strided copy; every later pass is contiguous
+    ok = flat > 0
+    ok &= flat < np.inf  # finite and positive
+    valid = np.flatnonzero(ok)
+    n_valid = len(valid)
     if n_valid == 0:
         empty = np.zeros((0, 2))
         return PointCloud(empty, empty, 0)
-    ru, rv = _pixel_rays(h, w, obs.intrinsics)
-    z = depth[ok].astype(np.float64)
+    cam = np.empty((3, n_valid))  # [u * z; v * z; z], as np.stack of the three made it
+    cam[2] = flat.take(valid)
+    np.multiply(_pixel_rays(h, w, obs.intrinsics).take(valid, axis=1), cam[2], out=cam[:2])
     # The rotation as R @ [x; y; z] (rows of x, y, z): the matrix product of the
     # (N, 3) @ R.T form transposed, bit for bit, and each world axis a contiguous row.
-    rot = obs.t_world_camera[:3, :3] @ np.stack([ru[ok] * z, rv[ok] * z, z])
+    rot = obs.t_world_camera[:3, :3] @ cam
     t = obs.t_world_camera[:3, 3]
-    dx = (rot[0] + t[0]) - obs.pose.x
-    dy = (rot[1] + t[1]) - obs.pose.y
-    height = (rot[2] + t[2]) - obs.pose.z
-    c, s = math.cos(obs.pose.yaw), math.sin(obs.pose.yaw)
-    floor = np.flatnonzero(np.abs(height) < tol)
-    obstacle = np.flatnonzero((height >= tol) & (height <= sim.agent_height + 0.1))
-    return PointCloud(_local(dx[floor], dy[floor], c, s), _local(dx[obstacle], dy[obstacle], c, s),
-                      n_valid)
+    height = rot[2] + t[2]
+    height -= obs.pose.z
+    floor = np.abs(height) < tol
+    obstacle = height >= tol
+    obstacle &= height <= sim.agent_height + 0.1
+    # Floor rows first, then obstacle rows, each in pixel order: one pass for both.
+    floor_at = np.flatnonzero(floor)
+    keep = np.concatenate((floor_at, np.flatnonzero(obstacle)))
+    n_floor = len(floor_at)
+    dx = rot[0].take(keep)
+    dx += t[0]
+    dx -= obs.pose.x
+    dy = rot[1].take(keep)
+    dy += t[1]
+    dy -= obs.pose.y
+    local = _local(dx, dy, math.cos(obs.pose.yaw), math.sin(obs.pose.yaw))
+    return PointCloud(local[:n_floor], local[n_floor:], n_valid)
 
 
 def _local(dx: np.ndarray, dy: np.ndarray, c: float, s: float) -> np.ndarray:
