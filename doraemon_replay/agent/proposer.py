@@ -328,19 +328,23 @@ class ActionProposer:
         for heading in blocked:
             off = np.abs((pose.yaw + self.thetas - heading + np.pi) % (2 * np.pi) - np.pi)
             viable &= off >= BLOCKED_CONE
+        thetas, lengths, r_frees = self.thetas.tolist(), length.tolist(), r_free.tolist()
+        explored_at = self.exploration.explored
         rows = []
         for k in np.flatnonzero(viable).tolist():
-            theta = float(self.thetas[k])
-            r = float(length[k])
+            theta, r = thetas[k], lengths[k]
             yaw = pose.yaw + theta
             end = (pose.x + r * math.cos(yaw), pose.y + r * math.sin(yaw))
-            rows.append((theta, r, float(r_free[k]), end, self.exploration.explored(*end)))
+            rows.append((theta, r, r_frees[k], end, explored_at(*end)))
         # Unexplored first, then longer, then straighter: a fixed, total order.
         rows.sort(key=lambda t: (t[4], -round(t[1], 6), abs(t[0]), t[0]))
         kept: list[tuple[float, float, float, tuple[float, float], bool]] = []
         spacing = math.radians(cfg.min_arrow_spacing_deg) - 1e-9
         for row in rows:
-            if all(abs(row[0] - other[0]) >= spacing for other in kept):
+            for other in kept:
+                if abs(row[0] - other[0]) < spacing:
+                    break
+            else:
                 kept.append(row)
         kept.sort(key=lambda t: -t[0])  # numbered left to right in the image
         cands = []
@@ -367,11 +371,12 @@ class ActionProposer:
             cands.insert(0, Candidate(0, 0.0, math.pi, 0.0,
                                       (round(pose.x, 4), round(pose.y, 4)), None, False,
                                       "turn_around"))
-        seen = [(pose.x + min(cfg.explored_frac * float(rf), cfg.max_action_dist)
-                 * math.cos(pose.yaw + float(t)),
-                 pose.y + min(cfg.explored_frac * float(rf), cfg.max_action_dist)
-                 * math.sin(pose.yaw + float(t)))
-                for t, rf in zip(self.thetas, r_free, strict=True) if rf > 0]
+        seen = []
+        for t, rf in zip(thetas, r_frees, strict=True):
+            if rf > 0:
+                reach = min(cfg.explored_frac * rf, cfg.max_action_dist)
+                seen.append((pose.x + reach * math.cos(pose.yaw + t),
+                             pose.y + reach * math.sin(pose.yaw + t)))
         self.exploration.mark_rays(pose.x, pose.y, seen)
         return cands, cloud
 
