@@ -1,0 +1,185 @@
+"""The proposer's fast paths give what their straightforward versions give, bit for bit,
+on the golden logs' frames and on random input."""
+
+from __future__ import annotations
+
+import copy
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from doraemon_replay.agent.exploration import TILE, ExplorationMap
+from doraemon_replay.agent.proposer import (
+    DEPTH_STRIDE,
+    ActionProposer,
+    PointCloud,
+    ground_points,
+    ray_distances,
+)
+from doraemon_replay.config import SimConfig
+from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.replay.session import rebuild
+from doraemon_replay.types import Observation
+
+ROOT = Path(__file__).parents[1]
+GOLDEN = sorted((ROOT / "fixtures" / "golden").glob("*.mcap")) + sorted(
+    (ROOT / "fixtures" / "golden-1.0").glob("*.mcap"))
+
+
+def _plain_ground_points(obs: Observation, sim: SimConfig, tol: float) -> PointCloud:
+    """Every depth pixel unprojected, then split by height, as first written."""
+    depth = np.asarray(obs.depth, dtype=np.float32)[::DEPTH_STRIDE, ::DEPTH_STRIDE]
+    h, w = depth.shape
+    ok = np.isfinite(depth) & (depth > 0)
+    if not ok.any():
+        return PointCloud(np.zeros((0, 2)), np.zeros((0, 2)), 0)
+    k = obs.intrinsics
+    v, u = np.mgrid[0:h, 0:w]
+    ru, rv = (u * DEPTH_STRIDE - k.cx) / k.fx, (v * DEPTH_STRIDE - k.cy) / k.fy
+    z = depth[ok].astype(np.float64)
+    rot = obs.t_world_camera[:3, :3] @ np.stack([ru[ok] * z, rv[ok] * z, z])
+    t = obs.t_world_camera[:3, 3]
+    dx = (rot[0] + t[0]) - obs.pose.x
+    dy = (rot[1] + t[1]) - obs.pose.y
+    height = (rot[2] + t[2]) - obs.pose.z
+    c, s = math.cos(obs.pose.yaw), math.sin(obs.pose.yaw)
+
+    def local(sel: np.ndarray) -> np.ndarray:
+        out = np.empty((len(sel), 2))
+        out[:, 0] = c * dx[sel] + s * dy[sel]
+        out[:, 1] = -s * dx[sel] + c * dy[sel]
+        return out
+
+    floor = np.flatnonzero(np.abs(height) < tol)
+    obstacle = np.flatnonzero((height >= tol) & (height <= sim.agent_height + 0.1))
+    return PointCloud(local(floor), local(obstacle), int(ok.sum()))
+
+
+def _dense_rays(cloud: PointCloud, thetas: np.ndarray, radius: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """``ray_distances`` testing every (point, direction) pair."""
+    d = np.stack([np.cos(thetas), np.sin(thetas)], axis=0)
+    nearest = np.full(len(thetas), np.inf)
+    if len(cloud.floor) == 0:
+        return np.zeros(len(thetas)), nearest
+    along = cloud.floor @ d
+    perp = np.abs(cloud.floor[:, :1] * d[1] - cloud.floor[:, 1:] * d[0])
+    out = np.where((perp < radius) & (along > 0), along, 0.0).max(axis=0)
+    if len(cloud.obstacles):
+        along = cloud.obstacles @ d
+        perp = np.abs(cloud.obstacles[:, :1] * d[1] - cloud.obstacles[:, 1:] * d[0])
+        nearest = np.where((perp < radius) & (along > -radius), along, np.inf).min(axis=0)
+        out = np.minimum(out, nearest - radius)
+    return np.maximum(out, 0.0), nearest
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+@pytest.mark.parametrize("path", GOLDEN, ids=lambda p: f"{p.parent.name}/{p.stem[:24]}")
+def test_golden_frames_clouds_and_corridors_equal_the_plain_formulas(path):
+    with EpisodeLog(path) as log:
+        cfg = rebuild(log).config
+        frames = [obs for _, obs in log.frames(segmentation=False)]
+    assert frames
+    thetas = ActionProposer(cfg.proposer, cfg.sim, ExplorationMap((0.0, 0.0))).thetas
+    radius = cfg.sim.agent_radius
+    for obs in frames:
+        cloud = ground_points(obs, cfg.sim, cfg.proposer.navigable_height_tol)
+        plain = _plain_ground_points(obs, cfg.sim, cfg.proposer.navigable_height_tol)
+        assert _same(cloud.floor, plain.floor) and _same(cloud.obstacles, plain.obstacles)
+        assert cloud.valid_pixels == plain.valid_pixels
+        for k in (thetas, np.linspace(-math.pi, math.pi, 61)):  # and windows across +-pi
+            free, nearest = ray_distances(cloud, k, radius)
+            want_free, want_nearest = _dense_rays(cloud, k, radius)
+            assert _same(free, want_free) and _same(nearest, want_nearest)
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_corridors_of_near_and_wrapped_points_equal_the_dense_test(seed):
+    # Points inside 1.5 radii (every direction tested), behind the body (windows across
+    # +-pi), on the window edges, and directions on both uniform and uneven grids.
+    rng = np.random.default_rng(700 + seed)
+    n = int(rng.integers(1, 4000))
+    rr = np.concatenate([rng.uniform(0.0, 0.4, n // 4), rng.uniform(0.1, 6.0, n - n // 4)])
+    ph = rng.uniform(-math.pi, math.pi, n)
+    floor = np.stack([rr * np.cos(ph), rr * np.sin(ph)], axis=1)
+    m = int(rng.integers(0, 3000))
+    ro, po = rng.uniform(0.05, 5.0, m), rng.uniform(-math.pi, math.pi, m)
+    obstacles = np.stack([ro * np.cos(po), ro * np.sin(po)], axis=1)
+    radius = float(rng.uniform(0.05, 0.4))
+    step = 2 * math.pi / int(rng.integers(12, 120))
+    # points exactly one radius off a direction: the perp test's own boundary
+    ks = rng.integers(-10, 11, 200) * step
+    dist = rng.uniform(0.3, 4.0, 200)
+    side = rng.choice([-1.0, 1.0], 200) * radius
+    edge = np.stack([dist * np.cos(ks) - side * np.sin(ks), dist * np.sin(ks) + side * np.cos(ks)], 1)
+    cloud = PointCloud(np.concatenate([floor, edge]), np.concatenate([obstacles, edge]), 0)
+    for thetas in (np.arange(-10, 11) * step, np.arange(-int(math.pi / step), int(math.pi / step) + 1) * step,
+                   np.sort(rng.uniform(-2.0, 2.0, 17)), np.array([0.1, 0.3])):
+        free, nearest = ray_distances(cloud, thetas, radius)
+        want_free, want_nearest = _dense_rays(cloud, thetas, radius)
+        assert _same(free, want_free) and _same(nearest, want_nearest)
+
+
+def _plain_mark_rays(m: ExplorationMap, x: float, y: float, ends: list[tuple[float, float]]) -> None:
+    """``mark_rays`` as first written: cells one by one, a masked add per tile."""
+    if not ends:
+        return
+    reach = max(math.hypot(ex - x, ey - y) for ex, ey in ends) + m.thickness * m.res
+    j0, i0 = m.cell(x - reach, y - reach)
+    j1, i1 = m.cell(x + reach, y + reach)
+    j0, i0, j1, i1 = max(0, j0), max(0, i0), min(m.n - 1, j1), min(m.n - 1, i1)
+    if j1 <= j0 or i1 <= i0:
+        return
+    cells = [m.cell(px, py) for px, py in ((x, y), *ends)]
+    pad = m.thickness + 2
+    j0, j1 = max(j0, min(c[0] for c in cells) - pad), min(j1, max(c[0] for c in cells) + pad)
+    i0, i1 = max(i0, min(c[1] for c in cells) - pad), min(i1, max(c[1] for c in cells) + pad)
+    if j1 < j0 or i1 < i0:
+        return
+    mask = np.zeros((j1 - j0 + 1, i1 - i0 + 1), dtype=np.uint8)
+    xy = np.array([(ci - i0, cj - j0) for cj, ci in cells], dtype=np.int32)
+    segments = [np.array([xy[0], p], dtype=np.int32) for p in xy[1:]]
+    cv2.polylines(mask, segments, False, 1, m.thickness, lineType=cv2.LINE_8)
+    for tj in range(j0 // TILE, j1 // TILE + 1):
+        for ti in range(i0 // TILE, i1 // TILE + 1):
+            a0, a1 = max(j0, tj * TILE), min(j1 + 1, (tj + 1) * TILE)
+            b0, b1 = max(i0, ti * TILE), min(i1 + 1, (ti + 1) * TILE)
+            part = mask[a0 - j0:a1 - j0, b0 - i0:b1 - i0]
+            tile = m.tiles.get((tj, ti))
+            if tile is None:
+                if not part.any():
+                    continue
+                tile = m.tiles[(tj, ti)] = np.zeros((TILE, TILE), dtype=np.uint8)
+            window = tile[a0 - tj * TILE:a1 - tj * TILE, b0 - ti * TILE:b1 - ti * TILE]
+            np.add(window, part, out=window, where=window < 255)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_mark_rays_counts_equal_the_plain_loop(seed):
+    rng = np.random.default_rng(40 + seed)
+    fast = ExplorationMap((0.3, -0.2), size_m=12.0, thickness_m=float(rng.uniform(0.02, 0.8)))
+    plain = copy.deepcopy(fast)
+    x0, y0 = 0.3, -0.2
+    for step in range(320):  # past 255 visits of the start cell: the counts saturate
+        x0 += float(rng.normal(0, 0.002))
+        y0 += float(rng.normal(0, 0.002))
+        x, y = x0, y0
+        if step % 50 == 49:  # now and then near the map's edge, partly off it
+            x, y = float(rng.uniform(-6.5, 6.5)), float(rng.uniform(-6.5, 6.5))
+        n = int(rng.integers(1, 34)) if step % 37 else 0
+        r = rng.uniform(0.0, 3.0, n)
+        a = rng.uniform(-math.pi, math.pi, n)
+        ends = [(x + float(ri * math.cos(ai)), y + float(ri * math.sin(ai)))
+                for ri, ai in zip(r, a, strict=True)]
+        fast.mark_rays(x, y, ends)
+        _plain_mark_rays(plain, x, y, ends)
+    assert sorted(fast.tiles) == sorted(plain.tiles)
+    for key, tile in fast.tiles.items():
+        assert _same(tile, plain.tiles[key])
+    assert fast.counts.max() == 255
