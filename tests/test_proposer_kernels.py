@@ -16,6 +16,7 @@ from doraemon_replay.agent.proposer import (
     DEPTH_STRIDE,
     ActionProposer,
     PointCloud,
+    _product_rows,
     ground_points,
     ray_distances,
 )
@@ -88,6 +89,7 @@ def test_golden_frames_clouds_and_corridors_equal_the_plain_formulas(path):
     assert frames
     thetas = ActionProposer(cfg.proposer, cfg.sim, ExplorationMap((0.0, 0.0))).thetas
     radius = cfg.sim.agent_radius
+    rng = np.random.default_rng(9)
     for obs in frames:
         cloud = ground_points(obs, cfg.sim, cfg.proposer.navigable_height_tol)
         plain = _plain_ground_points(obs, cfg.sim, cfg.proposer.navigable_height_tol)
@@ -97,6 +99,15 @@ def test_golden_frames_clouds_and_corridors_equal_the_plain_formulas(path):
             free, nearest = ray_distances(cloud, k, radius)
             want_free, want_nearest = _dense_rays(cloud, k, radius)
             assert _same(free, want_free) and _same(nearest, want_nearest)
+        # The entries read from a product of some rows are the whole product's.
+        d = np.stack([np.cos(thetas), np.sin(thetas)], axis=0)
+        for pts in (cloud.floor, cloud.obstacles):
+            whole = pts @ d
+            for m in (1, 2, 3, 5, 8, 33, 100):
+                rows = rng.choice(len(pts), size=min(m, len(pts)), replace=m > len(pts))
+                cols = rng.integers(0, len(thetas), len(rows))
+                assert _same(_product_rows(pts, rows, d), whole[rows])
+                assert _same(_product_rows(pts, rows, d, cols), whole[rows, cols])
 
 
 @pytest.mark.parametrize("seed", range(10))

@@ -168,6 +168,20 @@ def _dense_extreme(pts: np.ndarray, d: np.ndarray, radius: float, *, floor: bool
 
 
 WINDOW_MARGIN = 1e-3  # rad: far above the float32 window arithmetic's error (~1e-6 rad)
+CLOSE = 1e-12  # per metre of the largest coordinate: far above an along's rounding (~1e-15)
+
+
+def _product_rows(pts: np.ndarray, rows: np.ndarray, d: np.ndarray,
+                  cols: np.ndarray | None = None) -> np.ndarray:
+    """Rows ``rows`` of ``pts @ d`` (or, with ``cols``, entry ``cols[j]`` of row
+    ``rows[j]``), as that whole product holds them: the same matrix product of just those
+    rows. Each entry of a matrix product with an inner dimension of 2 is a fixed
+    sequence of two multiply-adds (BLAS gemm on any number of rows, checked on every
+    golden frame by tests/test_proposer_kernels.py); a single row would go to gemv
+    instead, so it is made two."""
+    sub = pts[rows] if len(rows) > 1 else pts[np.repeat(rows, 2)]
+    prod = (sub @ d)[:len(rows)]
+    return prod if cols is None else prod[np.arange(len(rows)), cols]
 
 
 def _uniform_grid(thetas: np.ndarray) -> tuple[float, float] | None:
@@ -191,18 +205,18 @@ def _pruned_extremes(floor_pts: np.ndarray, obstacles: np.ndarray, d: np.ndarray
     of its bearing (behind it, along <= -radius): outside ``h + WINDOW_MARGIN`` its perp
     exceeds the radius by more than 1e-4 m, far above any rounding, so the windows may
     come from float32 arithmetic on the uniform grid (a superset of the pairs that pass).
-    A direction inside the window that is not its first or last lies almost a whole bin
-    inside ``h`` (its perp is below the radius by far more than rounding, its along far
-    above zero): it passes both tests. So only a window's two ends get the dense tests
-    (``along`` read from the same matrix product, ``perp`` from the same elementwise
-    formula), and every pair between passes. Nearer points get the dense tests on every
-    direction. Both clouds share the calls: an obstacle's nearest is minus the largest
-    ``-along`` (negation is exact).
+    Within a window (under 42 degrees off the bearing) along is above 0.74 times the
+    distance, so the along tests pass; a direction that is not the window's first or
+    last lies almost a whole bin inside ``h``, so its perp test passes too. Only the two
+    ends get the dense perp test (the same elementwise formula), and every pair between
+    passes. A direction's extreme is then found from ``along`` computed elementwise
+    (within ``CLOSE`` of the product's entry) and read, for the pairs that close to it,
+    from the product of just their rows (``_product_rows``). Nearer points get the dense
+    tests on every direction. Both clouds share the calls: an obstacle's nearest is
+    minus the largest ``-along`` (negation is exact).
     """
     k_all = d.shape[1]
     n_floor = len(floor_pts)
-    along_f = (floor_pts @ d).ravel()  # the dense tests' own products
-    along_o = (obstacles @ d).ravel() if len(obstacles) else along_f[:0]
     xy = np.concatenate((floor_pts.T, obstacles.T), axis=1)  # (2, N): x and y contiguous
     first, step = grid
     x32, y32 = xy.astype(np.float32)
@@ -252,27 +266,40 @@ def _pruned_extremes(floor_pts: np.ndarray, obstacles: np.ndarray, d: np.ndarray
     lo_k -= stops - count  # pair p of window w is direction p + lo_k[w] (this shifted lo_k)
     key = np.repeat(lo_k, count)
     key += np.arange(total)
-    rowbase = owner * k_all  # and entry rowbase[w] + direction of its cloud's product
-    rowbase[split:] -= n_floor * k_all
-    flat = np.repeat(rowbase, count)
-    flat += key
+    # Every pair left passes; which one holds a direction's extreme is found from
+    # ``along`` computed elementwise (within CLOSE of the product's entry), and only
+    # the pairs that close to it read the product's own entries.
+    approx = np.repeat(x, count)
+    approx *= d[0].take(key)
+    py = np.repeat(y, count)
+    py *= d[1].take(key)
+    approx += py
     cut = int(stops[split - 1]) if split else 0  # the floor's pairs, then the obstacles'
-    v = np.empty(total)  # along for the floor, -along for the obstacles
-    along_f.take(flat[:cut], out=v[:cut])
-    np.negative(along_o.take(flat[cut:]), out=v[cut:])
+    np.negative(approx[cut:], out=approx[cut:])  # -along for the obstacles
     key[cut:] += k_all
+    best = np.zeros(2 * k_all)
+    best[k_all:] = -np.inf
+    np.maximum.at(best, key, approx)
+    close = np.flatnonzero(approx >= best.take(key) - CLOSE * (1.0 + np.abs(xy).max()))
+    point = owner.take(np.searchsorted(stops, close, side="right"))
+    k_close = key.take(close)
     out = np.zeros(2 * k_all)
     out[k_all:] = -np.inf
-    np.maximum.at(out, key, v)
+    f = int(np.searchsorted(point, n_floor))  # close pairs stay in point order
+    if f:
+        np.maximum.at(out, k_close[:f], _product_rows(floor_pts, point[:f], d, k_close[:f]))
+    if f < len(close):
+        k_o = k_close[f:] - k_all
+        np.maximum.at(out, k_close[f:],
+                      -_product_rows(obstacles, point[f:] - n_floor, d, k_o))
     floor_out, nearest = out[:k_all], -out[k_all:]
     if near_any:  # the near points, every direction with the dense tests
         rows = np.flatnonzero(near)
-        for sel, pts, along, is_floor in ((rows[rows < n_floor], floor_pts, along_f, True),
-                                          (rows[rows >= n_floor] - n_floor, obstacles,
-                                           along_o, False)):
+        for sel, pts, is_floor in ((rows[rows < n_floor], floor_pts, True),
+                                   (rows[rows >= n_floor] - n_floor, obstacles, False)):
             if len(sel):
-                part = _dense_extreme(pts[sel], d, radius, floor=is_floor,
-                                      along=along.reshape(-1, k_all)[sel])
+                along = _product_rows(pts, sel, d)
+                part = _dense_extreme(pts[sel], d, radius, floor=is_floor, along=along)
                 if is_floor:
                     np.maximum(floor_out, part, out=floor_out)
                 else:
