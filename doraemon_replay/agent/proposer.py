@@ -168,7 +168,7 @@ def _dense_extreme(pts: np.ndarray, d: np.ndarray, radius: float, *, floor: bool
 
 
 WINDOW_MARGIN = 1e-3  # rad: far above the float32 window arithmetic's error (~1e-6 rad)
-CLOSE = 1e-12  # per metre of the largest coordinate: far above an along's rounding (~1e-15)
+CLOSE = 1e-12  # relative: far above an along's rounding (~1e-15)
 
 
 def _product_rows(pts: np.ndarray, rows: np.ndarray, d: np.ndarray,
@@ -223,7 +223,7 @@ def _pruned_extremes(floor_pts: np.ndarray, obstacles: np.ndarray, d: np.ndarray
     u = np.arctan2(y32, x32)  # bearing, then in bins of the grid
     u -= np.float32(first)
     u *= np.float32(1.0 / step)
-    rho = np.sqrt(x32 * x32 + y32 * y32)
+    rho = np.hypot(x32, y32)
     near = rho <= np.float32(1.5 * radius)
     np.divide(np.float32(radius), rho, out=rho)
     np.minimum(rho, np.float32(1.0), out=rho)
@@ -280,7 +280,10 @@ def _pruned_extremes(floor_pts: np.ndarray, obstacles: np.ndarray, d: np.ndarray
     best = np.zeros(2 * k_all)
     best[k_all:] = -np.inf
     np.maximum.at(best, key, approx)
-    close = np.flatnonzero(approx >= best.take(key) - CLOSE * (1.0 + np.abs(xy).max()))
+    # A pair inside a window has |along| above 0.74 times its distance, so an along's
+    # rounding is below 1e-15 * (1 + |extreme|) for any pair that comes close to it.
+    best -= CLOSE * (1.0 + np.abs(best))
+    close = np.flatnonzero(approx >= best.take(key))
     point = owner.take(np.searchsorted(stops, close, side="right"))
     k_close = key.take(close)
     out = np.zeros(2 * k_all)
