@@ -139,11 +139,10 @@ def ray_distances(cloud: PointCloud, thetas: np.ndarray, radius: float
                   ) -> tuple[np.ndarray, np.ndarray]:
     """``(free distance, distance to the nearest obstacle)`` along each direction, in a
     corridor as wide as the body; the obstacle distance is ``inf`` where none was seen."""
-    d = np.stack([np.cos(thetas), np.sin(thetas)], axis=0)  # (2, K)
     k_all = len(thetas)
     if len(cloud.floor) == 0:
         return np.zeros(k_all), np.full(k_all, np.inf)
-    grid = _uniform_grid(thetas)
+    d, grid = _directions(thetas)
     if grid is None:
         floor_reach = _dense_extreme(cloud.floor, d, radius, floor=True)
         nearest = (_dense_extreme(cloud.obstacles, d, radius, floor=False)
@@ -182,6 +181,23 @@ def _product_rows(pts: np.ndarray, rows: np.ndarray, d: np.ndarray,
     sub = pts[rows] if len(rows) > 1 else pts[np.repeat(rows, 2)]
     prod = (sub @ d)[:len(rows)]
     return prod if cols is None else prod[np.arange(len(rows)), cols]
+
+
+_DIRECTIONS: dict[tuple[str, bytes], tuple[np.ndarray, tuple[float, float] | None]] = {}
+
+
+def _directions(thetas: np.ndarray) -> tuple[np.ndarray, tuple[float, float] | None]:
+    """``[cos; sin]`` of the directions (2, K) and their ``_uniform_grid``, made once per
+    set of directions (a proposer keeps its own for the episode)."""
+    key = (thetas.dtype.str, thetas.tobytes())
+    hit = _DIRECTIONS.get(key)
+    if hit is None:
+        d = np.stack([np.cos(thetas), np.sin(thetas)], axis=0)
+        d.flags.writeable = False
+        if len(_DIRECTIONS) > 8:
+            _DIRECTIONS.clear()
+        hit = _DIRECTIONS[key] = (d, _uniform_grid(thetas))
+    return hit
 
 
 def _uniform_grid(thetas: np.ndarray) -> tuple[float, float] | None:
