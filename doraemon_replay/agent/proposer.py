@@ -249,7 +249,7 @@ def _pruned_extremes(floor_pts: np.ndarray, obstacles: np.ndarray, d: np.ndarray
     lo, hi = u - hw, u + hw
     period = np.float32(2 * np.pi / step)
     owner = np.arange(len(u))
-    if lo.min() < k_all - 1 - period or hi.max() > period:  # a window across +-pi:
+    if lo.min() <= k_all - 1 - period or hi.max() >= period:  # a window across +-pi:
         far = np.flatnonzero(~near)  # its other side too, as a window of its own
         lo = np.concatenate((lo, lo[far] + period, lo[far] - period))
         hi = np.concatenate((hi, hi[far] + period, hi[far] - period))
