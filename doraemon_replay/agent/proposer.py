@@ -98,7 +98,10 @@ def ground_points(obs: Observation, sim: SimConfig, tol: float) -> PointCloud:
         return PointCloud(empty, empty, 0)
     cam = np.empty((3, n_valid))  # [u * z; v * z; z], as np.stack of the three made it
     cam[2] = flat.take(valid)
-    np.multiply(_pixel_rays(h, w, obs.intrinsics).take(valid, axis=1), cam[2], out=cam[:2])
+    rays = _pixel_rays(h, w, obs.intrinsics)
+    for row in (0, 1):
+        rays[row].take(valid, out=cam[row])
+        cam[row] *= cam[2]
     # The rotation as R @ [x; y; z] (rows of x, y, z): the matrix product of the
     # (N, 3) @ R.T form transposed, bit for bit, and each world axis a contiguous row.
     rot = obs.t_world_camera[:3, :3] @ cam
@@ -123,10 +126,14 @@ def ground_points(obs: Observation, sim: SimConfig, tol: float) -> PointCloud:
 
 
 def _local(dx: np.ndarray, dy: np.ndarray, c: float, s: float) -> np.ndarray:
-    """World offsets in the agent frame (x forward, y left), one row per point."""
+    """World offsets in the agent frame (x forward, y left), one row per point:
+    ``c * dx + s * dy`` and ``-s * dx + c * dy``, in two reused buffers."""
     out = np.empty((len(dx), 2))
-    np.add(c * dx, s * dy, out=out[:, 0])
-    np.add(-s * dx, c * dy, out=out[:, 1])
+    a, b = np.multiply(dx, c), np.multiply(dy, s)
+    np.add(a, b, out=out[:, 0])
+    np.multiply(dx, -s, out=a)
+    np.multiply(dy, c, out=b)
+    np.add(a, b, out=out[:, 1])
     return out
 
 
