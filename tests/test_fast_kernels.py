@@ -45,8 +45,8 @@ def test_free_distances_equal_the_dense_test(seed):
 
 @pytest.mark.parametrize("seed", range(12))
 def test_corridors_of_large_clouds_equal_the_dense_test(seed):
-    # Thousands of points (as a 640x360 frame gives): the two-pass corridor test settles
-    # most directions on the farthest floor and the nearest obstacles first.
+    # Thousands of points (as a 640x360 frame gives): the pruned corridor test's bearing
+    # windows, their tested ends and the close pairs read from the product of their rows.
     rng = np.random.default_rng(100 + seed)
     n = int(rng.integers(300, 6000))
     rr = rng.uniform(0.1, 5.0, n) ** rng.uniform(0.5, 2.0)
