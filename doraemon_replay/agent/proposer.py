@@ -64,19 +64,20 @@ class PointCloud:
     valid_pixels: int
 
 
-_RAYS: dict[tuple[int, int, float, float, float, float], tuple[np.ndarray, np.ndarray]] = {}
+_RAYS: dict[tuple[int, int, float, float, float, float], np.ndarray] = {}
 
 
-def _pixel_rays(h: int, w: int, k: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
-    """``(u * stride - cx) / fx`` and ``(v * stride - cy) / fy`` of the subsampled pixels,
-    made once per image size and camera (the same values the per-frame formula gives)."""
+def _pixel_rays(h: int, w: int, k: CameraIntrinsics) -> np.ndarray:
+    """``(u * stride - cx) / fx`` and ``(v * stride - cy) / fy`` of the subsampled pixels
+    as two rows of ``h * w``, made once per image size and camera (the same values the
+    per-frame formula gives)."""
     key = (h, w, k.fx, k.fy, k.cx, k.cy)
     hit = _RAYS.get(key)
     if hit is None:
         v, u = np.mgrid[0:h, 0:w]
-        hit = ((u * DEPTH_STRIDE - k.cx) / k.fx, (v * DEPTH_STRIDE - k.cy) / k.fy)
-        for a in hit:
-            a.flags.writeable = False
+        hit = np.stack([((u * DEPTH_STRIDE - k.cx) / k.fx).ravel(),
+                        ((v * DEPTH_STRIDE - k.cy) / k.fy).ravel()])
+        hit.flags.writeable = False
         if len(_RAYS) > 8:
             _RAYS.clear()
         _RAYS[key] = hit
@@ -87,32 +88,52 @@ def ground_points(obs: Observation, sim: SimConfig, tol: float) -> PointCloud:
     """Unproject the depth image; split points into floor and obstacles by height."""
     depth = np.asarray(obs.depth, dtype=np.float32)[::DEPTH_STRIDE, ::DEPTH_STRIDE]
     h, w = depth.shape
-    ok = np.isfinite(depth) & (depth > 0)
-    n_valid = int(ok.sum())
+    flat = depth.ravel()  # one strided copy; every later pass is contiguous
+    ok = flat > 0
+    ok &= flat < np.inf  # finite and positive
+    valid = np.flatnonzero(ok)
+    n_valid = len(valid)
     if n_valid == 0:
         empty = np.zeros((0, 2))
         return PointCloud(empty, empty, 0)
-    ru, rv = _pixel_rays(h, w, obs.intrinsics)
-    z = depth[ok].astype(np.float64)
+    cam = np.empty((3, n_valid))  # [u * z; v * z; z], as np.stack of the three made it
+    cam[2] = flat.take(valid)
+    rays = _pixel_rays(h, w, obs.intrinsics)
+    for row in (0, 1):
+        rays[row].take(valid, out=cam[row])
+        cam[row] *= cam[2]
     # The rotation as R @ [x; y; z] (rows of x, y, z): the matrix product of the
     # (N, 3) @ R.T form transposed, bit for bit, and each world axis a contiguous row.
-    rot = obs.t_world_camera[:3, :3] @ np.stack([ru[ok] * z, rv[ok] * z, z])
+    rot = obs.t_world_camera[:3, :3] @ cam
     t = obs.t_world_camera[:3, 3]
-    dx = (rot[0] + t[0]) - obs.pose.x
-    dy = (rot[1] + t[1]) - obs.pose.y
-    height = (rot[2] + t[2]) - obs.pose.z
-    c, s = math.cos(obs.pose.yaw), math.sin(obs.pose.yaw)
-    floor = np.flatnonzero(np.abs(height) < tol)
-    obstacle = np.flatnonzero((height >= tol) & (height <= sim.agent_height + 0.1))
-    return PointCloud(_local(dx[floor], dy[floor], c, s), _local(dx[obstacle], dy[obstacle], c, s),
-                      n_valid)
+    height = rot[2] + t[2]
+    height -= obs.pose.z
+    floor = np.abs(height) < tol
+    obstacle = height >= tol
+    obstacle &= height <= sim.agent_height + 0.1
+    # Floor rows first, then obstacle rows, each in pixel order: one pass for both.
+    floor_at = np.flatnonzero(floor)
+    keep = np.concatenate((floor_at, np.flatnonzero(obstacle)))
+    n_floor = len(floor_at)
+    dx = rot[0].take(keep)
+    dx += t[0]
+    dx -= obs.pose.x
+    dy = rot[1].take(keep)
+    dy += t[1]
+    dy -= obs.pose.y
+    local = _local(dx, dy, math.cos(obs.pose.yaw), math.sin(obs.pose.yaw))
+    return PointCloud(local[:n_floor], local[n_floor:], n_valid)
 
 
 def _local(dx: np.ndarray, dy: np.ndarray, c: float, s: float) -> np.ndarray:
-    """World offsets in the agent frame (x forward, y left), one row per point."""
+    """World offsets in the agent frame (x forward, y left), one row per point:
+    ``c * dx + s * dy`` and ``-s * dx + c * dy``, in two reused buffers."""
     out = np.empty((len(dx), 2))
-    np.add(c * dx, s * dy, out=out[:, 0])
-    np.add(-s * dx, c * dy, out=out[:, 1])
+    a, b = np.multiply(dx, c), np.multiply(dy, s)
+    np.add(a, b, out=out[:, 0])
+    np.multiply(dx, -s, out=a)
+    np.multiply(dy, c, out=b)
+    np.add(a, b, out=out[:, 1])
     return out
 
 
@@ -125,114 +146,191 @@ def ray_distances(cloud: PointCloud, thetas: np.ndarray, radius: float
                   ) -> tuple[np.ndarray, np.ndarray]:
     """``(free distance, distance to the nearest obstacle)`` along each direction, in a
     corridor as wide as the body; the obstacle distance is ``inf`` where none was seen."""
-    d = np.stack([np.cos(thetas), np.sin(thetas)], axis=0)  # (2, K)
-    nearest = np.full(len(thetas), np.inf)
+    k_all = len(thetas)
     if len(cloud.floor) == 0:
-        return np.zeros(len(thetas)), nearest
-    floor_reach = _corridor_extreme(cloud.floor, d, thetas, radius, floor=True)
-    if len(cloud.obstacles):
-        nearest = _corridor_extreme(cloud.obstacles, d, thetas, radius, floor=False)
-        out = np.minimum(floor_reach, nearest - radius)
+        return np.zeros(k_all), np.full(k_all, np.inf)
+    d, grid = _directions(thetas)
+    if grid is None:
+        floor_reach = _dense_extreme(cloud.floor, d, radius, floor=True)
+        nearest = (_dense_extreme(cloud.obstacles, d, radius, floor=False)
+                   if len(cloud.obstacles) else np.full(k_all, np.inf))
     else:
-        out = floor_reach
+        floor_reach, nearest = _pruned_extremes(cloud.floor, cloud.obstacles, d, grid, radius)
+    out = np.minimum(floor_reach, nearest - radius) if len(cloud.obstacles) else floor_reach
     return np.maximum(out, 0.0), nearest
 
 
-def _corridor_extreme(pts: np.ndarray, d: np.ndarray, thetas: np.ndarray, radius: float, *,
-                      floor: bool) -> np.ndarray:
+def _dense_extreme(pts: np.ndarray, d: np.ndarray, radius: float, *, floor: bool,
+                   along: np.ndarray | None = None) -> np.ndarray:
     """Per direction: the farthest floor point (0 if none) or the nearest obstacle point
-    (inf if none) inside the body-wide corridor.
-
-    Only the (point, direction) pairs that can lie in a corridor are tested: a point
-    farther than 1.5 radii lies in one only within ``asin(radius / distance)`` of its
-    bearing (plus a margin far above rounding), which is two or three of the directions
-    instead of all of them. The tests themselves are the dense formulas' (``along`` from
-    the same matrix product, ``perp`` elementwise), so the result is bit-identical to
-    testing every pair.
-    """
-    along = pts @ d  # (N, K), exactly as the dense test computes it
-    k_all = len(thetas)
-    if k_all > 1 and not np.all(np.diff(thetas) > 0):  # the bearing windows need sorted thetas
-        perp = np.abs(pts[:, :1] * d[1] - pts[:, 1:] * d[0])
-        if floor:
-            return np.where((perp < radius) & (along > 0), along, 0.0).max(axis=0)
-        return np.where((perp < radius) & (along > -radius), along, np.inf).min(axis=0)
-    x, y = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
-    rho = np.sqrt(x * x + y * y)
-    phi = np.arctan2(y, x)
-    near = rho <= 1.5 * radius
-    # Beyond 1.5 radii a point is in a corridor only within asin(radius / rho) of its
-    # bearing (behind it, along <= -radius). The margin is far above rounding (a pair
-    # outside it has perp >= radius + 7e-7 * rho) and far below a bin.
-    half = np.arcsin(np.minimum(1.0, radius / np.maximum(rho, 1e-12))) + 1e-6
-    lo = np.searchsorted(thetas, phi - half, side="left")
-    hi = np.searchsorted(thetas, phi + half, side="right")
-    lo[near], hi[near] = 0, k_all
-    wraps = ~near & (np.abs(phi) + half > np.pi)  # windows across +-pi
-
-    def extreme(sel: np.ndarray) -> np.ndarray:
-        """The answer over the pairs of the points ``sel`` alone."""
-        start, count, owner = lo[sel], hi[sel] - lo[sel], sel
-        wrap = sel[wraps[sel]]
-        if len(wrap):  # windows across +-pi: their other side too
-            starts, counts, owners = [start], [count], [owner]
-            for shift in (2 * np.pi, -2 * np.pi):
-                w_lo = np.searchsorted(thetas, phi[wrap] + shift - half[wrap], side="left")
-                w_hi = np.searchsorted(thetas, phi[wrap] + shift + half[wrap], side="right")
-                starts.append(w_lo)
-                counts.append(w_hi - w_lo)
-                owners.append(wrap)
-            start, count, owner = (np.concatenate(a) for a in (starts, counts, owners))
-        keep = count > 0
-        start, count, owner = start[keep], count[keep], owner[keep]
-        total = int(count.sum())
-        i = np.repeat(owner, count)
-        flat = (np.repeat(owner * k_all + start - (np.cumsum(count) - count), count)
-                + np.arange(total))
-        k = flat - i * k_all
-        a = along.ravel().take(flat)
-        perp = np.abs(x.take(i) * d[1].take(k) - y.take(i) * d[0].take(k))
-        if floor:
-            ok = (perp < radius) & (a > 0)
-            out = np.zeros(k_all)
-            np.maximum.at(out, k[ok], a[ok])
-            return out
-        ok = (perp < radius) & (a > -radius)
-        out = np.full(k_all, np.inf)
-        np.minimum.at(out, k[ok], a[ok])
-        return out
-
-    n = len(pts)
-    if n < 256:
-        return extreme(np.arange(n))
-    # Two passes, exact: the points likeliest to answer first (the farthest half of the
-    # floor, the nearest third of the obstacles); a direction whose answer no other point
-    # can beat is settled, and the other points are tested only where some direction of
-    # their window is not. A floor point has along <= its distance; an obstacle point
-    # beyond sqrt(2) radii inside a corridor has along > sqrt(distance^2 - radius^2).
+    (inf if none) inside the body-wide corridor, testing every (point, direction) pair
+    (``along``: the rows of ``pts @ d`` when the caller has them)."""
+    if along is None:
+        along = pts @ d  # (N, K)
+    perp = np.abs(pts[:, :1] * d[1] - pts[:, 1:] * d[0])
     if floor:
-        split = float(np.partition(rho, n // 2)[n // 2])
-        first = rho >= split
-        out = extreme(np.flatnonzero(first))
-        settled = out >= split + BOUND_SLACK
-    else:
-        split = float(np.partition(rho, n // 3)[n // 3])
-        first = rho <= split
-        out = extreme(np.flatnonzero(first))
-        beyond = math.sqrt(split * split - radius * radius) if split > 1.5 * radius else -math.inf
-        settled = out < beyond - BOUND_SLACK
-    if settled.all():
-        return out
-    open_dirs = np.concatenate([[0], np.cumsum(~settled)])
-    rest = ~first & ((open_dirs[hi] - open_dirs[lo] > 0) | wraps)
-    if not rest.any():
-        return out
-    other = extreme(np.flatnonzero(rest))
-    both: np.ndarray = np.maximum(out, other) if floor else np.minimum(out, other)
-    return both
+        return np.where((perp < radius) & (along > 0), along, 0.0).max(axis=0)
+    return np.where((perp < radius) & (along > -radius), along, np.inf).min(axis=0)
 
 
-BOUND_SLACK = 1e-9  # m: far above the rounding of a distance, far below any decision
+WINDOW_MARGIN = 1e-3  # rad: far above the float32 window arithmetic's error (~1e-6 rad)
+CLOSE = 1e-12  # relative: far above an along's rounding (~1e-15)
+
+
+def _product_rows(pts: np.ndarray, rows: np.ndarray, d: np.ndarray,
+                  cols: np.ndarray | None = None) -> np.ndarray:
+    """Rows ``rows`` of ``pts @ d`` (or, with ``cols``, entry ``cols[j]`` of row
+    ``rows[j]``), as that whole product holds them: the same matrix product of just those
+    rows. Each entry of a matrix product with an inner dimension of 2 is a fixed
+    sequence of two multiply-adds (BLAS gemm on any number of rows, checked on every
+    golden frame by tests/test_proposer_kernels.py); a single row would go to gemv
+    instead, so it is made two."""
+    sub = pts[rows] if len(rows) > 1 else pts[np.repeat(rows, 2)]
+    prod = (sub @ d)[:len(rows)]
+    return prod if cols is None else prod[np.arange(len(rows)), cols]
+
+
+_DIRECTIONS: dict[tuple[str, bytes], tuple[np.ndarray, tuple[float, float] | None]] = {}
+
+
+def _directions(thetas: np.ndarray) -> tuple[np.ndarray, tuple[float, float] | None]:
+    """``[cos; sin]`` of the directions (2, K) and their ``_uniform_grid``, made once per
+    set of directions (a proposer keeps its own for the episode)."""
+    key = (thetas.dtype.str, thetas.tobytes())
+    hit = _DIRECTIONS.get(key)
+    if hit is None:
+        d = np.stack([np.cos(thetas), np.sin(thetas)], axis=0)
+        d.flags.writeable = False
+        if len(_DIRECTIONS) > 8:
+            _DIRECTIONS.clear()
+        hit = _DIRECTIONS[key] = (d, _uniform_grid(thetas))
+    return hit
+
+
+def _uniform_grid(thetas: np.ndarray) -> tuple[float, float] | None:
+    """``(first, step)`` when ``thetas`` ascend on a uniform grid (to far below the
+    window margin), else None: the bearing windows are then plain arithmetic."""
+    k_all = len(thetas)
+    if k_all < 2:
+        return None
+    first, step = float(thetas[0]), float(thetas[-1] - thetas[0]) / (k_all - 1)
+    if not step > 0 or not np.all(np.abs(thetas - (first + step * np.arange(k_all))) < 1e-9):
+        return None
+    return first, step
+
+
+def _pruned_extremes(floor_pts: np.ndarray, obstacles: np.ndarray, d: np.ndarray,
+                     grid: tuple[float, float], radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """``_dense_extreme`` of the floor and of the obstacles, bit for bit, testing only the
+    (point, direction) pairs that can decide.
+
+    Beyond 1.5 radii a point lies in a corridor only within ``h = asin(radius / distance)``
+    of its bearing (behind it, along <= -radius): outside ``h + WINDOW_MARGIN`` its perp
+    exceeds the radius by more than 1e-4 m, far above any rounding, so the windows may
+    come from float32 arithmetic on the uniform grid (a superset of the pairs that pass).
+    Within a window (under 42 degrees off the bearing) along is above 0.74 times the
+    distance, so the along tests pass; a direction that is not the window's first or
+    last lies almost a whole bin inside ``h``, so its perp test passes too. Only the two
+    ends get the dense perp test (the same elementwise formula), and every pair between
+    passes. A direction's extreme is then found from ``along`` computed elementwise
+    (within ``CLOSE`` of the product's entry) and read, for the pairs that close to it,
+    from the product of just their rows (``_product_rows``). Nearer points get the dense
+    tests on every direction. Both clouds share the calls: an obstacle's nearest is
+    minus the largest ``-along`` (negation is exact).
+    """
+    k_all = d.shape[1]
+    n_floor = len(floor_pts)
+    xy = np.concatenate((floor_pts.T, obstacles.T), axis=1)  # (2, N): x and y contiguous
+    first, step = grid
+    x32, y32 = xy.astype(np.float32)
+    u = np.arctan2(y32, x32)  # bearing, then in bins of the grid
+    u -= np.float32(first)
+    u *= np.float32(1.0 / step)
+    rho = np.hypot(x32, y32)
+    near = rho <= np.float32(1.5 * radius)
+    np.divide(np.float32(radius), rho, out=rho)
+    np.minimum(rho, np.float32(1.0), out=rho)
+    hw = np.arcsin(rho)
+    hw += np.float32(WINDOW_MARGIN)
+    hw *= np.float32(1.0 / step)
+    lo, hi = u - hw, u + hw
+    period = np.float32(2 * np.pi / step)
+    owner = np.arange(len(u))
+    if lo.min() <= k_all - 1 - period or hi.max() >= period:  # a window across +-pi:
+        far = np.flatnonzero(~near)  # its other side too, as a window of its own
+        lo = np.concatenate((lo, lo[far] + period, lo[far] - period))
+        hi = np.concatenate((hi, hi[far] + period, hi[far] - period))
+        owner = np.concatenate((owner, far, far))
+        order = np.argsort(owner, kind="stable")  # point order: the floor's windows first
+        owner, lo, hi = owner[order], lo[order], hi[order]
+    np.ceil(lo, out=lo)
+    np.maximum(lo, np.float32(0), out=lo)
+    np.floor(hi, out=hi)
+    np.minimum(hi, np.float32(k_all - 1), out=hi)
+    empty = ~(lo <= hi)  # (or NaN)
+    near_any = bool(near.any())
+    if near_any:
+        empty |= near[owner]  # the near points: below, on every direction
+    lo[empty], hi[empty] = 0, 0
+    split = int(np.searchsorted(owner, n_floor))  # windows of the floor, then of obstacles
+    lo_k, hi_k = lo.astype(np.intp), hi.astype(np.intp)
+    x, y = xy if len(owner) == len(u) else xy[:, owner]
+    # A window's ends: the dense perp test (along is far above zero on the whole window).
+    shrink_lo = np.abs(x * d[1].take(lo_k) - y * d[0].take(lo_k)) >= radius
+    shrink_hi = np.abs(x * d[1].take(hi_k) - y * d[0].take(hi_k)) >= radius
+    lo_k += shrink_lo  # each window shrinks past an end that fails;
+    hi_k -= shrink_hi  # what is left passes throughout
+    count = hi_k - lo_k
+    count += 1
+    count[empty] = 0
+    np.maximum(count, 0, out=count)
+    stops = np.cumsum(count)
+    total = int(stops[-1])
+    lo_k -= stops - count  # pair p of window w is direction p + lo_k[w] (this shifted lo_k)
+    key = np.repeat(lo_k, count)
+    key += np.arange(total)
+    # Every pair left passes; which one holds a direction's extreme is found from
+    # ``along`` computed elementwise (within CLOSE of the product's entry), and only
+    # the pairs that close to it read the product's own entries.
+    approx = np.repeat(x, count)
+    approx *= d[0].take(key)
+    py = np.repeat(y, count)
+    py *= d[1].take(key)
+    approx += py
+    cut = int(stops[split - 1]) if split else 0  # the floor's pairs, then the obstacles'
+    np.negative(approx[cut:], out=approx[cut:])  # -along for the obstacles
+    key[cut:] += k_all
+    best = np.zeros(2 * k_all)
+    best[k_all:] = -np.inf
+    np.maximum.at(best, key, approx)
+    # A pair inside a window has |along| above 0.74 times its distance, so an along's
+    # rounding is below 1e-15 * (1 + |extreme|) for any pair that comes close to it.
+    best -= CLOSE * (1.0 + np.abs(best))
+    close = np.flatnonzero(approx >= best.take(key))
+    point = owner.take(np.searchsorted(stops, close, side="right"))
+    k_close = key.take(close)
+    out = np.zeros(2 * k_all)
+    out[k_all:] = -np.inf
+    f = int(np.searchsorted(point, n_floor))  # close pairs stay in point order
+    if f:
+        np.maximum.at(out, k_close[:f], _product_rows(floor_pts, point[:f], d, k_close[:f]))
+    if f < len(close):
+        k_o = k_close[f:] - k_all
+        np.maximum.at(out, k_close[f:],
+                      -_product_rows(obstacles, point[f:] - n_floor, d, k_o))
+    floor_out, nearest = out[:k_all], -out[k_all:]
+    if near_any:  # the near points, every direction with the dense tests
+        rows = np.flatnonzero(near)
+        for sel, pts, is_floor in ((rows[rows < n_floor], floor_pts, True),
+                                   (rows[rows >= n_floor] - n_floor, obstacles, False)):
+            if len(sel):
+                along = _product_rows(pts, sel, d)
+                part = _dense_extreme(pts[sel], d, radius, floor=is_floor, along=along)
+                if is_floor:
+                    np.maximum(floor_out, part, out=floor_out)
+                else:
+                    np.minimum(nearest, part, out=nearest)
+    return floor_out, nearest
 
 
 def project(obs: Observation, xy: tuple[float, float], inv: np.ndarray | None = None
@@ -283,19 +381,23 @@ class ActionProposer:
         for heading in blocked:
             off = np.abs((pose.yaw + self.thetas - heading + np.pi) % (2 * np.pi) - np.pi)
             viable &= off >= BLOCKED_CONE
+        thetas, lengths, r_frees = self.thetas.tolist(), length.tolist(), r_free.tolist()
+        explored_at = self.exploration.explored
         rows = []
         for k in np.flatnonzero(viable).tolist():
-            theta = float(self.thetas[k])
-            r = float(length[k])
+            theta, r = thetas[k], lengths[k]
             yaw = pose.yaw + theta
             end = (pose.x + r * math.cos(yaw), pose.y + r * math.sin(yaw))
-            rows.append((theta, r, float(r_free[k]), end, self.exploration.explored(*end)))
+            rows.append((theta, r, r_frees[k], end, explored_at(*end)))
         # Unexplored first, then longer, then straighter: a fixed, total order.
         rows.sort(key=lambda t: (t[4], -round(t[1], 6), abs(t[0]), t[0]))
         kept: list[tuple[float, float, float, tuple[float, float], bool]] = []
         spacing = math.radians(cfg.min_arrow_spacing_deg) - 1e-9
         for row in rows:
-            if all(abs(row[0] - other[0]) >= spacing for other in kept):
+            for other in kept:
+                if abs(row[0] - other[0]) < spacing:
+                    break
+            else:
                 kept.append(row)
         kept.sort(key=lambda t: -t[0])  # numbered left to right in the image
         cands = []
@@ -322,11 +424,12 @@ class ActionProposer:
             cands.insert(0, Candidate(0, 0.0, math.pi, 0.0,
                                       (round(pose.x, 4), round(pose.y, 4)), None, False,
                                       "turn_around"))
-        seen = [(pose.x + min(cfg.explored_frac * float(rf), cfg.max_action_dist)
-                 * math.cos(pose.yaw + float(t)),
-                 pose.y + min(cfg.explored_frac * float(rf), cfg.max_action_dist)
-                 * math.sin(pose.yaw + float(t)))
-                for t, rf in zip(self.thetas, r_free, strict=True) if rf > 0]
+        seen = []
+        for t, rf in zip(thetas, r_frees, strict=True):
+            if rf > 0:
+                reach = min(cfg.explored_frac * rf, cfg.max_action_dist)
+                seen.append((pose.x + reach * math.cos(pose.yaw + t),
+                             pose.y + reach * math.sin(pose.yaw + t)))
         self.exploration.mark_rays(pose.x, pose.y, seen)
         return cands, cloud
 
