@@ -33,7 +33,11 @@ def depth_to_mm(depth: np.ndarray) -> np.ndarray:
 
 
 def mm_to_depth(mm: np.ndarray) -> np.ndarray:
-    return (np.asarray(mm, dtype=np.float32) / np.float32(DEPTH_SCALE_MM)).astype(np.float32)
+    """Millimetres to metres, in float32: each value cast to float32 (exact for 16 bits) and
+    divided by 1000 in float32, as before, but in one pass with no temporary arrays (checked
+    bit for bit against the old two-step form over every 16-bit value)."""
+    out: np.ndarray = np.divide(np.asarray(mm), np.float32(DEPTH_SCALE_MM), dtype=np.float32)
+    return out
 
 
 def as_logged(obs: Observation) -> Observation:

@@ -325,18 +325,22 @@ class EpisodeLog:
         """
         from doraemon_replay.executor import prefetch
 
-        def bundles() -> Iterator[tuple[dict[str, Any], dict[str, Any]]]:
-            topics = [RGB, DEPTH, CALIBRATION, STEP] + ([SEGMENTATION] if segmentation else [])
-            pending: dict[str, Any] = {}
-            for m in self.messages(topics):
-                if m.topic != STEP:
-                    pending[m.topic] = m.data
-                    continue
-                if RGB in pending and DEPTH in pending:
-                    yield m.data, pending
-                pending = {}
+        yield from prefetch(lambda b: (b[0], observation_from(*b)),
+                            self.bundles(segmentation=segmentation))
 
-        yield from prefetch(lambda b: (b[0], observation_from(*b)), bundles())
+    def bundles(self, *, segmentation: bool = True
+                ) -> Iterator[tuple[dict[str, Any], dict[str, Any]]]:
+        """What :meth:`frames` decodes: each step record with its image messages, not yet
+        decoded (``observation_from(step, images)`` decodes them)."""
+        topics = [RGB, DEPTH, CALIBRATION, STEP] + ([SEGMENTATION] if segmentation else [])
+        pending: dict[str, Any] = {}
+        for m in self.messages(topics):
+            if m.topic != STEP:
+                pending[m.topic] = m.data
+                continue
+            if RGB in pending and DEPTH in pending:
+                yield m.data, pending
+            pending = {}
 
 
 _RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
@@ -411,7 +415,14 @@ def decode_png(data: bytes, *, rgb: bool) -> np.ndarray:
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise BadImage("an image does not decode" + DAMAGED)
-    return np.ascontiguousarray(img[..., ::-1]) if rgb else img
+    if not rgb:
+        return img
+    if img.ndim == 3 and img.shape[2] == 3:
+        # The same channel swap as the reversed view below, done by OpenCV in one pass
+        # (the view's copy cost as much as the PNG decode itself).
+        out: np.ndarray = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        return out
+    return np.ascontiguousarray(img[..., ::-1])
 
 
 RAW_DTYPES: dict[str, tuple[str, int]] = {  # encoding -> (little-endian dtype, channels)

@@ -20,7 +20,14 @@ from doraemon_replay.log.schema import CALIBRATION, DEPTH, EMBEDDING, MEMORY, RG
 from doraemon_replay.log.writer import embedding_from
 from doraemon_replay.types import Observation, Task
 from doraemon_replay.vlm.cache import CachedVlm, ResponseCache
-from doraemon_replay.vlm.keys import base_payload, canonical, request_key
+from doraemon_replay.vlm.keys import (
+    FRAME_HASHES,
+    Prehashed,
+    base_payload,
+    canonical,
+    prehash,
+    request_key,
+)
 from doraemon_replay.vlm.types import Source, VlmBackend, VlmRequest, VlmResponse
 from doraemon_replay.world.parts import detector_labels
 
@@ -203,6 +210,25 @@ def _taker(rb: Rebuilt, vlm: Callable[[dict[str, Any]], None] | None = None
     return take
 
 
+def prehashed_frames(bundles: Iterable[tuple[dict[str, Any], dict[str, Any]]]
+                     ) -> Iterator[tuple[dict[str, Any], Observation]]:
+    """``(step, observation)`` of each bundle (:meth:`EpisodeLog.bundles`), decoded on the
+    prefetch threads, which also hash each RGB frame for the VLM cache keys (SHA-256, like
+    PNG decoding, releases the GIL, so both overlap the agent's step). Each frame's hash is
+    handed to :data:`FRAME_HASHES` here, in order, as the frame is handed on: the keys are
+    those the agent would compute itself, from the same pixels."""
+    from doraemon_replay.executor import prefetch
+
+    def decode(b: tuple[dict[str, Any], dict[str, Any]]
+               ) -> tuple[dict[str, Any], Observation, Prehashed]:
+        obs = observation_from(*b)
+        return b[0], obs, prehash(obs.rgb)
+
+    for step, obs, pre in prefetch(decode, iter(bundles)):
+        FRAME_HASHES.put(pre, obs.step)
+        yield step, obs
+
+
 class StreamedReplay:
     """Strict replay's single pass over a log: the frames, and the records that answer
     them (VLM answers, embeddings, logged hierarchy trees) taken in as the pass meets
@@ -242,7 +268,6 @@ class StreamedReplay:
 
     def frames(self) -> Iterator[tuple[dict[str, Any], Observation]]:
         """``log.frames(segmentation=False)``, taking in the records on the way."""
-        from doraemon_replay.executor import prefetch
 
         def bundles() -> Iterator[tuple[dict[str, Any], dict[str, Any]]]:
             pending: dict[str, Any] = {}
@@ -258,7 +283,7 @@ class StreamedReplay:
                     pending = {}
             self.complete = True  # the pass met every record
 
-        yield from prefetch(lambda b: (b[0], observation_from(*b)), bundles())
+        yield from prehashed_frames(bundles())
 
     def tree(self, step: Any, replayed: Any) -> Any:
         """The logged hierarchy of ``step`` (noted, for :meth:`consistent`)."""

@@ -23,6 +23,7 @@ from doraemon_replay.replay.session import (
     StreamedReplay,
     WhatIfVlm,
     one_blas_thread,
+    prehashed_frames,
     rebuild,
     replay_agent,
 )
@@ -102,7 +103,8 @@ def replay_log(path: str | Path, *, overrides: Iterable[str] = (), tolerance: fl
             return report
         rb = rebuild(log, overrides)
         agent, standin = replay_agent(rb)
-        return _replay(log, path, rb, agent, standin, log.frames(segmentation=False),
+        return _replay(log, path, rb, agent, standin,
+                       prehashed_frames(log.bundles(segmentation=False)),
                        lambda step, _tree: rb.rebuilds.get(step),
                        tolerance=tolerance, keep_going=keep_going)
 

@@ -19,7 +19,12 @@ from typing import Any
 from doraemon_replay.config import Config
 from doraemon_replay.errors import UsageError
 from doraemon_replay.log.reader import EpisodeLog
-from doraemon_replay.replay.session import one_blas_thread, rebuild, replay_agent
+from doraemon_replay.replay.session import (
+    one_blas_thread,
+    prehashed_frames,
+    rebuild,
+    replay_agent,
+)
 from doraemon_replay.replay.subgoals import SubgoalDriver
 from evaluators.measures import (
     AoriPaperMeasure,
@@ -150,7 +155,7 @@ def whatif_log(path: str | Path, overrides: Iterable[str], *, vlm: str | None = 
 
         def compared() -> Iterator[EvalStep]:
             """Each step stepped and compared, then handed to the measures (the AORIs)."""
-            for step, obs in log.frames(segmentation=answerer is not None):
+            for step, obs in prehashed_frames(log.bundles(segmentation=answerer is not None)):
                 report.steps += 1
                 logged = step.get("decision") or {}
                 new = agent.step(obs, subgoals.task_for(agent, step)).as_logged()

@@ -57,6 +57,26 @@ def _hash_in_blocks(arr: np.ndarray) -> tuple[str, list[Any]]:
     return h.hexdigest(), states
 
 
+class Prehashed:
+    """An image's :class:`FrameHashes` entry computed ahead (:func:`prehash`), tied to that
+    very array object: SHA-256 releases the GIL, so a decoding thread can hash a frame
+    while the agent works on the one before it."""
+
+    __slots__ = ("digest", "image", "states")
+
+    def __init__(self, image: np.ndarray, digest: str, states: list[Any] | None) -> None:
+        self.image, self.digest, self.states = image, digest, states
+
+
+def prehash(image: np.ndarray) -> Prehashed:
+    """``image``'s hash as :meth:`FrameHashes.get` computes it, for :meth:`FrameHashes.put`
+    (safe on any thread: it only reads the pixels)."""
+    if image.flags.c_contiguous and image.ndim >= 2 and len(image):
+        digest, states = _hash_in_blocks(image)
+        return Prehashed(image, digest, states)
+    return Prehashed(image, image_hash(image), None)
+
+
 def _first_changed_row(a: np.ndarray, b: np.ndarray) -> int | None:
     """The first row where two C-contiguous images of one shape and dtype differ."""
     ra, rb = a.reshape(a.shape[0], -1).view(np.uint8), b.reshape(b.shape[0], -1).view(np.uint8)
@@ -90,6 +110,12 @@ class FrameHashes:
         while len(self._bases) > self.size:
             del self._bases[next(iter(self._bases))]
 
+    def put(self, pre: Prehashed, step: int) -> None:
+        """Take ``pre`` as its image's entry at ``step``, as if :meth:`get` had hashed it
+        (the same digest: computed from the same pixels, only earlier). Only that array
+        object gets the entry; a copy of it, or another array, is still hashed."""
+        self._store(pre.image, step, pre.digest, pre.states)
+
     def get(self, image: np.ndarray, step: int | None) -> str:
         if step is None:
             return image_hash(image)
@@ -97,11 +123,15 @@ class FrameHashes:
         if hit is not None and hit[0] is image and hit[1] == step:
             return hit[2]
         digest, states = self._hash(image, step)
+        self._store(image, step, digest, states)
+        return digest
+
+    def _store(self, image: np.ndarray, step: int, digest: str,
+               states: list[Any] | None) -> None:
         self._entries.pop(id(image), None)
         self._entries[id(image)] = (image, step, digest, states)
         while len(self._entries) > self.size:
             del self._entries[next(iter(self._entries))]
-        return digest
 
     def _hash(self, image: np.ndarray, step: int) -> tuple[str, list[Any] | None]:
         if not (image.flags.c_contiguous and image.ndim >= 2 and len(image)):
