@@ -185,22 +185,50 @@ def make_executor(workers: int) -> Executor:
 
 
 def prefetch(fn: Callable[[T], R], items: Iterator[T] | Sequence[T], *, ahead: int = 4,
-             threads: int = 2) -> Iterator[R]:
+             threads: int = 2, name: str = "doraemon-prefetch") -> Iterator[R]:
     """``map(fn, items)`` in order, computed up to ``ahead`` items early on a few threads.
 
-    For work that releases the GIL (PNG decoding): it overlaps the caller's own
-    work without changing any result or its order. Memory stays bounded by
-    ``ahead``.
+    For work that releases the GIL (PNG decoding, hashing, decompression): it overlaps
+    the caller's own work without changing any result or its order. Memory stays
+    bounded by ``ahead``. The threads are a long-lived pool per ``name`` (starting
+    threads for every log cost more than a short log's decoding); called on one of
+    that pool's own threads, it maps in place, as a task there must not wait on the
+    pool it runs in.
     """
     from collections import deque
-    from concurrent.futures import ThreadPoolExecutor
 
-    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="doraemon-prefetch") as pool:
-        queue: deque[Any] = deque()
-        source = iter(items)
-        for item in source:
+    if threading.current_thread().name.startswith(f"{name}_"):
+        yield from map(fn, items)
+        return
+    pool = _pool(name, threads)
+    queue: deque[Any] = deque()
+    try:
+        for item in items:
             queue.append(pool.submit(fn, item))
             if len(queue) >= ahead:
                 yield queue.popleft().result()
         while queue:
             yield queue.popleft().result()
+    finally:  # a caller that stops early: what has not started never runs
+        for fut in queue:
+            fut.cancel()
+
+
+_POOLS: dict[tuple[str, int], Any] = {}
+_POOLS_LOCK = threading.Lock()
+
+
+def _pool(name: str, threads: int) -> Any:
+    """The thread pool ``name`` of ``threads`` threads, started on first use."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with _POOLS_LOCK:
+        pool = _POOLS.get((name, threads))
+        if pool is None:
+            pool = _POOLS[(name, threads)] = ThreadPoolExecutor(
+                max_workers=threads, thread_name_prefix=name)
+        return pool
+
+
+if hasattr(os, "register_at_fork"):  # a forked child has none of its parent's threads
+    os.register_at_fork(after_in_child=_POOLS.clear)

@@ -277,15 +277,33 @@ class EpisodeLog:
         if not summary.chunk_indexes:
             yield from self._reader.iter_messages(topics=topics, log_time_order=False)
             return
+        from doraemon_replay.executor import prefetch
+
         ids = None if topics is None else {cid for cid, ch in summary.channels.items()
                                            if ch.topic in topics}
-        for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-            if ids is not None and index.message_index_offsets \
-                    and not ids.intersection(index.message_index_offsets):
-                continue  # no message of these topics in this chunk
-            self._fh.seek(index.chunk_start_offset + 1 + 8)  # past the opcode and length
-            chunk = Chunk.read(ReadDataStream(self._fh))
-            for record in chunk_messages(chunk, ids):
+
+        def chunks() -> Iterator[Chunk | BaseException]:
+            for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+                if ids is not None and index.message_index_offsets \
+                        and not ids.intersection(index.message_index_offsets):
+                    continue  # no message of these topics in this chunk
+                try:
+                    self._fh.seek(index.chunk_start_offset + 1 + 8)  # past opcode and length
+                    yield Chunk.read(ReadDataStream(self._fh))
+                except READ_ERRORS as exc:  # raised in its place, after the chunks before it
+                    yield exc
+                    return
+
+        def messages_of(chunk: Chunk | BaseException) -> list[McapMessage] | BaseException:
+            return chunk if isinstance(chunk, BaseException) else chunk_messages(chunk, ids)
+
+        # The file is read here, in order; the next chunk is decompressed, CRC-checked and
+        # parsed on a reader thread (zstd and crc32 release the GIL) while this one's
+        # messages are handed on.
+        for out in prefetch(messages_of, chunks(), ahead=2, threads=1, name="doraemon-read"):
+            if isinstance(out, BaseException):
+                raise out
+            for record in out:
                 channel = summary.channels[record.channel_id]
                 yield summary.schemas.get(channel.schema_id), channel, record
 
