@@ -80,7 +80,7 @@ def strict_job(job: tuple[str, float]) -> dict[str, Any]:
     out = report.to_dict()
     out["seconds"] = time.perf_counter() - start  # the JUnit case's time: wall clock on purpose
     out["text"] = report.first.describe() if report.first else ""
-    out["classname"] = _classname(path)
+    out["classname"] = report.classname
     return out
 
 

@@ -16,7 +16,7 @@ import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar, cast
 
 import cv2
 import numpy as np
@@ -62,6 +62,7 @@ if TYPE_CHECKING:
     from doraemon_replay.world.spec import HouseSpec
 
 MAGIC = b"\x89MCAP0\r\n"
+_UNBUILT = object()
 R = TypeVar("R", bound=Record)
 READ_ERRORS: tuple[type[BaseException], ...] = (McapError, struct.error, EOFError, ValueError,
                                                 KeyError, IndexError, OSError)
@@ -146,9 +147,11 @@ class EpisodeLog:
         self.metadata: dict[str, Any] = Metadata.decode(raw)
         self.meta = Metadata.from_json(self.metadata)
         self._schemas = {sid: s.name for sid, s in summary.schemas.items()}
+        # The recorded agent config, built once (the metadata check builds it), on first use.
+        self._logged_config: Config | object | None = _UNBUILT
         if validate:
             try:
-                check_metadata(self.path, self.metadata)
+                self._logged_config = check_metadata(self.path, self.metadata)
             except BaseException:
                 self._fh.close()
                 raise
@@ -175,12 +178,15 @@ class EpisodeLog:
     def config(self) -> Config:
         """The agent config the log was recorded with (the default config when it holds none,
         as a robot bag's import)"""
-        return self.meta.config_or_default()
+        return self.logged_config or self.meta.config_or_default()
 
     @property
     def logged_config(self) -> Config | None:
-        """The recorded agent config, or None when the log holds none."""
-        return self.meta.logged_config()
+        """The recorded agent config, or None when the log holds none (built once: a
+        config is frozen)."""
+        if self._logged_config is _UNBUILT:
+            self._logged_config = self.meta.logged_config()
+        return cast("Config | None", self._logged_config)
 
     @property
     def task(self) -> Task | None:

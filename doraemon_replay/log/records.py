@@ -612,7 +612,14 @@ class Metadata:
     @staticmethod
     def problems(decoded: Mapping[str, Any]) -> list[str]:
         """What is wrong with the decoded metadata (empty when fine)."""
+        return Metadata.checked(decoded)[0]
+
+    @staticmethod
+    def checked(decoded: Mapping[str, Any]) -> tuple[list[str], Config | None]:
+        """:meth:`problems`, and the agent config that checking built (None without one or
+        when it is bad), so a reader need not build it twice."""
         out = []
+        config = None
         for f in _record_fields(Metadata):
             if f.name not in decoded or f.name not in Metadata.JSON_FIELDS:
                 continue
@@ -625,12 +632,12 @@ class Metadata:
             from doraemon_replay.errors import DoraemonError
 
             try:
-                Config.from_dict(decoded["config"])
+                config = Config.from_dict(decoded["config"])
             except DoraemonError as exc:
                 out.append(f"metadata config: {exc}")
             except (TypeError, ValueError, KeyError, AttributeError) as exc:
                 out.append(f"metadata config: {type(exc).__name__}: {exc}")
-        return out
+        return out, config
 
     # -- typed accessors --------------------------------------------------------------------
     def logged_config(self) -> Config | None:

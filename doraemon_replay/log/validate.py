@@ -16,11 +16,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from doraemon_replay.log.errors import LogError
 from doraemon_replay.log.records import RECORD_TYPES, Metadata
 from doraemon_replay.log.rules import MAX_STEP, Rule
+
+if TYPE_CHECKING:
+    from doraemon_replay.config import Config
 
 RECORDS: dict[str, Rule] = {topic: t.rule() for topic, t in RECORD_TYPES.items()}
 
@@ -56,9 +59,11 @@ def metadata_problems(metadata: Mapping[str, Any]) -> list[str]:
     return Metadata.problems(metadata)
 
 
-def check_metadata(path: Path, metadata: Mapping[str, Any]) -> None:
-    """Raise :class:`BadRecord` naming the first problem of the log's metadata."""
-    problems = metadata_problems(metadata)
+def check_metadata(path: Path, metadata: Mapping[str, Any]) -> Config | None:
+    """Raise :class:`BadRecord` naming the first problem of the log's metadata; else the
+    agent config it holds (built by the check; None when it holds none)."""
+    problems, config = Metadata.checked(metadata)
     if problems:
         raise BadRecord(f"{path}: bad {problems[0]}; the log is damaged or was edited: "
                         "'doraemon doctor' lists every bad record")
+    return config

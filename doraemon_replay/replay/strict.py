@@ -17,6 +17,7 @@ from typing import Any
 from doraemon_replay.agent.core import Agent
 from doraemon_replay.errors import InputError
 from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.replay.ci_output import classname_of
 from doraemon_replay.replay.compare import first_difference, prompt_difference
 from doraemon_replay.replay.session import (
     Rebuilt,
@@ -62,6 +63,7 @@ class ReplayReport:
     first: Divergence | None = None
     per_step: list[dict[str, Any]] = field(default_factory=list)
     tolerance: float = 0.0
+    classname: str = ""  # the CI reports' test class (ci_output.classname_of), not in to_dict
 
     @property
     def ok(self) -> bool:
@@ -99,14 +101,15 @@ def replay_log(path: str | Path, *, overrides: Iterable[str] = (), tolerance: fl
         agent, standin = stream.agent()
         report = _replay(log, path, stream.rb, agent, standin, stream.frames(), stream.tree,
                          tolerance=tolerance, keep_going=keep_going)
-        if stream.consistent():
-            return report
-        rb = rebuild(log, overrides)
-        agent, standin = replay_agent(rb)
-        return _replay(log, path, rb, agent, standin,
-                       prehashed_frames(log.bundles(segmentation=False)),
-                       lambda step, _tree: rb.rebuilds.get(step),
-                       tolerance=tolerance, keep_going=keep_going)
+        if not stream.consistent():
+            rb = rebuild(log, overrides)
+            agent, standin = replay_agent(rb)
+            report = _replay(log, path, rb, agent, standin,
+                             prehashed_frames(log.bundles(segmentation=False)),
+                             lambda step, _tree: rb.rebuilds.get(step),
+                             tolerance=tolerance, keep_going=keep_going)
+        report.classname = classname_of(log.metadata)  # the CLI's reports need no reopening
+        return report
 
 
 def _replay(log: EpisodeLog, path: Path, rb: Rebuilt, agent: Agent, standin: WhatIfVlm,
