@@ -623,8 +623,14 @@ class Metadata:
         for f in _record_fields(Metadata):
             if f.name not in decoded or f.name not in Metadata.JSON_FIELDS:
                 continue
+            rule, value = f.metadata["rule"], decoded[f.name]
             try:
-                f.metadata["rule"].check(decoded[f.name], f.name)
+                if rule.ok(value):  # the fast path; the raising check words what is wrong
+                    continue
+            except RecursionError:
+                pass
+            try:
+                rule.check(value, f.name)
             except r.Bad as exc:
                 out.append(f"metadata {exc}")
         if isinstance(decoded.get("config"), dict):

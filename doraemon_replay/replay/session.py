@@ -173,7 +173,8 @@ def _setup(log: EpisodeLog, overrides: Iterable[str]) -> Rebuilt:
     logged = log.logged_config
     if logged is None:
         raise InputError(f"{log.path}: the log holds no agent config, so there is no agent to replay")
-    config = apply_overrides(logged, overrides)
+    overrides = list(overrides)
+    config = apply_overrides(logged, overrides) if overrides else logged  # none: as logged
     task = log.task or Task("")
     seed = log.seeds.episode_seed or 0
     model = log.vlm_model or ""

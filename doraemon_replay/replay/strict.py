@@ -134,11 +134,16 @@ def _replay(log: EpisodeLog, path: Path, rb: Rebuilt, agent: Agent, standin: Wha
         diff = None if logged == replayed else first_difference(logged, replayed,
                                                                 tolerance=tolerance)
         if diff is None:
-            tree = json.loads(json.dumps(decision.rebuild)) if decision.rebuild else None
+            tree = decision.rebuild or None
             logged_tree = logged_tree_of(obs.step, tree)
+            # Equal as Python values is equal as JSON values (a JSON-able tree's numbers and
+            # strings compare alike in both), so only a tree that differs is put through
+            # JSON, where its tuples become lists as in the logged one, and compared again.
             if logged_tree != tree:
-                diff = first_difference({"rebuild": logged_tree}, {"rebuild": tree},
-                                        tolerance=tolerance)
+                tree = json.loads(json.dumps(tree)) if tree is not None else None
+                if logged_tree != tree:
+                    diff = first_difference({"rebuild": logged_tree}, {"rebuild": tree},
+                                            tolerance=tolerance)
         if diff is None and not misses:
             report.matched += 1
             report.per_step.append({"step": obs.step, "ok": True})
