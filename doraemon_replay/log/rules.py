@@ -284,9 +284,7 @@ class Obj(Rule):
         self.required, self.optional = dict(required or {}), dict(optional or {})
         self.title, self.description = title, description
         self.descriptions = dict(descriptions or {})
-        # The fast path's tables: a known key's predicate, and the keys that must be there.
-        self._oks = {k: r.ok for k, r in (self.optional | self.required).items()}
-        self._needed = frozenset(self.required)
+        self._fast: Any = None  # the fast path, compiled on first use (:func:`_compile_obj`)
 
     def check(self, v: Any, where: str) -> None:
         if not isinstance(v, dict):
@@ -303,14 +301,10 @@ class Obj(Rule):
                 finite_everywhere(value, join(where, key))
 
     def ok(self, v: Any) -> bool:
-        if not isinstance(v, dict) or not self._needed <= v.keys():
-            return False
-        oks = self._oks
-        for key, value in v.items():
-            rule_ok = oks.get(key)
-            if not (finite_ok(value) if rule_ok is None else rule_ok(value)):
-                return False
-        return True
+        if self._fast is None:
+            self._fast = _compile_obj(self)
+        result: bool = self._fast(v)
+        return result
 
     def schema(self) -> dict[str, Any]:
         props = {}
@@ -350,6 +344,82 @@ class Tagged(Rule):
         out["allOf"] = [{"if": {"properties": {self.tag: {"const": value}}},
                          "then": case.schema()} for value, case in sorted(self.cases.items())]
         return out
+
+
+# -- the fast path, compiled --------------------------------------------------------------------
+# An object's fast path is one generated function that tests each known key inline (a
+# number's type and bounds, a string's type, ...) instead of a predicate call per value:
+# reading a log checks thousands of values a step. Each inline test is at least as strict
+# as the rule's check (JSON gives exact types: a value of another type answers False and
+# the caller runs the raising check, which decides), so it never accepts what check rejects.
+
+
+def _inline(rule: Rule, x: str, names: dict[str, Any]) -> str:
+    """A Python expression, true only when the value named ``x`` passes ``rule``."""
+    if type(rule) is Nullable:
+        return f"({x} is None or {_inline(rule.inner, x, names)})"
+    if type(rule) is Number and rule.finite_bounds:
+        return (f"((type({x}) is float or type({x}) is int) and "
+                f"{float(rule.lo)!r} <= {x} <= {float(rule.hi)!r})")
+    if type(rule) is Integer:
+        return f"(type({x}) is int and {int(rule.lo)} <= {x} <= {int(rule.hi)})"
+    if type(rule) is Boolean:
+        return f"({x} is True or {x} is False)"
+    if type(rule) is String:
+        return f"(type({x}) is str)"
+    if type(rule) is OneOf:
+        name = f"_s{len(names)}"
+        names[name] = frozenset(rule.values)
+        return f"(type({x}) is str and {x} in {name})"
+    if type(rule) is Anything:
+        return f"_finite({x})"
+    if type(rule) is Array:
+        item = f"_f{len(names)}"
+        names[item] = _predicate(rule.item)
+        size = f"len({x}) <= {rule.max_length}"
+        if rule.length is not None:
+            size += f" and len({x}) == {rule.length}"
+        return f"(type({x}) is list and {size} and all(map({item}, {x})))"
+    name = f"_f{len(names)}"
+    names[name] = rule.ok  # an object (its own compiled path), a tagged one, base64, ...
+    return f"{name}({x})"
+
+
+_INLINED = (Nullable, Number, Integer, Boolean, String, OneOf, Anything, Array)
+
+
+def _predicate(rule: Rule) -> Any:
+    """``rule``'s fast predicate: its inline test as a function, else its ``ok``."""
+    if type(rule) not in _INLINED:
+        return rule.ok
+    names: dict[str, Any] = {"_finite": finite_ok}
+    return eval(f"lambda y: {_inline(rule, 'y', names)}", names)
+
+
+def _compile_obj(rule: Obj) -> Any:
+    """The generated fast path of ``rule`` (see above): the required keys tested inline,
+    then each other key present through its rule's fused predicate."""
+    names: dict[str, Any] = {"_finite": finite_ok, "_missing": _MISSING,
+                             "_required": frozenset(rule.required),
+                             "_preds": {k: _predicate(r) for k, r in rule.optional.items()
+                                        if k not in rule.required}}
+    lines = ["def ok(v):", "    if type(v) is not dict:", "        return False"]
+    for i, (key, r) in enumerate(rule.required.items()):
+        x = f"x{i}"
+        lines += [f"    {x} = v.get({key!r}, _missing)",
+                  f"    if {x} is _missing or not {_inline(r, x, names)}:",
+                  "            return False"]
+    # Every other key: its rule's predicate; a key no field names: its numbers finite.
+    lines += [f"    if len(v) == {len(rule.required)}:", "        return True",
+              "    get = _preds.get", "    for k, x in v.items():", "        p = get(k)",
+              "        if p is None:", "            if k not in _required and not _finite(x):",
+              "                return False", "        elif not p(x):", "            return False",
+              "    return True"]
+    exec("\n".join(lines), names)  # our own source, generated from our own rules
+    return names["ok"]
+
+
+_MISSING = object()
 
 
 # -- shared shapes ------------------------------------------------------------------------------
