@@ -10,7 +10,9 @@ other tools' MCAP files (ROS 2 bags) become :class:`NotOurLog`.
 
 from __future__ import annotations
 
+import io
 import json
+import os
 import struct
 import zlib
 from collections.abc import Iterable, Iterator
@@ -288,27 +290,22 @@ class EpisodeLog:
         ids = None if topics is None else {cid for cid, ch in summary.channels.items()
                                            if ch.topic in topics}
 
-        def chunks() -> Iterator[Chunk | BaseException]:
+        fd = self._fh.fileno()
+        size = os.fstat(fd).st_size
+
+        def offsets() -> Iterator[int]:
             for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
                 if ids is not None and index.message_index_offsets \
                         and not ids.intersection(index.message_index_offsets):
                     continue  # no message of these topics in this chunk
-                try:
-                    self._fh.seek(index.chunk_start_offset + 1 + 8)  # past opcode and length
-                    yield Chunk.read(ReadDataStream(self._fh))
-                except READ_ERRORS as exc:  # raised in its place, after the chunks before it
-                    yield exc
-                    return
+                yield index.chunk_start_offset
 
-        def messages_of(chunk: Chunk | BaseException) -> list[McapMessage] | BaseException:
-            return chunk if isinstance(chunk, BaseException) else chunk_messages(chunk, ids)
-
-        # The file is read here, in order; the next chunk is decompressed, CRC-checked and
-        # parsed on a reader thread (zstd and crc32 release the GIL) while this one's
-        # messages are handed on.
-        for out in prefetch(messages_of, chunks(), ahead=2, threads=1, name="doraemon-read"):
-            if isinstance(out, BaseException):
-                raise out
+        # Each chunk is read (positioned reads: no shared file position), decompressed,
+        # CRC-checked and parsed on a reader thread (reading, zstd and crc32 release the
+        # GIL), the next one while this one's messages are handed on; an error is raised
+        # in its place, after the messages of the chunks before it.
+        for out in prefetch(lambda offset: chunk_messages(read_chunk(fd, offset, size), ids),
+                            offsets(), ahead=2, threads=1, name="doraemon-read"):
             for record in out:
                 channel = summary.channels[record.channel_id]
                 yield summary.schemas.get(channel.schema_id), channel, record
@@ -369,6 +366,18 @@ class EpisodeLog:
 
 _RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def read_chunk(fd: int, offset: int, size: int) -> Chunk:
+    """The chunk record at ``offset`` of the open file ``fd`` (``size`` bytes long), as
+    ``Chunk.read`` reads it past its opcode and length; safe on any thread."""
+    head = os.pread(fd, _RECORD_HEAD.size, offset) if offset < size else b""
+    if len(head) < _RECORD_HEAD.size:
+        raise EndOfFile()
+    _, length = _RECORD_HEAD.unpack(head)
+    start = offset + _RECORD_HEAD.size
+    body = os.pread(fd, max(0, min(length, size - start)), start)  # a damaged length: the rest
+    return Chunk.read(ReadDataStream(io.BytesIO(body)))
 
 
 def chunk_messages(chunk: Chunk, ids: set[int] | None) -> list[McapMessage]:
