@@ -377,7 +377,8 @@ def read_chunk(fd: int, offset: int, size: int) -> Chunk:
     _, length = _RECORD_HEAD.unpack(head)
     start = offset + _RECORD_HEAD.size
     body = os.pread(fd, max(0, min(length, size - start)), start)  # a damaged length: the rest
-    return Chunk.read(ReadDataStream(io.BytesIO(body)))
+    chunk: Chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
+    return chunk
 
 
 def chunk_messages(chunk: Chunk, ids: set[int] | None) -> list[McapMessage]:
