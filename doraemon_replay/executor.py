@@ -205,7 +205,9 @@ def prefetch(fn: Callable[[T], R], items: Iterator[T] | Sequence[T], *, ahead: i
     try:
         for item in items:
             queue.append(pool.submit(fn, item))
-            if len(queue) >= ahead:
+            # The first result goes on as soon as it is ready, not once ``ahead`` items are
+            # in flight: a short log's first step does not wait for its fourth frame.
+            while queue and (len(queue) >= ahead or queue[0].done()):
                 yield queue.popleft().result()
         while queue:
             yield queue.popleft().result()
