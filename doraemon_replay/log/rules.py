@@ -347,9 +347,10 @@ class Tagged(Rule):
 
 
 # -- the fast path, compiled --------------------------------------------------------------------
-# An object's fast path is one generated function that tests each known key inline (a
-# number's type and bounds, a string's type, ...) instead of a predicate call per value:
-# reading a log checks thousands of values a step. Each inline test is at least as strict
+# An object's fast path is one generated function: its required keys tested inline (a
+# number's type and bounds, a string's type, ...), every other key through one fused
+# predicate of its rule, where the plain path made a call per rule layer per value: reading
+# a log checks thousands of values a step. Each inline test is at least as strict
 # as the rule's check (JSON gives exact types: a value of another type answers False and
 # the caller runs the raising check, which decides), so it never accepts what check rejects.
 
@@ -360,7 +361,7 @@ def _inline(rule: Rule, x: str, names: dict[str, Any]) -> str:
         return f"({x} is None or {_inline(rule.inner, x, names)})"
     if type(rule) is Number and rule.finite_bounds:
         return (f"((type({x}) is float or type({x}) is int) and "
-                f"{float(rule.lo)!r} <= {x} <= {float(rule.hi)!r})")
+                f"{rule.lo!r} <= {x} <= {rule.hi!r})")  # the bounds exactly as given
     if type(rule) is Integer:
         return f"(type({x}) is int and {int(rule.lo)} <= {x} <= {int(rule.hi)})"
     if type(rule) is Boolean:
@@ -408,7 +409,7 @@ def _compile_obj(rule: Obj) -> Any:
         x = f"x{i}"
         lines += [f"    {x} = v.get({key!r}, _missing)",
                   f"    if {x} is _missing or not {_inline(r, x, names)}:",
-                  "            return False"]
+                  "        return False"]
     # Every other key: its rule's predicate; a key no field names: its numbers finite.
     lines += [f"    if len(v) == {len(rule.required)}:", "        return True",
               "    get = _preds.get", "    for k, x in v.items():", "        p = get(k)",
