@@ -10,13 +10,15 @@ other tools' MCAP files (ROS 2 bags) become :class:`NotOurLog`.
 
 from __future__ import annotations
 
+import io
 import json
+import os
 import struct
 import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar, cast
 
 import cv2
 import numpy as np
@@ -62,6 +64,7 @@ if TYPE_CHECKING:
     from doraemon_replay.world.spec import HouseSpec
 
 MAGIC = b"\x89MCAP0\r\n"
+_UNBUILT = object()
 R = TypeVar("R", bound=Record)
 READ_ERRORS: tuple[type[BaseException], ...] = (McapError, struct.error, EOFError, ValueError,
                                                 KeyError, IndexError, OSError)
@@ -146,9 +149,11 @@ class EpisodeLog:
         self.metadata: dict[str, Any] = Metadata.decode(raw)
         self.meta = Metadata.from_json(self.metadata)
         self._schemas = {sid: s.name for sid, s in summary.schemas.items()}
+        # The recorded agent config, built once (the metadata check builds it), on first use.
+        self._logged_config: Config | object | None = _UNBUILT
         if validate:
             try:
-                check_metadata(self.path, self.metadata)
+                self._logged_config = check_metadata(self.path, self.metadata)
             except BaseException:
                 self._fh.close()
                 raise
@@ -175,12 +180,15 @@ class EpisodeLog:
     def config(self) -> Config:
         """The agent config the log was recorded with (the default config when it holds none,
         as a robot bag's import)"""
-        return self.meta.config_or_default()
+        return self.logged_config or self.meta.config_or_default()
 
     @property
     def logged_config(self) -> Config | None:
-        """The recorded agent config, or None when the log holds none."""
-        return self.meta.logged_config()
+        """The recorded agent config, or None when the log holds none (built once: a
+        config is frozen)."""
+        if self._logged_config is _UNBUILT:
+            self._logged_config = self.meta.logged_config()
+        return cast("Config | None", self._logged_config)
 
     @property
     def task(self) -> Task | None:
@@ -277,15 +285,28 @@ class EpisodeLog:
         if not summary.chunk_indexes:
             yield from self._reader.iter_messages(topics=topics, log_time_order=False)
             return
+        from doraemon_replay.executor import prefetch
+
         ids = None if topics is None else {cid for cid, ch in summary.channels.items()
                                            if ch.topic in topics}
-        for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-            if ids is not None and index.message_index_offsets \
-                    and not ids.intersection(index.message_index_offsets):
-                continue  # no message of these topics in this chunk
-            self._fh.seek(index.chunk_start_offset + 1 + 8)  # past the opcode and length
-            chunk = Chunk.read(ReadDataStream(self._fh))
-            for record in chunk_messages(chunk, ids):
+
+        fd = self._fh.fileno()
+        size = os.fstat(fd).st_size
+
+        def offsets() -> Iterator[int]:
+            for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+                if ids is not None and index.message_index_offsets \
+                        and not ids.intersection(index.message_index_offsets):
+                    continue  # no message of these topics in this chunk
+                yield index.chunk_start_offset
+
+        # Each chunk is read (positioned reads: no shared file position), decompressed,
+        # CRC-checked and parsed on a reader thread (reading, zstd and crc32 release the
+        # GIL), the next one while this one's messages are handed on; an error is raised
+        # in its place, after the messages of the chunks before it.
+        for out in prefetch(lambda offset: chunk_messages(read_chunk(fd, offset, size), ids),
+                            offsets(), ahead=2, threads=1, name="doraemon-read"):
+            for record in out:
                 channel = summary.channels[record.channel_id]
                 yield summary.schemas.get(channel.schema_id), channel, record
 
@@ -325,22 +346,39 @@ class EpisodeLog:
         """
         from doraemon_replay.executor import prefetch
 
-        def bundles() -> Iterator[tuple[dict[str, Any], dict[str, Any]]]:
-            topics = [RGB, DEPTH, CALIBRATION, STEP] + ([SEGMENTATION] if segmentation else [])
-            pending: dict[str, Any] = {}
-            for m in self.messages(topics):
-                if m.topic != STEP:
-                    pending[m.topic] = m.data
-                    continue
-                if RGB in pending and DEPTH in pending:
-                    yield m.data, pending
-                pending = {}
+        yield from prefetch(lambda b: (b[0], observation_from(*b)),
+                            self.bundles(segmentation=segmentation))
 
-        yield from prefetch(lambda b: (b[0], observation_from(*b)), bundles())
+    def bundles(self, *, segmentation: bool = True
+                ) -> Iterator[tuple[dict[str, Any], dict[str, Any]]]:
+        """What :meth:`frames` decodes: each step record with its image messages, not yet
+        decoded (``observation_from(step, images)`` decodes them)."""
+        topics = [RGB, DEPTH, CALIBRATION, STEP] + ([SEGMENTATION] if segmentation else [])
+        pending: dict[str, Any] = {}
+        for m in self.messages(topics):
+            if m.topic != STEP:
+                pending[m.topic] = m.data
+                continue
+            if RGB in pending and DEPTH in pending:
+                yield m.data, pending
+            pending = {}
 
 
 _RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def read_chunk(fd: int, offset: int, size: int) -> Chunk:
+    """The chunk record at ``offset`` of the open file ``fd`` (``size`` bytes long), as
+    ``Chunk.read`` reads it past its opcode and length; safe on any thread."""
+    head = os.pread(fd, _RECORD_HEAD.size, offset) if offset < size else b""
+    if len(head) < _RECORD_HEAD.size:
+        raise EndOfFile()
+    _, length = _RECORD_HEAD.unpack(head)
+    start = offset + _RECORD_HEAD.size
+    body = os.pread(fd, max(0, min(length, size - start)), start)  # a damaged length: the rest
+    chunk: Chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
+    return chunk
 
 
 def chunk_messages(chunk: Chunk, ids: set[int] | None) -> list[McapMessage]:
@@ -411,7 +449,14 @@ def decode_png(data: bytes, *, rgb: bool) -> np.ndarray:
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise BadImage("an image does not decode" + DAMAGED)
-    return np.ascontiguousarray(img[..., ::-1]) if rgb else img
+    if not rgb:
+        return img
+    if img.ndim == 3 and img.shape[2] == 3:
+        # The same channel swap as the reversed view below, done by OpenCV in one pass
+        # (the view's copy cost as much as the PNG decode itself).
+        out: np.ndarray = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        return out
+    return np.ascontiguousarray(img[..., ::-1])
 
 
 RAW_DTYPES: dict[str, tuple[str, int]] = {  # encoding -> (little-endian dtype, channels)

@@ -17,12 +17,14 @@ from typing import Any
 from doraemon_replay.agent.core import Agent
 from doraemon_replay.errors import InputError
 from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.replay.ci_output import classname_of
 from doraemon_replay.replay.compare import first_difference, prompt_difference
 from doraemon_replay.replay.session import (
     Rebuilt,
     StreamedReplay,
     WhatIfVlm,
     one_blas_thread,
+    prehashed_frames,
     rebuild,
     replay_agent,
 )
@@ -61,6 +63,7 @@ class ReplayReport:
     first: Divergence | None = None
     per_step: list[dict[str, Any]] = field(default_factory=list)
     tolerance: float = 0.0
+    classname: str = ""  # the CI reports' test class (ci_output.classname_of), not in to_dict
 
     @property
     def ok(self) -> bool:
@@ -98,13 +101,15 @@ def replay_log(path: str | Path, *, overrides: Iterable[str] = (), tolerance: fl
         agent, standin = stream.agent()
         report = _replay(log, path, stream.rb, agent, standin, stream.frames(), stream.tree,
                          tolerance=tolerance, keep_going=keep_going)
-        if stream.consistent():
-            return report
-        rb = rebuild(log, overrides)
-        agent, standin = replay_agent(rb)
-        return _replay(log, path, rb, agent, standin, log.frames(segmentation=False),
-                       lambda step, _tree: rb.rebuilds.get(step),
-                       tolerance=tolerance, keep_going=keep_going)
+        if not stream.consistent():
+            rb = rebuild(log, overrides)
+            agent, standin = replay_agent(rb)
+            report = _replay(log, path, rb, agent, standin,
+                             prehashed_frames(log.bundles(segmentation=False)),
+                             lambda step, _tree: rb.rebuilds.get(step),
+                             tolerance=tolerance, keep_going=keep_going)
+        report.classname = classname_of(log.metadata)  # the CLI's reports need no reopening
+        return report
 
 
 def _replay(log: EpisodeLog, path: Path, rb: Rebuilt, agent: Agent, standin: WhatIfVlm,
@@ -129,11 +134,16 @@ def _replay(log: EpisodeLog, path: Path, rb: Rebuilt, agent: Agent, standin: Wha
         diff = None if logged == replayed else first_difference(logged, replayed,
                                                                 tolerance=tolerance)
         if diff is None:
-            tree = json.loads(json.dumps(decision.rebuild)) if decision.rebuild else None
+            tree = decision.rebuild or None
             logged_tree = logged_tree_of(obs.step, tree)
+            # Equal as Python values is equal as JSON values (a JSON-able tree's numbers and
+            # strings compare alike in both), so only a tree that differs is put through
+            # JSON, where its tuples become lists as in the logged one, and compared again.
             if logged_tree != tree:
-                diff = first_difference({"rebuild": logged_tree}, {"rebuild": tree},
-                                        tolerance=tolerance)
+                tree = json.loads(json.dumps(tree)) if tree is not None else None
+                if logged_tree != tree:
+                    diff = first_difference({"rebuild": logged_tree}, {"rebuild": tree},
+                                            tolerance=tolerance)
         if diff is None and not misses:
             report.matched += 1
             report.per_step.append({"step": obs.step, "ok": True})
