@@ -36,6 +36,24 @@ def mm_to_depth(mm: np.ndarray) -> np.ndarray:
     return (np.asarray(mm, dtype=np.float32) / np.float32(DEPTH_SCALE_MM)).astype(np.float32)
 
 
+# ``Observation.extras`` key of an as_logged frame: (its depth array, those pixels in mm).
+DEPTH_MM = "depth_mm"
+
+
 def as_logged(obs: Observation) -> Observation:
-    """The observation with depth quantised exactly as the log stores it."""
-    return dataclasses.replace(obs, depth=mm_to_depth(depth_to_mm(obs.depth)))
+    """The observation with depth quantised exactly as the log stores it; its millimetres
+    ride along in ``extras`` so the log writer need not quantise the frame a second time."""
+    mm = depth_to_mm(obs.depth)
+    depth = mm_to_depth(mm)
+    return dataclasses.replace(obs, depth=depth, extras={**obs.extras, DEPTH_MM: (depth, mm)})
+
+
+def logged_mm(obs: Observation) -> np.ndarray:
+    """``depth_to_mm(obs.depth)``: the millimetres :func:`as_logged` kept when ``obs.depth``
+    is still the very array it made (every ``k`` in 0..65535 survives
+    ``depth_to_mm(mm_to_depth(k))`` unchanged, so the two are the same pixels)."""
+    kept = obs.extras.get(DEPTH_MM)
+    if isinstance(kept, tuple) and len(kept) == 2 and kept[0] is obs.depth:
+        mm: np.ndarray = kept[1]
+        return mm
+    return depth_to_mm(obs.depth)

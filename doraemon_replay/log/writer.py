@@ -46,7 +46,7 @@ from doraemon_replay.outputs import (
     partial_path,
     publish,
 )
-from doraemon_replay.quantize import depth_to_mm
+from doraemon_replay.quantize import logged_mm
 from doraemon_replay.types import CameraIntrinsics, Observation, Pose
 from doraemon_replay.world.parts import Part
 
@@ -244,7 +244,7 @@ class LogWriter:
             obs: Observation = item[1]
             t = obs.t_ns
             self._add(RGB, t, fx.image(t, encode_png(obs.rgb, rgb=True)).SerializeToString())
-            self._add(DEPTH, t, fx.raw_image(t, depth_to_mm(obs.depth)).SerializeToString())
+            self._add(DEPTH, t, fx.raw_image(t, logged_mm(obs)).SerializeToString())
             if obs.segmentation is not None:
                 seg = np.clip(obs.segmentation, 0, 65535).astype(np.uint16)
                 self._add(SEGMENTATION, t, fx.raw_image(t, seg).SerializeToString())
