@@ -64,8 +64,26 @@ def _extra() -> Any:
     return field(default_factory=dict, metadata={"extra": True}, compare=True)
 
 
-def _record_fields(cls: type[Any]) -> list[dataclasses.Field[Any]]:
-    return [f for f in dataclasses.fields(cls) if not f.metadata.get("extra")]
+# Per class, computed once: a recorder converts a few records every step.
+_FIELDS: dict[type[Any], tuple[dataclasses.Field[Any], ...]] = {}
+_NAMES: dict[type[Any], tuple[frozenset[str], tuple[str, ...]]] = {}
+
+
+def _record_fields(cls: type[Any]) -> tuple[dataclasses.Field[Any], ...]:
+    fs = _FIELDS.get(cls)
+    if fs is None:
+        fs = _FIELDS[cls] = tuple(f for f in dataclasses.fields(cls) if not f.metadata.get("extra"))
+    return fs
+
+
+def _field_names(cls: type[Any]) -> tuple[frozenset[str], tuple[str, ...]]:
+    """The record's field names and, in order, those that are required."""
+    names = _NAMES.get(cls)
+    if names is None:
+        fs = _record_fields(cls)
+        names = _NAMES[cls] = (frozenset(f.name for f in fs),
+                               tuple(f.name for f in fs if _required(f)))
+    return names
 
 
 def _required(f: dataclasses.Field[Any]) -> bool:
@@ -119,8 +137,8 @@ class Record:
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Self:
-        known = {f.name for f in _record_fields(cls)}
-        missing = [f.name for f in _record_fields(cls) if _required(f) and f.name not in data]
+        known, required = _field_names(cls)
+        missing = [name for name in required if name not in data]
         if missing:
             raise ValueError(f"a {cls.TITLE} record lacks {', '.join(missing)}")
         kwargs: JSON = {k: v for k, v in data.items() if k in known}
