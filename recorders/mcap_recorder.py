@@ -10,8 +10,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from doraemon_replay.config import Config
 from doraemon_replay.log.records import (
     EpisodeRecord,
@@ -22,7 +20,7 @@ from doraemon_replay.log.records import (
     step_record,
     write_decision,
 )
-from doraemon_replay.log.writer import LogWriter
+from doraemon_replay.log.writer import LogWriter, visible_ids
 from doraemon_replay.sim.build import CompiledHouse
 from doraemon_replay.types import CameraIntrinsics, Observation
 from doraemon_replay.world.episodes import Episode
@@ -67,20 +65,19 @@ def preset_or_none(name: str) -> Config | None:
 
 def visible_objects(obs: Observation, min_pixels: int) -> list[int] | None:
     """Object ids covering at least ``min_pixels`` of the frame's segmentation (None without)."""
-    if obs.segmentation is None:
-        return None
-    ids, counts = np.unique(obs.segmentation, return_counts=True)
-    return [int(i) for i, c in zip(ids, counts, strict=True) if i != 0 and c >= min_pixels]
+    return None if obs.segmentation is None else visible_ids(obs.segmentation, min_pixels)
 
 
-def step_payload(record: RunStep, *, min_pixels: int = 50,
-                 subgoal: int | None = None) -> StepRecord:
-    """The ``/doraemon/step`` record of one simulated step."""
+def step_payload(record: RunStep, *, min_pixels: int = 50, subgoal: int | None = None,
+                 visible: bool = True) -> StepRecord:
+    """The ``/doraemon/step`` record of one simulated step (``visible`` False: without its
+    ``visible_objects``, which :meth:`LogWriter.step` fills on the writer thread)."""
     obs, info = record.observation, record.info
     return step_record(step=obs.step, t_ns=obs.t_ns, pose=obs.pose, decision=record.decision,
                        pose_after=info["pose_after"], moved=info["moved"],
                        collided=info["collided"], t_world_camera=obs.t_world_camera,
-                       visible_objects=visible_objects(obs, min_pixels), subgoal=subgoal)
+                       visible_objects=visible_objects(obs, min_pixels) if visible else None,
+                       subgoal=subgoal)
 
 
 def end_time(result: EpisodeResult, t_ns: int) -> int:
@@ -158,8 +155,9 @@ class McapRecorder(EpisodeObserver):
         assert self.writer is not None
         w, t, d = self.writer, record.observation.t_ns, record.decision
         write_decision(w, t, d)
-        w.record(t, step_payload(record, min_pixels=self.config.success.min_visible_pixels,
-                                 subgoal=self.subgoal))
+        min_pixels = self.config.success.min_visible_pixels
+        w.step(t, step_payload(record, min_pixels=min_pixels, subgoal=self.subgoal, visible=False),
+               segmentation=record.observation.segmentation, min_pixels=min_pixels)
         if self.timing:
             w.record(t, TimingRecord(step=d.step))
         w.end_step()

@@ -80,6 +80,13 @@ def _bgr(image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(image[..., ::-1])
 
 
+def visible_ids(segmentation: np.ndarray, min_pixels: int) -> list[int]:
+    """Object ids covering at least ``min_pixels`` of a segmentation frame (0, no object, left
+    out), ascending: a step record's ``visible_objects``."""
+    ids, counts = np.unique(segmentation, return_counts=True)
+    return [int(i) for i, c in zip(ids, counts, strict=True) if i != 0 and c >= min_pixels]
+
+
 def dumps(payload: dict[str, Any]) -> bytes:
     """Our JSON: sorted keys, shortest round-trip floats, no NaN or infinity."""
     return json.dumps(payload, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
@@ -174,6 +181,15 @@ class LogWriter:
         """Queue one of our records on its topic."""
         self._put(("json", record.TOPIC, t_ns, record.to_json()))
 
+    def step(self, t_ns: int, record: Record, *, segmentation: np.ndarray | None = None,
+             min_pixels: int = 50) -> None:
+        """Queue a step record; with ``segmentation``, the writer thread fills its
+        ``visible_objects`` (:func:`visible_ids`) off the caller's loop."""
+        if segmentation is None:
+            self.record(t_ns, record)
+        else:
+            self._put(("visible", record.TOPIC, t_ns, record.to_json(), segmentation, min_pixels))
+
     def end_step(self) -> None:
         """Finish the chunk and flush: everything queued so far becomes recoverable."""
         self._put(("flush",))
@@ -266,6 +282,10 @@ class LogWriter:
             self._add(topic, t, msg.SerializeToString())
         elif kind == "json":
             _, topic, t, payload = item
+            self._add(topic, t, dumps(payload))
+        elif kind == "visible":
+            _, topic, t, payload, seg, min_pixels = item
+            payload["visible_objects"] = visible_ids(seg, min_pixels)
             self._add(topic, t, dumps(payload))
         elif kind == "flush":
             self._mcap.flush()  # type: ignore[no-untyped-call]
