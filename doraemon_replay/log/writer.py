@@ -3,7 +3,9 @@
 All MCAP writes happen on one writer thread fed through an ordered queue, so
 the bytes are the same on every run however the threads are scheduled, and
 the caller's loop never waits for PNG encoding (RGB) or compression (depth and
-segmentation are raw 16UC1 images that the chunk's zstd compresses). Each
+segmentation are raw 16UC1 images that the chunk's zstd compresses). Small
+records are handed over in one batch with the next frame or ``end_step`` (one
+wake-up of the writer thread instead of one per record), in the order queued. Each
 ``end_step`` finishes the chunk in progress and flushes the file, so a
 recorder killed at any moment leaves every completed step recoverable.
 """
@@ -147,7 +149,8 @@ class LogWriter:
             self._channels[topic] = self._mcap.register_channel(topic, "json", sid)
         # Metadata and channels are on disk before the first step.
         self._mcap.flush()  # type: ignore[no-untyped-call]
-        self._queue: queue.Queue[Any] = queue.Queue(maxsize=16)
+        self._queue: queue.Queue[Any] = queue.Queue(maxsize=16)  # batches of items
+        self._pending: list[tuple[Any, ...]] = []  # items not yet handed to the writer thread
         self._error: BaseException | None = None
         self._closed = False
         self._thread = threading.Thread(target=self._work, name="doraemon-log-writer", daemon=True)
@@ -156,13 +159,13 @@ class LogWriter:
     # -- the caller's side ----------------------------------------------------------------
     def frame(self, obs: Observation) -> None:
         """Queue one observation: images, calibration, transforms and pose at ``obs.t_ns``."""
-        self._put(("frame", obs))
+        self._put(("frame", obs), now=True)  # encoded while the caller's agent thinks
 
     def robot_frame(self, t_ns: int, pose: Pose, *, rgb: np.ndarray | None = None,
                     depth_mm: np.ndarray | None = None, intrinsics: CameraIntrinsics | None = None,
                     t_world_camera: np.ndarray | None = None) -> None:
         """Queue whatever a robot step has: the pose always, images and calibration if present."""
-        self._put(("robot", t_ns, pose, rgb, depth_mm, intrinsics, t_world_camera))
+        self._put(("robot", t_ns, pose, rgb, depth_mm, intrinsics, t_world_camera), now=True)
 
     def scene(self, t_ns: int, parts: list[Part], highlight: set[int]) -> None:
         self._put(("proto", SCENE, t_ns, fx.scene(t_ns, parts, highlight)))
@@ -192,13 +195,14 @@ class LogWriter:
 
     def end_step(self) -> None:
         """Finish the chunk and flush: everything queued so far becomes recoverable."""
-        self._put(("flush",))
+        self._put(("flush",), now=True)
 
     def close(self) -> None:
         """Write the summary and indexes and close the file (idempotent)."""
         if self._closed:
             return
         self._closed = True
+        self._hand_over()
         self._queue.put(_STOP)
         self._thread.join()
         try:
@@ -218,6 +222,7 @@ class LogWriter:
         """Stop writing without a summary (the file stays as a crash would leave it)."""
         if not self._closed:
             self._closed = True
+            self._hand_over()
             self._queue.put(_STOP)
             self._thread.join()
             self._fh.close()
@@ -228,25 +233,33 @@ class LogWriter:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _put(self, item: tuple[Any, ...]) -> None:
+    def _put(self, item: tuple[Any, ...], *, now: bool = False) -> None:
         if self._error is not None:
             raise _surfaced(self.partial, self._error)
         if self._closed:
             raise RuntimeError(f"{self.path}: the log is closed")
-        self._queue.put(item)
+        self._pending.append(item)
+        if now:
+            self._hand_over()
+
+    def _hand_over(self) -> None:
+        if self._pending:
+            batch, self._pending = self._pending, []
+            self._queue.put(batch)
 
     # -- the writer thread ----------------------------------------------------------------
     def _work(self) -> None:
         while True:
-            item = self._queue.get()
-            if item is _STOP:
+            batch = self._queue.get()
+            if batch is _STOP:
                 return
-            if self._error is not None:
-                continue
-            try:
-                self._handle(item)
-            except BaseException as exc:  # surfaced to the caller on its next call
-                self._error = exc
+            for item in batch:
+                if self._error is not None:
+                    break
+                try:
+                    self._handle(item)
+                except BaseException as exc:  # surfaced to the caller on its next call
+                    self._error = exc
 
     def _add(self, topic: str, t_ns: int, data: bytes) -> None:
         seq = self._sequence.get(topic, 0)
