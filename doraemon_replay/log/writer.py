@@ -3,7 +3,9 @@
 All MCAP writes happen on one writer thread fed through an ordered queue, so
 the bytes are the same on every run however the threads are scheduled, and
 the caller's loop never waits for PNG encoding (RGB) or compression (depth and
-segmentation are raw 16UC1 images that the chunk's zstd compresses). Each
+segmentation are raw 16UC1 images that the chunk's zstd compresses). Small
+records are handed over in one batch with the next frame or ``end_step`` (one
+wake-up of the writer thread instead of one per record), in the order queued. Each
 ``end_step`` finishes the chunk in progress and flushes the file, so a
 recorder killed at any moment leaves every completed step recoverable.
 """
@@ -46,7 +48,7 @@ from doraemon_replay.outputs import (
     partial_path,
     publish,
 )
-from doraemon_replay.quantize import depth_to_mm
+from doraemon_replay.quantize import logged_mm
 from doraemon_replay.types import CameraIntrinsics, Observation, Pose
 from doraemon_replay.world.parts import Part
 
@@ -64,11 +66,27 @@ PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL] + (
 
 
 def encode_png(image: np.ndarray, *, rgb: bool) -> bytes:
-    arr = np.ascontiguousarray(image[..., ::-1] if rgb else image)
+    arr = _bgr(image) if rgb else np.ascontiguousarray(image)
     ok, buf = cv2.imencode(".png", arr, PNG_PARAMS)
     if not ok:
         raise ValueError("PNG encoding failed")
     return buf.tobytes()
+
+
+def _bgr(image: np.ndarray) -> np.ndarray:
+    """The channels reversed, as OpenCV encodes them. For 8-bit RGB ``cvtColor`` gives the
+    same pixels as the reversed view copied out, in a twentieth of the time (a 640x360
+    frame: 0.05 ms against 0.7 to 1.3 ms)."""
+    if image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3:
+        return cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    return np.ascontiguousarray(image[..., ::-1])
+
+
+def visible_ids(segmentation: np.ndarray, min_pixels: int) -> list[int]:
+    """Object ids covering at least ``min_pixels`` of a segmentation frame (0, no object, left
+    out), ascending: a step record's ``visible_objects``."""
+    ids, counts = np.unique(segmentation, return_counts=True)
+    return [int(i) for i, c in zip(ids, counts, strict=True) if i != 0 and c >= min_pixels]
 
 
 def dumps(payload: dict[str, Any]) -> bytes:
@@ -131,7 +149,8 @@ class LogWriter:
             self._channels[topic] = self._mcap.register_channel(topic, "json", sid)
         # Metadata and channels are on disk before the first step.
         self._mcap.flush()  # type: ignore[no-untyped-call]
-        self._queue: queue.Queue[Any] = queue.Queue(maxsize=16)
+        self._queue: queue.Queue[Any] = queue.Queue(maxsize=16)  # batches of items
+        self._pending: list[tuple[Any, ...]] = []  # items not yet handed to the writer thread
         self._error: BaseException | None = None
         self._closed = False
         self._thread = threading.Thread(target=self._work, name="doraemon-log-writer", daemon=True)
@@ -140,13 +159,13 @@ class LogWriter:
     # -- the caller's side ----------------------------------------------------------------
     def frame(self, obs: Observation) -> None:
         """Queue one observation: images, calibration, transforms and pose at ``obs.t_ns``."""
-        self._put(("frame", obs))
+        self._put(("frame", obs), now=True)  # encoded while the caller's agent thinks
 
     def robot_frame(self, t_ns: int, pose: Pose, *, rgb: np.ndarray | None = None,
                     depth_mm: np.ndarray | None = None, intrinsics: CameraIntrinsics | None = None,
                     t_world_camera: np.ndarray | None = None) -> None:
         """Queue whatever a robot step has: the pose always, images and calibration if present."""
-        self._put(("robot", t_ns, pose, rgb, depth_mm, intrinsics, t_world_camera))
+        self._put(("robot", t_ns, pose, rgb, depth_mm, intrinsics, t_world_camera), now=True)
 
     def scene(self, t_ns: int, parts: list[Part], highlight: set[int]) -> None:
         self._put(("proto", SCENE, t_ns, fx.scene(t_ns, parts, highlight)))
@@ -165,15 +184,25 @@ class LogWriter:
         """Queue one of our records on its topic."""
         self._put(("json", record.TOPIC, t_ns, record.to_json()))
 
+    def step(self, t_ns: int, record: Record, *, segmentation: np.ndarray | None = None,
+             min_pixels: int = 50) -> None:
+        """Queue a step record; with ``segmentation``, the writer thread fills its
+        ``visible_objects`` (:func:`visible_ids`) off the caller's loop."""
+        if segmentation is None:
+            self.record(t_ns, record)
+        else:
+            self._put(("visible", record.TOPIC, t_ns, record.to_json(), segmentation, min_pixels))
+
     def end_step(self) -> None:
         """Finish the chunk and flush: everything queued so far becomes recoverable."""
-        self._put(("flush",))
+        self._put(("flush",), now=True)
 
     def close(self) -> None:
         """Write the summary and indexes and close the file (idempotent)."""
         if self._closed:
             return
         self._closed = True
+        self._hand_over()
         self._queue.put(_STOP)
         self._thread.join()
         try:
@@ -193,6 +222,7 @@ class LogWriter:
         """Stop writing without a summary (the file stays as a crash would leave it)."""
         if not self._closed:
             self._closed = True
+            self._hand_over()
             self._queue.put(_STOP)
             self._thread.join()
             self._fh.close()
@@ -203,25 +233,33 @@ class LogWriter:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _put(self, item: tuple[Any, ...]) -> None:
+    def _put(self, item: tuple[Any, ...], *, now: bool = False) -> None:
         if self._error is not None:
             raise _surfaced(self.partial, self._error)
         if self._closed:
             raise RuntimeError(f"{self.path}: the log is closed")
-        self._queue.put(item)
+        self._pending.append(item)
+        if now:
+            self._hand_over()
+
+    def _hand_over(self) -> None:
+        if self._pending:
+            batch, self._pending = self._pending, []
+            self._queue.put(batch)
 
     # -- the writer thread ----------------------------------------------------------------
     def _work(self) -> None:
         while True:
-            item = self._queue.get()
-            if item is _STOP:
+            batch = self._queue.get()
+            if batch is _STOP:
                 return
-            if self._error is not None:
-                continue
-            try:
-                self._handle(item)
-            except BaseException as exc:  # surfaced to the caller on its next call
-                self._error = exc
+            for item in batch:
+                if self._error is not None:
+                    break
+                try:
+                    self._handle(item)
+                except BaseException as exc:  # surfaced to the caller on its next call
+                    self._error = exc
 
     def _add(self, topic: str, t_ns: int, data: bytes) -> None:
         seq = self._sequence.get(topic, 0)
@@ -235,7 +273,7 @@ class LogWriter:
             obs: Observation = item[1]
             t = obs.t_ns
             self._add(RGB, t, fx.image(t, encode_png(obs.rgb, rgb=True)).SerializeToString())
-            self._add(DEPTH, t, fx.raw_image(t, depth_to_mm(obs.depth)).SerializeToString())
+            self._add(DEPTH, t, fx.raw_image(t, logged_mm(obs)).SerializeToString())
             if obs.segmentation is not None:
                 seg = np.clip(obs.segmentation, 0, 65535).astype(np.uint16)
                 self._add(SEGMENTATION, t, fx.raw_image(t, seg).SerializeToString())
@@ -257,6 +295,10 @@ class LogWriter:
             self._add(topic, t, msg.SerializeToString())
         elif kind == "json":
             _, topic, t, payload = item
+            self._add(topic, t, dumps(payload))
+        elif kind == "visible":
+            _, topic, t, payload, seg, min_pixels = item
+            payload["visible_objects"] = visible_ids(seg, min_pixels)
             self._add(topic, t, dumps(payload))
         elif kind == "flush":
             self._mcap.flush()  # type: ignore[no-untyped-call]
