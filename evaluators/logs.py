@@ -17,7 +17,7 @@ import numpy as np
 
 from doraemon_replay.config import Config
 from doraemon_replay.log import schema as topics
-from doraemon_replay.log.reader import EpisodeLog, image_pixels, intrinsics_from
+from doraemon_replay.log.reader import EpisodeLog, decode_message, image_pixels, intrinsics_from
 from doraemon_replay.log.records import EpisodeRecord
 from doraemon_replay.quantize import mm_to_depth
 from evaluators.measures import DEFAULT_MEASURES, EvalStep, Measure, evaluate_episode
@@ -48,27 +48,30 @@ def eval_steps(log: EpisodeLog, needs: set[str]) -> Iterator[EvalStep]:
         vlm: list[Any] = []
         memory: list[Any] = []
         images: dict[str, Any] = {}
-        for m in log.messages(wanted):
+        # Segmentation is decoded only if a measure asks for it (a step that lists its
+        # visible objects needs no image): its message stays bytes until then.
+        for m in log.messages(wanted, undecoded=(topics.SEGMENTATION,)):
             if m.topic == topics.VLM:
                 vlm.append(m.data)
             elif m.topic == topics.MEMORY:
                 memory.append(m.data)
             elif m.topic != topics.STEP:
-                images[m.topic] = m.data
+                images[m.topic] = m
             else:
                 yield m.data, vlm, memory, images
                 vlm, memory, images = [], [], {}
 
     def build(bundle: tuple[Any, list[Any], list[Any], dict[str, Any]]) -> EvalStep:
         record, vlm, memory, images = bundle
-        depth_msg = images.get(topics.DEPTH)
-        seg_msg = images.get(topics.SEGMENTATION)
-        cal = images.get(topics.CALIBRATION)
+        depth_msg, seg_msg, cal = (images[t].data if t in images else None
+                                   for t in (topics.DEPTH, topics.SEGMENTATION,
+                                             topics.CALIBRATION))
+        seg_schema = images[topics.SEGMENTATION].schema if seg_msg is not None else ""
         mm = image_pixels(depth_msg) if depth_msg is not None else None
         return EvalStep(record, vlm, memory,
                         _lazy(lambda: mm_to_depth(mm) if mm is not None else None),
-                        _lazy(lambda: image_pixels(seg_msg).astype(np.int32)
-                              if seg_msg is not None else None),
+                        _lazy(lambda: image_pixels(decode_message(log.path, seg_schema, seg_msg))
+                              .astype(np.int32) if seg_msg is not None else None),
                         intrinsics_from(cal).matrix() if cal is not None else None,
                         lambda: mm)
 

@@ -203,3 +203,40 @@ def test_eval_reads_sweep_tables(tmp_path):
                str(table)).returncode == 0
     res = cli("eval", str(table))
     assert res.returncode == 0 and "retrieval.top_k=4" in res.stdout and "2 settings" in res.stdout
+
+
+def test_segmentation_stays_bytes_until_a_measure_asks_and_then_decodes_as_before():
+    from doraemon_replay.log import schema as topics
+    from doraemon_replay.log.reader import EpisodeLog, image_pixels
+    from evaluators.logs import eval_steps
+    from evaluators.measures import FirstTargetVisible
+
+    with EpisodeLog(GOLDEN[0]) as log:
+        plain = [image_pixels(m.data).astype(np.int32)
+                 for m in log.messages([topics.SEGMENTATION])]
+        raw = [m.data for m in log.messages([topics.SEGMENTATION],
+                                            undecoded=(topics.SEGMENTATION,))]
+        steps = list(eval_steps(log, {"segmentation"}))
+        meta = log.metadata
+    assert raw and all(isinstance(r, bytes) for r in raw)
+    assert len(steps) == len(plain)
+    for es, seg in zip(steps, plain, strict=True):
+        np.testing.assert_array_equal(es.segmentation(), seg)
+    # without the recorder's visible-object lists the measure reads the images: same step
+    listed, from_images = FirstTargetVisible(Config()), FirstTargetVisible(Config())
+    listed.reset(None, meta)
+    from_images.reset(None, meta)
+    for es in steps:
+        listed.update(es, {})
+        bare = {k: v for k, v in es.record.items() if k != "visible_objects"}
+        from_images.update(EvalStep(bare, _segmentation=es.segmentation), {})
+    assert listed.result({}) is not None
+    assert from_images.result({}) == listed.result({})
+
+
+def test_an_undecodable_image_message_is_a_damaged_log_line(tmp_path):
+    from doraemon_replay.log.errors import DamagedLog
+    from doraemon_replay.log.reader import decode_message
+
+    with pytest.raises(DamagedLog, match="truncated or damaged log"):
+        decode_message(tmp_path / "x.mcap", "foxglove.RawImage", b"\xff\xff\xff")

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any, TypeVar, cast
 
 import cv2
 import numpy as np
+from google.protobuf.message import DecodeError
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, McapError
 from mcap.opcode import Opcode
@@ -74,6 +75,7 @@ try:  # zstd and lz4 decompression errors are their own types
     READ_ERRORS = (*READ_ERRORS, zstandard.ZstdError)
 except ImportError:  # pragma: no cover - mcap depends on zstandard
     pass
+READ_ERRORS = (*READ_ERRORS, DecodeError)  # a foxglove message whose bytes do not parse
 
 
 def _damaged(path: Path, exc: BaseException) -> DamagedLog:
@@ -256,14 +258,23 @@ class EpisodeLog:
         counts = stats.channel_message_counts if stats else {}
         return {ch.topic: counts.get(cid, 0) for cid, ch in self.summary.channels.items()}
 
-    def messages(self, topics: Iterable[str] | None = None) -> Iterator[Message]:
-        """Messages in the order they were written (decoded); damage raises DamagedLog."""
+    def messages(self, topics: Iterable[str] | None = None, *,
+                 undecoded: Iterable[str] = ()) -> Iterator[Message]:
+        """Messages in the order they were written (decoded); damage raises DamagedLog.
+
+        The protobuf messages of the ``undecoded`` topics come as their serialized bytes
+        (:func:`decode_message` decodes one), for a reader that may never look at them.
+        """
         wanted = list(topics) if topics is not None else None
+        raw = frozenset(undecoded)
         try:
             for schema, channel, msg in self._file_order(wanted):
                 name = schema.name if schema else ""
-                if channel.message_encoding == "json":
-                    data: Any = json_record(self.path, channel.topic, msg.data, msg.log_time)
+                data: Any
+                if channel.topic in raw and channel.message_encoding != "json":
+                    data = msg.data
+                elif channel.message_encoding == "json":
+                    data = json_record(self.path, channel.topic, msg.data, msg.log_time)
                     if self.validate:
                         check_record(self.path, channel.topic, data, msg.log_time)
                 elif name in fx.MESSAGE_TYPES:
@@ -480,6 +491,16 @@ def decode_raw(msg: Any) -> np.ndarray:
     arr = np.frombuffer(msg.data, dtype=dtype, count=h * step // item).reshape(h, step // item)
     arr = arr[:, :w * channels]
     return arr.reshape(h, w, channels) if channels > 1 else arr
+
+
+def decode_message(path: Path, schema_name: str, data: bytes) -> Any:
+    """A message of ``path`` that :meth:`EpisodeLog.messages` left undecoded, decoded as it
+    would have been (damage raises DamagedLog)."""
+    try:
+        return fx.MESSAGE_TYPES[schema_name].FromString(data) \
+            if schema_name in fx.MESSAGE_TYPES else data
+    except READ_ERRORS as exc:
+        raise _damaged(path, exc) from None
 
 
 def image_pixels(msg: Any, *, rgb: bool = False) -> np.ndarray:
