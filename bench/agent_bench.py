@@ -31,7 +31,7 @@ def _nodes(n: int, rng: np.random.Generator) -> list[MemoryNode]:
     return out
 
 
-def agent_step_ms(work: Workload, passes: int = 3) -> tuple[float, float]:
+def agent_step_ms(work: Workload, passes: int = 5) -> tuple[float, float]:
     """(wall, CPU) mean milliseconds of ``Agent.step`` over every step of the logs, best of
     ``passes`` (frames are decoded beforehand: this is the agent alone, every part of its
     step, on one BLAS thread as replay runs it)."""
