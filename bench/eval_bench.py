@@ -12,7 +12,7 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from bench.common import doraemon
-from bench.workload import DEPTH, Workload, plain_read
+from bench.workload import DEPTH, Workload, plain_read_fresh
 
 
 def _eval(paths: Sequence[Path], *flags: str) -> tuple[float, float]:
@@ -25,7 +25,7 @@ def run(work: Workload, rounds: int = 5) -> dict[str, tuple[float, str]]:
     per: dict[str, list[float]] = {k: [] for k in (
         "depth", "depth_cpu", "paper", "paper_cpu", "light", "light_cpu", "whole")}
     for _ in range(rounds):  # interleaved, so a change in the machine's load hits all three
-        wall, cpu = plain_read(many, [DEPTH])
+        wall, cpu = plain_read_fresh(many, [DEPTH])
         per["depth"].append(wall / work.steps_many * 1000)
         per["depth_cpu"].append(cpu / work.steps_many * 1000)
         for key, flags in (("paper", ()), ("light", ("--no-paper-aori",))):

@@ -12,7 +12,7 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from bench.common import doraemon, peak_rss_mib
-from bench.workload import DEPTH, RGB, Workload, plain_read
+from bench.workload import DEPTH, RGB, Workload, plain_read_fresh
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.replay.whatif import whatif_log
 
@@ -33,7 +33,7 @@ def run(work: Workload, rounds: int = 5) -> dict[str, tuple[float, str]]:
     extra = work.steps_many - work.steps
     read, replay, read_cpu, replay_cpu = [], [], [], []
     for _ in range(rounds):  # interleaved, so a change in the machine's load hits both
-        wall, cpu = plain_read(many, [RGB, DEPTH])
+        wall, cpu = plain_read_fresh(many, [RGB, DEPTH])
         read.append(wall / work.steps_many * 1000)
         read_cpu.append(cpu / work.steps_many * 1000)
         (w1, c1), (w2, c2) = _replay(one), _replay(many)

@@ -79,6 +79,35 @@ def decode_image(schema_name: str, data: bytes) -> np.ndarray:
     return img
 
 
+FRESH_READ = """
+import json, sys
+from pathlib import Path
+from bench.workload import plain_read
+topics, paths = sys.argv[1].split(","), [Path(p) for p in sys.argv[2:]]
+plain_read(paths[:1], topics)  # warm-up: first-use costs of the libraries
+print(json.dumps(plain_read(paths, topics)))
+"""
+
+
+def plain_read_fresh(paths: Sequence[Path], topics: Sequence[str]) -> tuple[float, float]:
+    """:func:`plain_read` in a fresh process, as each ``doraemon`` call it is compared with
+    runs (no state left by earlier benchmarks in this one: pools, heap, caches)."""
+    import json
+    import subprocess
+    import sys
+
+    from bench.common import ROOT
+
+    # One BLAS thread: a plain read makes no matrix products, and the idle spin of
+    # OpenBLAS's pool after numpy's import would count as the read's CPU time.
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": os.pathsep.join(
+        [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    out = subprocess.run([sys.executable, "-c", FRESH_READ, ",".join(topics), *map(str, paths)],
+                         capture_output=True, text=True, env=env, check=True).stdout
+    wall, cpu = json.loads(out.strip().splitlines()[-1])
+    return float(wall), float(cpu)
+
+
 def plain_read(paths: Sequence[Path], topics: Sequence[str]) -> tuple[float, float]:
     """(wall, CPU) seconds to read every message of ``topics`` and decode its pixels, with
     plain libraries, in this process (no start-up to cancel)."""
