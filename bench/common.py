@@ -65,6 +65,13 @@ def save_machine() -> dict[str, object]:
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def marginal_ms(small: list[float], large: list[float], extra_steps: int) -> float:
+    """Milliseconds per step of the ``extra_steps`` a large run has over a small one, from
+    the best (least disturbed) time of each over the rounds. The best of each difference
+    would pick a round whose small run a neighbour happened to slow, and so understate it."""
+    return (min(large) - min(small)) / extra_steps * 1000
+
+
 def doraemon(*args: str) -> tuple[float, float]:
     """(wall seconds, CPU seconds) of one ``doraemon`` CLI call, as a user runs it (the entry
     point's own module, with this checkout first on the path). CPU time (user + system of the

@@ -11,7 +11,7 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from bench.common import doraemon
+from bench.common import doraemon, marginal_ms
 from bench.workload import DEPTH, Workload, plain_read_fresh
 
 
@@ -22,19 +22,21 @@ def _eval(paths: Sequence[Path], *flags: str) -> tuple[float, float]:
 def run(work: Workload, rounds: int = 5) -> dict[str, tuple[float, str]]:
     one, many = work.logs, work.many
     extra = work.steps_many - work.steps
-    per: dict[str, list[float]] = {k: [] for k in (
-        "depth", "depth_cpu", "paper", "paper_cpu", "light", "light_cpu", "whole")}
+    per: dict[str, list[float]] = {k: [] for k in ("depth", "depth_cpu", "whole")}
     for _ in range(rounds):  # interleaved, so a change in the machine's load hits all three
         wall, cpu = plain_read_fresh(many, [DEPTH])
         per["depth"].append(wall / work.steps_many * 1000)
         per["depth_cpu"].append(cpu / work.steps_many * 1000)
         for key, flags in (("paper", ()), ("light", ("--no-paper-aori",))):
             (w1, c1), (w2, c2) = _eval(one, *flags), _eval(many, *flags)
-            per[key].append((w2 - w1) / extra * 1000)
-            per[f"{key}_cpu"].append((c2 - c1) / extra * 1000)
+            for part, value in (("w1", w1), ("c1", c1), ("w2", w2), ("c2", c2)):
+                per.setdefault(f"{key}_{part}", []).append(value)
             if key == "paper":
                 per["whole"].append(w2)
-    best = {k: min(v) for k, v in per.items()}
+    best = {k: min(per[k]) for k in ("depth", "depth_cpu", "whole")}
+    for key in ("paper", "light"):
+        best[key] = marginal_ms(per[f"{key}_w1"], per[f"{key}_w2"], extra)
+        best[f"{key}_cpu"] = marginal_ms(per[f"{key}_c1"], per[f"{key}_c2"], extra)
     figs = {"read_decode_depth_ms_per_step_640x360": (best["depth"], "ms"),
             "eval_paper_aori_ms_per_step": (best["paper"], "ms"),
             "eval_no_paper_aori_ms_per_step": (best["light"], "ms"),

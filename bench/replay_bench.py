@@ -11,7 +11,7 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from bench.common import doraemon, peak_rss_mib
+from bench.common import doraemon, marginal_ms, peak_rss_mib
 from bench.workload import DEPTH, RGB, Workload, plain_read_fresh
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.replay.whatif import whatif_log
@@ -31,21 +31,24 @@ def _replay(paths: Sequence[Path]) -> tuple[float, float]:
 def run(work: Workload, rounds: int = 5) -> dict[str, tuple[float, str]]:
     one, many = work.logs, work.many
     extra = work.steps_many - work.steps
-    read, replay, read_cpu, replay_cpu = [], [], [], []
+    read, read_cpu = [], []
+    runs: dict[str, list[float]] = {"w1": [], "c1": [], "w2": [], "c2": []}
     for _ in range(rounds):  # interleaved, so a change in the machine's load hits both
         wall, cpu = plain_read_fresh(many, [RGB, DEPTH])
         read.append(wall / work.steps_many * 1000)
         read_cpu.append(cpu / work.steps_many * 1000)
         (w1, c1), (w2, c2) = _replay(one), _replay(many)
-        replay.append((w2 - w1) / extra * 1000)
-        replay_cpu.append((c2 - c1) / extra * 1000)
-    figs = {"replay_ms_per_step_640x360": (min(replay), "ms"),
-            "replay_steps_per_s_640x360": (1000.0 / min(replay), "steps/s"),
+        for key, value in (("w1", w1), ("c1", c1), ("w2", w2), ("c2", c2)):
+            runs[key].append(value)
+    replay = marginal_ms(runs["w1"], runs["w2"], extra)
+    replay_cpu = marginal_ms(runs["c1"], runs["c2"], extra)
+    figs = {"replay_ms_per_step_640x360": (replay, "ms"),
+            "replay_steps_per_s_640x360": (1000.0 / replay, "steps/s"),
             "read_decode_rgb_depth_ms_per_step_640x360": (min(read), "ms"),
-            "replay_vs_read_ratio": (min(replay) / min(read), "x"),
-            "replay_cpu_ms_per_step_640x360": (min(replay_cpu), "ms"),
+            "replay_vs_read_ratio": (replay / min(read), "x"),
+            "replay_cpu_ms_per_step_640x360": (replay_cpu, "ms"),
             "read_decode_rgb_depth_cpu_ms_per_step_640x360": (min(read_cpu), "ms"),
-            "replay_vs_read_cpu_ratio": (min(replay_cpu) / min(read_cpu), "x")}
+            "replay_vs_read_cpu_ratio": (replay_cpu / min(read_cpu), "x")}
     t0 = time.perf_counter()
     runs = 0
     for p in one[:3]:
