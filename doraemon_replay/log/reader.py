@@ -277,10 +277,8 @@ class EpisodeLog:
                     data = json_record(self.path, channel.topic, msg.data, msg.log_time)
                     if self.validate:
                         check_record(self.path, channel.topic, data, msg.log_time)
-                elif name in fx.MESSAGE_TYPES:
-                    data = fx.MESSAGE_TYPES[name].FromString(msg.data)
                 else:
-                    data = msg.data
+                    data = _proto(name, msg.data)
                 yield Message(channel.topic, msg.log_time, name, data)
         except READ_ERRORS as exc:
             raise _damaged(self.path, exc) from None
@@ -497,10 +495,15 @@ def decode_message(path: Path, schema_name: str, data: bytes) -> Any:
     """A message of ``path`` that :meth:`EpisodeLog.messages` left undecoded, decoded as it
     would have been (damage raises DamagedLog)."""
     try:
-        return fx.MESSAGE_TYPES[schema_name].FromString(data) \
-            if schema_name in fx.MESSAGE_TYPES else data
+        return _proto(schema_name, data)
     except READ_ERRORS as exc:
         raise _damaged(path, exc) from None
+
+
+def _proto(schema_name: str, data: bytes) -> Any:
+    """A foxglove message parsed from its bytes; bytes of any other schema as they are."""
+    kind = fx.MESSAGE_TYPES.get(schema_name)
+    return kind.FromString(data) if kind is not None else data
 
 
 def image_pixels(msg: Any, *, rgb: bool = False) -> np.ndarray:
