@@ -22,7 +22,7 @@ from bench.common import doraemon
 
 HOUSE_SEED = 3
 EPISODES = 5
-PASSES = 5  # the "many" run reads every log this many times (hard links)
+PASSES = 20  # the "many" run reads every log this many times (hard links)
 RGB, DEPTH, STEP = "/camera/rgb", "/camera/depth", "/doraemon/step"
 
 

@@ -63,7 +63,11 @@ def path_eta(xy: np.ndarray) -> float:
     No motion at all is the most stuck case: eta = 0, not a division by zero.
     """
     xy = np.asarray(xy, dtype=np.float64)
-    total = path_length(xy)
+    return _eta(xy, path_length(xy))
+
+
+def _eta(xy: np.ndarray, total: float) -> float:
+    """:func:`path_eta` of a float64 polyline whose length is ``total``."""
     if total <= _EPS:
         return 0.0
     return float(min(1.0, np.hypot(*(xy[-1] - xy[0])) / total))
@@ -75,9 +79,13 @@ def path_rho(xy: np.ndarray, yaw: np.ndarray) -> float:
     Turning without moving gives ``inf`` (logs store it as null); neither
     turning nor moving gives 0.
     """
+    return _rho(yaw, path_length(xy))
+
+
+def _rho(yaw: np.ndarray, total: float) -> float:
+    """:func:`path_rho` of headings ``yaw`` along a path of length ``total``."""
     yaw = np.asarray(yaw, dtype=np.float64)
     turn = float(np.sum(np.abs(_wrap(np.diff(yaw))))) if len(yaw) > 1 else 0.0
-    total = path_length(xy)
     if total <= _EPS:
         return math.inf if turn > _EPS else 0.0
     return turn / total
@@ -163,9 +171,10 @@ def stuck_window(
 
     ``history`` (the earlier path's cells, kept incrementally) replaces ``history_xy``.
     """
-    eta = path_eta(xy)
-    rho = path_rho(xy, yaw)
-    length = path_length(xy)
+    xy = np.asarray(xy, dtype=np.float64)
+    length = path_length(xy)  # once: eta and rho divide by it
+    eta = _eta(xy, length)
+    rho = _rho(yaw, length)
     gain = history.gain(xy) if history is not None else area_gain(xy, history_xy, area_cell)
     score = 0.0
     if eta < eta_threshold:
@@ -269,8 +278,9 @@ def visible_keys(
     # selections), and the rotation as R[:2] @ [x; y; z]: the (N, 3) @ R[:2].T product of
     # the points transposed, bit for bit, with each world axis a contiguous row.
     pts = np.empty((3, len(idx)))
-    for j in range(3):
+    for j in range(2):
         np.multiply(cols[j].take(idx), zk, out=pts[j])
+    pts[2] = zk  # every ray's z is 1.0, and 1.0 * z is z
     world_xy = t_world_camera[:2, :3] @ pts
     # floor((xy + t) / grid), each operation in place on the product's own rows
     for j in range(2):

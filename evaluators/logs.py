@@ -50,7 +50,7 @@ def eval_steps(log: EpisodeLog, needs: set[str]) -> Iterator[EvalStep]:
         images: dict[str, Any] = {}
         # Segmentation is decoded only if a measure asks for it (a step that lists its
         # visible objects needs no image): its message stays bytes until then.
-        for m in log.messages(wanted, undecoded=(topics.SEGMENTATION,)):
+        for m in log.messages(wanted, undecoded=(topics.SEGMENTATION, topics.CALIBRATION)):
             if m.topic == topics.VLM:
                 vlm.append(m.data)
             elif m.topic == topics.MEMORY:
@@ -61,18 +61,30 @@ def eval_steps(log: EpisodeLog, needs: set[str]) -> Iterator[EvalStep]:
                 yield m.data, vlm, memory, images
                 vlm, memory, images = [], [], {}
 
+    # A camera's calibration message is the same bytes step after step: it is parsed once
+    # and its matrix reused while the bytes repeat.
+    last_cal: list[Any] = [None, None]  # [bytes, K]
+
+    def intrinsics(m: Any) -> np.ndarray:
+        if m.data != last_cal[0]:
+            k = intrinsics_from(decode_message(log.path, m.schema, m.data)).matrix()
+            k.setflags(write=False)  # shared by the steps
+            last_cal[:] = [m.data, k]
+        shared: np.ndarray = last_cal[1]
+        return shared
+
     def build(bundle: tuple[Any, list[Any], list[Any], dict[str, Any]]) -> EvalStep:
         record, vlm, memory, images = bundle
-        depth_msg, seg_msg, cal = (images[t].data if t in images else None
-                                   for t in (topics.DEPTH, topics.SEGMENTATION,
-                                             topics.CALIBRATION))
+        depth_msg, seg_msg = (images[t].data if t in images else None
+                              for t in (topics.DEPTH, topics.SEGMENTATION))
         seg_schema = images[topics.SEGMENTATION].schema if seg_msg is not None else ""
         mm = image_pixels(depth_msg) if depth_msg is not None else None
+        cal = images.get(topics.CALIBRATION)
         return EvalStep(record, vlm, memory,
                         _lazy(lambda: mm_to_depth(mm) if mm is not None else None),
                         _lazy(lambda: image_pixels(decode_message(log.path, seg_schema, seg_msg))
                               .astype(np.int32) if seg_msg is not None else None),
-                        intrinsics_from(cal).matrix() if cal is not None else None,
+                        intrinsics(cal) if cal is not None else None,
                         lambda: mm)
 
     # A 1.0 log's depth is PNG: decoding it ahead on threads overlaps the measures. A 1.1
