@@ -30,6 +30,7 @@ from mcap.reader import SeekingReader
 from mcap.records import Chunk
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import CRCValidationError, get_chunk_data_stream
+from mcap.summary import Summary
 
 from doraemon_replay.log import foxglove as fx
 from doraemon_replay.log.errors import DamagedLog, NewerSchema, NotOurLog
@@ -54,6 +55,7 @@ from doraemon_replay.log.schema import (
     VLM,
     major_of,
 )
+from doraemon_replay.log.summary import read_open
 from doraemon_replay.log.validate import BadRecord, check_metadata, check_record
 from doraemon_replay.quantize import mm_to_depth
 from doraemon_replay.types import CameraIntrinsics, Observation, Pose, Task
@@ -120,13 +122,19 @@ class EpisodeLog:
         self._fh = self.path.open("rb")
         try:
             self._reader = SeekingReader(self._fh, validate_crcs=True)
-            header = self._reader.get_header()
-            summary = self._reader.get_summary()
-            raw = None
-            for record in self._reader.iter_metadata():
-                if record.name == METADATA_NAME:
-                    raw = dict(record.metadata)
-                    break
+            fd = self._fh.fileno()
+            opened = read_open(fd, os.fstat(fd).st_size, METADATA_NAME)
+            summary: Summary | None
+            if opened is not None:  # the usual file, read in a few reads
+                header, summary, raw = opened.header, opened.summary, opened.metadata
+            else:  # anything unusual: mcap's own reader, with its results and errors
+                header = self._reader.get_header()
+                summary = self._reader.get_summary()
+                raw = None
+                for record in self._reader.iter_metadata():
+                    if record.name == METADATA_NAME:
+                        raw = dict(record.metadata)
+                        break
         except READ_ERRORS as exc:
             self._fh.close()
             raise _damaged(self.path, exc) from None
