@@ -45,11 +45,11 @@ _RECORD = struct.Struct("<BQ")  # opcode, length
 _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
 _ID_VALUE = struct.Struct("<HQ")  # a channel id and its offset or count
-_SCHEMA = struct.Struct("<H")  # id
-_CHANNEL = struct.Struct("<HH")  # id, schema id
+_ID_LENGTH = struct.Struct("<HI")  # a schema's id, its name's length
+_CHANNEL = struct.Struct("<HHI")  # id, schema id, topic length
+_U64_U32 = struct.Struct("<QI")  # a chunk index's message index length, compression length
 _CHUNK_INDEX = struct.Struct("<QQQQI")  # start, end, chunk offset, chunk length, map length
 _CHUNK_SIZES = struct.Struct("<QQ")  # compressed size, uncompressed size
-_U64 = struct.Struct("<Q")
 _ATTACHMENT_INDEX = struct.Struct("<QQQQQ")  # offset, length, log time, create time, size
 _METADATA_INDEX = struct.Struct("<QQ")  # offset, length
 _STATISTICS = struct.Struct("<QHIIIIQQI")
@@ -194,47 +194,82 @@ def _summary(fd: int, size: int, head: bytes) -> Summary:
     buf = _at(fd, head, footer_at - summary_start, summary_start)
     summary = Summary()
     pos, end = 0, len(buf)
+    record, parsers = _RECORD.unpack_from, _SUMMARY_RECORDS
     while pos < end:  # the records up to the footer, each whole and known
-        opcode, body, stop = _record_bounds(buf, pos, end)
-        parse = _SUMMARY_RECORDS.get(opcode)
+        if pos + 9 > end:
+            raise _Unusual("record head")
+        opcode, length = record(buf, pos)
+        stop = pos + 9 + length
+        if stop > end or length > RECORD_SIZE_LIMIT:
+            raise _Unusual("record length")
+        parse = parsers.get(opcode)
         if parse is None:
             raise _Unusual(f"opcode {opcode} in the summary")
-        parse(summary, buf, body, stop)  # fields past ``stop`` raise; fewer: padding
+        parse(summary, buf, pos + 9, stop)  # fields past ``stop`` raise; fewer: padding
         pos = stop
     return summary
 
 
 def _schema(summary: Summary, buf: bytes, pos: int, end: int) -> None:
-    (sid,) = _fixed(_SCHEMA, buf, pos, end)
-    name, pos = _string(buf, pos + _SCHEMA.size, end)
-    encoding, pos = _string(buf, pos, end)
-    (n,) = _fixed(_U32, buf, pos, end)
-    pos += 4
-    if pos + n > end:
+    # Inlined (no helper calls): the schemas and channels are most of a summary's records.
+    if pos + 6 > end:
+        raise _Unusual("schema")
+    sid, n = _ID_LENGTH.unpack_from(buf, pos)
+    pos += 6
+    stop = pos + n
+    if stop + 4 > end:
+        raise _Unusual("schema name")
+    name = str(buf[pos:stop], "utf-8")
+    (n,) = _U32.unpack_from(buf, stop)
+    pos = stop + 4
+    stop = pos + n
+    if stop + 4 > end:
+        raise _Unusual("schema encoding")
+    encoding = str(buf[pos:stop], "utf-8")
+    (n,) = _U32.unpack_from(buf, stop)
+    pos = stop + 4
+    stop = pos + n
+    if stop > end:
         raise _Unusual("schema data")
-    summary.schemas[sid] = Schema(id=sid, name=name, encoding=encoding, data=buf[pos:pos + n])
+    summary.schemas[sid] = Schema(sid, buf[pos:stop], encoding, name)
 
 
 def _channel(summary: Summary, buf: bytes, pos: int, end: int) -> None:
-    cid, schema_id = _fixed(_CHANNEL, buf, pos, end)
-    topic, pos = _string(buf, pos + _CHANNEL.size, end)
-    encoding, pos = _string(buf, pos, end)
-    metadata, pos = _string_map(buf, pos, end)
-    summary.channels[cid] = Channel(id=cid, topic=topic, message_encoding=encoding,
-                                    metadata=metadata, schema_id=schema_id)
+    if pos + 8 > end:
+        raise _Unusual("channel")
+    cid, schema_id, n = _CHANNEL.unpack_from(buf, pos)
+    pos += 8
+    stop = pos + n
+    if stop + 4 > end:
+        raise _Unusual("channel topic")
+    topic = str(buf[pos:stop], "utf-8")
+    (n,) = _U32.unpack_from(buf, stop)
+    pos = stop + 4
+    stop = pos + n
+    if stop > end:
+        raise _Unusual("channel encoding")
+    encoding = str(buf[pos:stop], "utf-8")
+    metadata, _ = _string_map(buf, stop, end)
+    summary.channels[cid] = Channel(cid, topic, encoding, metadata, schema_id)
 
 
 def _chunk_index(summary: Summary, buf: bytes, pos: int, end: int) -> None:
-    start, stop, offset, length, _ = _fixed(_CHUNK_INDEX, buf, pos, end)
-    offsets, pos = _id_map(buf, pos + _CHUNK_INDEX.size - 4, end)
-    (index_length,) = _fixed(_U64, buf, pos, end)
-    compression, pos = _string(buf, pos + _U64.size, end)
-    compressed, uncompressed = _fixed(_CHUNK_SIZES, buf, pos, end)
-    summary.chunk_indexes.append(ChunkIndex(
-        message_index_offsets=offsets, chunk_start_offset=offset, chunk_length=length,
-        compression=compression, compressed_size=compressed, message_end_time=stop,
-        message_index_length=index_length, message_start_time=start,
-        uncompressed_size=uncompressed))
+    if pos + _CHUNK_INDEX.size > end:
+        raise _Unusual("chunk index")
+    start, stop, offset, length, n = _CHUNK_INDEX.unpack_from(buf, pos)
+    pos += _CHUNK_INDEX.size
+    if n % _ID_VALUE.size or pos + n + _U64_U32.size > end:
+        raise _Unusual("chunk index offsets")
+    offsets = dict(_ID_VALUE.iter_unpack(buf[pos:pos + n]))
+    pos += n
+    index_length, n = _U64_U32.unpack_from(buf, pos)
+    pos += _U64_U32.size
+    if pos + n + _CHUNK_SIZES.size > end:
+        raise _Unusual("chunk index compression")
+    compression = str(buf[pos:pos + n], "utf-8")
+    compressed, uncompressed = _CHUNK_SIZES.unpack_from(buf, pos + n)
+    summary.chunk_indexes.append(ChunkIndex(length, offset, compression, compressed, stop,
+                                            index_length, offsets, start, uncompressed))
 
 
 def _attachment_index(summary: Summary, buf: bytes, pos: int, end: int) -> None:
