@@ -425,8 +425,15 @@ def standin_label(cfg: VlmConfig) -> str:
     return f"custom-{digest}"
 
 
+_PLAIN_INT = 1 << 64  # an int whose ``str`` cannot fail (past 4300 digits it raises)
+
+
 def _coerce(key: str, raw: Any, hint: Any) -> Any:
     """Convert an override's value to the field's declared type, or refuse it."""
+    kind = type(raw)
+    if kind is hint and (kind is str or kind is bool or (kind is float and math.isfinite(raw))
+                         or (kind is int and -_PLAIN_INT < raw < _PLAIN_INT)):
+        return raw  # a stored value of its own type: what the conversions below return it as
     origin = typing.get_origin(hint)
     if origin is Literal:
         choices = typing.get_args(hint)
@@ -473,17 +480,25 @@ def _type_hints(cls: type) -> dict[str, Any]:
     return typing.get_type_hints(cls)
 
 
-def _from_dict(cls: type, data: dict[str, Any], prefix: str) -> Any:
+@functools.cache
+def _fields_of(cls: type) -> dict[str, tuple[Any, bool]]:
+    """A config class's fields: each one's hint and whether it is a section (a dataclass),
+    once (every stored config of every log read is rebuilt through them)."""
     hints = _type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
+    return {f.name: (hints[f.name], dataclasses.is_dataclass(hints[f.name]))
+            for f in dataclasses.fields(cls)}
+
+
+def _from_dict(cls: type, data: dict[str, Any], prefix: str) -> Any:
+    fields_ = _fields_of(cls)
+    unknown = sorted(set(data) - fields_.keys())
     if unknown:
         raise ConfigError(f"unknown config key {prefix}{unknown[0]!r} in a stored config")
     kwargs: dict[str, Any] = {}
     for name, value in data.items():
-        hint = hints[name]
-        if dataclasses.is_dataclass(hint):
-            kwargs[name] = _from_dict(hint, value, prefix=f"{prefix}{name}.")  # type: ignore[arg-type]
+        hint, section = fields_[name]
+        if section:
+            kwargs[name] = _from_dict(hint, value, prefix=f"{prefix}{name}.")
         else:
             kwargs[name] = _coerce(f"{prefix}{name}", value, hint)
     return cls(**kwargs)
