@@ -12,6 +12,7 @@ A new config field needs an entry here (a test checks that every field has one).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import sys
 from dataclasses import dataclass
@@ -223,17 +224,31 @@ RANGES: dict[str, Rule] = {
 }
 
 
+@functools.cache
+def _field_names(kind: type) -> tuple[str, ...]:
+    """What ``dataclasses.fields`` names for an instance of ``kind``, once per class (every
+    config built, a log's stored one included, is walked)."""
+    return tuple(f.name for f in dataclasses.fields(kind))
+
+
+@functools.cache
+def _is_section(kind: type) -> bool:
+    """``dataclasses.is_dataclass`` of an instance of ``kind`` (not itself a class)."""
+    return dataclasses.is_dataclass(kind)
+
+
 def field_values(cfg: Config) -> dict[str, Any]:
     """Every field of ``cfg`` by dotted name (the top-level ``preset`` too)."""
     out: dict[str, Any] = {}
 
     def walk(obj: Any, prefix: str) -> None:
-        for f in dataclasses.fields(obj):
-            value = getattr(obj, f.name)
-            if dataclasses.is_dataclass(value):
-                walk(value, f"{prefix}{f.name}.")  # nested sections: vlm.standin.*
+        for name in _field_names(type(obj)):
+            value = getattr(obj, name)
+            if (dataclasses.is_dataclass(value) if isinstance(value, type)
+                    else _is_section(type(value))):
+                walk(value, f"{prefix}{name}.")  # nested sections: vlm.standin.*
             else:
-                out[f"{prefix}{f.name}"] = value
+                out[f"{prefix}{name}"] = value
 
     walk(cfg, "")
     return out
