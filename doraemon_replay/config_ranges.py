@@ -52,7 +52,10 @@ class OneOf:
     why: str = ""
 
     def holds(self, value: Any) -> bool:
-        return any(value == v and type(value) is type(v) for v in self.values)
+        for v in self.values:  # a loop, not any(generator): every config built checks these
+            if value == v and type(value) is type(v):
+                return True
+        return False
 
     def describe(self) -> str:
         return "one of " + ", ".join(str(v) for v in self.values)
