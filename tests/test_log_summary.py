@@ -184,3 +184,18 @@ def test_episode_log_gives_what_it_gave_without_the_fast_path(
         assert fast == slow, what
         outcomes.append(fast[0])
     assert outcomes[0] == "ok" and {"DamagedLog", "NotOurLog"} <= set(outcomes)
+
+
+def test_another_tools_file_is_refused_as_before(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = tmp_path / "bag.mcap"
+    with path.open("wb") as fh:
+        w = Writer(fh)
+        w.start(profile="ros2", library="rosbag2")
+        w.add_metadata("rosbag2", {"serialized_metadata": ""})
+        w.finish()
+    assert fast_open(path) is not None
+    fast = log_outcome(path)
+    monkeypatch.setattr(reader, "read_open", lambda *a: None)
+    assert fast == log_outcome(path)
+    assert fast[0] == "NotOurLog" and "'ros2'" in fast[1] and "import-ros2" in fast[1]
