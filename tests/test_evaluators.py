@@ -218,7 +218,7 @@ def test_segmentation_stays_bytes_until_a_measure_asks_and_then_decodes_as_befor
                                             undecoded=(topics.SEGMENTATION,))]
         steps = list(eval_steps(log, {"segmentation"}))
         meta = log.metadata
-    assert raw and all(isinstance(r, bytes) for r in raw)
+    assert raw and all(isinstance(r, memoryview) and r.readonly for r in raw)  # views, no copy
     assert len(steps) == len(plain)
     for es, seg in zip(steps, plain, strict=True):
         np.testing.assert_array_equal(es.segmentation(), seg)

@@ -14,7 +14,7 @@ import io
 import json
 import os
 import struct
-import zlib
+import threading
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any, TypeVar, cast
 
 import cv2
 import numpy as np
+import zstandard
 from google.protobuf.message import DecodeError
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, McapError
@@ -69,12 +70,11 @@ _UNBUILT = object()
 R = TypeVar("R", bound=Record)
 READ_ERRORS: tuple[type[BaseException], ...] = (McapError, struct.error, EOFError, ValueError,
                                                 KeyError, IndexError, OSError)
-try:  # zstd and lz4 decompression errors are their own types
-    import zstandard
-
-    READ_ERRORS = (*READ_ERRORS, zstandard.ZstdError)
-except ImportError:  # pragma: no cover - mcap depends on zstandard
-    pass
+READ_ERRORS = (*READ_ERRORS, zstandard.ZstdError)  # zstd decompression errors are their own
+try:  # ISA-L's crc32: the same values as zlib's, five times faster (a chunk's CRC is checked)
+    from isal.isal_zlib import crc32
+except ImportError:  # pragma: no cover - a dependency; zlib's is the same function
+    from zlib import crc32
 READ_ERRORS = (*READ_ERRORS, DecodeError)  # a foxglove message whose bytes do not parse
 
 
@@ -91,7 +91,7 @@ class Message:
     topic: str
     log_time: int
     schema: str
-    data: Any  # a dict for JSON channels, a protobuf message otherwise
+    data: Any  # a dict for JSON channels, a protobuf message otherwise (undecoded: a memoryview)
 
 
 def check_magic(path: Path) -> None:
@@ -262,8 +262,9 @@ class EpisodeLog:
                  undecoded: Iterable[str] = ()) -> Iterator[Message]:
         """Messages in the order they were written (decoded); damage raises DamagedLog.
 
-        The protobuf messages of the ``undecoded`` topics come as their serialized bytes
-        (:func:`decode_message` decodes one), for a reader that may never look at them.
+        The protobuf messages of the ``undecoded`` topics come as their serialized bytes, a
+        read-only ``memoryview`` of the chunk read (no copy of an image nobody looks at;
+        it holds that chunk in memory while it lives): :func:`decode_message` decodes one.
         """
         wanted = list(topics) if topics is not None else None
         raw = frozenset(undecoded)
@@ -377,35 +378,64 @@ _RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 
 
+_CHUNK_HEAD = struct.Struct("<QQQII")  # start and end times, uncompressed size and CRC, compression
+_LENGTH = struct.Struct("<Q")
+
+
 def read_chunk(fd: int, offset: int, size: int) -> Chunk:
     """The chunk record at ``offset`` of the open file ``fd`` (``size`` bytes long), as
-    ``Chunk.read`` reads it past its opcode and length; safe on any thread."""
+    ``Chunk.read`` reads it past its opcode and length; safe on any thread.
+
+    Its ``data`` is a view of the one buffer read, where ``Chunk.read`` copied it
+    through a stream.
+    """
     head = os.pread(fd, _RECORD_HEAD.size, offset) if offset < size else b""
     if len(head) < _RECORD_HEAD.size:
         raise EndOfFile()
     _, length = _RECORD_HEAD.unpack(head)
     start = offset + _RECORD_HEAD.size
     body = os.pread(fd, max(0, min(length, size - start)), start)  # a damaged length: the rest
-    chunk: Chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
-    return chunk
+    return chunk_record(body)
+
+
+def chunk_record(body: bytes) -> Chunk:
+    """``Chunk.read`` of a chunk record's ``body``, its records a view of ``body``; a body
+    cut short reads as ``Chunk.read`` reads it (a cut field raises, cut records are short)."""
+    if len(body) < _CHUNK_HEAD.size + _LENGTH.size:
+        return cast("Chunk", Chunk.read(ReadDataStream(io.BytesIO(body))))  # its own error
+    start_time, end_time, uncompressed_size, crc, name_length = _CHUNK_HEAD.unpack_from(body)
+    pos = _CHUNK_HEAD.size + name_length
+    if pos + _LENGTH.size > len(body):
+        return cast("Chunk", Chunk.read(ReadDataStream(io.BytesIO(body))))
+    view = memoryview(body)
+    compression = str(view[_CHUNK_HEAD.size:pos], "utf-8")
+    (data_length,) = _LENGTH.unpack_from(body, pos)
+    data = view[pos + _LENGTH.size:pos + _LENGTH.size + data_length]
+    if data_length and not data:
+        raise EndOfFile()
+    return Chunk(compression=compression, data=cast("bytes", data),
+                 message_start_time=start_time, message_end_time=end_time,
+                 uncompressed_crc=crc, uncompressed_size=uncompressed_size)
 
 
 def chunk_messages(chunk: Chunk, ids: set[int] | None) -> list[McapMessage]:
     """The messages of ``chunk`` on the channels ``ids`` (all with None), its CRC checked.
 
     What ``mcap``'s ``breakup_chunk(chunk, validate_crc=True)`` returns, less its other
-    records, but parsed in place: only the wanted messages' payloads are copied out, where
+    records, but parsed in place: each message's ``data`` is a read-only view of the
+    decompressed chunk (no payload is copied: a depth image is 460 KB), where
     ``breakup_chunk`` copied every image of the chunk through a stream. The chunk is
     parsed whole before any message is handed on, as ``breakup_chunk`` did.
     """
     if chunk.compression:
         data = _uncompressed(chunk)
     else:
-        data = chunk.data
+        data = memoryview(chunk.data)
     if chunk.uncompressed_crc != 0:
-        crc = zlib.crc32(data)
+        crc = crc32(data)
         if crc != chunk.uncompressed_crc:
             raise CRCValidationError(expected=chunk.uncompressed_crc, actual=crc, record=chunk)
+    data = data.toreadonly()
     out: list[McapMessage] = []
     head, message_head, message = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from, Opcode.MESSAGE
     pos, end = 0, len(data)
@@ -423,23 +453,93 @@ def chunk_messages(chunk: Chunk, ids: set[int] | None) -> list[McapMessage]:
         channel_id, sequence, log_time, publish_time = message_head(data, body)
         if ids is None or channel_id in ids:
             out.append(McapMessage(channel_id=channel_id, sequence=sequence, log_time=log_time,
-                                   publish_time=publish_time, data=data[body + 22:pos]))
+                                   publish_time=publish_time,
+                                   data=cast("bytes", data[body + 22:pos])))
     return out
 
 
-def _uncompressed(chunk: Chunk) -> bytes:
-    """A compressed chunk's records, decompressed as ``mcap`` does it (its own errors)."""
-    raw = Chunk(compression=chunk.compression, data=chunk.data, message_end_time=0,
-                message_start_time=0, uncompressed_crc=0,
-                uncompressed_size=chunk.uncompressed_size)
-    stream, size = get_chunk_data_stream(raw, validate_crc=False)
-    return stream.read(size) if size else b""
+_ZSTD = threading.local()  # a decompression context per thread (one is not thread-safe)
 
 
-def json_record(path: Path, topic: str, data: bytes, log_time: int) -> Any:
+class _Buffers:
+    """Decompression buffers, each one reused once no view of the chunk it holds is alive.
+
+    A fresh bytes object per chunk (800 KB at 640x360) cost its page faults each time:
+    its messages' views die on another thread, and malloc unmaps and maps it anew. A
+    buffer is handed out as a view made under the lock, so no other thread can take it
+    while it is in use; it is free again when that view and every view of it are gone
+    (protobuf and JSON copy what they parse; an undecoded message's view keeps it).
+    """
+
+    KEEP = 6  # chunks alive at once: the prefetched ones, the current one, held messages
+    LARGEST = 16 << 20  # a bigger chunk's buffer is not kept (memory held for nothing)
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._kept: list[bytearray] = []
+
+    def view(self, size: int) -> memoryview:
+        """A writable view of ``size`` bytes of a buffer nothing else views."""
+        with self._lock:
+            for buf in self._kept:
+                if len(buf) >= size and _unviewed(buf):
+                    return memoryview(buf)[:size]
+            buf = bytearray(size)
+            if size <= self.LARGEST:
+                if len(self._kept) >= self.KEEP:  # all in use: let the smallest go
+                    self._kept.remove(min(self._kept, key=len))
+                self._kept.append(buf)
+            return memoryview(buf)
+
+
+def _unviewed(buf: bytearray) -> bool:
+    """Whether no view of ``buf`` is alive: Python refuses to resize a viewed bytearray."""
+    try:
+        buf.append(0)
+    except BufferError:
+        return False
+    del buf[-1]
+    return True
+
+
+_BUFFERS = _Buffers()
+
+
+def _uncompressed(chunk: Chunk) -> memoryview:
+    """A compressed chunk's records, decompressed as ``mcap`` does it (its own errors).
+
+    zstd (what our writer uses) straight from the chunk's view into a reused buffer of
+    the chunk's size (:class:`_Buffers`), with this thread's reused context; any other
+    compression through ``mcap``.
+    """
+    if chunk.compression != "zstd":
+        raw = Chunk(compression=chunk.compression, data=bytes(chunk.data), message_end_time=0,
+                    message_start_time=0, uncompressed_crc=0,
+                    uncompressed_size=chunk.uncompressed_size)
+        stream, size = get_chunk_data_stream(raw, validate_crc=False)
+        return memoryview(stream.read(size) if size else b"")
+    context = getattr(_ZSTD, "context", None)
+    if context is None:
+        context = _ZSTD.context = zstandard.ZstdDecompressor()
+    size = chunk.uncompressed_size
+    out = _BUFFERS.view(size)
+    with context.stream_reader(chunk.data) as reader:
+        done = 0
+        while done < size:
+            got = reader.readinto(out[done:])
+            if not got:
+                break
+            done += got
+        if done != size or reader.read(1):
+            raise zstandard.ZstdError(f"chunk decompresses to other than its {size} bytes")
+    return out
+
+
+def json_record(path: Path, topic: str, data: bytes | memoryview, log_time: int) -> Any:
     """A JSON message decoded; text that is not JSON is a :class:`BadRecord`."""
     try:
-        return json.loads(data)
+        # A record read from a chunk is a view of it: ``json.loads`` takes bytes (a small copy).
+        return json.loads(data if type(data) is bytes else bytes(data))
     except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
         raise BadRecord(f"{path}: bad record on {topic} at t={log_time} ns: not JSON "
                         f"({type(exc).__name__}); the log is damaged or was edited: "
@@ -483,15 +583,16 @@ def decode_raw(msg: Any) -> np.ndarray:
                        "writes" + DAMAGED) from None
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     item = np.dtype(dtype).itemsize
-    if step % item or step < w * channels * item or len(msg.data) < step * h:
-        raise BadImage(f"a {w}x{h} {msg.encoding} image holds {len(msg.data)} bytes "
+    data = msg.data  # each read of a protobuf bytes field is a fresh copy of the pixels
+    if step % item or step < w * channels * item or len(data) < step * h:
+        raise BadImage(f"a {w}x{h} {msg.encoding} image holds {len(data)} bytes "
                        f"(row step {step})" + DAMAGED)
-    arr = np.frombuffer(msg.data, dtype=dtype, count=h * step // item).reshape(h, step // item)
+    arr = np.frombuffer(data, dtype=dtype, count=h * step // item).reshape(h, step // item)
     arr = arr[:, :w * channels]
     return arr.reshape(h, w, channels) if channels > 1 else arr
 
 
-def decode_message(path: Path, schema_name: str, data: bytes) -> Any:
+def decode_message(path: Path, schema_name: str, data: bytes | memoryview) -> Any:
     """A message of ``path`` that :meth:`EpisodeLog.messages` left undecoded, decoded as it
     would have been (damage raises DamagedLog)."""
     try:
@@ -500,10 +601,10 @@ def decode_message(path: Path, schema_name: str, data: bytes) -> Any:
         raise _damaged(path, exc) from None
 
 
-def _proto(schema_name: str, data: bytes) -> Any:
+def _proto(schema_name: str, data: bytes | memoryview) -> Any:
     """A foxglove message parsed from its bytes; bytes of any other schema as they are."""
     kind = fx.MESSAGE_TYPES.get(schema_name)
-    return kind.FromString(data) if kind is not None else data
+    return kind.FromString(data) if kind is not None else bytes(data)
 
 
 def image_pixels(msg: Any, *, rgb: bool = False) -> np.ndarray:
