@@ -538,7 +538,10 @@ def _uncompressed(chunk: Chunk) -> memoryview:
 def json_record(path: Path, topic: str, data: bytes | memoryview, log_time: int) -> Any:
     """A JSON message decoded; text that is not JSON is a :class:`BadRecord`."""
     try:
-        # A record read from a chunk is a view of it: ``json.loads`` takes bytes (a small copy).
+        if type(data) is memoryview and len(data) > 1 and data[0] == 0x7B and data[1]:
+            # A record read from a chunk is a view of it, which ``json.loads`` does not
+            # take: decoded here exactly as it decodes bytes that start so (UTF-8).
+            return json.loads(str(data, "utf-8", "surrogatepass"))
         return json.loads(data if type(data) is bytes else bytes(data))
     except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
         raise BadRecord(f"{path}: bad record on {topic} at t={log_time} ns: not JSON "

@@ -301,9 +301,7 @@ class Obj(Rule):
                 finite_everywhere(value, join(where, key))
 
     def ok(self, v: Any) -> bool:
-        if self._fast is None:
-            self._fast = _compile_obj(self)
-        result: bool = self._fast(v)
+        result: bool = _fast_of(self)(v)
         return result
 
     def schema(self) -> dict[str, Any]:
@@ -382,7 +380,9 @@ def _inline(rule: Rule, x: str, names: dict[str, Any]) -> str:
             size += f" and len({x}) == {rule.length}"
         return f"(type({x}) is list and {size} and all(map({item}, {x})))"
     name = f"_f{len(names)}"
-    names[name] = rule.ok  # an object (its own compiled path), a tagged one, base64, ...
+    # An object: its own compiled path itself, not through its ``ok`` (a call less per
+    # object); a tagged one, base64, ...: their ``ok``.
+    names[name] = _fast_of(rule) if type(rule) is Obj else rule.ok
     return f"{name}({x})"
 
 
@@ -391,30 +391,43 @@ _INLINED = (Nullable, Number, Integer, Boolean, String, OneOf, Anything, Array)
 
 def _predicate(rule: Rule) -> Any:
     """``rule``'s fast predicate: its inline test as a function, else its ``ok``."""
+    if type(rule) is Obj:
+        return _fast_of(rule)
     if type(rule) not in _INLINED:
         return rule.ok
     names: dict[str, Any] = {"_finite": finite_ok}
     return eval(f"lambda y: {_inline(rule, 'y', names)}", names)
 
 
+def _fast_of(rule: Obj) -> Any:
+    """``rule``'s compiled fast path, compiled on first use."""
+    if rule._fast is None:
+        rule._fast = _compile_obj(rule)
+    return rule._fast
+
+
 def _compile_obj(rule: Obj) -> Any:
-    """The generated fast path of ``rule`` (see above): the required keys tested inline,
-    then each other key present through its rule's fused predicate."""
+    """The generated fast path of ``rule`` (see above): each key the rule names tested
+    inline (a required one must be there), the count of those present telling whether
+    any other key is there; each other key's numbers must be finite."""
     names: dict[str, Any] = {"_finite": finite_ok, "_missing": _MISSING,
-                             "_required": frozenset(rule.required),
-                             "_preds": {k: _predicate(r) for k, r in rule.optional.items()
-                                        if k not in rule.required}}
+                             "_known": frozenset(rule.required) | frozenset(rule.optional)}
     lines = ["def ok(v):", "    if type(v) is not dict:", "        return False"]
     for i, (key, r) in enumerate(rule.required.items()):
         x = f"x{i}"
         lines += [f"    {x} = v.get({key!r}, _missing)",
                   f"    if {x} is _missing or not {_inline(r, x, names)}:",
                   "        return False"]
-    # Every other key: its rule's predicate; a key no field names: its numbers finite.
-    lines += [f"    if len(v) == {len(rule.required)}:", "        return True",
-              "    get = _preds.get", "    for k, x in v.items():", "        p = get(k)",
-              "        if p is None:", "            if k not in _required and not _finite(x):",
-              "                return False", "        elif not p(x):", "            return False",
+    lines.append(f"    n = {len(rule.required)}")
+    optional = [(k, r) for k, r in rule.optional.items() if k not in rule.required]
+    for i, (key, r) in enumerate(optional, len(rule.required)):
+        x = f"x{i}"
+        lines += [f"    {x} = v.get({key!r}, _missing)", f"    if {x} is not _missing:",
+                  f"        if not {_inline(r, x, names)}:", "            return False",
+                  "        n += 1"]
+    # Keys no field names: their numbers finite (the count says whether there are any).
+    lines += ["    if len(v) == n:", "        return True", "    for k, x in v.items():",
+              "        if k not in _known and not _finite(x):", "            return False",
               "    return True"]
     exec("\n".join(lines), names)  # our own source, generated from our own rules
     return names["ok"]

@@ -19,13 +19,17 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from doraemon_replay.log.errors import LogError
-from doraemon_replay.log.records import RECORD_TYPES, Metadata
+from doraemon_replay.log.records import RECORD_TYPES, Metadata, Record
 from doraemon_replay.log.rules import MAX_STEP, Rule
 
 if TYPE_CHECKING:
     from doraemon_replay.config import Config
 
 RECORDS: dict[str, Rule] = {topic: t.rule() for topic, t in RECORD_TYPES.items()}
+# The fast path of each topic whose record checks nothing past its rule (an embedding's
+# checks its data's length too): a record it accepts is fine with no further call.
+_FAST: dict[str, Any] = {topic: RECORDS[topic].ok for topic, t in RECORD_TYPES.items()
+                         if t.problem.__func__ is Record.problem.__func__}  # type: ignore[attr-defined]
 
 
 class BadRecord(LogError):
@@ -48,6 +52,13 @@ def where(topic: str, data: Any, log_time: int) -> str:
 
 def check_record(path: Path, topic: str, data: Any, log_time: int) -> None:
     """Raise :class:`BadRecord` if ``data`` is not a valid record of ``topic``."""
+    fast = _FAST.get(topic)
+    if fast is not None:
+        try:
+            if fast(data):
+                return
+        except RecursionError:  # too deep for the fast path: the check below words it
+            pass
     what = problem(topic, data)
     if what is not None:
         raise BadRecord(f"{path}: bad record on {where(topic, data, log_time)}: {what}; the log "
