@@ -129,3 +129,21 @@ def test_chunk_messages_match_the_mcap_library() -> None:
             assert chunk_messages(chunk, None) == theirs
             some = {theirs[0].channel_id} if theirs else set()
             assert chunk_messages(chunk, some) == [m for m in theirs if m.channel_id in some]
+
+
+def test_the_fast_path_checks_each_key_beside_the_named_ones() -> None:
+    inner = r.Obj({"d": r.Integer(0, 9)}, {"e": r.Nullable(r.STRING)})
+    rule = r.Obj({"a": r.Integer(0, 9)}, {"b": r.Number(-1.0, 1.0), "c": r.Nullable(inner),
+                                         "f": r.Array(inner)})
+    values: list[Any] = [
+        {"a": 1}, {"a": 1, "b": 0.5}, {"a": 1, "b": 2.0}, {"a": 1, "zz": math.nan},
+        {"a": 1, "b": 0.5, "zz": math.inf}, {"a": 1, "b": 0.5, "zz": [1.0, {"y": math.nan}]},
+        {"a": 1, "b": 0.5, "zz": "fine"}, {"b": 0.5}, {"a": 1, "c": None},
+        {"a": 1, "c": {"d": 1}}, {"a": 1, "c": {"d": 1, "x": -math.inf}},
+        {"a": 1, "c": {"d": 1, "e": 3}}, {"a": 1, "c": {"e": "x"}},
+        {"a": 1, "f": [{"d": 1}, {"d": 2, "e": None}]}, {"a": 1, "f": [{"d": 1}, {"d": 10}]},
+        {"a": 1, "f": [{"d": 1, "q": 2**70}]}, {"a": True}, [], None,
+    ]
+    for value in values:
+        assert rule.ok(value) == _checked(rule, value), value
+    assert sum(map(rule.ok, values)) >= 5  # some pass, so the check is not a refusal

@@ -475,6 +475,10 @@ class _Buffers:
     LARGEST = 16 << 20  # a bigger chunk's buffer is not kept (memory held for nothing)
 
     def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        """Keep no buffer, with a new lock (a forked child's)."""
         self._lock = threading.Lock()
         self._kept: list[bytearray] = []
 
@@ -503,6 +507,8 @@ def _unviewed(buf: bytearray) -> bool:
 
 
 _BUFFERS = _Buffers()
+# A child forked while another thread held the pool's lock would wait on it for ever.
+os.register_at_fork(after_in_child=_BUFFERS.reset)
 
 
 def _uncompressed(chunk: Chunk) -> memoryview:
