@@ -136,3 +136,47 @@ def test_a_record_decodes_from_a_view_as_from_bytes(raw: bytes) -> None:
                 rd.json_record(Path("x.mcap"), "/t", data, 0)
         else:
             assert rd.json_record(Path("x.mcap"), "/t", data, 0) == expected
+
+
+def _old_decode_png(data: bytes, *, rgb: bool) -> Any:
+    import cv2
+    import numpy as np
+
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if not rgb or img is None:
+        return img
+    if img.ndim == 3 and img.shape[2] == 3:
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return np.ascontiguousarray(img[..., ::-1])
+
+
+def _with_trns(png: bytes) -> bytes:
+    body = b"tRNS" + bytes([0, 7, 0, 8, 0, 9])
+    chunk = (6).to_bytes(4, "big") + body + zlib.crc32(body).to_bytes(4, "big")
+    return png[:33] + chunk + png[33:]  # right after the IHDR
+
+
+def test_an_rgb_png_decodes_to_the_same_pixels_straight_to_rgb() -> None:
+    import cv2
+    import numpy as np
+
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 256, (37, 53, 3), dtype=np.uint8)
+    img[:4, :4] = (9, 8, 7)  # the colour the tRNS below makes transparent
+    pngs = {name: cv2.imencode(".png", a)[1].tobytes() for name, a in {
+        "rgb": img, "rgba": np.dstack([img, img[..., 0]]), "gray": img[..., 0],
+        "rgb16": img.astype(np.uint16) * 257, "gray16": img[..., 0].astype(np.uint16) * 3}.items()}
+    pngs["rgb+tRNS"] = _with_trns(pngs["rgb"])
+    with rd.EpisodeLog(GOLDEN[0]) as log:
+        from doraemon_replay.log.schema import RGB
+
+        pngs |= {f"golden{i}": m.data.data for i, m in enumerate(log.messages([RGB])) if i < 3}
+    assert rd.plain_rgb_png(pngs["rgb"]) and rd.plain_rgb_png(pngs["golden0"])
+    assert not any(rd.plain_rgb_png(pngs[k]) for k in ("rgba", "gray", "rgb16", "rgb+tRNS"))
+    assert _old_decode_png(pngs["rgb+tRNS"], rgb=True).shape[2] == 4  # why it is excluded
+    for name, png in pngs.items():
+        for rgb in (True, False):
+            new, old = rd.decode_png(png, rgb=rgb), _old_decode_png(png, rgb=rgb)
+            assert new.dtype == old.dtype and np.array_equal(new, old), (name, rgb)
+    with pytest.raises(rd.BadImage):
+        rd.decode_png(pngs["rgb"][:200], rgb=True)

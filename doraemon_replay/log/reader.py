@@ -563,7 +563,35 @@ class BadImage(BadRecord, ValueError):
     decoders raised before."""
 
 
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_IMREAD_COLOR_RGB: int | None = getattr(cv2, "IMREAD_COLOR_RGB", None)  # OpenCV 4.10 on
+
+
+def plain_rgb_png(data: bytes) -> bool:
+    """Whether ``data`` is a PNG of 8-bit RGB pixels with no transparent colour (``tRNS``,
+    which OpenCV turns into a fourth channel): what our recorder writes. OpenCV decodes
+    such a PNG straight to RGB, the very pixels it decodes to BGR, channels swapped."""
+    if len(data) < 33 or data[:8] != _PNG_SIGNATURE or data[12:16] != b"IHDR" \
+            or data[24] != 8 or data[25] != 2:  # IHDR: bit depth 8, colour type 2 (RGB)
+        return False
+    pos = 8
+    while pos + 8 <= len(data):  # the chunks before the pixels: is there a tRNS?
+        kind = bytes(data[pos + 4:pos + 8])
+        if kind == b"IDAT":
+            return True
+        if kind == b"tRNS":
+            return False
+        pos += 12 + int.from_bytes(data[pos:pos + 4], "big")
+    return False
+
+
 def decode_png(data: bytes, *, rgb: bool) -> np.ndarray:
+    if rgb and _IMREAD_COLOR_RGB is not None and plain_rgb_png(data):
+        # No BGR image and no channel swap: a pass over the pixels less.
+        rgb_img = cv2.imdecode(np.frombuffer(data, np.uint8), _IMREAD_COLOR_RGB)
+        if rgb_img is None:
+            raise BadImage("an image does not decode" + DAMAGED)
+        return cast("np.ndarray", rgb_img)
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise BadImage("an image does not decode" + DAMAGED)
