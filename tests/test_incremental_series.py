@@ -95,3 +95,39 @@ def test_stuck_analysis_matches_scoring_each_window_over_the_whole_history():
         assert res["eta"][i] == direct.eta
         assert res["rho"][i] == (None if math.isinf(direct.rho) else direct.rho)
     assert any(res["flags"])
+
+
+def test_agent_stuck_detector_matches_scoring_over_the_whole_history() -> None:
+    """The agent's detector keeps the earlier path's cells as points leave the window; its
+    states equal scoring each window against the whole earlier path, restarts included."""
+    from doraemon_replay.agent.ensurance import StuckDetector
+    from doraemon_replay.config import apply_overrides
+    from doraemon_replay.types import Pose
+
+    for unit in ("steps", "memory_nodes"):
+        cfg = apply_overrides(Config(), [f"stuck.unit={unit}"]).stuck
+        for seed in range(4):
+            xy = _walk(70, seed)
+            yaw = np.random.default_rng(seed + 10).uniform(-math.pi, math.pi, len(xy))
+            added = np.random.default_rng(seed + 20).random(len(xy)) < 0.6
+            det = StuckDetector(cfg)
+            compared = 0
+            path: list[tuple[float, float]] = []
+            yaws: list[float] = []
+            for k in range(len(xy)):
+                state = det.update(Pose(float(xy[k, 0]), float(xy[k, 1]), yaw=float(yaw[k])),
+                                   node_added=bool(added[k]))
+                if unit == "steps" or added[k]:
+                    path.append((float(xy[k, 0]), float(xy[k, 1])))
+                    yaws.append(float(yaw[k]))
+                if len(path) >= cfg.window and (unit == "steps" or added[k]):
+                    arr = np.array(path)
+                    want = score_window(cfg, arr[-cfg.window:], np.array(yaws[-cfg.window:]),
+                                        arr[:-cfg.window])
+                    assert (state.score, state.eta, state.area_gain) == (
+                        want.score, want.eta, want.area_gain), (unit, seed, k)
+                    compared += 1
+                if k % 23 == 22:  # an escape: the detector starts over from the last point
+                    det.restart()
+                    path, yaws = path[-1:], yaws[-1:]
+            assert compared >= 10  # windows with an earlier path were scored and compared

@@ -19,7 +19,7 @@ import numpy as np
 
 from doraemon_replay.agent.proposer import Candidate
 from doraemon_replay.config import EscapeConfig, StuckConfig
-from doraemon_replay.metrics import score_window
+from doraemon_replay.metrics import CoveredCells, score_window
 from doraemon_replay.types import Action, Pose, wrap_angle
 
 
@@ -45,6 +45,10 @@ class StuckDetector:
         self.scores: list[float] = []
         self.run = 0
         self.last = StuckState(None, None, False, None, None, False)
+        # The cells of the path before the window, kept as points leave it (O(1) a step,
+        # the keys metrics.covered_keys gives the whole earlier path).
+        self.history = CoveredCells(cfg.area_cell)
+        self._history_len = 0
 
     def restart(self) -> None:
         """Forget the scores (after an escape) but keep the path history."""
@@ -52,6 +56,8 @@ class StuckDetector:
         self.run = 0
         self.xy = self.xy[-1:]
         self.yaw = self.yaw[-1:]
+        self.history = CoveredCells(self.cfg.area_cell)
+        self._history_len = 0
 
     def update(self, pose: Pose, *, node_added: bool) -> StuckState:
         cfg = self.cfg
@@ -62,8 +68,11 @@ class StuckDetector:
         if len(self.xy) < cfg.window:
             self.last = StuckState(None, None, False, None, None, False)
             return self.last
-        xy = np.array(self.xy)
-        w = score_window(cfg, xy[-cfg.window:], np.array(self.yaw[-cfg.window:]), xy[:-cfg.window])
+        while self._history_len < len(self.xy) - cfg.window:
+            self.history.add(*self.xy[self._history_len])
+            self._history_len += 1
+        w = score_window(cfg, np.array(self.xy[-cfg.window:]), np.array(self.yaw[-cfg.window:]),
+                         None, history=self.history)
         self.scores.append(w.score)
         if cfg.rule == "consecutive":
             self.run = self.run + 1 if w.score >= cfg.score_threshold else 0
