@@ -4,6 +4,7 @@ recording overhead, summary reads and streamed-read memory."""
 from __future__ import annotations
 
 import os
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -112,7 +113,7 @@ def _read_rss(path: Path) -> float:
     return peak_rss_mib(READ_SNIPPET, str(path))
 
 
-def run(work: Workload, rounds: int = 5) -> dict[str, tuple[float, str]]:
+def run(work: Workload, rounds: int = 7) -> dict[str, tuple[float, str]]:
     figs: dict[str, tuple[float, str]] = {}
     new_bytes = sum(p.stat().st_size for p in work.logs)
     old_bytes = 0
@@ -128,16 +129,21 @@ def run(work: Workload, rounds: int = 5) -> dict[str, tuple[float, str]]:
         _episode(None, steps_cfg)  # warm-up: embedder, GL
         off, on, off_cpu, on_cpu = [], [], [], []
         path = None
-        for _ in range(rounds):  # the same episode, alternating, best of each
-            dt, _, _, cpu = _episode(None, steps_cfg)
-            off.append(dt)
-            off_cpu.append(cpu)
-            dt, _, path, cpu = _episode(tmpd, steps_cfg)
-            on.append(dt)
-            on_cpu.append(cpu)
+        for r in range(rounds):  # the same episode, in pairs, each pair's order swapped
+            for out in ((None, tmpd) if r % 2 == 0 else (tmpd, None)):
+                dt, _, got, cpu = _episode(out, steps_cfg)
+                (on if out else off).append(dt)
+                (on_cpu if out else off_cpu).append(cpu)
+                path = got or path
         assert path is not None
-        figs["record_overhead_ratio"] = (min(on) / min(off), "x")
-        figs["record_overhead_cpu_ratio"] = (min(on_cpu) / min(off_cpu), "x")
+        # The machine's speed drifts by more than the overhead within a minute, so each
+        # recorded run is set against the unrecorded one beside it: the median of the
+        # pairs' ratios (the best of each kind, from different minutes, is kept as well).
+        figs["record_overhead_ratio"] = (statistics.median(
+            a / b for a, b in zip(on, off, strict=True)), "x")
+        figs["record_overhead_cpu_ratio"] = (statistics.median(
+            a / b for a, b in zip(on_cpu, off_cpu, strict=True)), "x")
+        figs["record_overhead_ratio_best_of_each"] = (min(on) / min(off), "x")
         figs["episode_s_recording_off_40_steps"] = (min(off), "s")
         many = tmpd / "many"
         many.mkdir()

@@ -193,7 +193,8 @@ def prefetch(fn: Callable[[T], R], items: Iterator[T] | Sequence[T], *, ahead: i
     bounded by ``ahead``. The threads are a long-lived pool per ``name`` (starting
     threads for every log cost more than a short log's decoding); called on one of
     that pool's own threads, it maps in place, as a task there must not wait on the
-    pool it runs in.
+    pool it runs in. An error of ``fn`` is raised in its item's place; an error of
+    ``items`` itself after the results of the items before it.
     """
     from collections import deque
 
@@ -202,15 +203,39 @@ def prefetch(fn: Callable[[T], R], items: Iterator[T] | Sequence[T], *, ahead: i
         return
     pool = _pool(name, threads)
     queue: deque[Any] = deque()
+    source = iter(items)
+    failed: list[Exception] = []
+
+    def pull() -> bool:
+        """Submit the next item; False once there is none (or ``items`` failed)."""
+        if failed:
+            return False
+        try:
+            item = next(source)
+        except StopIteration:
+            return False
+        except Exception as exc:  # raised once the results before it are handed on
+            failed.append(exc)
+            return False
+        queue.append(pool.submit(fn, item))
+        return True
+
     try:
-        for item in items:
-            queue.append(pool.submit(fn, item))
-            # The first result goes on as soon as it is ready, not once ``ahead`` items are
-            # in flight: a short log's first step does not wait for its fourth frame.
-            while queue and (len(queue) >= ahead or queue[0].done()):
-                yield queue.popleft().result()
+        # The first result goes on as soon as it is ready, not once ``ahead`` items are in
+        # flight: a short log's first step does not wait for its fourth frame.
+        while len(queue) < ahead and (not queue or not queue[0].done()) and pull():
+            pass
         while queue:
-            yield queue.popleft().result()
+            result = queue.popleft().result()
+            # The next item is submitted before this result goes on, so the pool works
+            # while the caller does (handing a ready result on first left the pool idle
+            # for the caller's whole turn, and the caller then waited for a whole item);
+            # two while the queue is short of ``ahead``, so it fills up.
+            if pull() and len(queue) < ahead - 1:
+                pull()
+            yield result
+        if failed:
+            raise failed[0]
     finally:  # a caller that stops early: what has not started never runs
         for fut in queue:
             fut.cancel()

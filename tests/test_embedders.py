@@ -54,3 +54,36 @@ def test_clip_random_weights_and_a_saved_checkpoint(tmp_path):
     assert loaded.name.endswith("vit-b-32.pt")
     assert np.allclose(loaded.embed("a plant on the desk"), text, atol=1e-6)
     assert np.allclose(loaded.embed_image(np.full((90, 160, 3), 128, np.uint8)), image, atol=1e-5)
+
+
+_POLICY_PROBE = """
+import os, sys
+from doraemon_replay.embedders import MiniLmEmbedder
+assert "torch" not in sys.modules
+e = MiniLmEmbedder()
+print(os.environ.get("OMP_WAIT_POLICY"))
+print(e.embed("a grey sofa in the living room").tobytes().hex())
+"""
+
+
+def _probe(policy: str | None) -> tuple[str, str]:
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    if policy is not None:
+        env["OMP_WAIT_POLICY"] = policy
+    out = subprocess.run([sys.executable, "-c", _POLICY_PROBE], env=env, check=True,
+                         capture_output=True, text=True).stdout.split()
+    return out[0], out[1]
+
+
+def test_torch_threads_sleep_when_idle_and_embeddings_do_not_change():
+    # Spinning OpenMP threads took a fifth of a recording's CPU; the policy must be set
+    # before torch loads, must not override the user's, and must not change a bit.
+    policy, passive = _probe(None)
+    assert policy == "PASSIVE"
+    kept, active = _probe("ACTIVE")
+    assert kept == "ACTIVE"
+    assert passive == active

@@ -35,6 +35,7 @@ from mcap.summary import Summary
 
 from doraemon_replay.log import foxglove as fx
 from doraemon_replay.log.errors import DamagedLog, NewerSchema, NotOurLog
+from doraemon_replay.log.json_decode import loads as json_loads
 from doraemon_replay.log.records import (
     EpisodeRecord,
     GoatTask,
@@ -552,11 +553,7 @@ def _uncompressed(chunk: Chunk) -> memoryview:
 def json_record(path: Path, topic: str, data: bytes | memoryview, log_time: int) -> Any:
     """A JSON message decoded; text that is not JSON is a :class:`BadRecord`."""
     try:
-        if type(data) is memoryview and len(data) > 1 and data[0] == 0x7B and data[1]:
-            # A record read from a chunk is a view of it, which ``json.loads`` does not
-            # take: decoded here exactly as it decodes bytes that start so (UTF-8).
-            return json.loads(str(data, "utf-8", "surrogatepass"))
-        return json.loads(data if type(data) is bytes else bytes(data))
+        return json_loads(data)
     except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
         raise BadRecord(f"{path}: bad record on {topic} at t={log_time} ns: not JSON "
                         f"({type(exc).__name__}); the log is damaged or was edited: "
