@@ -231,7 +231,7 @@ def prefetch(fn: Callable[[T], R], items: Iterator[T] | Sequence[T], *, ahead: i
             # while the caller does (handing a ready result on first left the pool idle
             # for the caller's whole turn, and the caller then waited for a whole item);
             # two while the queue is short of ``ahead``, so it fills up.
-            if pull() and len(queue) < ahead - 1:
+            if pull() and len(queue) < ahead:
                 pull()
             yield result
         if failed:

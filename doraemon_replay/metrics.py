@@ -407,8 +407,18 @@ class AoriPaper:
         new_keys = keys[~found]
         n_old, n_new = self._n_cells, len(new_keys)
         fresh = np.arange(n_old, n_old + n_new, dtype=np.int64)
-        self._known = np.insert(self._known, pos[~found], new_keys)
-        self._slot = np.insert(self._slot, pos[~found], fresh)
+        if n_new:  # np.insert of both at once: the merged places are found once
+            where = pos[~found]
+            where += np.arange(n_new)  # keys ascend, so each goes after the ones before it
+            keep = np.ones(n_old + n_new, dtype=bool)
+            keep[where] = False
+            known = np.empty(n_old + n_new, dtype=np.int64)
+            known[where] = new_keys
+            known[keep] = self._known
+            slot = np.empty(n_old + n_new, dtype=np.int64)
+            slot[where] = fresh
+            slot[keep] = self._slot
+            self._known, self._slot = known, slot
         byte, bit = divmod(t - 1, 8)
         if n_old + n_new > len(self._bits) or byte >= self._bits.shape[1]:
             grown = np.zeros((max(2 * len(self._bits), n_old + n_new, 1024),

@@ -4,6 +4,8 @@ ahead on the decoding threads, the RGB channel swap, depth in metres, the prefet
 from __future__ import annotations
 
 import threading
+import time
+from collections.abc import Iterator
 
 import cv2
 import numpy as np
@@ -104,3 +106,33 @@ def test_prefetch_raises_a_task_error_in_its_place():
         for y in prefetch(fn, iter(range(10))):
             got.append(y)
     assert got == [0, 1, 2]
+
+
+def test_prefetch_submits_the_next_item_before_handing_a_result_on():
+    # The pool must work while the caller does: when the caller holds result k, the items
+    # after it are already submitted (up to ``ahead`` in flight), even when result k was
+    # ready before the caller asked (handing it on with the queue empty idled the pool).
+    pulled: list[int] = []
+
+    def items() -> Iterator[int]:
+        for i in range(12):
+            pulled.append(i)
+            yield i
+
+    for k, y in enumerate(prefetch(lambda x: x, items(), ahead=3, threads=1)):
+        assert y == k
+        time.sleep(0.002)  # every result is ready long before the caller asks again
+        if k >= 1:
+            assert len(pulled) >= min(12, k + 4), (k, pulled)
+
+
+def test_prefetch_raises_an_error_of_its_items_after_the_results_before_it():
+    def items() -> Iterator[int]:
+        yield from range(5)
+        raise ValueError("cut")
+
+    got = []
+    with pytest.raises(ValueError, match="cut"):
+        for y in prefetch(lambda x: x * 10, items(), ahead=4):
+            got.append(y)
+    assert got == [0, 10, 20, 30, 40]
