@@ -147,3 +147,31 @@ def test_the_fast_path_checks_each_key_beside_the_named_ones() -> None:
     for value in values:
         assert rule.ok(value) == _checked(rule, value), value
     assert sum(map(rule.ok, values)) >= 5  # some pass, so the check is not a refusal
+
+
+def test_logs_of_one_recording_share_their_checked_config_but_each_is_checked(tmp_path):
+    import json
+
+    from doraemon_replay.config import Config
+    from doraemon_replay.log.validate import BadRecord
+    from tests.log_surgery import load, write
+
+    base = load(GOLDEN[0])
+    a, b = write(base, tmp_path / "a.mcap", {}), write(base, tmp_path / "b.mcap", {})
+    with EpisodeLog(a) as la, EpisodeLog(b) as lb:
+        assert la.config is lb.config  # the second log's config text was built before
+        assert la.config == Config.from_dict(json.loads(base.metadata["config"]))
+    # A text never seen is checked and built anew: another config, a bad one, a bad house.
+    other = json.loads(base.metadata["config"])
+    other["retrieval"]["top_k"] = other["retrieval"]["top_k"] + 1
+    c = write(base, tmp_path / "c.mcap", {},
+              metadata={**base.metadata, "config": json.dumps(other, sort_keys=True)})
+    with EpisodeLog(c) as lc:
+        assert lc.config.retrieval.top_k == other["retrieval"]["top_k"]
+    for field, bad in (("config", {**other, "retrieval": {"top_k": -3}}),
+                       ("house", [1, 2])):
+        d = write(base, tmp_path / f"bad_{field}.mcap", {},
+                  metadata={**base.metadata, field: json.dumps(bad)})
+        for _ in range(2):  # a text that failed is never remembered as passing
+            with pytest.raises(BadRecord, match=f"metadata {field}"):
+                EpisodeLog(d)

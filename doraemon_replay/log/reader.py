@@ -164,7 +164,7 @@ class EpisodeLog:
         self._logged_config: Config | object | None = _UNBUILT
         if validate:
             try:
-                self._logged_config = check_metadata(self.path, self.metadata)
+                self._logged_config = check_metadata(self.path, self.metadata, raw)
             except BaseException:
                 self._fh.close()
                 raise

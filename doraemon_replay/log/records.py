@@ -530,6 +530,19 @@ def _json_text(value: Any) -> str:
     return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False)
 
 
+# What Metadata.checked found for metadata texts seen before (a field's text that passed,
+# a config text's config), a few of each: the logs of one recording repeat them.
+_PASSED: dict[tuple[str, str], bool] = {}
+_CONFIGS: dict[str, Config] = {}
+_REMEMBERED = 64
+
+
+def _remember(cache: dict[Any, Any], key: Any, value: Any) -> None:
+    if len(cache) >= _REMEMBERED:
+        cache.clear()
+    cache[key] = value
+
+
 @dataclass
 class Metadata:
     """The ``doraemon.episode`` metadata record. MCAP metadata values are strings: the fields
@@ -633,17 +646,29 @@ class Metadata:
         return Metadata.checked(decoded)[0]
 
     @staticmethod
-    def checked(decoded: Mapping[str, Any]) -> tuple[list[str], Config | None]:
+    def checked(decoded: Mapping[str, Any], texts: Mapping[str, str] | None = None
+                ) -> tuple[list[str], Config | None]:
         """:meth:`problems`, and the agent config that checking built (None without one or
-        when it is bad), so a reader need not build it twice."""
+        when it is bad), so a reader need not build it twice.
+
+        ``texts``: the MCAP strings ``decoded`` was decoded from (:meth:`decode`). A field
+        whose text passed before passes again without a check, and a config text built
+        before gives that same (frozen) config: the logs of one recording share their
+        config and house, and checking them was half the cost of opening a log.
+        """
         out = []
         config = None
         for f in _record_fields(Metadata):
             if f.name not in decoded or f.name not in Metadata.JSON_FIELDS:
                 continue
+            text = texts.get(f.name) if texts is not None else None
+            if text is not None and (f.name, text) in _PASSED:
+                continue
             rule, value = f.metadata["rule"], decoded[f.name]
             try:
                 if rule.ok(value):  # the fast path; the raising check words what is wrong
+                    if text is not None:
+                        _remember(_PASSED, (f.name, text), True)
                     continue
             except RecursionError:
                 pass
@@ -655,12 +680,18 @@ class Metadata:
             from doraemon_replay.config import Config
             from doraemon_replay.errors import DoraemonError
 
-            try:
-                config = Config.from_dict(decoded["config"])
-            except DoraemonError as exc:
-                out.append(f"metadata config: {exc}")
-            except (TypeError, ValueError, KeyError, AttributeError) as exc:
-                out.append(f"metadata config: {type(exc).__name__}: {exc}")
+            text = texts.get("config") if texts is not None else None
+            config = _CONFIGS.get(text) if text is not None else None
+            if config is None:
+                try:
+                    config = Config.from_dict(decoded["config"])
+                except DoraemonError as exc:
+                    out.append(f"metadata config: {exc}")
+                except (TypeError, ValueError, KeyError, AttributeError) as exc:
+                    out.append(f"metadata config: {type(exc).__name__}: {exc}")
+                else:
+                    if text is not None:
+                        _remember(_CONFIGS, text, config)
         return out, config
 
     # -- typed accessors --------------------------------------------------------------------

@@ -70,10 +70,12 @@ def metadata_problems(metadata: Mapping[str, Any]) -> list[str]:
     return Metadata.problems(metadata)
 
 
-def check_metadata(path: Path, metadata: Mapping[str, Any]) -> Config | None:
+def check_metadata(path: Path, metadata: Mapping[str, Any],
+                   texts: Mapping[str, str] | None = None) -> Config | None:
     """Raise :class:`BadRecord` naming the first problem of the log's metadata; else the
-    agent config it holds (built by the check; None when it holds none)."""
-    problems, config = Metadata.checked(metadata)
+    agent config it holds (built by the check; None when it holds none). ``texts``: the
+    MCAP strings it was decoded from (see :meth:`Metadata.checked`)."""
+    problems, config = Metadata.checked(metadata, texts)
     if problems:
         raise BadRecord(f"{path}: bad {problems[0]}; the log is damaged or was edited: "
                         "'doraemon doctor' lists every bad record")
