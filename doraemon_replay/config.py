@@ -315,7 +315,8 @@ class Config:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Config:
         """Rebuild a config from :meth:`to_dict` output; unknown keys are refused."""
-        return _from_dict(cls, data, prefix="")
+        config: Config = _from_dict(cls, data, prefix="")
+        return config
 
 
 PRESETS: dict[str, dict[str, Any]] = {

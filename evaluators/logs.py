@@ -20,6 +20,7 @@ from doraemon_replay.log import schema as topics
 from doraemon_replay.log.reader import EpisodeLog, decode_message, image_pixels, intrinsics_from
 from doraemon_replay.log.records import EpisodeRecord
 from doraemon_replay.quantize import mm_to_depth
+from doraemon_replay.thread_limits import one_blas_thread
 from evaluators.measures import DEFAULT_MEASURES, EvalStep, Measure, evaluate_episode
 
 
@@ -123,7 +124,7 @@ def evaluate_log(path: str | Path, config: Config | None = None, *,
     """Every measure of one log (with the log's own config unless one is given)."""
     measures = list(measures)
     needs = set().union(*(m.needs for m in measures)) if measures else set()
-    with EpisodeLog(path) as log:
+    with EpisodeLog(path) as log, one_blas_thread():
         cfg = config or log_config(log)
         episode = log.episode()
         return evaluate_episode(eval_steps(log, needs), episode, cfg, measures,
@@ -150,7 +151,7 @@ def evaluate_row(path: str | Path, *,
     """(table row, full measure results, the metadata plots need) of one log."""
     measures = DEFAULT_MEASURES if paper_aori else tuple(
         m for m in DEFAULT_MEASURES if m.name != "aori_paper")
-    with EpisodeLog(path) as log:
+    with EpisodeLog(path) as log, one_blas_thread():
         cfg = log_config(log)
         needs = set().union(*(m.needs for m in measures))
         episode = log.episode()

@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
 
 from doraemon_replay.agent.core import Agent
@@ -31,39 +29,6 @@ from doraemon_replay.vlm.keys import (
 )
 from doraemon_replay.vlm.types import Source, VlmBackend, VlmRequest, VlmResponse
 from doraemon_replay.world.parts import detector_labels
-
-
-@contextlib.contextmanager
-def one_blas_thread() -> Iterator[None]:
-    """Run the agent's small matrix products, and OpenCV, on one thread each.
-
-    The agent's products are small (thousands of points by a few columns): a BLAS
-    thread pool only adds hand-offs, which cost milliseconds on a busy machine. The
-    results are the same (the pool splits rows and columns, never a dot product).
-    OpenCV's pool is the same story for a replay's small calls (a frame's channel swap
-    on the decoding threads, the exploration grid's sums): its workers spin after each
-    call, which cost more CPU than the calls (0.4 ms a step at 640x360, and the
-    replaying thread waited on them); the replay's threads are the parallelism. Every
-    one of those OpenCV operations is per-pixel integer work, the same on any thread.
-    """
-    global _CONTROLLER
-    cv_threads = cv2.getNumThreads()
-    cv2.setNumThreads(1)
-    try:
-        if _CONTROLLER is None:
-            try:
-                from threadpoolctl import ThreadpoolController
-            except ImportError:  # pragma: no cover - threadpoolctl is a core dependency
-                yield
-                return
-            _CONTROLLER = ThreadpoolController()  # finding the libraries is the slow part: once
-        with _CONTROLLER.limit(limits=1, user_api="blas"):
-            yield
-    finally:
-        cv2.setNumThreads(cv_threads)
-
-
-_CONTROLLER: Any = None
 
 
 class EmbeddingMiss(CheckFailed):

@@ -23,12 +23,12 @@ from doraemon_replay.replay.session import (
     Rebuilt,
     StreamedReplay,
     WhatIfVlm,
-    one_blas_thread,
     prehashed_frames,
     rebuild,
     replay_agent,
 )
 from doraemon_replay.replay.subgoals import SubgoalDriver
+from doraemon_replay.thread_limits import one_blas_thread
 from doraemon_replay.types import Observation
 
 

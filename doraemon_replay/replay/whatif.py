@@ -20,12 +20,12 @@ from doraemon_replay.config import Config
 from doraemon_replay.errors import UsageError
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.replay.session import (
-    one_blas_thread,
     prehashed_frames,
     rebuild,
     replay_agent,
 )
 from doraemon_replay.replay.subgoals import SubgoalDriver
+from doraemon_replay.thread_limits import one_blas_thread
 from evaluators.measures import (
     AoriPaperMeasure,
     AoriPositionMeasure,
