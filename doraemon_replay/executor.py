@@ -202,6 +202,7 @@ def prefetch(fn: Callable[[T], R], items: Iterator[T] | Sequence[T], *, ahead: i
         yield from map(fn, items)
         return
     pool = _pool(name, threads)
+    ahead = max(ahead, 1)  # the item waited for is always in flight (0 mapped nothing)
     queue: deque[Any] = deque()
     source = iter(items)
     failed: list[Exception] = []

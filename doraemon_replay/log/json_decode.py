@@ -12,6 +12,7 @@ record decodes to the same value, or fails with the same error, as it did before
 from __future__ import annotations
 
 import json
+import sys
 from typing import Any
 
 try:
@@ -20,9 +21,25 @@ except ImportError:  # pragma: no cover - a dependency; the standard library alo
     orjson = None  # type: ignore[assignment]
 
 # Each byte's class: a digit is "0", the bytes that continue a number's fraction or
-# exponent are ".", anything else " ". An integer token of 19 digits or more then shows as
-# " " followed by 19 "0"s (or starts the text); a fraction's digits follow a ".".
-_CLASSES = bytes(48 if 48 <= b <= 57 else 46 if b in b".eE" else 32 for b in range(256))
+# exponent are ".", an opening bracket "[", anything else " ". An integer token of 19
+# digits or more then shows as " " followed by 19 "0"s (or starts the text); a fraction's
+# digits follow a ".".
+_CLASSES = bytes(48 if 48 <= b <= 57 else 46 if b in b".eE" else 91 if b in b"[{" else 32
+                 for b in range(256))
+# ``json.loads`` raises RecursionError for nesting deeper than the stack has room for,
+# which ``orjson`` decodes (to 1024 levels): a text that may nest that deep (as many
+# opening brackets, in strings or not) goes to ``json.loads``. The frames ``json.loads``
+# itself adds, and a few more.
+_JSON_FRAMES = 12
+
+
+def _nesting_room() -> int:
+    """How deep ``json.loads`` can nest here before the recursion limit (a lower bound)."""
+    frame, depth = sys._getframe(1), 0
+    while frame is not None:
+        depth += 1
+        frame = frame.f_back
+    return sys.getrecursionlimit() - depth - _JSON_FRAMES
 _RUN = b"0" * 19
 _LONG_INTEGER = b" " + _RUN
 
@@ -32,12 +49,15 @@ def loads(data: bytes | memoryview) -> Any:
     if orjson is not None:
         raw = data if type(data) is bytes else bytes(data)
         classes = raw.translate(_CLASSES)
-        if _LONG_INTEGER not in classes and not classes.startswith(_RUN):
+        room = _nesting_room()
+        if (_LONG_INTEGER not in classes and not classes.startswith(_RUN)
+                and (len(raw) < 2 * room or classes.count(b"[") < room)):
             try:
                 return orjson.loads(raw)
             except orjson.JSONDecodeError:
                 pass  # what orjson refuses, json.loads decides (a value or its own error)
-    if type(data) is memoryview and len(data) > 1 and data[0] == 0x7B and data[1]:
+    if (type(data) is memoryview and data.ndim == 1 and data.itemsize == 1
+            and data.c_contiguous and len(data) > 1 and data[0] == 0x7B and data[1]):
         # A record read from a chunk is a view of it, which ``json.loads`` does not take:
         # decoded here exactly as it decodes bytes that start so (UTF-8).
         return json.loads(str(data, "utf-8", "surrogatepass"))
