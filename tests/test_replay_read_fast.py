@@ -136,3 +136,8 @@ def test_prefetch_raises_an_error_of_its_items_after_the_results_before_it():
         for y in prefetch(lambda x: x * 10, items(), ahead=4):
             got.append(y)
     assert got == [0, 10, 20, 30, 40]
+
+
+def test_prefetch_ahead_below_one_still_maps_every_item():
+    for ahead in (0, -1):
+        assert list(prefetch(lambda x: x * 2, range(5), ahead=ahead)) == [0, 2, 4, 6, 8]

@@ -22,8 +22,8 @@ except ImportError:  # pragma: no cover - a dependency; the standard library alo
 
 # Each byte's class: a digit is "0", the bytes that continue a number's fraction or
 # exponent are ".", an opening bracket "[", anything else " ". An integer token of 19
-# digits or more then shows as " " followed by 19 "0"s (or starts the text); a fraction's
-# digits follow a ".".
+# digits or more then shows as " " or "[" followed by 19 "0"s (or starts the text); a
+# fraction's digits follow a ".".
 _CLASSES = bytes(48 if 48 <= b <= 57 else 46 if b in b".eE" else 91 if b in b"[{" else 32
                  for b in range(256))
 # ``json.loads`` raises RecursionError for nesting deeper than the stack has room for,
@@ -31,6 +31,10 @@ _CLASSES = bytes(48 if 48 <= b <= 57 else 46 if b in b".eE" else 91 if b in b"[{
 # opening brackets, in strings or not) goes to ``json.loads``. The frames ``json.loads``
 # itself adds, and a few more.
 _JSON_FRAMES = 12
+# Fewer opening brackets than this never reach the limit (the stack is not walked for
+# them: a step record has about a hundred); a caller within this many frames of the
+# recursion limit is past where ``json.loads`` itself can be relied on.
+_SHALLOW = 256
 
 
 def _nesting_room() -> int:
@@ -40,8 +44,11 @@ def _nesting_room() -> int:
         depth += 1
         frame = frame.f_back
     return sys.getrecursionlimit() - depth - _JSON_FRAMES
+
+
 _RUN = b"0" * 19
 _LONG_INTEGER = b" " + _RUN
+_LONG_AFTER_BRACKET = b"[" + _RUN  # a list's first item: "[" is a class of its own
 
 
 def loads(data: bytes | memoryview) -> Any:
@@ -49,9 +56,10 @@ def loads(data: bytes | memoryview) -> Any:
     if orjson is not None:
         raw = data if type(data) is bytes else bytes(data)
         classes = raw.translate(_CLASSES)
-        room = _nesting_room()
-        if (_LONG_INTEGER not in classes and not classes.startswith(_RUN)
-                and (len(raw) < 2 * room or classes.count(b"[") < room)):
+        opens = classes.count(b"[")
+        if (_LONG_INTEGER not in classes and _LONG_AFTER_BRACKET not in classes
+                and not classes.startswith(_RUN)
+                and (opens < _SHALLOW or opens < _nesting_room())):
             try:
                 return orjson.loads(raw)
             except orjson.JSONDecodeError:

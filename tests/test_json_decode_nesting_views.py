@@ -1,4 +1,5 @@
-"""Hostile review 6: inputs where the new fast paths differed from what they stand in for."""
+"""``json_decode.loads`` against ``json.loads`` where a hostile review found them apart:
+nesting deeper than the stack allows, and memoryviews that are not plain bytes."""
 
 from __future__ import annotations
 
@@ -7,7 +8,6 @@ import sys
 
 import pytest
 
-from doraemon_replay.executor import prefetch
 from doraemon_replay.log.json_decode import loads
 
 
@@ -55,8 +55,3 @@ def test_loads_odd_memoryviews_as_json_loads_of_their_bytes():
     ]
     for view in views:
         assert repr(_outcome(loads, view)) == repr(_outcome(json.loads, bytes(view))), view
-
-
-def test_prefetch_ahead_below_one_still_maps_every_item():
-    for ahead in (0, -1):
-        assert list(prefetch(lambda x: x * 2, range(5), ahead=ahead)) == [0, 2, 4, 6, 8]
