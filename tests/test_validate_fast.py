@@ -175,3 +175,14 @@ def test_logs_of_one_recording_share_their_checked_config_but_each_is_checked(tm
         for _ in range(2):  # a text that failed is never remembered as passing
             with pytest.raises(BadRecord, match=f"metadata {field}"):
                 EpisodeLog(d)
+
+
+def test_metadata_nested_past_the_stack_is_a_bad_record_not_a_crash(tmp_path):
+    from doraemon_replay.log.validate import BadRecord
+    from tests.log_surgery import load, write
+
+    base = load(GOLDEN[0])
+    deep = write(base, tmp_path / "deep.mcap", {},
+                 metadata={**base.metadata, "task": "[" * 100_000 + "]" * 100_000})
+    with pytest.raises(BadRecord, match="metadata task"):
+        EpisodeLog(deep)

@@ -604,7 +604,7 @@ class Metadata:
             if key in cls.JSON_FIELDS:
                 try:
                     out[key] = json.loads(value)
-                except json.JSONDecodeError:
+                except (json.JSONDecodeError, RecursionError):  # too deep to be ours
                     out[key] = value
             else:
                 out[key] = value
