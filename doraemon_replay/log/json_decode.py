@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import sys
+from types import FrameType
 from typing import Any
 
 try:
@@ -39,7 +40,8 @@ _SHALLOW = 256
 
 def _nesting_room() -> int:
     """How deep ``json.loads`` can nest here before the recursion limit (a lower bound)."""
-    frame, depth = sys._getframe(1), 0
+    frame: FrameType | None = sys._getframe(1)
+    depth = 0
     while frame is not None:
         depth += 1
         frame = frame.f_back
