@@ -4,9 +4,11 @@ A step record is 5 KB of numbers; ``orjson`` decodes it twice as fast as the sta
 library, and the other records three to four times (measured on recorded logs). Its
 values are the standard library's on everything it accepts, but for one case: an integer
 beyond 64 bits, which it reads as a float. A record holding an integer token of 19 or
-more digits therefore goes to ``json.loads``, as does anything ``orjson`` refuses (NaN,
-Infinity, a lone surrogate, an out-of-range float, text that is not UTF-8), so every
-record decodes to the same value, or fails with the same error, as it did before.
+more digits therefore goes to ``json.loads``, as does one that may nest deeper than the
+stack lets ``json.loads`` go (it raises RecursionError; ``orjson`` decodes 1024 levels)
+and anything ``orjson`` refuses (NaN, Infinity, a lone surrogate, an out-of-range float,
+text that is not UTF-8), so every record decodes to the same value, or fails with the
+same error, as it did before.
 """
 
 from __future__ import annotations

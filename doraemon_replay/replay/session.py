@@ -203,7 +203,7 @@ def prehashed_frames(bundles: Iterable[tuple[dict[str, Any], dict[str, Any]]]
 
     # One decoding thread: a frame's decoding and hashing take less than the agent's step,
     # and a second thread only contended with the agent and the reader for two cores
-    # (replay 8-10 % faster with one, same-process interleaved runs over 100 logs).
+    # (replay 2-10 % faster with one in three same-process interleaved runs over 100 logs).
     for step, obs, pre in prefetch(decode, iter(bundles), threads=1):
         FRAME_HASHES.put(pre, obs.step)
         yield step, obs
