@@ -4,14 +4,16 @@ VENV := .venv
 PY := $(VENV)/bin/python
 PIP := $(VENV)/bin/pip
 EXTRAS := sim,embed,vlm,viz,plots,ros2,ray,dev
-STAMP := $(VENV)/.installed-$(shell cat pyproject.toml | sha1sum | cut -c1-12)
+# The install is redone when what it builds changes: the project's metadata or the C passes.
+BUILT := pyproject.toml setup.py doraemon_replay/_kernels.c
+STAMP := $(VENV)/.installed-$(shell cat $(BUILT) | sha1sum | cut -c1-12)
 export MUJOCO_GL ?= egl
 export HF_HUB_OFFLINE := 1
 export TRANSFORMERS_OFFLINE := 1
 
 .PHONY: demo test test-core test-clip bench lint install clean
 
-$(STAMP): pyproject.toml
+$(STAMP): $(BUILT)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
 	# CPU torch from this machine's disk first, so nothing pulls a CUDA build.
@@ -52,4 +54,4 @@ test-clip:
 	.venv-clip/bin/python -m pytest -m clip tests/test_embedders.py
 
 clean:
-	rm -rf $(VENV) .venv-core .venv-clip demo-output
+	rm -rf $(VENV) .venv-core .venv-clip demo-output build doraemon_replay/_kernels.*.so

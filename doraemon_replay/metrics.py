@@ -11,9 +11,11 @@ import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
 
+from doraemon_replay import compiled
 from doraemon_replay.config import StuckConfig
 
 _EPS = 1e-12
@@ -258,6 +260,12 @@ def visible_keys(
     h, w = d.shape
     cols = _pixel_ray_columns(h, w, int(stride), float(k[0, 0]), float(k[1, 1]),
                               float(k[0, 2]), float(k[1, 2]))
+    kern = compiled.kernels()
+    if kern is not None and d.dtype == np.uint16 and d.flags.c_contiguous:
+        keys = _compiled_mm_keys(kern, d, cols, int(stride), float(max_depth), t_world_camera,
+                                 grid)
+        if keys is not None:
+            return keys
     sub = d[::stride, ::stride].reshape(-1)
     if sub.dtype == np.uint16:
         # Millimetres: the metres of every possible value and whether it counts are two
@@ -289,6 +297,24 @@ def visible_keys(
         np.divide(row, grid, out=row)
         np.floor(row, out=row)
     return _unique_keys(world_xy[0].astype(np.int64), world_xy[1].astype(np.int64))
+
+
+def _compiled_mm_keys(kern: ModuleType, d: np.ndarray, cols: tuple[np.ndarray, ...],
+                      stride: int, max_depth: float, t_world_camera: np.ndarray,
+                      grid: float) -> np.ndarray | None:
+    """:func:`visible_keys` of a C-contiguous millimetre image with the compiled passes
+    before and after the rotation (the rotation is the same BLAS product): the same keys;
+    None where a cell lies beyond 32 bits (numpy's path decides those)."""
+    h, w = d.shape
+    metres, usable = _mm_tables(max_depth)
+    buf = np.empty(3 * len(cols[0]))
+    n = kern.mm_points(d, h, w, stride, cols[0], cols[1], metres, usable.view(np.uint8), buf)
+    if not n:
+        return np.zeros(0, dtype=np.int64)
+    world_xy = t_world_camera[:2, :3] @ buf[:3 * n].reshape(3, n)
+    got = kern.cell_keys(np.ascontiguousarray(world_xy, dtype=np.float64),
+                         float(t_world_camera[0, 3]), float(t_world_camera[1, 3]), float(grid))
+    return None if got is None else np.frombuffer(got, dtype=np.int64).copy()
 
 
 @functools.lru_cache(maxsize=4)

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from doraemon_replay import compiled
 from doraemon_replay.agent.proposer import PointCloud, free_distances, ray_distances
 from doraemon_replay.metrics import AoriPaper, aori, visible_cells, visible_keys
 from doraemon_replay.quantize import mm_to_depth
@@ -171,3 +172,33 @@ def test_a_drawn_copy_of_a_frame_hashes_as_itself(seed):
     other[-1] ^= 1
     hashes.derived(other, frame)
     assert hashes.get(other, 4) == image_hash(other)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_visible_keys_compiled_and_numpy_agree(seed, monkeypatch):
+    # Dense and sparse cell boxes, cells on both sides of zero, cells beyond 32 bits (numpy
+    # decides those), all-invalid images, strided views and odd sizes: both ways, one answer.
+    if not compiled.BUILT:
+        pytest.skip("_kernels.c was not built here (no C compiler at install)")
+    rng = np.random.default_rng(90 + seed)
+    h, w = int(rng.integers(1, 120)), int(rng.integers(1, 200))
+    mm = rng.integers(0, 9000, size=(h, w)).astype(np.uint16)
+    if seed == 3:
+        mm[:] = 0
+    k = np.array([[40.0, 0, w / 2], [0, 40.0, h / 2], [0, 0, 1]])
+    pose = np.eye(4)
+    yaw = float(rng.uniform(-math.pi, math.pi))
+    level = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], dtype=float)
+    turn = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0],
+                     [0, 0, 1]])
+    pose[:3, :3] = turn @ level
+    pose[:3, 3] = rng.uniform(-5, 5, 3) * (1e9 if seed == 5 else 1.0)
+    grid = (0.1, 0.003, 1e-10, 0.25)[seed % 4]
+    stride = int(rng.integers(1, 6))
+    for image in (mm, mm[::2, 1:], np.asfortranarray(mm)):
+        got = {}
+        for on in (True, False):
+            monkeypatch.setattr(compiled, "ENABLED", on)
+            got[on] = visible_keys(image, k, pose, grid=grid, stride=stride)
+        assert got[True].dtype == got[False].dtype == np.int64
+        np.testing.assert_array_equal(got[True], got[False])

@@ -1,5 +1,6 @@
 """The proposer's fast paths give what their straightforward versions give, bit for bit,
-on the golden logs' frames and on random input."""
+on the golden logs' frames and on random input: numpy's own and, where the install built
+it, the compiled one (``_kernels.c``), each test run both ways."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
+from doraemon_replay import compiled
 from doraemon_replay.agent.exploration import TILE, ExplorationMap
 from doraemon_replay.agent.proposer import (
     DEPTH_STRIDE,
@@ -23,9 +25,19 @@ from doraemon_replay.agent.proposer import (
 from doraemon_replay.config import SimConfig
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.replay.session import rebuild
-from doraemon_replay.types import Observation
+from doraemon_replay.types import CameraIntrinsics, Observation, Pose
 
 ROOT = Path(__file__).parents[1]
+COMPILED = compiled.BUILT
+
+
+@pytest.fixture(params=["compiled", "numpy"])
+def kernels(request, monkeypatch):
+    """Each test once with the compiled passes and once with numpy's."""
+    if request.param == "compiled" and not COMPILED:
+        pytest.skip("_kernels.c was not built here (no C compiler at install)")
+    monkeypatch.setattr(compiled, "ENABLED", request.param == "compiled")
+    return request.param
 GOLDEN = sorted((ROOT / "fixtures" / "golden").glob("*.mcap")) + sorted(
     (ROOT / "fixtures" / "golden-1.0").glob("*.mcap"))
 
@@ -82,7 +94,7 @@ def _same(a: np.ndarray, b: np.ndarray) -> bool:
 
 
 @pytest.mark.parametrize("path", GOLDEN, ids=lambda p: f"{p.parent.name}/{p.stem[:24]}")
-def test_golden_frames_clouds_and_corridors_equal_the_plain_formulas(path):
+def test_golden_frames_clouds_and_kernelss_equal_the_plain_formulas(path, kernels):
     with EpisodeLog(path) as log:
         cfg = rebuild(log).config
         frames = [obs for _, obs in log.frames(segmentation=False)]
@@ -111,7 +123,7 @@ def test_golden_frames_clouds_and_corridors_equal_the_plain_formulas(path):
 
 
 @pytest.mark.parametrize("seed", range(10))
-def test_corridors_of_near_and_wrapped_points_equal_the_dense_test(seed):
+def test_kernelss_of_near_and_wrapped_points_equal_the_dense_test(seed, kernels):
     # Points inside 1.5 radii (every direction tested), behind the body (windows across
     # +-pi), on the window edges, and directions on both uniform and uneven grids.
     rng = np.random.default_rng(700 + seed)
@@ -194,3 +206,51 @@ def test_mark_rays_counts_equal_the_plain_loop(seed):
     for key, tile in fast.tiles.items():
         assert _same(tile, plain.tiles[key])
     assert fast.counts.max() == 255
+
+
+@pytest.mark.skipif(not COMPILED, reason="_kernels.c was not built here")
+def test_the_compiled_passes_refuse_buffers_of_the_wrong_size():
+    kern = compiled.kernels()
+    assert kern is not None
+    pts, d = np.zeros((4, 2)), np.ones(5)
+    with pytest.raises(ValueError, match="close_pairs"):
+        kern.close_pairs(pts, pts, d, np.ones(4), -1.0, 0.1, 0.17)  # directions differ
+    with pytest.raises(ValueError, match="close_pairs"):
+        kern.close_pairs(np.zeros(3), pts, d, d, -1.0, 0.1, 0.17)  # half a point
+    with pytest.raises(ValueError, match="close_pairs"):
+        kern.close_pairs(pts, pts, d, d, -1.0, 0.0, 0.17)  # no grid step
+    with pytest.raises(ValueError, match="unproject"):
+        kern.unproject(np.zeros((8, 8), np.float32), 8, 9, 4, np.zeros(4), np.zeros(4),
+                       np.empty(12))
+    with pytest.raises(ValueError, match="split_ground"):
+        kern.split_ground(np.zeros(9), 0, 0, 0, 0, 0, 0, 1, 0, 0.05, 1.0, np.empty(4))
+    with pytest.raises(TypeError):
+        kern.unproject(np.zeros((8, 8), np.float32), 8, 8, 4, np.zeros(4), np.zeros(4),
+                       b"read-only")
+
+
+def test_odd_depth_images_give_the_plain_clouds(kernels):
+    # Non-finite and negative depth, a float64 image, a strided view, sizes off the grid:
+    # the compiled pass takes what it can, numpy the rest; the points are the plain ones.
+    rng = np.random.default_rng(5)
+    sim = SimConfig()
+    for shape in ((37, 50), (36, 48), (1, 1), (3, 640)):
+        depth = rng.uniform(0.0, 6.0, shape).astype(np.float32)
+        depth.flat[rng.integers(0, depth.size, depth.size // 7)] = np.nan
+        depth.flat[rng.integers(0, depth.size, depth.size // 9)] = np.inf
+        depth.flat[rng.integers(0, depth.size, depth.size // 9)] = -1.0
+        for img in (depth, depth.astype(np.float64), np.asfortranarray(depth),
+                    np.zeros(shape, np.float32)):
+            pose_yaw = float(rng.uniform(-3, 3))
+            k = CameraIntrinsics(fx=300.0, fy=300.0, cx=shape[1] / 2, cy=shape[0] / 2,
+                                 width=shape[1], height=shape[0])
+            t = np.eye(4)
+            t[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]  # camera looking along +x
+            t[:3, 3] = [0.2, -0.1, sim.camera_height]
+            obs = Observation(rgb=np.zeros((*shape, 3), np.uint8), depth=img,
+                              pose=Pose(0.2, -0.1, 0.0, pose_yaw), intrinsics=k,
+                              t_world_camera=t, step=0, t_ns=0)
+            cloud = ground_points(obs, sim, 0.05)
+            plain = _plain_ground_points(obs, sim, 0.05)
+            assert _same(cloud.floor, plain.floor) and _same(cloud.obstacles, plain.obstacles)
+            assert cloud.valid_pixels == plain.valid_pixels

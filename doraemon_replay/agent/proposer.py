@@ -10,15 +10,24 @@ dropped, explored ones rank after unexplored ones, kept arrows are spaced
 apart, and the turn-around (action 0) follows its cooldown. All of it is
 vectorised numpy; outputs are sorted and rounded, so equal inputs give equal
 candidates.
+
+Where the install built ``_kernels.c`` (:mod:`doraemon_replay.compiled`), the
+unprojection's passes around the rotation and the corridor search run there,
+about twice as fast: the same IEEE operations in the same order (built without
+FMA contraction), so the same points and distances bit for bit, which
+tests/test_proposer_kernels.py checks on every golden frame and on random
+clouds, both ways. ``DORAEMON_COMPILED=0`` runs numpy's path anyway.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
 
+from doraemon_replay import compiled
 from doraemon_replay.agent.exploration import ExplorationMap
 from doraemon_replay.config import ProposerConfig, SimConfig
 from doraemon_replay.types import CameraIntrinsics, Observation
@@ -86,7 +95,11 @@ def _pixel_rays(h: int, w: int, k: CameraIntrinsics) -> np.ndarray:
 
 def ground_points(obs: Observation, sim: SimConfig, tol: float) -> PointCloud:
     """Unproject the depth image; split points into floor and obstacles by height."""
-    depth = np.asarray(obs.depth, dtype=np.float32)[::DEPTH_STRIDE, ::DEPTH_STRIDE]
+    full = np.asarray(obs.depth, dtype=np.float32)
+    kern = compiled.kernels()
+    if kern is not None and full.ndim == 2 and full.flags.c_contiguous:
+        return _compiled_ground_points(kern, full, obs, sim, tol)
+    depth = full[::DEPTH_STRIDE, ::DEPTH_STRIDE]
     h, w = depth.shape
     flat = depth.ravel()  # one strided copy; every later pass is contiguous
     ok = flat > 0
@@ -123,6 +136,29 @@ def ground_points(obs: Observation, sim: SimConfig, tol: float) -> PointCloud:
     dy -= obs.pose.y
     local = _local(dx, dy, math.cos(obs.pose.yaw), math.sin(obs.pose.yaw))
     return PointCloud(local[:n_floor], local[n_floor:], n_valid)
+
+
+def _compiled_ground_points(kern: ModuleType, full: np.ndarray, obs: Observation,
+                            sim: SimConfig, tol: float) -> PointCloud:
+    """:func:`ground_points` with the compiled passes before and after the rotation (the
+    rotation itself is the same BLAS product): the same points, bit for bit."""
+    h, w = -(-full.shape[0] // DEPTH_STRIDE), -(-full.shape[1] // DEPTH_STRIDE)
+    rays = _pixel_rays(h, w, obs.intrinsics)
+    buf = np.empty(3 * h * w)
+    n_valid = kern.unproject(full, full.shape[0], full.shape[1], DEPTH_STRIDE,
+                                  rays[0], rays[1], buf)
+    if n_valid == 0:
+        empty = np.zeros((0, 2))
+        return PointCloud(empty, empty, 0)
+    cam = buf[:3 * n_valid].reshape(3, n_valid)
+    rot = obs.t_world_camera[:3, :3] @ cam  # as ground_points makes it
+    t = obs.t_world_camera[:3, 3]
+    local = np.empty((n_valid, 2))
+    n_floor, n_kept = kern.split_ground(
+        np.ascontiguousarray(rot, dtype=np.float64), float(t[0]), float(t[1]), float(t[2]),
+        obs.pose.x, obs.pose.y, obs.pose.z, math.cos(obs.pose.yaw), math.sin(obs.pose.yaw),
+        tol, sim.agent_height + 0.1, local)
+    return PointCloud(local[:n_floor], local[n_floor:n_kept], n_valid)
 
 
 def _local(dx: np.ndarray, dy: np.ndarray, c: float, s: float) -> np.ndarray:
@@ -222,7 +258,29 @@ def _uniform_grid(thetas: np.ndarray) -> tuple[float, float] | None:
 def _pruned_extremes(floor_pts: np.ndarray, obstacles: np.ndarray, d: np.ndarray,
                      grid: tuple[float, float], radius: float) -> tuple[np.ndarray, np.ndarray]:
     """``_dense_extreme`` of the floor and of the obstacles, bit for bit, testing only the
-    (point, direction) pairs that can decide.
+    (point, direction) pairs that can decide: the pairs found by the compiled corridor
+    search where it was built (``_kernels.c``), else by :func:`_close_pairs`."""
+    kern = compiled.kernels()
+    if kern is not None:
+        floor_pts = np.ascontiguousarray(floor_pts, dtype=np.float64)
+        obstacles = np.ascontiguousarray(obstacles, dtype=np.float64)
+        near_b, point_b, slot_b = kern.close_pairs(
+            floor_pts, obstacles, np.ascontiguousarray(d[0]), np.ascontiguousarray(d[1]),
+            grid[0], grid[1], radius)
+        near = np.frombuffer(near_b, np.uint8).view(np.bool_)
+        point = np.frombuffer(point_b, np.int64).astype(np.intp, copy=False)
+        k_close = np.frombuffer(slot_b, np.int64).astype(np.intp, copy=False)
+    else:
+        near, point, k_close = _close_pairs(floor_pts, obstacles, d, grid, radius)
+    return _extremes_of(floor_pts, obstacles, d, radius, near, point, k_close)
+
+
+def _close_pairs(floor_pts: np.ndarray, obstacles: np.ndarray, d: np.ndarray,
+                 grid: tuple[float, float], radius: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The near points (a mask over the floor's, then the obstacles'), and the (point,
+    slot) pairs that can hold a direction's extreme: slot k for the floor, ``K + k`` for
+    the obstacles, in point order.
 
     Beyond 1.5 radii a point lies in a corridor only within ``h = asin(radius / distance)``
     of its bearing (behind it, along <= -radius): outside ``h + WINDOW_MARGIN`` its perp
@@ -308,18 +366,27 @@ def _pruned_extremes(floor_pts: np.ndarray, obstacles: np.ndarray, d: np.ndarray
     best -= CLOSE * (1.0 + np.abs(best))
     close = np.flatnonzero(approx >= best.take(key))
     point = owner.take(np.searchsorted(stops, close, side="right"))
-    k_close = key.take(close)
+    return near, point, key.take(close)
+
+
+def _extremes_of(floor_pts: np.ndarray, obstacles: np.ndarray, d: np.ndarray, radius: float,
+                 near: np.ndarray, point: np.ndarray, k_close: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The extremes from the close pairs (:func:`_close_pairs`), read from the product,
+    and the near points' dense tests."""
+    k_all = d.shape[1]
+    n_floor = len(floor_pts)
     out = np.zeros(2 * k_all)
     out[k_all:] = -np.inf
     f = int(np.searchsorted(point, n_floor))  # close pairs stay in point order
     if f:
         np.maximum.at(out, k_close[:f], _product_rows(floor_pts, point[:f], d, k_close[:f]))
-    if f < len(close):
+    if f < len(point):
         k_o = k_close[f:] - k_all
         np.maximum.at(out, k_close[f:],
                       -_product_rows(obstacles, point[f:] - n_floor, d, k_o))
     floor_out, nearest = out[:k_all], -out[k_all:]
-    if near_any:  # the near points, every direction with the dense tests
+    if near.any():  # the near points, every direction with the dense tests
         rows = np.flatnonzero(near)
         for sel, pts, is_floor in ((rows[rows < n_floor], floor_pts, True),
                                    (rows[rows >= n_floor] - n_floor, obstacles, False)):

@@ -1,0 +1,537 @@
+/* The proposer's hot loops (doraemon_replay/agent/proposer.py), compiled: the unprojection's
+ * passes before and after the rotation (the rotation stays numpy's BLAS product), and the
+ * corridor search of _pruned_extremes in one pass over the points instead of some forty
+ * numpy passes over arrays of pairs.
+ *
+ * The corridor search: each point farther than 1.5 body radii gets a window of directions
+ * around its bearing (wider than needed: a polynomial atan within 1e-5 rad, and asin(s)
+ * bounded by 1.0946 s, inside a 2e-3 rad margin); each (point, direction) pair in it is
+ * tested as numpy's dense formulas test it, and per direction the best ``along``
+ * (computed elementwise) is kept; the pairs within CLOSE of that best are returned, and
+ * numpy reads their exact values from the matrix product. Nearer points, and any point
+ * with a coordinate that is not finite, come back as "near" for numpy's dense tests.
+ *
+ * Every value that decides or is returned is computed with the numpy expression's own IEEE
+ * operations in the same order: the build turns FMA contraction off, so ``x * a - y * b``
+ * rounds twice, as numpy's two ufuncs do. Only the window search (a superset either way)
+ * is built for AVX2 beside the baseline and assumes no FP traps.
+ *
+ * No numpy headers: arrays come in through the buffer protocol, results go out as bytes or
+ * into buffers the caller made.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define CLOSE 1e-12        /* relative: as proposer.CLOSE */
+#define MARGIN 2e-3        /* rad: twice proposer.WINDOW_MARGIN, above the atan's error */
+#define ASIN_SLOPE 1.0946  /* asin(s) <= 1.0946 s for 0 <= s <= 2/3 (asin(s) / s grows) */
+
+/* Scratch buffers, kept between calls (the GIL is held throughout a call, so no two
+ * calls share them at once): a fresh malloc of a few hundred KB is an mmap, and its page
+ * faults cost more than the search. */
+static struct {
+    Py_ssize_t cap_points, cap_pairs;
+    int32_t *lo, *hi;
+    double *l, *h;
+    unsigned char *wraps;
+    int64_t *point, *slot;
+    double *value;
+} scratch;
+
+static int reserve_points(Py_ssize_t n) {
+    if (n <= scratch.cap_points) return 0;
+    Py_ssize_t cap = n + n / 2 + 1024;
+    int32_t *lo = realloc(scratch.lo, (size_t)cap * sizeof(int32_t));
+    if (lo) scratch.lo = lo;
+    int32_t *hi = realloc(scratch.hi, (size_t)cap * sizeof(int32_t));
+    if (hi) scratch.hi = hi;
+    unsigned char *wraps = realloc(scratch.wraps, (size_t)cap);
+    if (wraps) scratch.wraps = wraps;
+    double *l = realloc(scratch.l, (size_t)cap * sizeof(double));
+    if (l) scratch.l = l;
+    double *h = realloc(scratch.h, (size_t)cap * sizeof(double));
+    if (h) scratch.h = h;
+    if (!lo || !hi || !wraps || !l || !h) return -1;
+    scratch.cap_points = cap;
+    return 0;
+}
+
+static int reserve_pairs(Py_ssize_t n) {
+    if (n <= scratch.cap_pairs) return 0;
+    Py_ssize_t cap = n + n / 2 + 4096;
+    int64_t *point = realloc(scratch.point, (size_t)cap * sizeof(int64_t));
+    if (point) scratch.point = point;
+    int64_t *slot = realloc(scratch.slot, (size_t)cap * sizeof(int64_t));
+    if (slot) scratch.slot = slot;
+    double *value = realloc(scratch.value, (size_t)cap * sizeof(double));
+    if (value) scratch.value = value;
+    if (!point || !slot || !value) return -1;
+    scratch.cap_pairs = cap;
+    return 0;
+}
+
+/* Each point's bearing window in direction bins, ``[l, h]`` unclipped, in a branch-free
+ * pass the compiler vectorises (the bearing from a polynomial atan within 1e-5 rad). */
+/* (No FP traps assumed here only, so the selects if-convert; the window is a superset.) */
+#if defined(__GNUC__) && !defined(__clang__)
+__attribute__((optimize("no-trapping-math")))
+#endif
+__attribute__((target_clones("avx2", "default")))
+static void bearings(const double *xy, Py_ssize_t n, double first, double inv_step,
+                     double slope, double margin, double *l, double *h) {
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double x = xy[2 * i], y = xy[2 * i + 1];
+        double r2 = x * x + y * y;
+        double ax = fabs(x), ay = fabs(y);
+        double mn = ax < ay ? ax : ay, mx = ax < ay ? ay : ax;
+        double z = mn / (mx > 0 ? mx : 1.0);
+        double z2 = z * z;
+        double a = z * (0.99997726 + z2 * (-0.33262347 + z2 * (0.19354346 + z2 * (-0.11643287
+                      + z2 * (0.05265332 + z2 * -0.01172120)))));
+        a = ay > ax ? M_PI_2 - a : a;
+        a = x < 0 ? M_PI - a : a;
+        a = y < 0 ? -a : a;
+        double u = (a - first) * inv_step;
+        double hb = slope / sqrt(r2 > 1e-300 ? r2 : 1.0) + margin;
+        l[i] = u - hb;
+        h[i] = u + hb;
+    }
+}
+
+/* Each point's window of directions, ``[lo, hi]`` clipped to the fan (lo > hi: empty);
+ * near and non-finite points get an empty window and ``near`` set; ``wraps`` marks a window
+ * that may also reach the fan one period round (a bearing near +-pi). Returns the sum of
+ * the window lengths. */
+static Py_ssize_t windows(const double *xy, Py_ssize_t n, double first, double inv_step,
+                          double slope, double margin, double near_r2, double k_last,
+                          double period, double *l, double *h, int32_t *lo, int32_t *hi,
+                          unsigned char *near, unsigned char *wraps) {
+    bearings(xy, n, first, inv_step, slope, margin, l, h);
+    Py_ssize_t total = 0;
+    int32_t top = (int32_t)k_last;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double x = xy[2 * i], y = xy[2 * i + 1];
+        double r2 = x * x + y * y;
+        /* NaN, inf or overflow: numpy's dense tests decide, as for the near points */
+        int is_near = !(r2 <= 1e300) | (r2 <= near_r2);
+        double a = l[i], b = h[i];
+        wraps[i] = (unsigned char)((!is_near) & ((a < k_last - period + 1) | (b > period - 1)));
+        a = a >= -1.0 ? (a <= k_last + 1 ? a : k_last + 1) : -1.0;  /* NaN: -1, in range */
+        b = b >= -1.0 ? (b <= k_last + 1 ? b : k_last + 1) : -1.0;
+        int32_t li = (int32_t)a, hi_ = (int32_t)b;  /* truncated, then ceil and floor */
+        li += (double)li < a;
+        hi_ -= (double)hi_ > b;
+        li = li < 0 ? 0 : li;
+        hi_ = hi_ > top ? top : hi_;
+        int empty = is_near | (li > hi_);
+        lo[i] = empty ? 1 : li;
+        hi[i] = empty ? 0 : hi_;
+        near[i] = (unsigned char)is_near;
+        total += empty ? 0 : hi_ - li + 1;
+    }
+    return total;
+}
+
+/* Direction ``k`` against the point at (x, y): whether the pair passes numpy's dense tests
+ * (the same operations), and its value (along for the floor, -along for obstacles). */
+static inline int passes(double x, double y, double c, double s, int floor_pt, double radius,
+                         double *value) {
+    double perp = fabs(x * s - y * c);
+    double along = x * c + y * s;
+    *value = floor_pt ? along : -along;
+    return (perp < radius) & (floor_pt ? along > 0 : along > -radius);
+}
+
+static PyObject *close_pairs(PyObject *self, PyObject *args) {
+    Py_buffer floor_b, obst_b, d0_b, d1_b;
+    double first, step, radius;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*ddd", &floor_b, &obst_b, &d0_b, &d1_b, &first, &step,
+                          &radius))
+        return NULL;
+    PyObject *result = NULL, *near_bytes = NULL;
+    double *best = NULL;
+    Py_ssize_t n_floor = floor_b.len / (Py_ssize_t)(2 * sizeof(double));
+    Py_ssize_t n_obst = obst_b.len / (Py_ssize_t)(2 * sizeof(double));
+    Py_ssize_t k_all = d0_b.len / (Py_ssize_t)sizeof(double);
+    if (floor_b.len % (2 * sizeof(double)) || obst_b.len % (2 * sizeof(double))
+            || d0_b.len != d1_b.len || d0_b.len % sizeof(double) || !(step > 1e-6)
+            || !(step < 10) || !(radius > 0) || !isfinite(first) || !isfinite(radius)
+            || k_all < 1 || k_all > (1 << 20)) {
+        PyErr_SetString(PyExc_ValueError, "close_pairs: bad point, direction or grid buffers");
+        goto done;
+    }
+    const double *d0 = d0_b.buf, *d1 = d1_b.buf;
+    Py_ssize_t n_all = n_floor + n_obst;
+    best = malloc((size_t)k_all * 2 * sizeof(double));
+    near_bytes = PyBytes_FromStringAndSize(NULL, n_all);
+    if (!best || !near_bytes || reserve_points(n_all) < 0) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    unsigned char *near = (unsigned char *)PyBytes_AS_STRING(near_bytes);
+    double inv_step = 1.0 / step, period = 2 * M_PI / step, k_last = (double)(k_all - 1);
+    double near_r2 = (1.5 * radius) * (1.5 * radius) * 1.0001;
+    double slope = ASIN_SLOPE * radius * inv_step, margin = MARGIN * inv_step;
+    int32_t *lo = scratch.lo, *hi = scratch.hi;
+    unsigned char *wraps = scratch.wraps;
+    Py_ssize_t total = 0;
+    total += windows(floor_b.buf, n_floor, first, inv_step, slope, margin, near_r2, k_last,
+                     period, scratch.l, scratch.h, lo, hi, near, wraps);
+    total += windows(obst_b.buf, n_obst, first, inv_step, slope, margin, near_r2, k_last,
+                     period, scratch.l, scratch.h, lo + n_floor, hi + n_floor, near + n_floor,
+                     wraps + n_floor);
+    Py_ssize_t n_wraps = 0;
+    for (Py_ssize_t i = 0; i < n_all; i++) n_wraps += wraps[i];
+    if (reserve_pairs(total + 2 * n_wraps * k_all) < 0) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    int64_t *point = scratch.point, *slot = scratch.slot;
+    double *value = scratch.value;
+    for (Py_ssize_t k = 0; k < k_all; k++) {
+        best[k] = 0.0;
+        best[k_all + k] = -INFINITY;
+    }
+    Py_ssize_t n = 0;
+    for (Py_ssize_t i = 0; i < n_all; i++) {
+        int floor_pt = i < n_floor;
+        const double *at = floor_pt ? (const double *)floor_b.buf + 2 * i
+                                    : (const double *)obst_b.buf + 2 * (i - n_floor);
+        double x = at[0], y = at[1];
+        Py_ssize_t base = floor_pt ? 0 : k_all;
+        for (Py_ssize_t k = lo[i]; k <= hi[i]; k++) {  /* stored always, kept if it passes */
+            double v;
+            int ok = passes(x, y, d0[k], d1[k], floor_pt, radius, &v);
+            point[n] = i;
+            slot[n] = base + k;
+            value[n] = v;
+            n += ok;
+            if (ok && v > best[base + k]) best[base + k] = v;
+        }
+        if (wraps[i]) {  /* the same bearing one period round either way (a wide fan) */
+            double u = (atan2(y, x) - first) * inv_step;
+            double hb = slope / sqrt(x * x + y * y) + margin;
+            for (int turn = -1; turn <= 1; turn += 2) {
+                double l = u + turn * period - hb, h = u + turn * period + hb;
+                Py_ssize_t a = l < 0 ? 0 : (Py_ssize_t)ceil(l);
+                Py_ssize_t b = h > k_last ? k_all - 1 : (h < 0 ? -1 : (Py_ssize_t)floor(h));
+                for (Py_ssize_t k = a; k <= b; k++) {
+                    double v;
+                    int ok = passes(x, y, d0[k], d1[k], floor_pt, radius, &v);
+                    point[n] = i;
+                    slot[n] = base + k;
+                    value[n] = v;
+                    n += ok;
+                    if (ok && v > best[base + k]) best[base + k] = v;
+                }
+            }
+        }
+    }
+    for (Py_ssize_t s = 0; s < 2 * k_all; s++) best[s] -= CLOSE * (1.0 + fabs(best[s]));
+    Py_ssize_t kept = 0;  /* the close pairs, in place, still in point order */
+    for (Py_ssize_t j = 0; j < n; j++) {
+        point[kept] = point[j];
+        slot[kept] = slot[j];
+        kept += value[j] >= best[slot[j]];
+    }
+    result = Py_BuildValue("(Oy#y#)", near_bytes, (const char *)point,
+                           (Py_ssize_t)(kept * sizeof(int64_t)), (const char *)slot,
+                           (Py_ssize_t)(kept * sizeof(int64_t)));
+done:
+    Py_XDECREF(near_bytes);
+    free(best);
+    PyBuffer_Release(&floor_b);
+    PyBuffer_Release(&obst_b);
+    PyBuffer_Release(&d0_b);
+    PyBuffer_Release(&d1_b);
+    return result;
+}
+
+/* ground_points, before the rotation: the depth image's pixels on a ``stride`` grid that are
+ * positive and finite (in pixel order), as the rows [u * z; v * z; z] of ``cam`` (3 * n
+ * doubles, the rows one after another), with ``ru`` and ``rv`` the grid's ray factors. Each
+ * value is numpy's: a float32 widened, then one multiply. Returns n. */
+static PyObject *unproject(PyObject *self, PyObject *args) {
+    Py_buffer depth_b, ru_b, rv_b, cam_b;
+    Py_ssize_t height, width, stride;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*nnny*y*w*", &depth_b, &height, &width, &stride, &ru_b, &rv_b,
+                          &cam_b))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t gh = stride > 0 ? (height + stride - 1) / stride : 0;
+    Py_ssize_t gw = stride > 0 ? (width + stride - 1) / stride : 0;
+    if (stride < 1 || height < 0 || width < 0 || depth_b.len != height * width * 4
+            || ru_b.len != gh * gw * 8 || rv_b.len != ru_b.len || cam_b.len < 3 * gh * gw * 8) {
+        PyErr_SetString(PyExc_ValueError, "unproject: bad depth, ray or output buffers");
+        goto done;
+    }
+    const float *depth = depth_b.buf;
+    const double *ru = ru_b.buf, *rv = rv_b.buf;
+    double *cam = cam_b.buf;
+    Py_ssize_t n = 0;
+    for (Py_ssize_t v = 0; v < gh; v++) {
+        const float *row = depth + v * stride * width;
+        for (Py_ssize_t u = 0; u < gw; u++) {
+            float z = row[u * stride];
+            cam[2 * gh * gw + n] = (double)z;  /* z first, compacted below */
+            n += (z > 0) & (z < INFINITY);
+        }
+    }
+    /* The z row is at the end of the buffer; the rows move to [0, n), [n, 2n), [2n, 3n). */
+    double *zs = cam + 2 * gh * gw;
+    Py_ssize_t j = 0;
+    for (Py_ssize_t v = 0; v < gh; v++) {
+        const float *row = depth + v * stride * width;
+        for (Py_ssize_t u = 0; u < gw; u++) {
+            float z = row[u * stride];
+            if ((z > 0) & (z < INFINITY)) {
+                Py_ssize_t g = v * gw + u;
+                double zd = zs[j];
+                cam[j] = ru[g] * zd;
+                cam[n + j] = rv[g] * zd;
+                j++;
+            }
+        }
+    }
+    memmove(cam + 2 * n, zs, (size_t)n * sizeof(double));
+    result = PyLong_FromSsize_t(n);
+done:
+    PyBuffer_Release(&depth_b);
+    PyBuffer_Release(&ru_b);
+    PyBuffer_Release(&rv_b);
+    PyBuffer_Release(&cam_b);
+    return result;
+}
+
+/* ground_points, after the rotation: ``rot`` (3 rows of n, world offsets from the camera)
+ * split by height into floor and obstacle points, each in pixel order, as agent-frame
+ * (x, y) rows of ``out``, the floor's first. Every value is numpy's own sequence of IEEE
+ * operations. Returns (n_floor, n_kept). */
+static PyObject *split_ground(PyObject *self, PyObject *args) {
+    Py_buffer rot_b, out_b;
+    double t0, t1, t2, px, py, pz, c, s, tol, top;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*ddddddddddw*", &rot_b, &t0, &t1, &t2, &px, &py, &pz, &c, &s,
+                          &tol, &top, &out_b))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t n = rot_b.len / (Py_ssize_t)(3 * sizeof(double));
+    if (rot_b.len != n * 3 * (Py_ssize_t)sizeof(double)
+            || out_b.len < n * 2 * (Py_ssize_t)sizeof(double)) {
+        PyErr_SetString(PyExc_ValueError, "split_ground: bad rotation or output buffers");
+        goto done;
+    }
+    const double *rx = rot_b.buf, *ry = rx + n, *rz = rx + 2 * n;
+    double *out = out_b.buf;
+    double neg_s = -s;
+    Py_ssize_t kept = 0, n_floor = 0;
+    for (int pass = 0; pass < 2; pass++) {  /* the floor's points, then the obstacles' */
+        for (Py_ssize_t i = 0; i < n; i++) {
+            double height = (rz[i] + t2) - pz;
+            int take = pass == 0 ? fabs(height) < tol : (height >= tol) & (height <= top);
+            if (!take) continue;
+            double dx = (rx[i] + t0) - px, dy = (ry[i] + t1) - py;
+            double a = dx * c, b = dy * s;
+            out[2 * kept] = a + b;
+            a = dx * neg_s;
+            b = dy * c;
+            out[2 * kept + 1] = a + b;
+            kept++;
+        }
+        if (pass == 0) n_floor = kept;
+    }
+    result = Py_BuildValue("(nn)", n_floor, kept);
+done:
+    PyBuffer_Release(&rot_b);
+    PyBuffer_Release(&out_b);
+    return result;
+}
+
+static int compare_keys(const void *a, const void *b) {
+    int64_t x = *(const int64_t *)a, y = *(const int64_t *)b;
+    return (x > y) - (x < y);
+}
+
+/* metrics.visible_keys of a uint16 millimetre depth image, before the rotation: the usable
+ * pixels of the ``stride`` grid (``usable`` and ``metres`` are the 65 536-entry tables of
+ * metrics._mm_tables) as rows [rx z; ry z; z] of ``pts`` (3 * n doubles, one row after
+ * another). Returns n. */
+static PyObject *mm_points(PyObject *self, PyObject *args) {
+    Py_buffer depth_b, rx_b, ry_b, metres_b, usable_b, pts_b;
+    Py_ssize_t height, width, stride;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*nnny*y*y*y*w*", &depth_b, &height, &width, &stride, &rx_b,
+                          &ry_b, &metres_b, &usable_b, &pts_b))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t gh = stride > 0 ? (height + stride - 1) / stride : 0;
+    Py_ssize_t gw = stride > 0 ? (width + stride - 1) / stride : 0;
+    if (stride < 1 || height < 0 || width < 0 || depth_b.len != height * width * 2
+            || rx_b.len != gh * gw * 8 || ry_b.len != rx_b.len || metres_b.len != 65536 * 8
+            || usable_b.len != 65536 || pts_b.len < 3 * gh * gw * 8) {
+        PyErr_SetString(PyExc_ValueError, "mm_points: bad depth, ray, table or output buffers");
+        goto done;
+    }
+    const uint16_t *depth = depth_b.buf;
+    const double *rx = rx_b.buf, *ry = ry_b.buf, *metres = metres_b.buf;
+    const unsigned char *usable = usable_b.buf;
+    double *pts = pts_b.buf;
+    Py_ssize_t n = 0;
+    for (Py_ssize_t v = 0; v < gh; v++) {
+        const uint16_t *row = depth + v * stride * width;
+        for (Py_ssize_t u = 0; u < gw; u++) n += usable[row[u * stride]] != 0;
+    }
+    Py_ssize_t j = 0;
+    for (Py_ssize_t v = 0; v < gh; v++) {
+        const uint16_t *row = depth + v * stride * width;
+        for (Py_ssize_t u = 0; u < gw; u++) {
+            uint16_t mm = row[u * stride];
+            if (!usable[mm]) continue;
+            Py_ssize_t g = v * gw + u;
+            double z = metres[mm];
+            pts[j] = rx[g] * z;
+            pts[n + j] = ry[g] * z;
+            pts[2 * n + j] = z;
+            j++;
+        }
+    }
+    result = PyLong_FromSsize_t(n);
+done:
+    PyBuffer_Release(&depth_b);
+    PyBuffer_Release(&rx_b);
+    PyBuffer_Release(&ry_b);
+    PyBuffer_Release(&metres_b);
+    PyBuffer_Release(&usable_b);
+    PyBuffer_Release(&pts_b);
+    return result;
+}
+
+/* floor((v + t) / grid) of each value, as numpy's add, divide and floor compute it (a
+ * vectorised pass: each operation is IEEE's own, exact whatever the instruction set). */
+__attribute__((target_clones("avx2", "default")))
+static void floor_cells(const double *v, Py_ssize_t n, double t, double grid, double *out) {
+    for (Py_ssize_t i = 0; i < n; i++) out[i] = floor((v[i] + t) / grid);
+}
+
+/* metrics.visible_keys after the rotation: the cells floor((xy + t) / grid) of the two rows
+ * of ``xy`` (numpy's add, divide and floor), as the sorted unique int64 keys
+ * (ix << 32) + (iy & 0xFFFFFFFF) in bytes; None when a cell lies beyond 2**31 (numpy's
+ * own path then decides, wrapping as it does). */
+static PyObject *cell_keys(PyObject *self, PyObject *args) {
+    Py_buffer xy_b;
+    double t0, t1, grid;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*ddd", &xy_b, &t0, &t1, &grid)) return NULL;
+    PyObject *result = NULL;
+    int64_t *cells = NULL, *keys = NULL;
+    double *fxy = NULL;
+    unsigned char *seen = NULL;
+    Py_ssize_t n = xy_b.len / (Py_ssize_t)(2 * sizeof(double));
+    if (xy_b.len != n * 2 * (Py_ssize_t)sizeof(double) || n < 1) {
+        PyErr_SetString(PyExc_ValueError, "cell_keys: bad point buffer");
+        goto done;
+    }
+    const double *xs = xy_b.buf, *ys = xs + n;
+    cells = malloc((size_t)n * 2 * sizeof(int64_t));
+    if (!cells) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    int64_t *x_cells = cells, *y_cells = cells + n;
+    const double limit = 2147483647.0;
+    int64_t x0 = INT64_MAX, x1 = INT64_MIN, y0 = INT64_MAX, y1 = INT64_MIN;
+    fxy = malloc((size_t)n * 2 * sizeof(double));
+    if (!fxy) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    floor_cells(xs, n, t0, grid, fxy);
+    floor_cells(ys, n, t1, grid, fxy + n);
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double fx = fxy[i], fy = fxy[n + i];
+        if (!(fx >= -limit && fx <= limit && fy >= -limit && fy <= limit)) {
+            Py_INCREF(Py_None);
+            result = Py_None;
+            goto done;
+        }
+        int64_t ix = (int64_t)fx, iy = (int64_t)fy;
+        x_cells[i] = ix;
+        y_cells[i] = iy;
+        x0 = ix < x0 ? ix : x0;
+        x1 = ix > x1 ? ix : x1;
+        y0 = iy < y0 ? iy : y0;
+        y1 = iy > y1 ? iy : y1;
+    }
+    int64_t rows = x1 - x0 + 1, cols = y1 - y0 + 1;
+    Py_ssize_t count = 0;
+    if (rows * cols <= 4 * (int64_t)n + 4096) {  /* a dense box: mark the cells, read in order */
+        seen = calloc((size_t)(rows * cols), 1);
+        keys = malloc((size_t)n * sizeof(int64_t));
+        if (!seen || !keys) {
+            PyErr_NoMemory();
+            goto done;
+        }
+        for (Py_ssize_t i = 0; i < n; i++)
+            seen[(x_cells[i] - x0) * cols + (y_cells[i] - y0)] = 1;
+        /* Keys ascend by ix, then by iy & 0xFFFFFFFF: the cells with iy >= 0 first. */
+        int64_t split = y0 < 0 ? (y1 < 0 ? y1 + 1 : 0) : y0;
+        for (int64_t ix = x0; ix <= x1; ix++) {
+            const unsigned char *row = seen + (ix - x0) * cols;
+            for (int64_t iy = split; iy <= y1; iy++)
+                if (row[iy - y0]) keys[count++] = (int64_t)((uint64_t)ix << 32) + iy;
+            for (int64_t iy = y0; iy < split; iy++)
+                if (row[iy - y0])
+                    keys[count++] = (int64_t)((uint64_t)ix << 32) + (iy & 0xFFFFFFFF);
+        }
+    } else {  /* a sparse box: the keys sorted, then each once */
+        keys = malloc((size_t)n * sizeof(int64_t));
+        if (!keys) {
+            PyErr_NoMemory();
+            goto done;
+        }
+        for (Py_ssize_t i = 0; i < n; i++)
+            keys[i] = (int64_t)((uint64_t)x_cells[i] << 32) + (y_cells[i] & 0xFFFFFFFF);
+        qsort(keys, (size_t)n, sizeof(int64_t), compare_keys);
+        for (Py_ssize_t i = 0; i < n; i++)
+            if (i == 0 || keys[i] != keys[count - 1]) keys[count++] = keys[i];
+    }
+    result = PyBytes_FromStringAndSize((const char *)keys, count * (Py_ssize_t)sizeof(int64_t));
+done:
+    free(fxy);
+    free(cells);
+    free(keys);
+    free(seen);
+    PyBuffer_Release(&xy_b);
+    return result;
+}
+
+static PyMethodDef methods[] = {
+    {"close_pairs", close_pairs, METH_VARARGS,
+     "close_pairs(floor_xy, obstacles_xy, d0, d1, first, step, radius) -> (near, points, "
+     "slots): float64 buffers in, bytes out (uint8 near flags; int64 pairs)."},
+    {"unproject", unproject, METH_VARARGS,
+     "unproject(depth, height, width, stride, ru, rv, cam) -> n: the valid grid pixels as "
+     "rows [u z; v z; z] of cam."},
+    {"split_ground", split_ground, METH_VARARGS,
+     "split_ground(rot, t0, t1, t2, x, y, z, cos, sin, tol, top, out) -> (n_floor, n_kept)."},
+    {"mm_points", mm_points, METH_VARARGS,
+     "mm_points(depth_mm, height, width, stride, rx, ry, metres, usable, pts) -> n."},
+    {"cell_keys", cell_keys, METH_VARARGS,
+     "cell_keys(xy, t0, t1, grid) -> sorted unique int64 cell keys as bytes, or None."},
+    {NULL, NULL, 0, NULL}};
+
+static struct PyModuleDef module = {
+    PyModuleDef_HEAD_INIT,
+    .m_name = "_kernels",
+    .m_doc = "The agent's and the metrics' hot loops, compiled.",
+    .m_size = -1,
+    .m_methods = methods,
+};
+
+PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }

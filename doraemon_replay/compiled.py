@@ -1,0 +1,25 @@
+"""The compiled kernels (``_kernels.c``, built by setup.py), where the install built them.
+
+The proposer's unprojection and corridor search and the metrics' visible cells each have
+a numpy path and a compiled one that gives the same values bit for bit (the same IEEE
+operations in the same order; tests run both). Without a C compiler at install time the
+module is missing and numpy's paths run; ``DORAEMON_COMPILED=0`` runs them anyway.
+"""
+
+from __future__ import annotations
+
+import os
+from types import ModuleType
+
+try:
+    from doraemon_replay import _kernels as _built
+except ImportError:  # pragma: no cover - an install without a C compiler
+    _built = None  # type: ignore[assignment]
+
+BUILT: bool = _built is not None
+ENABLED: bool = os.environ.get("DORAEMON_COMPILED", "1") != "0"  # tests switch it too
+
+
+def kernels() -> ModuleType | None:
+    """The compiled module when it was built and is switched on, else None."""
+    return _built if ENABLED else None
