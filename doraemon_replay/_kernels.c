@@ -511,6 +511,39 @@ done:
     return result;
 }
 
+/* The offset of the first byte where two buffers of one length differ, or -1 (a drawn copy
+ * of a frame against the frame: memcmp stops at the first change, where comparing whole
+ * arrays reads both to the end). */
+static PyObject *first_difference(PyObject *self, PyObject *args) {
+    Py_buffer a_b, b_b;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*", &a_b, &b_b)) return NULL;
+    PyObject *result = NULL;
+    if (a_b.len != b_b.len) {
+        PyErr_SetString(PyExc_ValueError, "first_difference: buffers of different lengths");
+        goto done;
+    }
+    const unsigned char *a = a_b.buf, *b = b_b.buf;
+    Py_ssize_t at = -1, lo = 0, block = 4096;
+    while (lo < a_b.len) {  /* memcmp block by block, then the byte within the block */
+        Py_ssize_t size = a_b.len - lo < block ? a_b.len - lo : block;
+        if (memcmp(a + lo, b + lo, (size_t)size) != 0) {
+            for (Py_ssize_t i = lo; i < lo + size; i++)
+                if (a[i] != b[i]) {
+                    at = i;
+                    break;
+                }
+            break;
+        }
+        lo += size;
+    }
+    result = PyLong_FromSsize_t(at);
+done:
+    PyBuffer_Release(&a_b);
+    PyBuffer_Release(&b_b);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"close_pairs", close_pairs, METH_VARARGS,
      "close_pairs(floor_xy, obstacles_xy, d0, d1, first, step, radius) -> (near, points, "
@@ -520,6 +553,8 @@ static PyMethodDef methods[] = {
      "rows [u z; v z; z] of cam."},
     {"split_ground", split_ground, METH_VARARGS,
      "split_ground(rot, t0, t1, t2, x, y, z, cos, sin, tol, top, out) -> (n_floor, n_kept)."},
+    {"first_difference", first_difference, METH_VARARGS,
+     "first_difference(a, b) -> the first byte offset where they differ, or -1."},
     {"mm_points", mm_points, METH_VARARGS,
      "mm_points(depth_mm, height, width, stride, rx, ry, metres, usable, pts) -> n."},
     {"cell_keys", cell_keys, METH_VARARGS,

@@ -202,3 +202,24 @@ def test_visible_keys_compiled_and_numpy_agree(seed, monkeypatch):
             got[on] = visible_keys(image, k, pose, grid=grid, stride=stride)
         assert got[True].dtype == got[False].dtype == np.int64
         np.testing.assert_array_equal(got[True], got[False])
+
+
+@pytest.mark.parametrize("on", [True, False])
+def test_the_first_changed_row_both_ways(on, monkeypatch):
+    from doraemon_replay.vlm.keys import _first_changed_row
+
+    if on and not compiled.BUILT:
+        pytest.skip("_kernels.c was not built here (no C compiler at install)")
+    monkeypatch.setattr(compiled, "ENABLED", on)
+    rng = np.random.default_rng(12)
+    for shape, dtype in (((360, 640, 3), np.uint8), ((37, 21, 3), np.uint8), ((9, 7), np.uint16),
+                         ((1, 1), np.uint8), ((64, 64), np.uint8)):
+        a = rng.integers(0, 200, size=shape).astype(dtype)
+        assert _first_changed_row(a, a.copy()) is None
+        flat = a.reshape(-1).view(np.uint8)
+        for at in sorted({0, 1, 4095, 4096, 4097, flat.size // 2, flat.size - 1}):
+            if at >= flat.size:
+                continue
+            b = a.copy()
+            b.reshape(-1).view(np.uint8)[at] ^= 0x5A
+            assert _first_changed_row(a, b) == at // (a.nbytes // shape[0])

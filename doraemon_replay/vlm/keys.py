@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from doraemon_replay import compiled
 from doraemon_replay.vlm.types import GenerationConfig, VlmRequest
 
 KEY_VERSION = 1
@@ -79,6 +80,10 @@ def prehash(image: np.ndarray) -> Prehashed:
 
 def _first_changed_row(a: np.ndarray, b: np.ndarray) -> int | None:
     """The first row where two C-contiguous images of one shape and dtype differ."""
+    kern = compiled.kernels()
+    if kern is not None:  # stops at the first change, where numpy compares every row
+        at = kern.first_difference(a, b)
+        return None if at < 0 else at // (a.nbytes // a.shape[0])
     ra, rb = a.reshape(a.shape[0], -1).view(np.uint8), b.reshape(b.shape[0], -1).view(np.uint8)
     if ra.shape[1] % 8 == 0:  # compare eight bytes at a time
         ra, rb = ra.view(np.uint64), rb.view(np.uint64)
