@@ -26,13 +26,34 @@
 #include <stdlib.h>
 #include <string.h>
 
+#ifndef M_PI
+#define M_PI 3.14159265358979323846
+#endif
+#ifndef M_PI_2
+#define M_PI_2 1.57079632679489661923
+#endif
+
+/* The window search is built for AVX2 beside the baseline where GCC targets x86-64, and
+ * assumes no FP traps (so its selects if-convert and it vectorises); elsewhere it is plain
+ * C. Neither changes a value that decides or is returned: the window is a superset. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
+#define WINDOW_SEARCH __attribute__((optimize("no-trapping-math"), target_clones("avx2", "default")))
+#define VECTOR_PASS __attribute__((target_clones("avx2", "default")))
+#else
+#define WINDOW_SEARCH
+#define VECTOR_PASS
+#endif
+
 #define CLOSE 1e-12        /* relative: as proposer.CLOSE */
 #define MARGIN 2e-3        /* rad: twice proposer.WINDOW_MARGIN, above the atan's error */
 #define ASIN_SLOPE 1.0946  /* asin(s) <= 1.0946 s for 0 <= s <= 2/3 (asin(s) / s grows) */
+#define MAX_SIDE (1 << 24) /* image sides and strides the kernels take (sizes cannot overflow) */
+#define KEEP_PAIRS (1 << 20) /* pair buffers larger than this are freed after the call */
 
-/* Scratch buffers, kept between calls (the GIL is held throughout a call, so no two
- * calls share them at once): a fresh malloc of a few hundred KB is an mmap, and its page
- * faults cost more than the search. */
+/* Scratch buffers, kept between calls: a fresh malloc of a few hundred KB is an mmap, and
+ * its page faults cost more than the search. A call holds the GIL throughout and runs no
+ * Python code while it uses them (its results are copied out before any object that the
+ * garbage collector tracks is made), so no other call can use them meanwhile. */
 static struct {
     Py_ssize_t cap_points, cap_pairs;
     int32_t *lo, *hi;
@@ -74,13 +95,29 @@ static int reserve_pairs(Py_ssize_t n) {
     return 0;
 }
 
+static void release_large_pairs(void) {
+    if (scratch.cap_pairs <= KEEP_PAIRS) return;
+    free(scratch.point);
+    free(scratch.slot);
+    free(scratch.value);
+    scratch.point = scratch.slot = NULL;
+    scratch.value = NULL;
+    scratch.cap_pairs = 0;
+}
+
+/* Whether every buffer is aligned for its element type (numpy's views need not be). */
+static int aligned(const Py_buffer *b, size_t size) { return ((uintptr_t)b->buf % size) == 0; }
+
+/* A point the window search leaves to numpy's dense tests: within 1.5 body radii, not
+ * finite, or so far from 1 that its squared distance loses precision (the window's width
+ * needs it). */
+static inline int dense_point(double r2, double near_r2) {
+    return !(r2 <= 1e300) | !(r2 >= 1e-290) | (r2 <= near_r2);
+}
+
 /* Each point's bearing window in direction bins, ``[l, h]`` unclipped, in a branch-free
- * pass the compiler vectorises (the bearing from a polynomial atan within 1e-5 rad). */
-/* (No FP traps assumed here only, so the selects if-convert; the window is a superset.) */
-#if defined(__GNUC__) && !defined(__clang__)
-__attribute__((optimize("no-trapping-math")))
-#endif
-__attribute__((target_clones("avx2", "default")))
+ * pass (the bearing from a polynomial atan within 1e-5 rad; a dense point's is junk). */
+WINDOW_SEARCH
 static void bearings(const double *xy, Py_ssize_t n, double first, double inv_step,
                      double slope, double margin, double *l, double *h) {
     for (Py_ssize_t i = 0; i < n; i++) {
@@ -96,42 +133,52 @@ static void bearings(const double *xy, Py_ssize_t n, double first, double inv_st
         a = x < 0 ? M_PI - a : a;
         a = y < 0 ? -a : a;
         double u = (a - first) * inv_step;
-        double hb = slope / sqrt(r2 > 1e-300 ? r2 : 1.0) + margin;
+        double hb = slope / sqrt(r2 > 0 ? r2 : 1.0) + margin;
         l[i] = u - hb;
         h[i] = u + hb;
     }
 }
 
-/* Each point's window of directions, ``[lo, hi]`` clipped to the fan (lo > hi: empty);
- * near and non-finite points get an empty window and ``near`` set; ``wraps`` marks a window
- * that may also reach the fan one period round (a bearing near +-pi). Returns the sum of
- * the window lengths. */
+/* ``[a, b]`` (direction bins, any doubles, NaN included) as whole directions inside the
+ * fan [0, top]; *lo > *hi when none. */
+static inline void clip_window(double a, double b, int32_t top, int32_t *lo, int32_t *hi) {
+    double edge = (double)top + 1.0;
+    a = a >= -1.0 ? (a <= edge ? a : edge) : -1.0;  /* in range before truncating; NaN: -1 */
+    b = b >= -1.0 ? (b <= edge ? b : edge) : -1.0;
+    int32_t li = (int32_t)a, hi_ = (int32_t)b;  /* truncated, then ceil and floor */
+    li += (double)li < a;
+    hi_ -= (double)hi_ > b;
+    *lo = li < 0 ? 0 : li;
+    *hi = hi_ > top ? top : hi_;
+}
+
+/* Each point's windows: ``[lo, hi]`` around its bearing, and for a bearing near +-pi
+ * (``wraps``) the same window one period round either way, all clipped to the fan; dense
+ * points get none and ``near`` set. ``l`` and ``h`` keep the unclipped window for the walk.
+ * Returns the number of (point, direction) pairs in all the windows. */
 static Py_ssize_t windows(const double *xy, Py_ssize_t n, double first, double inv_step,
-                          double slope, double margin, double near_r2, double k_last,
+                          double slope, double margin, double near_r2, int32_t top,
                           double period, double *l, double *h, int32_t *lo, int32_t *hi,
                           unsigned char *near, unsigned char *wraps) {
     bearings(xy, n, first, inv_step, slope, margin, l, h);
     Py_ssize_t total = 0;
-    int32_t top = (int32_t)k_last;
     for (Py_ssize_t i = 0; i < n; i++) {
         double x = xy[2 * i], y = xy[2 * i + 1];
-        double r2 = x * x + y * y;
-        /* NaN, inf or overflow: numpy's dense tests decide, as for the near points */
-        int is_near = !(r2 <= 1e300) | (r2 <= near_r2);
-        double a = l[i], b = h[i];
-        wraps[i] = (unsigned char)((!is_near) & ((a < k_last - period + 1) | (b > period - 1)));
-        a = a >= -1.0 ? (a <= k_last + 1 ? a : k_last + 1) : -1.0;  /* NaN: -1, in range */
-        b = b >= -1.0 ? (b <= k_last + 1 ? b : k_last + 1) : -1.0;
-        int32_t li = (int32_t)a, hi_ = (int32_t)b;  /* truncated, then ceil and floor */
-        li += (double)li < a;
-        hi_ -= (double)hi_ > b;
-        li = li < 0 ? 0 : li;
-        hi_ = hi_ > top ? top : hi_;
-        int empty = is_near | (li > hi_);
-        lo[i] = empty ? 1 : li;
-        hi[i] = empty ? 0 : hi_;
+        int is_near = dense_point(x * x + y * y, near_r2);
+        int32_t a, b;
+        clip_window(l[i], h[i], top, &a, &b);
+        int empty = is_near | (a > b);
+        lo[i] = empty ? 1 : a;
+        hi[i] = empty ? 0 : b;
         near[i] = (unsigned char)is_near;
-        total += empty ? 0 : hi_ - li + 1;
+        total += empty ? 0 : b - a + 1;
+        int wrap = (!is_near) & ((l[i] < top - period + 1) | (h[i] > period - 1));
+        wraps[i] = (unsigned char)wrap;
+        if (wrap)
+            for (int turn = -1; turn <= 1; turn += 2) {
+                clip_window(l[i] + turn * period, h[i] + turn * period, top, &a, &b);
+                total += a > b ? 0 : b - a + 1;
+            }
     }
     return total;
 }
@@ -146,6 +193,24 @@ static inline int passes(double x, double y, double c, double s, int floor_pt, d
     return (perp < radius) & (floor_pt ? along > 0 : along > -radius);
 }
 
+/* Directions lo..hi against point ``i``: every pair stored, kept if it passes, and each
+ * slot's best raised. */
+static inline Py_ssize_t walk(Py_ssize_t n, Py_ssize_t i, int32_t lo, int32_t hi, double x,
+                              double y, int floor_pt, const double *d0, const double *d1,
+                              double radius, Py_ssize_t base, int64_t *point, int64_t *slot,
+                              double *value, double *best) {
+    for (Py_ssize_t k = lo; k <= hi; k++) {
+        double v;
+        int ok = passes(x, y, d0[k], d1[k], floor_pt, radius, &v);
+        point[n] = i;
+        slot[n] = base + k;
+        value[n] = v;
+        n += ok;
+        if (ok && v > best[base + k]) best[base + k] = v;
+    }
+    return n;
+}
+
 static PyObject *close_pairs(PyObject *self, PyObject *args) {
     Py_buffer floor_b, obst_b, d0_b, d1_b;
     double first, step, radius;
@@ -153,15 +218,18 @@ static PyObject *close_pairs(PyObject *self, PyObject *args) {
     if (!PyArg_ParseTuple(args, "y*y*y*y*ddd", &floor_b, &obst_b, &d0_b, &d1_b, &first, &step,
                           &radius))
         return NULL;
-    PyObject *result = NULL, *near_bytes = NULL;
+    PyObject *result = NULL, *near_bytes = NULL, *point_bytes = NULL, *slot_bytes = NULL;
     double *best = NULL;
     Py_ssize_t n_floor = floor_b.len / (Py_ssize_t)(2 * sizeof(double));
     Py_ssize_t n_obst = obst_b.len / (Py_ssize_t)(2 * sizeof(double));
     Py_ssize_t k_all = d0_b.len / (Py_ssize_t)sizeof(double);
+    /* The grid proposer._corridor_grid accepts; anything else is numpy's to search. */
     if (floor_b.len % (2 * sizeof(double)) || obst_b.len % (2 * sizeof(double))
-            || d0_b.len != d1_b.len || d0_b.len % sizeof(double) || !(step > 1e-6)
-            || !(step < 10) || !(radius > 0) || !isfinite(first) || !isfinite(radius)
-            || k_all < 1 || k_all > (1 << 20)) {
+            || d0_b.len != d1_b.len || d0_b.len % sizeof(double) || !(step >= 1e-6)
+            || !(step <= 2) || !(radius > 0) || !(radius < 1e100) || !(fabs(first) <= 100)
+            || k_all < 1 || k_all > (1 << 20) || n_floor > (1 << 28) || n_obst > (1 << 28)
+            || !aligned(&floor_b, 8) || !aligned(&obst_b, 8) || !aligned(&d0_b, 8)
+            || !aligned(&d1_b, 8)) {
         PyErr_SetString(PyExc_ValueError, "close_pairs: bad point, direction or grid buffers");
         goto done;
     }
@@ -174,20 +242,21 @@ static PyObject *close_pairs(PyObject *self, PyObject *args) {
         goto done;
     }
     unsigned char *near = (unsigned char *)PyBytes_AS_STRING(near_bytes);
-    double inv_step = 1.0 / step, period = 2 * M_PI / step, k_last = (double)(k_all - 1);
+    double inv_step = 1.0 / step, period = 2 * M_PI / step;
+    int32_t top = (int32_t)(k_all - 1);
     double near_r2 = (1.5 * radius) * (1.5 * radius) * 1.0001;
     double slope = ASIN_SLOPE * radius * inv_step, margin = MARGIN * inv_step;
     int32_t *lo = scratch.lo, *hi = scratch.hi;
+    double *l = scratch.l, *h = scratch.h;
     unsigned char *wraps = scratch.wraps;
     Py_ssize_t total = 0;
-    total += windows(floor_b.buf, n_floor, first, inv_step, slope, margin, near_r2, k_last,
-                     period, scratch.l, scratch.h, lo, hi, near, wraps);
-    total += windows(obst_b.buf, n_obst, first, inv_step, slope, margin, near_r2, k_last,
-                     period, scratch.l, scratch.h, lo + n_floor, hi + n_floor, near + n_floor,
+    total += windows(floor_b.buf, n_floor, first, inv_step, slope, margin, near_r2, top,
+                     period, l, h, lo, hi, near, wraps);
+    total += windows(obst_b.buf, n_obst, first, inv_step, slope, margin, near_r2, top, period,
+                     l + n_floor, h + n_floor, lo + n_floor, hi + n_floor, near + n_floor,
                      wraps + n_floor);
-    Py_ssize_t n_wraps = 0;
-    for (Py_ssize_t i = 0; i < n_all; i++) n_wraps += wraps[i];
-    if (reserve_pairs(total + 2 * n_wraps * k_all) < 0) {
+    if (reserve_pairs(total) < 0) {
+        release_large_pairs();
         PyErr_NoMemory();
         goto done;
     }
@@ -204,33 +273,15 @@ static PyObject *close_pairs(PyObject *self, PyObject *args) {
                                     : (const double *)obst_b.buf + 2 * (i - n_floor);
         double x = at[0], y = at[1];
         Py_ssize_t base = floor_pt ? 0 : k_all;
-        for (Py_ssize_t k = lo[i]; k <= hi[i]; k++) {  /* stored always, kept if it passes */
-            double v;
-            int ok = passes(x, y, d0[k], d1[k], floor_pt, radius, &v);
-            point[n] = i;
-            slot[n] = base + k;
-            value[n] = v;
-            n += ok;
-            if (ok && v > best[base + k]) best[base + k] = v;
-        }
-        if (wraps[i]) {  /* the same bearing one period round either way (a wide fan) */
-            double u = (atan2(y, x) - first) * inv_step;
-            double hb = slope / sqrt(x * x + y * y) + margin;
+        n = walk(n, i, lo[i], hi[i], x, y, floor_pt, d0, d1, radius, base, point, slot, value,
+                 best);
+        if (wraps[i])  /* the same bearing one period round either way (a wide fan) */
             for (int turn = -1; turn <= 1; turn += 2) {
-                double l = u + turn * period - hb, h = u + turn * period + hb;
-                Py_ssize_t a = l < 0 ? 0 : (Py_ssize_t)ceil(l);
-                Py_ssize_t b = h > k_last ? k_all - 1 : (h < 0 ? -1 : (Py_ssize_t)floor(h));
-                for (Py_ssize_t k = a; k <= b; k++) {
-                    double v;
-                    int ok = passes(x, y, d0[k], d1[k], floor_pt, radius, &v);
-                    point[n] = i;
-                    slot[n] = base + k;
-                    value[n] = v;
-                    n += ok;
-                    if (ok && v > best[base + k]) best[base + k] = v;
-                }
+                int32_t a, b;
+                clip_window(l[i] + turn * period, h[i] + turn * period, top, &a, &b);
+                n = walk(n, i, a, b, x, y, floor_pt, d0, d1, radius, base, point, slot, value,
+                         best);
             }
-        }
     }
     for (Py_ssize_t s = 0; s < 2 * k_all; s++) best[s] -= CLOSE * (1.0 + fabs(best[s]));
     Py_ssize_t kept = 0;  /* the close pairs, in place, still in point order */
@@ -239,11 +290,18 @@ static PyObject *close_pairs(PyObject *self, PyObject *args) {
         slot[kept] = slot[j];
         kept += value[j] >= best[slot[j]];
     }
-    result = Py_BuildValue("(Oy#y#)", near_bytes, (const char *)point,
-                           (Py_ssize_t)(kept * sizeof(int64_t)), (const char *)slot,
-                           (Py_ssize_t)(kept * sizeof(int64_t)));
+    /* Bytes are not tracked by the garbage collector: nothing runs while they are made. */
+    static const char none[1] = {0};
+    point_bytes = PyBytes_FromStringAndSize(kept ? (const char *)point : none,
+                                            kept * (Py_ssize_t)sizeof(int64_t));
+    slot_bytes = PyBytes_FromStringAndSize(kept ? (const char *)slot : none,
+                                           kept * (Py_ssize_t)sizeof(int64_t));
+    release_large_pairs();
+    if (point_bytes && slot_bytes) result = PyTuple_Pack(3, near_bytes, point_bytes, slot_bytes);
 done:
     Py_XDECREF(near_bytes);
+    Py_XDECREF(point_bytes);
+    Py_XDECREF(slot_bytes);
     free(best);
     PyBuffer_Release(&floor_b);
     PyBuffer_Release(&obst_b);
@@ -264,10 +322,14 @@ static PyObject *unproject(PyObject *self, PyObject *args) {
                           &cam_b))
         return NULL;
     PyObject *result = NULL;
-    Py_ssize_t gh = stride > 0 ? (height + stride - 1) / stride : 0;
-    Py_ssize_t gw = stride > 0 ? (width + stride - 1) / stride : 0;
-    if (stride < 1 || height < 0 || width < 0 || depth_b.len != height * width * 4
-            || ru_b.len != gh * gw * 8 || rv_b.len != ru_b.len || cam_b.len < 3 * gh * gw * 8) {
+    Py_ssize_t gh = stride > 0 && stride <= MAX_SIDE && height >= 0 && height <= MAX_SIDE
+                    ? (height + stride - 1) / stride : 0;
+    Py_ssize_t gw = stride > 0 && stride <= MAX_SIDE && width >= 0 && width <= MAX_SIDE
+                    ? (width + stride - 1) / stride : 0;
+    if (stride < 1 || stride > MAX_SIDE || height < 0 || height > MAX_SIDE || width < 0
+            || width > MAX_SIDE || depth_b.len != height * width * 4 || ru_b.len != gh * gw * 8
+            || rv_b.len != ru_b.len || cam_b.len < 3 * gh * gw * 8 || !aligned(&depth_b, 4)
+            || !aligned(&ru_b, 8) || !aligned(&rv_b, 8) || !aligned(&cam_b, 8)) {
         PyErr_SetString(PyExc_ValueError, "unproject: bad depth, ray or output buffers");
         goto done;
     }
@@ -323,7 +385,8 @@ static PyObject *split_ground(PyObject *self, PyObject *args) {
     PyObject *result = NULL;
     Py_ssize_t n = rot_b.len / (Py_ssize_t)(3 * sizeof(double));
     if (rot_b.len != n * 3 * (Py_ssize_t)sizeof(double)
-            || out_b.len < n * 2 * (Py_ssize_t)sizeof(double)) {
+            || out_b.len < n * 2 * (Py_ssize_t)sizeof(double) || !aligned(&rot_b, 8)
+            || !aligned(&out_b, 8)) {
         PyErr_SetString(PyExc_ValueError, "split_ground: bad rotation or output buffers");
         goto done;
     }
@@ -370,9 +433,14 @@ static PyObject *mm_points(PyObject *self, PyObject *args) {
                           &ry_b, &metres_b, &usable_b, &pts_b))
         return NULL;
     PyObject *result = NULL;
-    Py_ssize_t gh = stride > 0 ? (height + stride - 1) / stride : 0;
-    Py_ssize_t gw = stride > 0 ? (width + stride - 1) / stride : 0;
-    if (stride < 1 || height < 0 || width < 0 || depth_b.len != height * width * 2
+    Py_ssize_t gh = stride > 0 && stride <= MAX_SIDE && height >= 0 && height <= MAX_SIDE
+                    ? (height + stride - 1) / stride : 0;
+    Py_ssize_t gw = stride > 0 && stride <= MAX_SIDE && width >= 0 && width <= MAX_SIDE
+                    ? (width + stride - 1) / stride : 0;
+    if (stride < 1 || stride > MAX_SIDE || height < 0 || height > MAX_SIDE || width < 0
+            || width > MAX_SIDE || !aligned(&depth_b, 2) || !aligned(&rx_b, 8)
+            || !aligned(&ry_b, 8) || !aligned(&metres_b, 8) || !aligned(&pts_b, 8)
+            || depth_b.len != height * width * 2
             || rx_b.len != gh * gw * 8 || ry_b.len != rx_b.len || metres_b.len != 65536 * 8
             || usable_b.len != 65536 || pts_b.len < 3 * gh * gw * 8) {
         PyErr_SetString(PyExc_ValueError, "mm_points: bad depth, ray, table or output buffers");
@@ -414,7 +482,7 @@ done:
 
 /* floor((v + t) / grid) of each value, as numpy's add, divide and floor compute it (a
  * vectorised pass: each operation is IEEE's own, exact whatever the instruction set). */
-__attribute__((target_clones("avx2", "default")))
+VECTOR_PASS
 static void floor_cells(const double *v, Py_ssize_t n, double t, double grid, double *out) {
     for (Py_ssize_t i = 0; i < n; i++) out[i] = floor((v[i] + t) / grid);
 }
@@ -433,7 +501,8 @@ static PyObject *cell_keys(PyObject *self, PyObject *args) {
     double *fxy = NULL;
     unsigned char *seen = NULL;
     Py_ssize_t n = xy_b.len / (Py_ssize_t)(2 * sizeof(double));
-    if (xy_b.len != n * 2 * (Py_ssize_t)sizeof(double) || n < 1) {
+    if (xy_b.len != n * 2 * (Py_ssize_t)sizeof(double) || n < 1 || n > (1 << 28)
+            || !aligned(&xy_b, 8)) {
         PyErr_SetString(PyExc_ValueError, "cell_keys: bad point buffer");
         goto done;
     }
@@ -468,9 +537,9 @@ static PyObject *cell_keys(PyObject *self, PyObject *args) {
         y0 = iy < y0 ? iy : y0;
         y1 = iy > y1 ? iy : y1;
     }
-    int64_t rows = x1 - x0 + 1, cols = y1 - y0 + 1;
+    int64_t rows = x1 - x0 + 1, cols = y1 - y0 + 1, dense = 4 * (int64_t)n + 4096;
     Py_ssize_t count = 0;
-    if (rows * cols <= 4 * (int64_t)n + 4096) {  /* a dense box: mark the cells, read in order */
+    if (rows <= dense && cols <= dense && rows * cols <= dense) {  /* mark, read in order */
         seen = calloc((size_t)(rows * cols), 1);
         keys = malloc((size_t)n * sizeof(int64_t));
         if (!seen || !keys) {

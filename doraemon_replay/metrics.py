@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import math
+import operator
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import ModuleType
@@ -258,11 +259,14 @@ def visible_keys(
     """
     d = np.asarray(depth)
     h, w = d.shape
-    cols = _pixel_ray_columns(h, w, int(stride), float(k[0, 0]), float(k[1, 1]),
+    stride = operator.index(stride)  # a float stride is refused, as slicing refuses it
+    cols = _pixel_ray_columns(h, w, stride, float(k[0, 0]), float(k[1, 1]),
                               float(k[0, 2]), float(k[1, 2]))
     kern = compiled.kernels()
-    if kern is not None and d.dtype == np.uint16 and d.flags.c_contiguous:
-        keys = _compiled_mm_keys(kern, d, cols, int(stride), float(max_depth), t_world_camera,
+    if kern is not None and d.dtype == np.uint16 and d.flags.c_contiguous and d.flags.aligned \
+            and t_world_camera.dtype == np.float64 and 0 < stride <= 1 << 24 \
+            and max(h, w) <= 1 << 24:
+        keys = _compiled_mm_keys(kern, d, cols, stride, float(max_depth), t_world_camera,
                                  grid)
         if keys is not None:
             return keys

@@ -223,3 +223,18 @@ def test_the_first_changed_row_both_ways(on, monkeypatch):
             b = a.copy()
             b.reshape(-1).view(np.uint8)[at] ^= 0x5A
             assert _first_changed_row(a, b) == at // (a.nbytes // shape[0])
+
+
+def test_visible_keys_of_a_box_past_2_63_cells_both_ways(monkeypatch):
+    mm = np.array([[1000, 1000]], np.uint16)
+    k = np.array([[2.5e-10, 0, 0.5], [0, 1, 0], [0, 0, 1]])
+    pose = np.eye(4)
+    pose[1, :3] = [1, 0, 0]
+    got = {}
+    for on in (True, False):
+        monkeypatch.setattr(compiled, "ENABLED", on)
+        got[on] = visible_keys(mm, k, pose, grid=1.0, stride=1)
+    np.testing.assert_array_equal(got[True], got[False])
+    assert len(got[True]) == 2
+    with pytest.raises(TypeError):
+        visible_keys(mm, k, pose, grid=1.0, stride=2.5)

@@ -254,3 +254,111 @@ def test_odd_depth_images_give_the_plain_clouds(kernels):
             plain = _plain_ground_points(obs, sim, 0.05)
             assert _same(cloud.floor, plain.floor) and _same(cloud.obstacles, plain.obstacles)
             assert cloud.valid_pixels == plain.valid_pixels
+
+
+# Inputs a hostile review found where one path was wrong, raised or crashed: each now gives
+# the dense test's answer both ways (a one-point cloud's dense product is a gemv, one ulp
+# off the gemm for some values, so those cases use two points).
+_EDGE = {
+    "no pairs at all": ([[3.0, 1.0], [3.0, 1.0]], [], np.linspace(-1, 1, 5), 0.2),
+    "bearing +pi from y = -0.0": ([[-4.6, -0.0], [-4.6, -0.0]], [], np.linspace(-np.pi, np.pi, 9), 0.2),
+    "obstacle at -0.0": ([], [[-4.6, -0.0], [-4.6, -0.0]], np.linspace(-np.pi, np.pi, 9), 0.2),
+    "float32 directions": ([[3.0, 0.0], [3.0, 0.0]], [[2.0, 0.0], [2.0, 0.0]],
+                           np.array([0.0, 1.0], np.float32), 0.2),
+    "bins finer than the margin": ([[2.6595378768949214, 2.5292926914331275]] * 2, [],
+                                   0.7483752581383385 + np.arange(50) * 0.000275014, 0.001),
+    "a step of 1e-7": ([[3.0, 0.0], [3.0, 0.0]], [], np.array([0.0, 1e-7]), 0.2),
+    "a step of 10 rad": ([[3.0, 0.0], [3.0, 0.0]], [], np.array([0.0, 10.0]), 0.2),
+    "radius 0": ([[3.0, 0.0], [3.0, 0.0]], [], np.linspace(-1, 1, 5), 0.0),
+    "radius inf": ([[3.0, 0.0], [3.0, 0.5]], [[2.0, 0.0], [2.0, 1.0]], np.linspace(-1, 1, 5), np.inf),
+    "a cloud at 1e-150": ([[1e-150, 0.0], [1e-150, 0.0]], [], np.linspace(-0.6, 0.6, 5), 6e-151),
+    "a NaN point": ([[-1.7435844034610524, 0.16079396403105406], [-2.927011974949786, np.nan]],
+                    [], np.linspace(-np.pi, np.pi / 3, 3), 0.18),
+    "an infinite point": ([[1.5774896462993642, 0.0], [np.inf, 0.0]], [],
+                          np.linspace(-0.2731819698773733, 0.2731819698773733, 3), 0.18),
+    "a fan past 3 pi": ([[3.0, 0.0], [-3.0, 0.1]], [[0.0, 4.0], [1.0, 4.0]],
+                        np.linspace(-4 * np.pi, 4 * np.pi, 97), 0.3),
+    "points at 1e300": ([[1e300, 1e300], [3.0, 0.0]], [[1e300, -1e300], [2.0, 0.1]],
+                        np.linspace(-1, 1, 9), 0.2),
+}
+
+
+@pytest.mark.parametrize("case", sorted(_EDGE))
+def test_edge_clouds_give_the_dense_answer(case, kernels):
+    floor, obstacles, thetas, radius = _EDGE[case]
+    cloud = PointCloud(np.array(floor, dtype=float).reshape(-1, 2),
+                       np.array(obstacles, dtype=float).reshape(-1, 2), 0)
+    with np.errstate(all="ignore"):
+        free, nearest = ray_distances(cloud, thetas, radius)
+        want_free, want_nearest = _dense_rays(cloud, thetas, radius)
+    assert _same(free, want_free) and _same(nearest, want_nearest)
+
+
+def test_integer_clouds_are_refused_both_ways(kernels):
+    cloud = PointCloud(np.array([[3, 0], [4, 1]]), np.array([[2, 2]]), 3)
+    with pytest.raises(TypeError):
+        ray_distances(cloud, np.linspace(-1, 1, 5), 0.2)
+
+
+@pytest.mark.skipif(not COMPILED, reason="_kernels.c was not built here")
+def test_the_raw_kernels_refuse_what_they_cannot_take():
+    kern = compiled.kernels()
+    assert kern is not None
+    th = np.linspace(-1, 1, 5)
+    d0, d1 = np.cos(th), np.sin(th)
+    pt, none = np.array([[3.0, 0.0]]), np.zeros((0, 2))
+    assert kern.close_pairs(none, none, d0, d1, -1.0, 0.5, 0.2) == (b"", b"", b"")
+    for first, step, radius in ((-1e300, 0.5, 0.2), (-1.0, 1e-9, 0.2), (-1.0, 0.5, np.nan),
+                                (np.inf, 0.5, 0.2), (-1.0, 0.5, 0.0)):
+        with pytest.raises(ValueError, match="close_pairs"):
+            kern.close_pairs(pt, none, d0, d1, first, step, radius)
+    odd = memoryview(bytearray(17))[1:]  # 16 bytes, one off alignment
+    with pytest.raises(ValueError, match="close_pairs"):
+        kern.close_pairs(odd, none, d0, d1, -1.0, 0.5, 0.2)
+    with pytest.raises(ValueError, match="unproject"):
+        kern.unproject(np.ones(1, np.float32), 2**62 + 1, 1, 1, np.ones(1), np.ones(1), np.empty(3))
+    with pytest.raises(ValueError, match="unproject"):
+        kern.unproject(np.ones((4, 4), np.float32), 4, 4, 2**62, np.ones(1), np.ones(1),
+                       np.empty(3))
+    table = np.arange(65536) / 1e3
+    with pytest.raises(ValueError, match="mm_points"):
+        kern.mm_points(np.ones(2, np.uint16), 2**62 + 1, 2, 1, np.ones(2), np.ones(2), table,
+                       np.ones(65536, np.uint8), np.empty(6))
+
+
+@pytest.mark.skipif(not COMPILED, reason="_kernels.c was not built here")
+def test_a_finalizer_calling_the_search_while_it_returns_changes_nothing():
+    # The result tuple's allocation may run the garbage collector, and a finalizer there may
+    # search again: the first call's answer is copied out of the shared buffers before.
+    import gc
+
+    kern = compiled.kernels()
+    assert kern is not None
+    th = np.linspace(-np.pi, np.pi, 361)
+    d0, d1, step = np.cos(th), np.sin(th), 2 * np.pi / 360
+    small, none = np.array([[3.0, 0.0], [4.0, 0.0]]), np.zeros((0, 2))
+    big = np.random.default_rng(0).uniform(-20, 20, (20000, 2))
+    ran = []
+
+    class Bomb:
+        def __del__(self):
+            ran.append(1)
+            kern.close_pairs(big, none, d0, d1, -np.pi, step, 0.2)
+
+    expected = kern.close_pairs(small, none, d0, d1, -np.pi, step, 0.2)
+    kern.close_pairs(big, none, d0, d1, -np.pi, step, 0.2)
+    old = gc.get_threshold()
+    gc.collect()
+    try:
+        hold = [(i, i, i) for i in range(5000)]  # no 3-tuple left on the free list
+        b = Bomb()
+        b.self = b
+        del b
+        gc.set_threshold(1)
+        got = kern.close_pairs(small, none, d0, d1, -np.pi, step, 0.2)
+    finally:
+        gc.set_threshold(*old)
+    del hold
+    gc.collect()
+    assert got == expected
+    assert ran  # the finalizer did run (during the call or at the collection after it)

@@ -97,7 +97,8 @@ def ground_points(obs: Observation, sim: SimConfig, tol: float) -> PointCloud:
     """Unproject the depth image; split points into floor and obstacles by height."""
     full = np.asarray(obs.depth, dtype=np.float32)
     kern = compiled.kernels()
-    if kern is not None and full.ndim == 2 and full.flags.c_contiguous:
+    if kern is not None and full.ndim == 2 and full.flags.c_contiguous and full.flags.aligned \
+            and obs.t_world_camera.dtype == np.float64 and max(full.shape) <= 1 << 24:
         return _compiled_ground_points(kern, full, obs, sim, tol)
     depth = full[::DEPTH_STRIDE, ::DEPTH_STRIDE]
     h, w = depth.shape
@@ -210,6 +211,10 @@ def _dense_extreme(pts: np.ndarray, d: np.ndarray, radius: float, *, floor: bool
 
 
 WINDOW_MARGIN = 1e-3  # rad: far above the float32 window arithmetic's error (~1e-6 rad)
+MAX_DIRECTIONS = 1 << 20  # a finer fan than this is searched densely
+# Bins wider than this leave a window's inner directions inside the corridor by more than
+# any rounding, so only a window's two ends take the perp test; finer ones test every pair.
+FINE_STEP = 4 * WINDOW_MARGIN
 CLOSE = 1e-12  # relative: far above an along's rounding (~1e-15)
 
 
@@ -245,12 +250,17 @@ def _directions(thetas: np.ndarray) -> tuple[np.ndarray, tuple[float, float] | N
 
 def _uniform_grid(thetas: np.ndarray) -> tuple[float, float] | None:
     """``(first, step)`` when ``thetas`` ascend on a uniform grid (to far below the
-    window margin), else None: the bearing windows are then plain arithmetic."""
+    window margin) that the window search covers, else None (the dense tests then run):
+    bins at most a quarter turn apart, and a fan inside [-3 pi, 3 pi] (a bearing's window
+    is tried one turn round either way, no further)."""
     k_all = len(thetas)
-    if k_all < 2:
+    if k_all < 2 or k_all > MAX_DIRECTIONS or thetas.dtype != np.float64:
         return None
     first, step = float(thetas[0]), float(thetas[-1] - thetas[0]) / (k_all - 1)
-    if not step > 0 or not np.all(np.abs(thetas - (first + step * np.arange(k_all))) < 1e-9):
+    if not 0 < step <= math.pi / 2 \
+            or not -3 * math.pi <= first <= float(thetas[-1]) <= 3 * math.pi:
+        return None
+    if not np.all(np.abs(thetas - (first + step * np.arange(k_all))) < 1e-9):
         return None
     return first, step
 
@@ -261,7 +271,9 @@ def _pruned_extremes(floor_pts: np.ndarray, obstacles: np.ndarray, d: np.ndarray
     (point, direction) pairs that can decide: the pairs found by the compiled corridor
     search where it was built (``_kernels.c``), else by :func:`_close_pairs`."""
     kern = compiled.kernels()
-    if kern is not None:
+    if kern is not None and floor_pts.dtype == obstacles.dtype == np.float64 \
+            and 0 < radius < 1e100 and grid[1] >= 1e-6 \
+            and len(floor_pts) + len(obstacles) <= 1 << 28:
         floor_pts = np.ascontiguousarray(floor_pts, dtype=np.float64)
         obstacles = np.ascontiguousarray(obstacles, dtype=np.float64)
         near_b, point_b, slot_b = kern.close_pairs(
@@ -305,7 +317,8 @@ def _close_pairs(floor_pts: np.ndarray, obstacles: np.ndarray, d: np.ndarray,
     u -= np.float32(first)
     u *= np.float32(1.0 / step)
     rho = np.hypot(x32, y32)
-    near = rho <= np.float32(1.5 * radius)
+    # Near, not finite, or beyond float32: the dense tests below (as the compiled search).
+    near = ~(rho > np.float32(1.5 * radius)) | ~np.isfinite(rho)
     np.divide(np.float32(radius), rho, out=rho)
     np.minimum(rho, np.float32(1.0), out=rho)
     hw = np.arcsin(rho)
@@ -314,7 +327,9 @@ def _close_pairs(floor_pts: np.ndarray, obstacles: np.ndarray, d: np.ndarray,
     lo, hi = u - hw, u + hw
     period = np.float32(2 * np.pi / step)
     owner = np.arange(len(u))
-    if lo.min() <= k_all - 1 - period or hi.max() >= period:  # a window across +-pi:
+    far_lo, far_hi = (lo, hi) if not near.any() else (lo[~near], hi[~near])
+    if len(far_lo) and (far_lo.min() <= k_all - 1 - period or far_hi.max() >= period):
+        # a window across +-pi:
         far = np.flatnonzero(~near)  # its other side too, as a window of its own
         lo = np.concatenate((lo, lo[far] + period, lo[far] - period))
         hi = np.concatenate((hi, hi[far] + period, hi[far] - period))
@@ -355,16 +370,30 @@ def _close_pairs(floor_pts: np.ndarray, obstacles: np.ndarray, d: np.ndarray,
     py = np.repeat(y, count)
     py *= d[1].take(key)
     approx += py
+    passing = None
+    if step < FINE_STEP:  # bins finer than the margin: an inner direction may fail the perp
+        perp = np.repeat(x, count)  # test, so every pair takes it (the dense formula)
+        perp *= d[1].take(key)
+        py = np.repeat(y, count)
+        py *= d[0].take(key)
+        perp -= py
+        passing = np.abs(perp, out=perp) < radius
     cut = int(stops[split - 1]) if split else 0  # the floor's pairs, then the obstacles'
     np.negative(approx[cut:], out=approx[cut:])  # -along for the obstacles
     key[cut:] += k_all
     best = np.zeros(2 * k_all)
     best[k_all:] = -np.inf
-    np.maximum.at(best, key, approx)
+    if passing is None:
+        np.maximum.at(best, key, approx)
+    else:
+        np.maximum.at(best, key[passing], approx[passing])
     # A pair inside a window has |along| above 0.74 times its distance, so an along's
     # rounding is below 1e-15 * (1 + |extreme|) for any pair that comes close to it.
     best -= CLOSE * (1.0 + np.abs(best))
-    close = np.flatnonzero(approx >= best.take(key))
+    is_close = approx >= best.take(key)
+    if passing is not None:
+        is_close &= passing
+    close = np.flatnonzero(is_close)
     point = owner.take(np.searchsorted(stops, close, side="right"))
     return near, point, key.take(close)
 
