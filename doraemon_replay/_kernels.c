@@ -613,6 +613,31 @@ done:
     return result;
 }
 
+/* The largest of the bit patterns of a float32 image read as unsigned integers (the agent's
+ * _clean_depth_max: for an image of finite, non-negative floats that is its largest value's
+ * bits), in one vectorised pass. */
+VECTOR_PASS
+static uint32_t max_bits(const uint32_t *v, Py_ssize_t n) {
+    uint32_t top = 0;
+    for (Py_ssize_t i = 0; i < n; i++) top = v[i] > top ? v[i] : top;
+    return top;
+}
+
+static PyObject *float_bits_max(PyObject *self, PyObject *args) {
+    Py_buffer b;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*", &b)) return NULL;
+    PyObject *result = NULL;
+    if (b.len % 4 || b.len == 0 || !aligned(&b, 4)) {
+        PyErr_SetString(PyExc_ValueError, "float_bits_max: not an aligned float32 buffer");
+        goto done;
+    }
+    result = PyLong_FromUnsignedLong(max_bits(b.buf, b.len / 4));
+done:
+    PyBuffer_Release(&b);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"close_pairs", close_pairs, METH_VARARGS,
      "close_pairs(floor_xy, obstacles_xy, d0, d1, first, step, radius) -> (near, points, "
@@ -622,6 +647,8 @@ static PyMethodDef methods[] = {
      "rows [u z; v z; z] of cam."},
     {"split_ground", split_ground, METH_VARARGS,
      "split_ground(rot, t0, t1, t2, x, y, z, cos, sin, tol, top, out) -> (n_floor, n_kept)."},
+    {"float_bits_max", float_bits_max, METH_VARARGS,
+     "float_bits_max(float32_buffer) -> the largest element's bits as an unsigned integer."},
     {"first_difference", first_difference, METH_VARARGS,
      "first_difference(a, b) -> the first byte offset where they differ, or -1."},
     {"mm_points", mm_points, METH_VARARGS,

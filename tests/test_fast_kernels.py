@@ -238,3 +238,26 @@ def test_visible_keys_of_a_box_past_2_63_cells_both_ways(monkeypatch):
     assert len(got[True]) == 2
     with pytest.raises(TypeError):
         visible_keys(mm, k, pose, grid=1.0, stride=2.5)
+
+
+@pytest.mark.parametrize("on", [True, False])
+def test_the_clean_depth_maximum_both_ways(on, monkeypatch):
+    from doraemon_replay.agent.core import _clean_depth_max
+
+    if on and not compiled.BUILT:
+        pytest.skip("_kernels.c was not built here (no C compiler at install)")
+    monkeypatch.setattr(compiled, "ENABLED", on)
+    rng = np.random.default_rng(8)
+    for shape in ((360, 640), (1, 1), (7, 13)):
+        clean = rng.uniform(0, 9, shape).astype(np.float32)
+        assert _clean_depth_max(clean) == float(clean.max())
+        assert _clean_depth_max(np.zeros(shape, np.float32)) == 0.0
+        tiny = np.full(shape, np.float32(1e-44))  # subnormal
+        assert _clean_depth_max(tiny) == float(tiny.max())
+        for bad in (-0.0, -1.0, np.nan, np.inf, -np.inf):
+            img = clean.copy()
+            img.flat[int(rng.integers(0, img.size))] = bad
+            assert _clean_depth_max(img) is None
+        assert _clean_depth_max(clean[:, ::2]) == float(clean[:, ::2].max())  # a strided view
+    assert _clean_depth_max(np.zeros((0, 3), np.float32)) is None
+    assert _clean_depth_max(np.zeros((2, 2))) is None  # float64: the caller's general path

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from doraemon_replay import compiled
 from doraemon_replay.agent.annotate import annotate, label_positions
 from doraemon_replay.agent.decision import Decision
 from doraemon_replay.agent.ensurance import StuckDetector, choose_escape
@@ -426,6 +427,12 @@ def _clean_depth_max(depth: np.ndarray) -> float | None:
     """
     if depth.dtype != np.float32 or not depth.size:
         return None
+    kern = compiled.kernels()
+    if kern is not None and depth.flags.c_contiguous and depth.flags.aligned:
+        bits = kern.float_bits_max(depth)  # the same maximum, in one vectorised pass
+        if bits >= _FLOAT32_INF_BITS:
+            return None
+        return float(np.uint32(bits).view(np.float32))
     top = depth.view(np.uint32).max()
     if int(top) >= _FLOAT32_INF_BITS:
         return None
