@@ -638,6 +638,109 @@ done:
     return result;
 }
 
+/* metrics.AoriPaper.update_keys's integer work for step t: ``keys`` (sorted, unique) against
+ * the cells seen so far (``known`` sorted with their compact ``slot``s); ``bits`` holds a
+ * bit per (cell, earlier step) in rows of ``width`` bytes, ``counts`` the steps that saw each
+ * cell. Fills ``out_known``/``out_slot`` with the merged cells (a new cell's slot is the next
+ * compact index, in key order), sets this step's bit and count of every cell it sees, and
+ * returns (cells new this step, earlier steps sharing at least ``threshold`` of its cells,
+ * cells whose count reached ``threshold``). Exact: integers throughout. */
+static PyObject *aori_step(PyObject *self, PyObject *args) {
+    Py_buffer known_b, slot_b, bits_b, counts_b, keys_b, out_known_b, out_slot_b;
+    Py_ssize_t width, t, threshold;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*w*nw*y*nnw*w*", &known_b, &slot_b, &bits_b, &width,
+                          &counts_b, &keys_b, &t, &threshold, &out_known_b, &out_slot_b))
+        return NULL;
+    PyObject *result = NULL;
+    int64_t *shared = NULL;
+    Py_ssize_t n_old = known_b.len / 8, n_keys = keys_b.len / 8;
+    Py_ssize_t rows = width > 0 ? bits_b.len / width : 0;
+    if (known_b.len % 8 || keys_b.len % 8 || slot_b.len != known_b.len || width < 1
+            || bits_b.len % width || counts_b.len / 8 < rows || t < 1 || t > 8 * width
+            || !aligned(&known_b, 8) || !aligned(&slot_b, 8) || !aligned(&counts_b, 8)
+            || !aligned(&keys_b, 8) || !aligned(&out_known_b, 8) || !aligned(&out_slot_b, 8)) {
+        PyErr_SetString(PyExc_ValueError, "aori_step: bad cell, bit or output buffers");
+        goto done;
+    }
+    const int64_t *known = known_b.buf, *slot = slot_b.buf, *keys = keys_b.buf;
+    int64_t *counts = counts_b.buf, *out_known = out_known_b.buf, *out_slot = out_slot_b.buf;
+    unsigned char *bits = bits_b.buf;
+    /* Pass 1: which keys are known (both lists ascend), and the new ones' count. */
+    Py_ssize_t n_new = 0;
+    for (Py_ssize_t i = 0, j = 0; i < n_keys; i++) {
+        if (i && keys[i] <= keys[i - 1]) {
+            PyErr_SetString(PyExc_ValueError, "aori_step: keys must ascend, each once");
+            goto done;
+        }
+        while (j < n_old && known[j] < keys[i]) j++;
+        n_new += !(j < n_old && known[j] == keys[i]);
+    }
+    if (out_known_b.len < (n_old + n_new) * 8 || out_slot_b.len < (n_old + n_new) * 8
+            || n_old + n_new > rows) {
+        PyErr_SetString(PyExc_ValueError, "aori_step: output or bit rows too short");
+        goto done;
+    }
+    for (Py_ssize_t j = 0; j < n_old; j++)
+        if (slot[j] < 0 || slot[j] >= rows) {
+            PyErr_SetString(PyExc_ValueError, "aori_step: a slot outside the bit rows");
+            goto done;
+        }
+    /* Pass 2: the earlier steps' overlaps (bits 0 .. t - 2 of each known cell seen now). */
+    Py_ssize_t earlier = t - 1, overlapping = 0;
+    shared = calloc((size_t)(earlier > 0 ? earlier : 1), sizeof(int64_t));
+    if (!shared) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    Py_ssize_t byte = (t - 1) / 8;
+    unsigned char mask = (unsigned char)(1u << ((t - 1) % 8));
+    Py_ssize_t fresh = n_old, reached = 0, at = 0;
+    for (Py_ssize_t i = 0, j = 0; i < n_keys; i++) {  /* pass 3 too: merge, set, count */
+        while (j < n_old && known[j] < keys[i]) {
+            out_known[at] = known[j];
+            out_slot[at++] = slot[j++];
+        }
+        int64_t cell;
+        if (j < n_old && known[j] == keys[i]) {
+            cell = slot[j];
+            const unsigned char *row = bits + cell * width;
+            for (Py_ssize_t s = 0; s < earlier; s++) shared[s] += (row[s / 8] >> (s % 8)) & 1;
+            out_known[at] = known[j];
+            out_slot[at++] = slot[j++];
+        } else {
+            cell = fresh++;
+            out_known[at] = keys[i];
+            out_slot[at++] = cell;
+        }
+        bits[cell * width + byte] |= mask;
+        counts[cell] += 1;
+        reached += counts[cell] == threshold;
+        if (i == n_keys - 1)
+            while (j < n_old) {
+                out_known[at] = known[j];
+                out_slot[at++] = slot[j++];
+            }
+    }
+    if (n_keys == 0)
+        for (Py_ssize_t j = 0; j < n_old; j++) {
+            out_known[j] = known[j];
+            out_slot[j] = slot[j];
+        }
+    for (Py_ssize_t s = 0; s < earlier; s++) overlapping += shared[s] >= threshold;
+    result = Py_BuildValue("(nnn)", n_new, overlapping, reached);
+done:
+    free(shared);
+    PyBuffer_Release(&known_b);
+    PyBuffer_Release(&slot_b);
+    PyBuffer_Release(&bits_b);
+    PyBuffer_Release(&counts_b);
+    PyBuffer_Release(&keys_b);
+    PyBuffer_Release(&out_known_b);
+    PyBuffer_Release(&out_slot_b);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"close_pairs", close_pairs, METH_VARARGS,
      "close_pairs(floor_xy, obstacles_xy, d0, d1, first, step, radius) -> (near, points, "
@@ -647,6 +750,9 @@ static PyMethodDef methods[] = {
      "rows [u z; v z; z] of cam."},
     {"split_ground", split_ground, METH_VARARGS,
      "split_ground(rot, t0, t1, t2, x, y, z, cos, sin, tol, top, out) -> (n_floor, n_kept)."},
+    {"aori_step", aori_step, METH_VARARGS,
+     "aori_step(known, slot, bits, width, counts, keys, t, threshold, out_known, out_slot) "
+     "-> (n_new, overlapping_steps, reached)."},
     {"float_bits_max", float_bits_max, METH_VARARGS,
      "float_bits_max(float32_buffer) -> the largest element's bits as an unsigned integer."},
     {"first_difference", first_difference, METH_VARARGS,

@@ -425,6 +425,10 @@ class AoriPaper:
 
     def update_keys(self, keys: np.ndarray) -> float:
         """:meth:`update` with sorted unique keys (:func:`visible_keys`)."""
+        kern = compiled.kernels()
+        if kern is not None and keys.dtype == np.int64 and keys.ndim == 1 \
+                and keys.flags.c_contiguous and keys.flags.aligned:
+            return self._update_compiled(kern, keys)
         t = self.steps + 1
         pos = np.searchsorted(self._known, keys)
         found = pos < len(self._known)
@@ -450,14 +454,7 @@ class AoriPaper:
             slot[keep] = self._slot
             self._known, self._slot = known, slot
         byte, bit = divmod(t - 1, 8)
-        if n_old + n_new > len(self._bits) or byte >= self._bits.shape[1]:
-            grown = np.zeros((max(2 * len(self._bits), n_old + n_new, 1024),
-                              max(self._bits.shape[1], 2 * (byte + 1))), dtype=np.uint8)
-            grown[: len(self._bits), : self._bits.shape[1]] = self._bits
-            self._bits = grown
-            counts = np.zeros(len(grown), dtype=np.int64)
-            counts[: len(self._counts)] = self._counts
-            self._counts = counts
+        self._grow(n_old + n_new, byte)
         mine = np.concatenate([old, fresh])
         self._bits[mine, byte] |= np.uint8(1 << bit)
         self._counts[mine] += 1
@@ -468,6 +465,39 @@ class AoriPaper:
         lam = self.eta * observed_area / self.map_area * t
         self.d_norm = min(1.0, self._n_obs / lam) if lam > 0 else 0.0
         return aori(self.r_overlap, self.d_norm, w_c=self.w_c, w_d=self.w_d)
+
+
+    def _update_compiled(self, kern: ModuleType, keys: np.ndarray) -> float:
+        """:meth:`update_keys` with the merge, the overlaps and the counts in one compiled
+        pass (integers throughout: the same state and the same AORI)."""
+        t = self.steps + 1
+        self._grow(self._n_cells + len(keys), (t - 1) // 8)
+        n_all = self._n_cells + len(keys)
+        known, slot = np.empty(n_all, dtype=np.int64), np.empty(n_all, dtype=np.int64)
+        n_new, overlapping, reached = kern.aori_step(
+            self._known, self._slot, self._bits, self._bits.shape[1], self._counts, keys, t,
+            self.threshold, known, slot)
+        self._known, self._slot = known[:self._n_cells + n_new], slot[:self._n_cells + n_new]
+        if t > 1:
+            self.r_overlap = overlapping / (t - 1)
+        self._n_obs += reached
+        self._n_cells += n_new
+        self.steps = t
+        observed_area = self._n_cells * self.grid * self.grid
+        lam = self.eta * observed_area / self.map_area * t
+        self.d_norm = min(1.0, self._n_obs / lam) if lam > 0 else 0.0
+        return aori(self.r_overlap, self.d_norm, w_c=self.w_c, w_d=self.w_d)
+
+    def _grow(self, cells: int, byte: int) -> None:
+        """Room in the bit sets and counts for ``cells`` cells and step byte ``byte``."""
+        if cells > len(self._bits) or byte >= self._bits.shape[1]:
+            grown = np.zeros((max(2 * len(self._bits), cells, 1024),
+                              max(self._bits.shape[1], 2 * (byte + 1))), dtype=np.uint8)
+            grown[: len(self._bits), : self._bits.shape[1]] = self._bits
+            self._bits = grown
+            counts = np.zeros(len(grown), dtype=np.int64)
+            counts[: len(self._counts)] = self._counts
+            self._counts = counts
 
 
 class AoriPosition:

@@ -93,7 +93,11 @@ class _LoopAori:
 
 
 @pytest.mark.parametrize("seed", range(6))
-def test_paper_aori_equals_the_loop_over_earlier_steps(seed):
+@pytest.mark.parametrize("on", [True, False])
+def test_paper_aori_equals_the_loop_over_earlier_steps(seed, on, monkeypatch):
+    if on and not compiled.BUILT:
+        pytest.skip("_kernels.c was not built here (no C compiler at install)")
+    monkeypatch.setattr(compiled, "ENABLED", on)
     rng = np.random.default_rng(seed)
     threshold = int(rng.integers(1, 5))
     fast, slow = AoriPaper(explore_threshold=threshold), _LoopAori(threshold)
@@ -261,3 +265,38 @@ def test_the_clean_depth_maximum_both_ways(on, monkeypatch):
         assert _clean_depth_max(clean[:, ::2]) == float(clean[:, ::2].max())  # a strided view
     assert _clean_depth_max(np.zeros((0, 3), np.float32)) is None
     assert _clean_depth_max(np.zeros((2, 2))) is None  # float64: the caller's general path
+
+
+@pytest.mark.skipif(not compiled.BUILT, reason="_kernels.c was not built here")
+def test_paper_aori_state_is_the_same_both_ways(monkeypatch):
+    rng = np.random.default_rng(31)
+    a, b = AoriPaper(explore_threshold=2), AoriPaper(explore_threshold=2)
+    for t in range(300):  # past 255 steps and several regrowths of the bit sets
+        cells = rng.integers(-40 + t // 3, 40 + t // 3, size=(int(rng.integers(0, 900)), 2))
+        monkeypatch.setattr(compiled, "ENABLED", True)
+        ra = a.update(cells)
+        monkeypatch.setattr(compiled, "ENABLED", False)
+        rb = b.update(cells)
+        assert ra == rb and a.r_overlap == b.r_overlap and a.d_norm == b.d_norm
+    np.testing.assert_array_equal(a._known, b._known)
+    np.testing.assert_array_equal(a._slot, b._slot)
+    n = a._n_cells
+    np.testing.assert_array_equal(a._counts[:n], b._counts[:n])
+    np.testing.assert_array_equal(a._bits[:n, :38], b._bits[:n, :38])
+
+
+@pytest.mark.skipif(not compiled.BUILT, reason="_kernels.c was not built here")
+def test_the_aori_kernel_refuses_bad_state():
+    kern = compiled.kernels()
+    assert kern is not None
+    z, bits, counts = np.zeros(0, np.int64), np.zeros((4, 2), np.uint8), np.zeros(4, np.int64)
+    out = np.empty(8, np.int64)
+    with pytest.raises(ValueError, match="ascend"):
+        kern.aori_step(z, z, bits, 2, counts, np.array([3, 1], np.int64), 1, 2, out, out.copy())
+    with pytest.raises(ValueError, match="too short"):
+        kern.aori_step(z, z, bits, 2, counts, np.arange(5, dtype=np.int64), 1, 2, out, out.copy())
+    with pytest.raises(ValueError, match="aori_step"):
+        kern.aori_step(z, z, bits, 2, counts, np.arange(2, dtype=np.int64), 17, 2, out, out.copy())
+    known, slot = np.array([5], np.int64), np.array([9], np.int64)
+    with pytest.raises(ValueError, match="slot outside"):
+        kern.aori_step(known, slot, bits, 2, counts, np.array([5], np.int64), 2, 2, out, out.copy())
