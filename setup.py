@@ -13,5 +13,6 @@ from setuptools import Extension, setup
 FLAGS = ([] if sys.platform == "win32"
          else ["-O3", "-ffp-contract=off", "-fno-fast-math", "-fno-math-errno"])
 
+# zlib inflates an RGB frame's PNG there (its header ships with any Python build's zlib).
 setup(ext_modules=[Extension("doraemon_replay._kernels", ["doraemon_replay/_kernels.c"],
-                             extra_compile_args=FLAGS, optional=True)])
+                             libraries=["z"], extra_compile_args=FLAGS, optional=True)])

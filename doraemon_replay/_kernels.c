@@ -25,6 +25,7 @@
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
+#include <zlib.h>
 
 #ifndef M_PI
 #define M_PI 3.14159265358979323846
@@ -741,6 +742,140 @@ done:
     return result;
 }
 
+static uint32_t be32(const unsigned char *p) {
+    return ((uint32_t)p[0] << 24) | ((uint32_t)p[1] << 16) | ((uint32_t)p[2] << 8) | p[3];
+}
+
+/* The PNG filters undone in place: ``raw`` holds height scanlines of a filter byte and
+ * row_bytes bytes; the pixels go to ``out``. 0 on a filter type above 4. */
+static int unfilter(const unsigned char *raw, Py_ssize_t height, Py_ssize_t row_bytes,
+                    Py_ssize_t bpp, unsigned char *out) {
+    for (Py_ssize_t y = 0; y < height; y++) {
+        const unsigned char *src = raw + y * (row_bytes + 1) + 1;
+        unsigned char *row = out + y * row_bytes;
+        const unsigned char *up = y ? row - row_bytes : NULL;
+        switch (src[-1]) {
+        case 0:
+            memcpy(row, src, (size_t)row_bytes);
+            break;
+        case 1:
+            for (Py_ssize_t i = 0; i < row_bytes; i++)
+                row[i] = (unsigned char)(src[i] + (i >= bpp ? row[i - bpp] : 0));
+            break;
+        case 2:
+            if (up)
+                for (Py_ssize_t i = 0; i < row_bytes; i++) row[i] = (unsigned char)(src[i] + up[i]);
+            else
+                memcpy(row, src, (size_t)row_bytes);
+            break;
+        case 3:
+            for (Py_ssize_t i = 0; i < row_bytes; i++) {
+                unsigned left = i >= bpp ? row[i - bpp] : 0, above = up ? up[i] : 0;
+                row[i] = (unsigned char)(src[i] + ((left + above) >> 1));
+            }
+            break;
+        case 4:
+            for (Py_ssize_t i = 0; i < row_bytes; i++) {
+                int left = i >= bpp ? row[i - bpp] : 0, above = up ? up[i] : 0;
+                int corner = (i >= bpp && up) ? up[i - bpp] : 0;
+                int p = left + above - corner;
+                int pa = abs(p - left), pb = abs(p - above), pc = abs(p - corner);
+                int pred = (pa <= pb && pa <= pc) ? left : (pb <= pc ? above : corner);
+                row[i] = (unsigned char)(src[i] + pred);
+            }
+            break;
+        default:
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* Decode ``png``, an 8-bit RGB non-interlaced PNG of out's height and width, into ``out``
+ * (height * width * 3 bytes), in one pass with the GIL released: every chunk whole with
+ * its CRC right, IHDR first, the IDAT data one complete zlib stream of exactly the image's
+ * size, IEND last; ancillary chunks skipped. 0 (for anything else, or damage) leaves the
+ * decoding to the caller's general decoder, which decides. The pixels are the PNG's own
+ * samples (inflate and the specification's filters: integers), as libpng gives them. */
+static int decode_rgb_png(const unsigned char *png, Py_ssize_t len, Py_ssize_t height,
+                          Py_ssize_t width, unsigned char *out) {
+    static const unsigned char signature[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
+    if (len < 8 + 25 + 12 || memcmp(png, signature, 8) != 0) return 0;
+    Py_ssize_t row_bytes = 3 * width, size = height * (row_bytes + 1);
+    unsigned char *raw = malloc((size_t)size);
+    if (!raw) return 0;
+    z_stream z;
+    memset(&z, 0, sizeof z);
+    if (inflateInit(&z) != Z_OK) {
+        free(raw);
+        return 0;
+    }
+    z.next_out = raw;
+    z.avail_out = (uInt)size;
+    int ok = 0, header = 0, stream_end = 0;
+    Py_ssize_t pos = 8;
+    while (pos + 12 <= len) {
+        uint32_t length = be32(png + pos);
+        const unsigned char *kind = png + pos + 4, *body = png + pos + 8;
+        if (length > (uint32_t)(len - pos - 12)) break;
+        Py_ssize_t end = pos + 12 + (Py_ssize_t)length;
+        if (crc32(0L, kind, 4 + length) != be32(png + end - 4)) break;
+        if (!header) {  /* IHDR first: the size asked for, 8-bit RGB, deflate, no interlace */
+            static const unsigned char tail[5] = {8, 2, 0, 0, 0};
+            if (memcmp(kind, "IHDR", 4) != 0 || length != 13 || be32(body) != (uint32_t)width
+                    || be32(body + 4) != (uint32_t)height || memcmp(body + 8, tail, 5) != 0)
+                break;
+            header = 1;
+        } else if (memcmp(kind, "IDAT", 4) == 0) {
+            if (stream_end && length) break;  /* data after the stream: the general decoder */
+            z.next_in = (Bytef *)body;
+            z.avail_in = (uInt)length;
+            while (z.avail_in) {
+                int r = inflate(&z, Z_NO_FLUSH);
+                if (r == Z_STREAM_END) {
+                    stream_end = 1;
+                    break;
+                }
+                if (r != Z_OK) goto finish;
+            }
+            if (z.avail_in) break;
+        } else if (memcmp(kind, "IEND", 4) == 0) {
+            ok = stream_end && end == len && (Py_ssize_t)z.total_out == size;
+            break;
+        } else if (!(kind[0] & 0x20)) {  /* a critical chunk this decoder does not read */
+            break;
+        }
+        pos = end;
+    }
+finish:
+    inflateEnd(&z);
+    ok = ok && unfilter(raw, height, row_bytes, 3, out);
+    free(raw);
+    return ok;
+}
+
+static PyObject *png_rgb(PyObject *self, PyObject *args) {
+    Py_buffer png_b, out_b;
+    Py_ssize_t height, width;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*nnw*", &png_b, &height, &width, &out_b)) return NULL;
+    PyObject *result = NULL;
+    if (height < 1 || width < 1 || height > (1 << 16) || width > (1 << 16)
+            || out_b.len != height * width * 3) {
+        PyErr_SetString(PyExc_ValueError, "png_rgb: bad image size or output buffer");
+        goto done;
+    }
+    int ok;
+    Py_BEGIN_ALLOW_THREADS
+    ok = decode_rgb_png(png_b.buf, png_b.len, height, width, out_b.buf);
+    Py_END_ALLOW_THREADS
+    result = PyBool_FromLong(ok);
+done:
+    PyBuffer_Release(&png_b);
+    PyBuffer_Release(&out_b);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"close_pairs", close_pairs, METH_VARARGS,
      "close_pairs(floor_xy, obstacles_xy, d0, d1, first, step, radius) -> (near, points, "
@@ -750,6 +885,8 @@ static PyMethodDef methods[] = {
      "rows [u z; v z; z] of cam."},
     {"split_ground", split_ground, METH_VARARGS,
      "split_ground(rot, t0, t1, t2, x, y, z, cos, sin, tol, top, out) -> (n_floor, n_kept)."},
+    {"png_rgb", png_rgb, METH_VARARGS,
+     "png_rgb(png, height, width, out) -> False when the general decoder must decide."},
     {"aori_step", aori_step, METH_VARARGS,
      "aori_step(known, slot, bits, width, counts, keys, t, threshold, out_known, out_slot) "
      "-> (n_new, overlapping_steps, reached)."},

@@ -33,6 +33,7 @@ from mcap.records import Message as McapMessage
 from mcap.stream_reader import CRCValidationError, get_chunk_data_stream
 from mcap.summary import Summary
 
+from doraemon_replay import compiled
 from doraemon_replay.log import foxglove as fx
 from doraemon_replay.log.errors import DamagedLog, NewerSchema, NotOurLog
 from doraemon_replay.log.json_decode import loads as json_loads
@@ -591,6 +592,14 @@ def plain_rgb_png(data: bytes) -> bool:
 
 
 def decode_png(data: bytes, *, rgb: bool) -> np.ndarray:
+    if rgb and plain_rgb_png(data):
+        kern = compiled.kernels()
+        if kern is not None:  # one pass with the GIL released; OpenCV for anything unusual
+            width, height = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+            if 0 < width <= 1 << 16 and 0 < height <= 1 << 16:
+                pixels = np.empty((height, width, 3), dtype=np.uint8)
+                if kern.png_rgb(data, height, width, pixels):
+                    return pixels
     if rgb and _IMREAD_COLOR_RGB is not None and plain_rgb_png(data):
         # No BGR image and no channel swap: a pass over the pixels less.
         rgb_img = cv2.imdecode(np.frombuffer(data, np.uint8), _IMREAD_COLOR_RGB)
