@@ -658,7 +658,8 @@ static PyObject *aori_step(PyObject *self, PyObject *args) {
     Py_ssize_t n_old = known_b.len / 8, n_keys = keys_b.len / 8;
     Py_ssize_t rows = width > 0 ? bits_b.len / width : 0;
     if (known_b.len % 8 || keys_b.len % 8 || slot_b.len != known_b.len || width < 1
-            || bits_b.len % width || counts_b.len / 8 < rows || t < 1 || t > 8 * width
+            || bits_b.len < width || bits_b.len % width || counts_b.len / 8 < rows || t < 1
+            || (t - 1) / 8 >= width
             || !aligned(&known_b, 8) || !aligned(&slot_b, 8) || !aligned(&counts_b, 8)
             || !aligned(&keys_b, 8) || !aligned(&out_known_b, 8) || !aligned(&out_slot_b, 8)) {
         PyErr_SetString(PyExc_ValueError, "aori_step: bad cell, bit or output buffers");
@@ -791,6 +792,26 @@ static int unfilter(const unsigned char *raw, Py_ssize_t height, Py_ssize_t row_
     return 1;
 }
 
+/* A chunk type libpng accepts: four ASCII letters. */
+static int chunk_name(const unsigned char *k) {
+    for (int i = 0; i < 4; i++)
+        if (!((k[i] >= 'A' && k[i] <= 'Z') || (k[i] >= 'a' && k[i] <= 'z'))) return 0;
+    return 1;
+}
+
+/* The ancillary chunks that change nothing OpenCV decodes (text, time, physical size,
+ * colour and gamma notes it does not apply), and not past libpng's 8 MB limit for one;
+ * any other chunk (eXIf, which OpenCV applies; iCCP; animation; private ones) leaves the
+ * image to OpenCV. */
+static int harmless(const unsigned char *k, uint32_t length) {
+    static const char *const names[] = {"tEXt", "zTXt", "iTXt", "tIME", "pHYs", "gAMA",
+                                        "cHRM", "sRGB", "sBIT", "bKGD"};
+    if (length > 8000000u) return 0;
+    for (size_t i = 0; i < sizeof names / sizeof names[0]; i++)
+        if (memcmp(k, names[i], 4) == 0) return 1;
+    return 0;
+}
+
 /* Decode ``png``, an 8-bit RGB non-interlaced PNG of out's height and width, into ``out``
  * (height * width * 3 bytes), in one pass with the GIL released: every chunk whole with
  * its CRC right, IHDR first, the IDAT data one complete zlib stream of exactly the image's
@@ -812,22 +833,25 @@ static int decode_rgb_png(const unsigned char *png, Py_ssize_t len, Py_ssize_t h
     }
     z.next_out = raw;
     z.avail_out = (uInt)size;
-    int ok = 0, header = 0, stream_end = 0;
+    int ok = 0, header = 0, stream_end = 0, in_idat = 0, after_idat = 0;
     Py_ssize_t pos = 8;
     while (pos + 12 <= len) {
         uint32_t length = be32(png + pos);
         const unsigned char *kind = png + pos + 4, *body = png + pos + 8;
         if (length > (uint32_t)(len - pos - 12)) break;
         Py_ssize_t end = pos + 12 + (Py_ssize_t)length;
-        if (crc32(0L, kind, 4 + length) != be32(png + end - 4)) break;
+        if (!chunk_name(kind) || crc32(0L, kind, 4 + length) != be32(png + end - 4)) break;
+        int is_idat = memcmp(kind, "IDAT", 4) == 0;
+        if (in_idat && !is_idat) after_idat = 1;  /* the IDATs must come back to back */
+        in_idat = is_idat;
         if (!header) {  /* IHDR first: the size asked for, 8-bit RGB, deflate, no interlace */
             static const unsigned char tail[5] = {8, 2, 0, 0, 0};
             if (memcmp(kind, "IHDR", 4) != 0 || length != 13 || be32(body) != (uint32_t)width
                     || be32(body + 4) != (uint32_t)height || memcmp(body + 8, tail, 5) != 0)
                 break;
             header = 1;
-        } else if (memcmp(kind, "IDAT", 4) == 0) {
-            if (stream_end && length) break;  /* data after the stream: the general decoder */
+        } else if (is_idat) {
+            if (after_idat || (stream_end && length)) break;  /* the general decoder decides */
             z.next_in = (Bytef *)body;
             z.avail_in = (uInt)length;
             while (z.avail_in) {
@@ -842,7 +866,7 @@ static int decode_rgb_png(const unsigned char *png, Py_ssize_t len, Py_ssize_t h
         } else if (memcmp(kind, "IEND", 4) == 0) {
             ok = stream_end && end == len && (Py_ssize_t)z.total_out == size;
             break;
-        } else if (!(kind[0] & 0x20)) {  /* a critical chunk this decoder does not read */
+        } else if (!harmless(kind, length)) {  /* a chunk that may change what OpenCV gives */
             break;
         }
         pos = end;

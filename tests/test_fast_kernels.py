@@ -297,6 +297,8 @@ def test_the_aori_kernel_refuses_bad_state():
         kern.aori_step(z, z, bits, 2, counts, np.arange(5, dtype=np.int64), 1, 2, out, out.copy())
     with pytest.raises(ValueError, match="aori_step"):
         kern.aori_step(z, z, bits, 2, counts, np.arange(2, dtype=np.int64), 17, 2, out, out.copy())
+    with pytest.raises(ValueError, match="aori_step"):  # a width past 2**60: no overflow
+        kern.aori_step(z, z, np.zeros(0, np.uint8), (1 << 61) + 1, z, z, 8, 1, z, z)
     known, slot = np.array([5], np.int64), np.array([9], np.int64)
     with pytest.raises(ValueError, match="slot outside"):
         kern.aori_step(known, slot, bits, 2, counts, np.array([5], np.int64), 2, 2, out, out.copy())

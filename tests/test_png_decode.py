@@ -62,8 +62,16 @@ def _png(img: np.ndarray, filters: list[int], *, interlace: int = 0, extra: byte
             + _chunk(b"IEND", b""))
 
 
+# TIFF header, one IFD entry: Orientation (0x0112), SHORT, 1 value, 3 (rotate 180)
+_EXIF_ROTATE_180 = (b"MM\x00*" + struct.pack(">I", 8) + struct.pack(">H", 1)
+                    + struct.pack(">HHIHH", 0x0112, 3, 1, 3, 0) + struct.pack(">I", 0))
+
+
 def _opencv(data: bytes) -> np.ndarray | None:
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    """What OpenCV gives for an RGB PNG, read as decode_png reads one without the kernel."""
+    if hasattr(cv2, "IMREAD_COLOR_RGB"):
+        return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR_RGB)
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)  # OpenCV before 4.10
     return None if img is None else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
@@ -143,6 +151,14 @@ def test_unusual_or_damaged_pngs_go_to_opencv():
                               + _chunk(b"IEND", b""),
         "an IDAT after the stream": b"\x89PNG\r\n\x1a\n" + ihdr + _chunk(b"IDAT", cut)
                                     + _chunk(b"IDAT", b"\x00") + _chunk(b"IEND", b""),
+        # A review's finds: OpenCV turns an image by its eXIf orientation, refuses chunk
+        # names that are not letters and IDATs that do not come back to back.
+        "an eXIf orientation": _png(img, [0] * 6, extra=_chunk(b"eXIf", _EXIF_ROTATE_180)),
+        "a chunk name with a digit": _png(img, [0] * 6, extra=_chunk(b"ab1d", b"xx")),
+        "IDATs apart": b"\x89PNG\r\n\x1a\n" + ihdr + _chunk(b"IDAT", cut[:10])
+                       + _chunk(b"tEXt", b"k\x00v") + _chunk(b"IDAT", cut[10:])
+                       + _chunk(b"IEND", b""),
+        "an ICC profile": _png(img, [0] * 6, extra=_chunk(b"iCCP", b"p\x00\x00" + zlib.compress(b"x"))),
     }
     for name, data in cases.items():
         if len(data) >= 24:
@@ -159,6 +175,19 @@ def test_unusual_or_damaged_pngs_go_to_opencv():
     with pytest.raises(ValueError, match="png_rgb"):
         kern.png_rgb(good, 6, 5, np.empty(10, np.uint8))
     assert not kern.png_rgb(good, 5, 6, np.empty((5, 6, 3), np.uint8))  # not its size
+
+
+def test_images_past_opencvs_pixel_limit_are_left_to_it(monkeypatch):
+    from doraemon_replay.log.reader import _opencv_pixel_limit
+
+    monkeypatch.delenv("OPENCV_IO_MAX_IMAGE_PIXELS", raising=False)
+    assert _opencv_pixel_limit() == 1 << 30
+    monkeypatch.setenv("OPENCV_IO_MAX_IMAGE_PIXELS", "12")
+    assert _opencv_pixel_limit() == 12
+    monkeypatch.setenv("OPENCV_IO_MAX_IMAGE_PIXELS", "lots")
+    assert _opencv_pixel_limit() == 0
+    monkeypatch.setenv("OPENCV_IO_MAX_IMAGE_PIXELS", str(1 << 40))
+    assert _opencv_pixel_limit() == 1 << 30
 
 
 def test_switched_off_opencv_decodes(monkeypatch):

@@ -591,12 +591,26 @@ def plain_rgb_png(data: bytes) -> bool:
     return False
 
 
+def _opencv_pixel_limit() -> int:
+    """The most pixels OpenCV decodes (``OPENCV_IO_MAX_IMAGE_PIXELS``, else 2**30)."""
+    text = os.environ.get("OPENCV_IO_MAX_IMAGE_PIXELS", "")
+    try:
+        return min(1 << 30, int(text)) if text else 1 << 30
+    except ValueError:
+        return 0  # a setting we cannot read: OpenCV's own parse decides every image
+
+
 def decode_png(data: bytes, *, rgb: bool) -> np.ndarray:
     if rgb and plain_rgb_png(data):
         kern = compiled.kernels()
         if kern is not None:  # one pass with the GIL released; OpenCV for anything unusual
             width, height = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
-            if 0 < width <= 1 << 16 and 0 < height <= 1 << 16:
+            # Beyond OpenCV's pixel limit it refuses the image; and deflate inflates at most
+            # 1032:1, so a header claiming more than that of its file is damage (no
+            # allocation of what a few bytes claim).
+            if 0 < width <= 1 << 16 and 0 < height <= 1 << 16 \
+                    and width * height <= _opencv_pixel_limit() \
+                    and height * (3 * width + 1) <= 1100 * len(data):
                 pixels = np.empty((height, width, 3), dtype=np.uint8)
                 if kern.png_rgb(data, height, width, pixels):
                     return pixels
