@@ -224,7 +224,7 @@ static PyObject *close_pairs(PyObject *self, PyObject *args) {
     Py_ssize_t n_floor = floor_b.len / (Py_ssize_t)(2 * sizeof(double));
     Py_ssize_t n_obst = obst_b.len / (Py_ssize_t)(2 * sizeof(double));
     Py_ssize_t k_all = d0_b.len / (Py_ssize_t)sizeof(double);
-    /* The grid proposer._corridor_grid accepts; anything else is numpy's to search. */
+    /* The grids proposer._pruned_extremes sends here; anything else raises (numpy's path). */
     if (floor_b.len % (2 * sizeof(double)) || obst_b.len % (2 * sizeof(double))
             || d0_b.len != d1_b.len || d0_b.len % sizeof(double) || !(step >= 1e-6)
             || !(step <= 2) || !(radius > 0) || !(radius < 1e100) || !(fabs(first) <= 100)

@@ -460,11 +460,7 @@ class AoriPaper:
         self._counts[mine] += 1
         self._n_obs += int(np.count_nonzero(self._counts[mine] == self.threshold))
         self._n_cells = n_old + n_new
-        self.steps = t
-        observed_area = self._n_cells * self.grid * self.grid
-        lam = self.eta * observed_area / self.map_area * t
-        self.d_norm = min(1.0, self._n_obs / lam) if lam > 0 else 0.0
-        return aori(self.r_overlap, self.d_norm, w_c=self.w_c, w_d=self.w_d)
+        return self._finish(t)
 
 
     def _update_compiled(self, kern: ModuleType, keys: np.ndarray) -> float:
@@ -482,6 +478,10 @@ class AoriPaper:
             self.r_overlap = overlapping / (t - 1)
         self._n_obs += reached
         self._n_cells += n_new
+        return self._finish(t)
+
+    def _finish(self, t: int) -> float:
+        """Step ``t`` counted in: its density term and the AORI after it."""
         self.steps = t
         observed_area = self._n_cells * self.grid * self.grid
         lam = self.eta * observed_area / self.map_area * t
