@@ -113,7 +113,7 @@ def _read_rss(path: Path) -> float:
     return peak_rss_mib(READ_SNIPPET, str(path))
 
 
-def run(work: Workload, rounds: int = 7) -> dict[str, tuple[float, str]]:
+def run(work: Workload, rounds: int = 15) -> dict[str, tuple[float, str]]:
     figs: dict[str, tuple[float, str]] = {}
     new_bytes = sum(p.stat().st_size for p in work.logs)
     old_bytes = 0

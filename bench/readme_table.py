@@ -52,7 +52,7 @@ ROWS: list[tuple[str, str, tuple[str, ...], str]] = [
     ("log bytes per step at 640x360: format 1.2 (raw depth) / the same steps in 1.0 (PNG depth)",
      "{:.1f} KB / {:.1f} KB",
      ("log_bytes_per_step_640x360", "log_bytes_per_step_640x360_format_1_0"), ""),
-    ("record overhead (same episode, recording on / off: median over 7 adjacent pairs)",
+    ("record overhead (same episode, recording on / off: median over 15 adjacent pairs)",
      "{:.3f}", ("record_overhead_ratio",), "< 1.05"),
     ("the same in CPU time / the best run of each kind set against each other",
      "{:.3f} / {:.3f}", ("record_overhead_cpu_ratio", "record_overhead_ratio_best_of_each"), ""),

@@ -16,6 +16,9 @@
  * rounds twice, as numpy's two ufuncs do. Only the window search (a superset either way)
  * is built for AVX2 beside the baseline and assumes no FP traps.
  *
+ * The recorder's and the reader's: an RGB frame's PNG encoding (the Up filter and zlib, the
+ * bytes of the numpy path) and decoding, and a segmentation frame's visible ids.
+ *
  * No numpy headers: arrays come in through the buffer protocol, results go out as bytes or
  * into buffers the caller made.
  */
@@ -900,6 +903,167 @@ done:
     return result;
 }
 
+static void put_be32(unsigned char *p, uint32_t v) {
+    p[0] = (unsigned char)(v >> 24);
+    p[1] = (unsigned char)(v >> 16);
+    p[2] = (unsigned char)(v >> 8);
+    p[3] = (unsigned char)v;
+}
+
+/* A chunk's length, type and CRC around the ``length`` body bytes already at p + 8. */
+static unsigned char *seal_chunk(unsigned char *p, const char *kind, uint32_t length) {
+    put_be32(p, length);
+    memcpy(p + 4, kind, 4);
+    put_be32(p + 8 + length, (uint32_t)crc32(0L, p + 4, 4 + length));
+    return p + 12 + length;
+}
+
+#define PNG_HEAD (8 + 25 + 8) /* signature, IHDR, the IDAT's length and type */
+
+/* ``rgb`` (height rows of width * 3 bytes) as an 8-bit RGB PNG into a malloc'd buffer:
+ * every row with the Up filter (the first row's "above" is zeros: its bytes as they are),
+ * the scanlines as one zlib stream at ``level`` in one IDAT, IEND. The stream is
+ * ``zlib.compress`` of the same scanlines (deflateInit2 with window 15 and memLevel 8,
+ * the whole input at once), so the numpy path gives the same bytes with the same zlib.
+ * NULL when memory or deflate fail. */
+static unsigned char *encode_rgb_png(const unsigned char *rgb, Py_ssize_t height,
+                                     Py_ssize_t width, int level, Py_ssize_t *out_len) {
+    size_t row_bytes = (size_t)width * 3, size = (size_t)height * (row_bytes + 1);
+    unsigned char *lines = malloc(size);
+    if (!lines) return NULL;
+    for (Py_ssize_t y = 0; y < height; y++) {
+        unsigned char *dst = lines + (size_t)y * (row_bytes + 1);
+        const unsigned char *src = rgb + (size_t)y * row_bytes;
+        dst[0] = 2;
+        if (y == 0) {
+            memcpy(dst + 1, src, row_bytes);
+        } else {
+            const unsigned char *above = src - row_bytes;
+            for (size_t i = 0; i < row_bytes; i++) dst[1 + i] = (unsigned char)(src[i] - above[i]);
+        }
+    }
+    z_stream z;
+    memset(&z, 0, sizeof z);
+    unsigned char *png = NULL;
+    if (deflateInit2(&z, level, Z_DEFLATED, 15, 8, Z_DEFAULT_STRATEGY) != Z_OK) goto done;
+    uLong bound = deflateBound(&z, (uLong)size);
+    png = malloc(PNG_HEAD + (size_t)bound + 4 + 12);
+    if (!png) goto end;
+    z.next_in = lines;
+    z.avail_in = (uInt)size;
+    z.next_out = png + PNG_HEAD;
+    z.avail_out = (uInt)bound;
+    if (deflate(&z, Z_FINISH) != Z_STREAM_END) {
+        free(png);
+        png = NULL;
+        goto end;
+    }
+    static const unsigned char signature[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
+    memcpy(png, signature, 8);
+    unsigned char *ihdr = png + 8;
+    put_be32(ihdr + 8, (uint32_t)width);
+    put_be32(ihdr + 12, (uint32_t)height);
+    memcpy(ihdr + 16, "\x08\x02\x00\x00\x00", 5); /* 8-bit RGB, deflate, filters, no interlace */
+    unsigned char *idat = seal_chunk(ihdr, "IHDR", 13);
+    unsigned char *iend = seal_chunk(idat, "IDAT", (uint32_t)z.total_out);
+    *out_len = seal_chunk(iend, "IEND", 0) - png;
+end:
+    deflateEnd(&z);
+done:
+    free(lines);
+    return png;
+}
+
+static PyObject *rgb_png(PyObject *self, PyObject *args) {
+    Py_buffer rgb_b;
+    Py_ssize_t height, width, len = 0;
+    int level;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*nni", &rgb_b, &height, &width, &level)) return NULL;
+    PyObject *result = NULL;
+    /* the scanlines fit deflate's 32-bit counts and an IDAT's 31-bit length with room */
+    if (height < 1 || width < 1 || height > (1 << 16) || width > (1 << 16)
+            || height * (3 * width + 1) > (1 << 28) || rgb_b.len != height * width * 3
+            || level < 0 || level > 9) {
+        PyErr_SetString(PyExc_ValueError, "rgb_png: bad image size, buffer or level");
+        goto done;
+    }
+    unsigned char *png;
+    Py_BEGIN_ALLOW_THREADS
+    png = encode_rgb_png(rgb_b.buf, height, width, level, &len);
+    Py_END_ALLOW_THREADS
+    if (!png) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    result = PyBytes_FromStringAndSize((const char *)png, len);
+    free(png);
+done:
+    PyBuffer_Release(&rgb_b);
+    return result;
+}
+
+/* The ids in ``seg`` (int32) covering at least ``min_pixels`` pixels, 0 left out,
+ * ascending, as int32 bytes; None when an id is outside 0..65535 (the caller's
+ * np.unique decides). One pass, run by run (a frame is mostly long runs of one id), so
+ * the range check and the count cost one step per run, not per pixel. */
+static PyObject *seg_ids(PyObject *self, PyObject *args) {
+    Py_buffer seg_b;
+    Py_ssize_t min_pixels;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*n", &seg_b, &min_pixels)) return NULL;
+    PyObject *result = NULL;
+    if (seg_b.len % 4 || !aligned(&seg_b, 4)) {
+        PyErr_SetString(PyExc_ValueError, "seg_ids: an aligned int32 buffer");
+        goto done;
+    }
+    const int32_t *seg = seg_b.buf;
+    Py_ssize_t n = seg_b.len / 4, found = 0;
+    int32_t *ids = NULL;
+    int in_range = 1, no_memory = 0;
+    Py_BEGIN_ALLOW_THREADS
+    /* calloc'd pages are zero until touched: only those up to the largest id are */
+    uint64_t *counts = n ? calloc(65536, sizeof *counts) : NULL;
+    ids = counts ? malloc(65536 * sizeof *ids) : NULL;
+    no_memory = n && !ids;
+    if (ids) {
+        int32_t run_id = seg[0], top = 0;
+        uint64_t run = 0;
+        in_range = (uint32_t)run_id <= 65535;
+        for (Py_ssize_t i = 0; i < n && in_range; i++) {
+            if (seg[i] == run_id) {
+                run++;
+                continue;
+            }
+            counts[run_id] += run;
+            top = run_id > top ? run_id : top;
+            run_id = seg[i];
+            run = 1;
+            in_range = (uint32_t)run_id <= 65535;
+        }
+        if (in_range) {
+            counts[run_id] += run;
+            top = run_id > top ? run_id : top;
+            uint64_t least = min_pixels > 1 ? (uint64_t)min_pixels : 1;
+            for (int32_t id = 1; id <= top; id++)
+                if (counts[id] >= least) ids[found++] = id;
+        }
+    }
+    free(counts);
+    Py_END_ALLOW_THREADS
+    if (no_memory) {
+        PyErr_NoMemory();
+    } else if (!in_range) {
+        result = Py_NewRef(Py_None);
+    } else {
+        result = PyBytes_FromStringAndSize((const char *)ids, found * (Py_ssize_t)sizeof *ids);
+    }
+    free(ids);
+done:
+    PyBuffer_Release(&seg_b);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"close_pairs", close_pairs, METH_VARARGS,
      "close_pairs(floor_xy, obstacles_xy, d0, d1, first, step, radius) -> (near, points, "
@@ -909,6 +1073,10 @@ static PyMethodDef methods[] = {
      "rows [u z; v z; z] of cam."},
     {"split_ground", split_ground, METH_VARARGS,
      "split_ground(rot, t0, t1, t2, x, y, z, cos, sin, tol, top, out) -> (n_floor, n_kept)."},
+    {"rgb_png", rgb_png, METH_VARARGS,
+     "rgb_png(rgb, height, width, level) -> an 8-bit RGB PNG (Up filter, zlib at level)."},
+    {"seg_ids", seg_ids, METH_VARARGS,
+     "seg_ids(int32_segmentation, min_pixels) -> int32 ids as bytes, or None outside 0..65535."},
     {"png_rgb", png_rgb, METH_VARARGS,
      "png_rgb(png, height, width, out) -> False when the general decoder must decide."},
     {"aori_step", aori_step, METH_VARARGS,
@@ -932,4 +1100,8 @@ static struct PyModuleDef module = {
     .m_methods = methods,
 };
 
-PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }
+PyMODINIT_FUNC PyInit__kernels(void) {
+    PyObject *m = PyModule_Create(&module);
+    if (m && PyModule_AddStringConstant(m, "ZLIB_VERSION", zlibVersion()) < 0) Py_CLEAR(m);
+    return m;
+}

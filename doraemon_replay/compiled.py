@@ -2,10 +2,11 @@
 
 The proposer's unprojection and corridor search, the agent's depth check, the first row an
 arrow was drawn on (for the VLM key's hash), the paper AORI's visible cells and per-step
-update, and an RGB frame's PNG decoding each have a numpy (or OpenCV) path and a compiled
-one that gives the same values bit for bit (the same IEEE operations in the same order,
-or integers; tests run both). Without a C compiler at install time the module is missing
-and the other paths run; ``DORAEMON_COMPILED=0`` runs them anyway.
+update, an RGB frame's PNG decoding and encoding, and a segmentation frame's visible ids
+each have a numpy (or OpenCV) path and a compiled one that gives the same values bit for
+bit (the same IEEE operations in the same order, or integers; tests run both).
+Without a C compiler at install time the module is missing and the other paths run;
+``DORAEMON_COMPILED=0`` runs them anyway.
 """
 
 from __future__ import annotations

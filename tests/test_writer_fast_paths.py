@@ -1,19 +1,24 @@
-"""The recorder's fast paths write exactly what the plain ones did: the PNG bytes, the depth
-millimetres, a step record's visible objects, and the order of batched records."""
+"""The recorder's fast paths write exactly what the plain ones did: PNGs of the same pixels
+(the compiled and numpy encoders the same bytes), the depth millimetres, a step record's
+visible objects, and the order of batched records."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import zlib
 from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 from mcap.reader import make_reader
 
+from doraemon_replay import compiled
 from doraemon_replay.log.foxglove import RawImage
+from doraemon_replay.log.reader import decode_png
 from doraemon_replay.log.records import StepRecord
-from doraemon_replay.log.writer import PNG_PARAMS, LogWriter, encode_png, visible_ids
+from doraemon_replay.log.writer import LogWriter, encode_png, rgb_png, visible_ids
 from doraemon_replay.quantize import as_logged, depth_to_mm, logged_mm
 from doraemon_replay.types import CameraIntrinsics, Observation, Pose
 
@@ -28,17 +33,93 @@ def _frame(rng: np.random.Generator) -> Observation:
                        t_world_camera=np.eye(4), step=0, t_ns=5, segmentation=seg)
 
 
-def test_rgb_png_is_the_reversed_view_encoded() -> None:
-    rng = np.random.default_rng(1)
-    for image in (rng.integers(0, 256, (36, 64, 3), dtype=np.uint8),
-                  rng.integers(0, 256, (40, 60, 3), dtype=np.uint8)[::2, ::3],
-                  np.asfortranarray(rng.integers(0, 256, (9, 7, 3), dtype=np.uint8))):
-        ok, plain = cv2.imencode(".png", np.ascontiguousarray(image[..., ::-1]), PNG_PARAMS)
-        assert ok
+def _images(rng: np.random.Generator) -> list[np.ndarray]:
+    flat = np.zeros((90, 160, 3), np.uint8)
+    flat[30:60, 40:120] = (200, 10, 77)  # a sim-like frame: long runs, a few edges
+    return [rng.integers(0, 256, (36, 64, 3), dtype=np.uint8),
+            rng.integers(0, 256, (40, 60, 3), dtype=np.uint8)[::2, ::3],
+            np.asfortranarray(rng.integers(0, 256, (9, 7, 3), dtype=np.uint8)),
+            rng.integers(0, 256, (1, 1, 3), dtype=np.uint8),
+            rng.integers(0, 256, (1, 33, 3), dtype=np.uint8),
+            rng.integers(0, 256, (17, 1, 3), dtype=np.uint8), flat]
+
+
+@pytest.mark.parametrize("path", ["compiled", "numpy"])
+def test_rgb_png_decodes_to_the_pixels(path: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    if path == "compiled" and not compiled.BUILT:
+        pytest.skip("_kernels.c was not built here (no C compiler at install)")
+    monkeypatch.setattr(compiled, "ENABLED", path == "compiled")
+    for image in _images(np.random.default_rng(1)):
         png = encode_png(image, rgb=True)
-        assert png == plain.tobytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and png[12:16] == b"IHDR"
         back = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_UNCHANGED)
-        assert np.array_equal(back[..., ::-1], image)
+        assert np.array_equal(back[..., ::-1].reshape(image.shape), image)
+        assert np.array_equal(decode_png(png, rgb=True), image)  # the reader's own path
+        # the kernel's inflate and filters, and OpenCV's, on the same bytes
+        monkeypatch.setattr(compiled, "ENABLED", not compiled.ENABLED)
+        assert np.array_equal(decode_png(png, rgb=True), image)
+        monkeypatch.setattr(compiled, "ENABLED", path == "compiled")
+
+
+@pytest.mark.skipif(not compiled.BUILT, reason="_kernels.c was not built here")
+def test_rgb_png_compiled_and_numpy_write_the_same_bytes(monkeypatch: pytest.MonkeyPatch
+                                                        ) -> None:
+    from doraemon_replay import _kernels
+
+    if _kernels.ZLIB_VERSION != zlib.ZLIB_RUNTIME_VERSION:
+        pytest.skip(f"the kernel links zlib {_kernels.ZLIB_VERSION}, Python's zlib is "
+                    f"{zlib.ZLIB_RUNTIME_VERSION}: the streams may differ (the pixels do not)")
+    for image in _images(np.random.default_rng(2)):
+        fast = rgb_png(image)
+        monkeypatch.setattr(compiled, "ENABLED", False)
+        assert rgb_png(image) == fast
+        monkeypatch.setattr(compiled, "ENABLED", True)
+    with pytest.raises(ValueError, match="bad image size"):
+        _kernels.rgb_png(b"\0" * 11, 2, 2, 1)
+    with pytest.raises(ValueError, match="bad image size"):
+        _kernels.rgb_png(b"\0" * 12, 2, 2, 10)
+
+
+def test_other_images_go_to_opencv() -> None:
+    deep = np.random.default_rng(4).integers(0, 65536, (5, 6, 3), dtype=np.uint16)
+    back = cv2.imdecode(np.frombuffer(encode_png(deep, rgb=True), np.uint8),
+                        cv2.IMREAD_UNCHANGED)
+    assert back.dtype == np.uint16 and np.array_equal(back[..., ::-1], deep)
+    grey = np.arange(30, dtype=np.uint8).reshape(5, 6)
+    back = cv2.imdecode(np.frombuffer(encode_png(grey, rgb=False), np.uint8),
+                        cv2.IMREAD_UNCHANGED)
+    assert np.array_equal(back, grey)
+
+
+def _plain_visible(seg: np.ndarray, min_pixels: int) -> list[int]:
+    ids, counts = np.unique(seg, return_counts=True)
+    return [int(i) for i, c in zip(ids, counts, strict=True) if i != 0 and c >= min_pixels]
+
+
+@pytest.mark.parametrize("path", ["compiled", "numpy"])
+def test_visible_ids_both_ways(path: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    if path == "compiled" and not compiled.BUILT:
+        pytest.skip("_kernels.c was not built here (no C compiler at install)")
+    monkeypatch.setattr(compiled, "ENABLED", path == "compiled")
+    rng = np.random.default_rng(5)
+    segs = [rng.choice(np.array([0, 3, 7, 11, 65535], np.int32), size=(36, 64)),
+            np.repeat(rng.integers(0, 1200, (40, 8), dtype=np.int32), 9, axis=1),
+            np.zeros((0, 4), np.int32), np.zeros((3, 3), np.int32),
+            np.full((3, 3), 65535, np.int32),
+            rng.integers(-3, 5, (20, 20), dtype=np.int32),  # negatives: np.unique decides
+            rng.integers(65530, 65540, (20, 20), dtype=np.int32),  # past 16 bits: the same
+            rng.integers(0, 9, (30, 30), dtype=np.int32)[::2, ::3],  # not contiguous
+            rng.integers(0, 9, (30, 30), dtype=np.int64), rng.integers(0, 9, (30, 30), np.uint16)]
+    for seg in segs:
+        for min_pixels in (-1, 0, 1, 2, 7, 50, 10**6):
+            assert visible_ids(seg, min_pixels) == _plain_visible(seg, min_pixels), (seg, min_pixels)
+    if path == "compiled":
+        from doraemon_replay import _kernels
+
+        with pytest.raises(ValueError, match="int32"):
+            _kernels.seg_ids(b"\0" * 7, 1)
+        with pytest.raises(ValueError, match="int32"):
+            _kernels.seg_ids(memoryview(bytearray(9))[1:], 1)
 
 
 def test_logged_mm_is_the_frames_own_quantisation() -> None:
@@ -85,3 +166,4 @@ def test_step_visible_objects_and_batched_order(tmp_path: Path) -> None:
     (depth,) = [RawImage.FromString(d) for t, d in msgs if t == "/camera/depth"]
     pixels = np.frombuffer(depth.data, "<u2").reshape(depth.height, depth.width)
     assert np.array_equal(pixels, logged_mm(obs))
+

@@ -15,17 +15,19 @@ from __future__ import annotations
 import json
 import os
 import queue
+import struct
 import threading
+import zlib
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, cast
 
 import cv2
 import numpy as np
 from mcap.writer import CompressionType, IndexType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
-from doraemon_replay import __version__
+from doraemon_replay import __version__, compiled
 from doraemon_replay.log import foxglove as fx
 from doraemon_replay.log.records import JSON_SCHEMAS, EmbeddingRecord, Metadata, Record, schema_bytes
 from doraemon_replay.log.schema import (
@@ -55,37 +57,75 @@ from doraemon_replay.world.parts import Part
 PNG_LEVEL = 1  # lossless either way; level 1 is ~3x faster to encode than the default 3
 LIBRARY = f"doraemon-replay/{__version__}"
 _STOP = object()
-
-
-# The "up" filter on every row instead of libpng's adaptive choice: the same pixels, a
-# third of the encoding time and no larger a chunk once zstd has compressed it (measured
-# on 640x360 frames). OpenCV before 4.10 lacks the flag and keeps the adaptive filter.
-PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL] + (
-    [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP] if hasattr(cv2, "IMWRITE_PNG_FILTER")
-    else [])
+# Larger frames (over 256 MB of scanlines) go to OpenCV, which splits the IDAT.
+_ONE_IDAT = 1 << 28
 
 
 def encode_png(image: np.ndarray, *, rgb: bool) -> bytes:
+    """A lossless PNG of ``image``; with ``rgb``, an (h, w, 3) image in RGB order.
+
+    An 8-bit RGB frame gets the Up filter on every row and zlib level 1 in one IDAT:
+    :func:`rgb_png`, compiled where the install built the kernels (the same bytes, a
+    third of OpenCV's time at 640x360, the GIL released throughout). Anything else is
+    OpenCV's PNG.
+    """
+    if (rgb and image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3
+            and 0 < image.shape[0] <= 1 << 16 and 0 < image.shape[1] <= 1 << 16
+            and image.shape[0] * (3 * image.shape[1] + 1) <= _ONE_IDAT):
+        return rgb_png(image)
     arr = _bgr(image) if rgb else np.ascontiguousarray(image)
-    ok, buf = cv2.imencode(".png", arr, PNG_PARAMS)
+    ok, buf = cv2.imencode(".png", arr, [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL])
     if not ok:
         raise ValueError("PNG encoding failed")
     return buf.tobytes()
 
 
+def rgb_png(image: np.ndarray) -> bytes:
+    """The 8-bit RGB PNG of an (h, w, 3) uint8 image: the Up filter on every row (the
+    first row's bytes as they are), the scanlines as ``zlib.compress`` at ``PNG_LEVEL`` in
+    one IDAT. The Up filter needs no choice per row and zstd shrinks its output as well as
+    libpng's adaptive choice (measured on 640x360 frames); the compiled kernel and this
+    numpy path give the same bytes when they link the same zlib."""
+    pixels = np.ascontiguousarray(image)
+    h, w = pixels.shape[:2]
+    kern = compiled.kernels()
+    if kern is not None:
+        return cast(bytes, kern.rgb_png(pixels, h, w, PNG_LEVEL))
+    rows = pixels.reshape(h, 3 * w)
+    lines = np.empty((h, 3 * w + 1), np.uint8)
+    lines[:, 0] = 2
+    lines[0, 1:] = rows[0]
+    np.subtract(rows[1:], rows[:-1], out=lines[1:, 1:])
+    ihdr = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
+    return b"".join((PNG_SIGNATURE, _chunk(b"IHDR", ihdr),
+                     _chunk(b"IDAT", zlib.compress(lines.data, PNG_LEVEL)), _chunk(b"IEND", b"")))
+
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _chunk(kind: bytes, body: bytes) -> bytes:
+    return b"".join((struct.pack(">I", len(body)), kind, body,
+                     struct.pack(">I", zlib.crc32(body, zlib.crc32(kind)))))
+
+
 def _bgr(image: np.ndarray) -> np.ndarray:
-    """The channels reversed, as OpenCV encodes them. For 8-bit RGB ``cvtColor`` gives the
-    same pixels as the reversed view copied out, in a twentieth of the time (a 640x360
-    frame: 0.05 ms against 0.7 to 1.3 ms)."""
-    if image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3:
-        return cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    """The channels reversed, as OpenCV encodes them."""
     return np.ascontiguousarray(image[..., ::-1])
 
 
 def visible_ids(segmentation: np.ndarray, min_pixels: int) -> list[int]:
     """Object ids covering at least ``min_pixels`` of a segmentation frame (0, no object, left
-    out), ascending: a step record's ``visible_objects``."""
-    ids, counts = np.unique(segmentation, return_counts=True)
+    out), ascending: a step record's ``visible_objects``. An int32 frame's ids within
+    0..65535 (the sim's) are counted by the compiled kernel, with the GIL released."""
+    kern = compiled.kernels()
+    seg = np.asarray(segmentation)
+    if kern is not None and seg.dtype == np.int32 and seg.flags.c_contiguous \
+            and seg.ctypes.data % 4 == 0:
+        found = kern.seg_ids(seg, int(min_pixels))
+        if found is not None:
+            return cast(list[int], np.frombuffer(found, dtype=np.int32).tolist())
+    ids, counts = np.unique(seg, return_counts=True)
     return [int(i) for i, c in zip(ids, counts, strict=True) if i != 0 and c >= min_pixels]
 
 
