@@ -1,4 +1,11 @@
-"""The frozen format 1.0 goldens keep working: read, evaluate, doctor and what-if."""
+"""The frozen format 1.0 goldens keep working: read, evaluate, doctor and what-if; and a log
+in the 1.0 encoding replays strictly.
+
+The frozen logs' own strict replay diverges at step 0, as it should: they were recorded by
+the agent before the stand-in VLM and the memory prompt's bearing (today's code decides
+differently, and replay says where). What the format owes them is that the 1.0 encoding
+(depth and segmentation as 16-bit PNG) feeds today's agent the pixels it would get from
+1.2: every current golden rewritten in it replays strictly and evaluates the same."""
 
 from __future__ import annotations
 
@@ -7,6 +14,7 @@ import math
 from pathlib import Path
 
 import pytest
+from mcap.reader import make_reader
 
 from doraemon_replay.cli.main import main
 from doraemon_replay.log.reader import EpisodeLog
@@ -14,6 +22,7 @@ from evaluators.logs import evaluate_log
 
 ROOT = Path(__file__).resolve().parents[1]
 FROZEN = sorted((ROOT / "fixtures" / "golden-1.0").glob("*.mcap"))
+CURRENT = sorted((ROOT / "fixtures" / "golden").glob("*.mcap"))
 
 
 def test_there_are_three_frozen_logs():
@@ -41,3 +50,22 @@ def test_doctor_and_whatif(capsys):
         assert "retrieval top-1" in capsys.readouterr().out
         assert main(["whatif", str(log), "--set", "retrieval.top_k=4", "--vlm", "standin"]) == 0
         assert "answered by standin" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("log", CURRENT, ids=lambda p: p.name[:20])
+def test_the_1_0_encoding_replays_strictly(log, tmp_path, capsys):
+    from bench.log_bench import as_format_1_0  # what the bench's 1.0 byte count writes
+
+    old = tmp_path / f"{log.stem}.format-1.0.mcap"
+    as_format_1_0(log, old)
+    with EpisodeLog(old) as ep:
+        assert ep.metadata["schema_version"] == "1.0"
+    with old.open("rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    by_topic = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    assert by_topic["/camera/depth"] == by_topic["/camera/segmentation"] == \
+        "foxglove.CompressedImage"
+    assert main(["replay", str(old)]) == 0
+    assert "steps match" in capsys.readouterr().out
+    assert evaluate_log(old) == evaluate_log(log)
