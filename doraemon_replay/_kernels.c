@@ -984,7 +984,8 @@ static PyObject *rgb_png(PyObject *self, PyObject *args) {
     /* the scanlines fit deflate's 32-bit counts and an IDAT's 31-bit length with room */
     if (height < 1 || width < 1 || height > (1 << 16) || width > (1 << 16)
             || height * (3 * width + 1) > (1 << 28) || rgb_b.len != height * width * 3
-            || level < 0 || level > 9) {
+            || level < 1 || level > 9) {
+        /* level 0's stored blocks follow the output buffer's size: not zlib.compress's */
         PyErr_SetString(PyExc_ValueError, "rgb_png: bad image size, buffer or level");
         goto done;
     }
@@ -1074,7 +1075,7 @@ static PyMethodDef methods[] = {
     {"split_ground", split_ground, METH_VARARGS,
      "split_ground(rot, t0, t1, t2, x, y, z, cos, sin, tol, top, out) -> (n_floor, n_kept)."},
     {"rgb_png", rgb_png, METH_VARARGS,
-     "rgb_png(rgb, height, width, level) -> an 8-bit RGB PNG (Up filter, zlib at level)."},
+     "rgb_png(rgb, height, width, level) -> an 8-bit RGB PNG (Up filter, zlib at level 1..9)."},
     {"seg_ids", seg_ids, METH_VARARGS,
      "seg_ids(int32_segmentation, min_pixels) -> int32 ids as bytes, or None outside 0..65535."},
     {"png_rgb", png_rgb, METH_VARARGS,

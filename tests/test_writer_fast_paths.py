@@ -76,8 +76,23 @@ def test_rgb_png_compiled_and_numpy_write_the_same_bytes(monkeypatch: pytest.Mon
         monkeypatch.setattr(compiled, "ENABLED", True)
     with pytest.raises(ValueError, match="bad image size"):
         _kernels.rgb_png(b"\0" * 11, 2, 2, 1)
-    with pytest.raises(ValueError, match="bad image size"):
-        _kernels.rgb_png(b"\0" * 12, 2, 2, 10)
+    for level in (0, 10):  # level 0's stored blocks follow the output buffer: not zlib's
+        with pytest.raises(ValueError, match="bad image size"):
+            _kernels.rgb_png(b"\0" * 12, 2, 2, level)
+
+
+@pytest.mark.parametrize("path", ["compiled", "numpy"])
+def test_rgb_png_refuses_what_it_cannot_write(path: str, monkeypatch: pytest.MonkeyPatch
+                                              ) -> None:
+    if path == "compiled" and not compiled.BUILT:
+        pytest.skip("_kernels.c was not built here (no C compiler at install)")
+    monkeypatch.setattr(compiled, "ENABLED", path == "compiled")
+    for image in (np.zeros((2, 2, 3), np.uint16), np.ones((2, 2, 3), bool),
+                  np.zeros((2, 2, 3), np.int8), np.zeros((2, 0, 3), np.uint8),
+                  np.zeros((0, 2, 3), np.uint8), np.zeros((2, 2), np.uint8),
+                  np.zeros((2, 2, 4), np.uint8)):
+        with pytest.raises(ValueError, match="uint8 image"):
+            rgb_png(image)
 
 
 def test_other_images_go_to_opencv() -> None:
@@ -113,6 +128,10 @@ def test_visible_ids_both_ways(path: str, monkeypatch: pytest.MonkeyPatch) -> No
     for seg in segs:
         for min_pixels in (-1, 0, 1, 2, 7, 50, 10**6):
             assert visible_ids(seg, min_pixels) == _plain_visible(seg, min_pixels), (seg, min_pixels)
+    seg = np.array([1, 1, 2], np.int32)
+    for odd in (2**63, -(10**30), 2**64, 2.5, float("inf"), float("-inf"), np.int64(2)):
+        assert visible_ids(seg, odd) == _plain_visible(seg, odd)  # type: ignore[arg-type]
+        assert visible_ids(seg[:0], odd) == []  # type: ignore[arg-type]
     if path == "compiled":
         from doraemon_replay import _kernels
 

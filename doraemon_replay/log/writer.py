@@ -69,9 +69,7 @@ def encode_png(image: np.ndarray, *, rgb: bool) -> bytes:
     third of OpenCV's time at 640x360, the GIL released throughout). Anything else is
     OpenCV's PNG.
     """
-    if (rgb and image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3
-            and 0 < image.shape[0] <= 1 << 16 and 0 < image.shape[1] <= 1 << 16
-            and image.shape[0] * (3 * image.shape[1] + 1) <= _ONE_IDAT):
+    if rgb and _fits_rgb_png(image):
         return rgb_png(image)
     arr = _bgr(image) if rgb else np.ascontiguousarray(image)
     ok, buf = cv2.imencode(".png", arr, [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL])
@@ -80,12 +78,23 @@ def encode_png(image: np.ndarray, *, rgb: bool) -> bytes:
     return buf.tobytes()
 
 
+def _fits_rgb_png(image: np.ndarray) -> bool:
+    """An (h, w, 3) uint8 image of 1 to 65536 pixels a side whose scanlines fit one IDAT."""
+    return (image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3
+            and 0 < image.shape[0] <= 1 << 16 and 0 < image.shape[1] <= 1 << 16
+            and image.shape[0] * (3 * image.shape[1] + 1) <= _ONE_IDAT)
+
+
 def rgb_png(image: np.ndarray) -> bytes:
     """The 8-bit RGB PNG of an (h, w, 3) uint8 image: the Up filter on every row (the
     first row's bytes as they are), the scanlines as ``zlib.compress`` at ``PNG_LEVEL`` in
     one IDAT. The Up filter needs no choice per row and zstd shrinks its output as well as
     libpng's adaptive choice (measured on 640x360 frames); the compiled kernel and this
-    numpy path give the same bytes when they link the same zlib."""
+    numpy path give the same bytes when they link the same zlib. ValueError for any other
+    image (:func:`encode_png` takes those)."""
+    if not _fits_rgb_png(image):
+        raise ValueError(f"rgb_png: an (h, w, 3) uint8 image up to 65536 a side, not "
+                         f"{image.dtype} {image.shape}")
     pixels = np.ascontiguousarray(image)
     h, w = pixels.shape[:2]
     kern = compiled.kernels()
@@ -121,8 +130,10 @@ def visible_ids(segmentation: np.ndarray, min_pixels: int) -> list[int]:
     kern = compiled.kernels()
     seg = np.asarray(segmentation)
     if kern is not None and seg.dtype == np.int32 and seg.flags.c_contiguous \
-            and seg.ctypes.data % 4 == 0:
-        found = kern.seg_ids(seg, int(min_pixels))
+            and seg.ctypes.data % 4 == 0 and isinstance(min_pixels, int | np.integer):
+        # no id has more pixels than the frame: any threshold past that (or below 1) is one
+        least = min(max(int(min_pixels), 0), seg.size + 1)
+        found = kern.seg_ids(seg, least)
         if found is not None:
             return cast(list[int], np.frombuffer(found, dtype=np.int32).tolist())
     ids, counts = np.unique(seg, return_counts=True)
