@@ -19,7 +19,7 @@ def _eval(paths: Sequence[Path], *flags: str) -> tuple[float, float]:
     return doraemon("eval", *map(str, paths), *flags)
 
 
-def run(work: Workload, rounds: int = 5) -> dict[str, tuple[float, str]]:
+def run(work: Workload, rounds: int = 9) -> dict[str, tuple[float, str]]:
     one, many = work.logs, work.many
     extra = work.steps_many - work.steps
     per: dict[str, list[float]] = {k: [] for k in ("depth", "depth_cpu", "whole")}

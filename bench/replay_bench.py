@@ -28,7 +28,7 @@ def _replay(paths: Sequence[Path]) -> tuple[float, float]:
     return doraemon("replay", *map(str, paths))  # exit 0: every step of every log matched
 
 
-def run(work: Workload, rounds: int = 5) -> dict[str, tuple[float, str]]:
+def run(work: Workload, rounds: int = 9) -> dict[str, tuple[float, str]]:
     one, many = work.logs, work.many
     extra = work.steps_many - work.steps
     read, read_cpu = [], []
