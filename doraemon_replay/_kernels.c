@@ -39,7 +39,9 @@
 
 /* The window search is built for AVX2 beside the baseline where GCC targets x86-64, and
  * assumes no FP traps (so its selects if-convert and it vectorises); elsewhere it is plain
- * C. Neither changes a value that decides or is returned: the window is a superset. */
+ * C. Neither changes a value that decides or is returned: the window is a superset. The
+ * cells' floor pass assumes no FP traps too (GCC vectorises floor only then): each add,
+ * divide and floor is still IEEE's own, correctly rounded, so the values are the same. */
 #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
 #define WINDOW_SEARCH __attribute__((optimize("no-trapping-math"), target_clones("avx2", "default")))
 #define VECTOR_PASS __attribute__((target_clones("avx2", "default")))
@@ -47,6 +49,7 @@
 #define WINDOW_SEARCH
 #define VECTOR_PASS
 #endif
+#define FLOOR_PASS WINDOW_SEARCH
 
 #define CLOSE 1e-12        /* relative: as proposer.CLOSE */
 #define MARGIN 2e-3        /* rad: twice proposer.WINDOW_MARGIN, above the atan's error */
@@ -486,7 +489,7 @@ done:
 
 /* floor((v + t) / grid) of each value, as numpy's add, divide and floor compute it (a
  * vectorised pass: each operation is IEEE's own, exact whatever the instruction set). */
-VECTOR_PASS
+FLOOR_PASS
 static void floor_cells(const double *v, Py_ssize_t n, double t, double grid, double *out) {
     for (Py_ssize_t i = 0; i < n; i++) out[i] = floor((v[i] + t) / grid);
 }
