@@ -494,6 +494,22 @@ static void floor_cells(const double *v, Py_ssize_t n, double t, double grid, do
     for (Py_ssize_t i = 0; i < n; i++) out[i] = floor((v[i] + t) / grid);
 }
 
+/* Whether every value of ``f`` is within [-limit, limit] (NaN is not), and their least and
+ * greatest: one vectorised pass of comparisons and selects (no arithmetic), in doubles. */
+FLOOR_PASS
+static int cell_box(const double *f, Py_ssize_t n, double limit, double *lo, double *hi) {
+    double least = f[0], most = f[0], nan = 0.0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double v = f[i];
+        least = v < least ? v : least;
+        most = v > most ? v : most;
+        nan = v == v ? nan : 1.0;
+    }
+    *lo = least;
+    *hi = most;
+    return nan == 0.0 && least >= -limit && most <= limit;
+}
+
 /* metrics.visible_keys after the rotation: the cells floor((xy + t) / grid) of the two rows
  * of ``xy`` (numpy's add, divide and floor), as the sorted unique int64 keys
  * (ix << 32) + (iy & 0xFFFFFFFF) in bytes; None when a cell lies beyond 2**31 (numpy's
@@ -504,7 +520,7 @@ static PyObject *cell_keys(PyObject *self, PyObject *args) {
     (void)self;
     if (!PyArg_ParseTuple(args, "y*ddd", &xy_b, &t0, &t1, &grid)) return NULL;
     PyObject *result = NULL;
-    int64_t *cells = NULL, *keys = NULL;
+    int64_t *keys = NULL;
     double *fxy = NULL;
     unsigned char *seen = NULL;
     Py_ssize_t n = xy_b.len / (Py_ssize_t)(2 * sizeof(double));
@@ -514,47 +530,32 @@ static PyObject *cell_keys(PyObject *self, PyObject *args) {
         goto done;
     }
     const double *xs = xy_b.buf, *ys = xs + n;
-    cells = malloc((size_t)n * 2 * sizeof(int64_t));
-    if (!cells) {
-        PyErr_NoMemory();
-        goto done;
-    }
-    int64_t *x_cells = cells, *y_cells = cells + n;
-    const double limit = 2147483647.0;
-    int64_t x0 = INT64_MAX, x1 = INT64_MIN, y0 = INT64_MAX, y1 = INT64_MIN;
     fxy = malloc((size_t)n * 2 * sizeof(double));
-    if (!fxy) {
+    keys = malloc((size_t)n * sizeof(int64_t));
+    if (!fxy || !keys) {
         PyErr_NoMemory();
         goto done;
     }
+    const double *fx = fxy, *fy = fxy + n;
     floor_cells(xs, n, t0, grid, fxy);
     floor_cells(ys, n, t1, grid, fxy + n);
-    for (Py_ssize_t i = 0; i < n; i++) {
-        double fx = fxy[i], fy = fxy[n + i];
-        if (!(fx >= -limit && fx <= limit && fy >= -limit && fy <= limit)) {
-            Py_INCREF(Py_None);
-            result = Py_None;
-            goto done;
-        }
-        int64_t ix = (int64_t)fx, iy = (int64_t)fy;
-        x_cells[i] = ix;
-        y_cells[i] = iy;
-        x0 = ix < x0 ? ix : x0;
-        x1 = ix > x1 ? ix : x1;
-        y0 = iy < y0 ? iy : y0;
-        y1 = iy > y1 ? iy : y1;
+    double lo_x, hi_x, lo_y, hi_y;
+    if (!cell_box(fx, n, 2147483647.0, &lo_x, &hi_x) || !cell_box(fy, n, 2147483647.0, &lo_y, &hi_y)) {
+        result = Py_NewRef(Py_None);
+        goto done;
     }
+    /* whole numbers within 32 bits: exact as int64 */
+    int64_t x0 = (int64_t)lo_x, x1 = (int64_t)hi_x, y0 = (int64_t)lo_y, y1 = (int64_t)hi_y;
     int64_t rows = x1 - x0 + 1, cols = y1 - y0 + 1, dense = 4 * (int64_t)n + 4096;
     Py_ssize_t count = 0;
     if (rows <= dense && cols <= dense && rows * cols <= dense) {  /* mark, read in order */
         seen = calloc((size_t)(rows * cols), 1);
-        keys = malloc((size_t)n * sizeof(int64_t));
-        if (!seen || !keys) {
+        if (!seen) {
             PyErr_NoMemory();
             goto done;
         }
         for (Py_ssize_t i = 0; i < n; i++)
-            seen[(x_cells[i] - x0) * cols + (y_cells[i] - y0)] = 1;
+            seen[((int64_t)fx[i] - x0) * cols + ((int64_t)fy[i] - y0)] = 1;
         /* Keys ascend by ix, then by iy & 0xFFFFFFFF: the cells with iy >= 0 first. */
         int64_t split = y0 < 0 ? (y1 < 0 ? y1 + 1 : 0) : y0;
         for (int64_t ix = x0; ix <= x1; ix++) {
@@ -566,13 +567,8 @@ static PyObject *cell_keys(PyObject *self, PyObject *args) {
                     keys[count++] = (int64_t)((uint64_t)ix << 32) + (iy & 0xFFFFFFFF);
         }
     } else {  /* a sparse box: the keys sorted, then each once */
-        keys = malloc((size_t)n * sizeof(int64_t));
-        if (!keys) {
-            PyErr_NoMemory();
-            goto done;
-        }
         for (Py_ssize_t i = 0; i < n; i++)
-            keys[i] = (int64_t)((uint64_t)x_cells[i] << 32) + (y_cells[i] & 0xFFFFFFFF);
+            keys[i] = (int64_t)((uint64_t)(int64_t)fx[i] << 32) + ((int64_t)fy[i] & 0xFFFFFFFF);
         qsort(keys, (size_t)n, sizeof(int64_t), compare_keys);
         for (Py_ssize_t i = 0; i < n; i++)
             if (i == 0 || keys[i] != keys[count - 1]) keys[count++] = keys[i];
@@ -580,7 +576,6 @@ static PyObject *cell_keys(PyObject *self, PyObject *args) {
     result = PyBytes_FromStringAndSize((const char *)keys, count * (Py_ssize_t)sizeof(int64_t));
 done:
     free(fxy);
-    free(cells);
     free(keys);
     free(seen);
     PyBuffer_Release(&xy_b);
