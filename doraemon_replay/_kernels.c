@@ -813,6 +813,44 @@ static int harmless(const unsigned char *k, uint32_t length) {
     return 0;
 }
 
+/* zlib's adler32 of ``p`` (its value for the same bytes), in 32-byte steps whose two sums
+ * vectorise: over a step of bytes x_i, a grows by sum x_i and b by 32 a + sum (32 - i) x_i.
+ * zlib's own loop, a byte at a time, cost more than the inflate it checks. */
+VECTOR_PASS
+static uint32_t adler32_of(const unsigned char *p, size_t n) {
+    uint32_t a = 1, b = 0;
+    while (n >= 32) {
+        size_t steps = n / 32 < 128 ? n / 32 : 128; /* the sums stay far inside 64 bits */
+        uint64_t sa = a, sb = b;
+        for (size_t c = 0; c < steps; c++, p += 32) {
+            uint32_t sum = 0, weighted = 0;
+            for (int i = 0; i < 32; i++) {
+                sum += p[i];
+                weighted += (uint32_t)(32 - i) * p[i];
+            }
+            sb += 32 * sa + weighted;
+            sa += sum;
+        }
+        a = (uint32_t)(sa % 65521);
+        b = (uint32_t)(sb % 65521);
+        n -= steps * 32;
+    }
+    for (; n; n--) {
+        a = (a + *p++) % 65521;
+        b = (b + a) % 65521;
+    }
+    return (b << 16) | a;
+}
+
+/* A zlib stream header of a 32 KB window (deflate, no preset dictionary, the check bits
+ * right), which the raw inflate below (32 KB) resolves as zlib's inflate does. A header
+ * declaring a smaller window is left to OpenCV: libpng holds the stream to it and refuses
+ * distances beyond it ("invalid distance too far back"), where a 32 KB window would not. */
+static int zlib_header_ok(const unsigned char *h) {
+    return (h[0] & 0x0f) == 8 && (h[0] >> 4) == 7 && !(h[1] & 0x20)
+           && ((unsigned)h[0] << 8 | h[1]) % 31 == 0;
+}
+
 /* Decode ``png``, an 8-bit RGB non-interlaced PNG of out's height and width, into ``out``
  * (height * width * 3 bytes), in one pass with the GIL released: every chunk whole with
  * its CRC right, IHDR first, the IDAT data one complete zlib stream of exactly the image's
@@ -828,13 +866,16 @@ static int decode_rgb_png(const unsigned char *png, Py_ssize_t len, Py_ssize_t h
     if (!raw) return 0;
     z_stream z;
     memset(&z, 0, sizeof z);
-    if (inflateInit(&z) != Z_OK) {
+    /* Raw deflate: the zlib header is checked here and the adler32 trailer against
+     * adler32_of the output, as zlib's inflate checks them (the same streams pass). */
+    if (inflateInit2(&z, -15) != Z_OK) {
         free(raw);
         return 0;
     }
     z.next_out = raw;
     z.avail_out = (uInt)size;
-    int ok = 0, header = 0, stream_end = 0, in_idat = 0, after_idat = 0;
+    int ok = 0, header = 0, stream_end = 0, in_idat = 0, after_idat = 0, zhead_n = 0, trail_n = 0;
+    unsigned char zhead[2], trail[4];
     Py_ssize_t pos = 8;
     while (pos + 12 <= len) {
         uint32_t length = be32(png + pos);
@@ -852,20 +893,36 @@ static int decode_rgb_png(const unsigned char *png, Py_ssize_t len, Py_ssize_t h
                 break;
             header = 1;
         } else if (is_idat) {
-            if (after_idat || (stream_end && length)) break;  /* the general decoder decides */
-            z.next_in = (Bytef *)body;
-            z.avail_in = (uInt)length;
-            while (z.avail_in) {
-                int r = inflate(&z, Z_NO_FLUSH);
-                if (r == Z_STREAM_END) {
-                    stream_end = 1;
-                    break;
-                }
-                if (r != Z_OK) goto finish;
+            if (after_idat) break;  /* the general decoder decides */
+            const unsigned char *in = body;
+            uint32_t left = length;
+            for (; left && zhead_n < 2; left--) zhead[zhead_n++] = *in++;
+            if (zhead_n < 2) {
+                pos = end;
+                continue;
             }
-            if (z.avail_in) break;
+            if (!zlib_header_ok(zhead)) break;
+            if (!stream_end && left) {
+                z.next_in = (Bytef *)in;
+                z.avail_in = (uInt)left;
+                while (z.avail_in) {
+                    int r = inflate(&z, Z_NO_FLUSH);
+                    if (r == Z_STREAM_END) {
+                        stream_end = 1;
+                        break;
+                    }
+                    if (r != Z_OK) goto finish;
+                }
+                in = z.next_in;
+                left = z.avail_in;
+            }
+            /* after the stream, its 4-byte adler32 and nothing more */
+            if (left > (uint32_t)(4 - trail_n)) break;
+            memcpy(trail + trail_n, in, left);
+            trail_n += (int)left;
         } else if (memcmp(kind, "IEND", 4) == 0) {
-            ok = stream_end && end == len && (Py_ssize_t)z.total_out == size;
+            ok = stream_end && trail_n == 4 && end == len && (Py_ssize_t)z.total_out == size
+                 && adler32_of(raw, (size_t)size) == be32(trail);
             break;
         } else if (!harmless(kind, length)) {  /* a chunk that may change what OpenCV gives */
             break;

@@ -5,6 +5,7 @@ or damaged goes to OpenCV, which decides."""
 
 from __future__ import annotations
 
+import itertools
 import struct
 import zlib
 from pathlib import Path
@@ -102,8 +103,11 @@ def test_each_filter_and_mixed_rows_give_opencvs_pixels(seed):
 
 def test_opencvs_own_encodings_give_its_pixels():
     rng = np.random.default_rng(4)
+    large = 0
     for t in range(24):
         h, w = int(rng.integers(1, 60)), int(rng.integers(1, 90))
+        if t % 3 == 0:  # past 16 KB of scanlines libpng declares the whole 32 KB window
+            h, w = int(rng.integers(60, 90)), int(rng.integers(100, 130))
         img = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
         if t % 2:
             img = (np.cumsum(img // 64, axis=1) % 256).astype(np.uint8)  # smooth: other filters
@@ -112,8 +116,14 @@ def test_opencvs_own_encodings_give_its_pixels():
                 ok, enc = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR),
                                        [cv2.IMWRITE_PNG_COMPRESSION, level,
                                         cv2.IMWRITE_PNG_STRATEGY, strategy])
-                got = _compiled(enc.tobytes())
-                assert ok and got is not None and np.array_equal(got, img)
+                data = enc.tobytes()
+                got = _compiled(data)
+                assert ok and np.array_equal(decode_png(data, rgb=True), img)
+                # libpng declares a smaller window for small images: left to OpenCV
+                small = data[41] >> 4 < 7  # the first IDAT's zlib header
+                assert (got is None) if small else np.array_equal(got, img)
+                large += not small
+    assert large >= 8 * 20
 
 
 def test_the_golden_frames_decode_as_opencv_decodes_them():
@@ -175,6 +185,53 @@ def test_unusual_or_damaged_pngs_go_to_opencv():
     with pytest.raises(ValueError, match="png_rgb"):
         kern.png_rgb(good, 6, 5, np.empty(10, np.uint8))
     assert not kern.png_rgb(good, 5, 6, np.empty((5, 6, 3), np.uint8))  # not its size
+
+
+def _stream_png(img: np.ndarray, stream: bytes, cuts: list[int]) -> bytes:
+    """An Up-filtered PNG of ``img`` whose IDAT data is ``stream`` cut at ``cuts``."""
+    h, w, _ = img.shape
+    bounds = [0, *cuts, len(stream)]
+    idats = b"".join(_chunk(b"IDAT", stream[a:b]) for a, b in itertools.pairwise(bounds))
+    ihdr = _chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+    return b"\x89PNG\r\n\x1a\n" + ihdr + idats + _chunk(b"IEND", b"")
+
+
+def test_the_zlib_header_and_check_split_anywhere_or_wrong():
+    """The kernel inflates raw deflate and checks the zlib header and adler32 itself: split
+    across IDATs anywhere they decode; a wrong one goes to OpenCV, which decides."""
+    rng = np.random.default_rng(11)
+    for h, w in ((1, 1), (3, 4), (40, 70), (200, 120)):  # adler32 over short and long runs
+        img = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        img[h // 2:] = img[h // 2]  # long runs as well as noise
+        stream = zlib.compress(_filtered(img, [2] * h), 6)
+        n = len(stream)
+        for cuts in ([], [1], [2], [n - 1], [n - 2], [n - 4], [n - 5], [1, 2, n - 3, n - 1],
+                     list(range(1, n))):  # every IDAT a single byte
+            data = _stream_png(img, stream, cuts)
+            assert np.array_equal(_compiled(data), img), (h, w, cuts)
+        wrong = {
+            # libpng holds a stream to the window its header declares (OpenCV refuses a
+            # distance beyond it): those are OpenCV's to decide
+            **{f"a {1 << (c + 8)}-byte window": bytes([c << 4 | 8, 31 - ((c << 4 | 8) << 8) % 31])
+               + stream[2:] for c in (1, 2, 6)},
+            "the adler32 off": stream[:-1] + bytes([stream[-1] ^ 1]),
+            "no adler32": stream[:-4],
+            "half an adler32": stream[:-2],
+            "a byte after the adler32": stream + b"\x00",
+            "check bits off": stream[:1] + bytes([stream[1] ^ 1]) + stream[2:],
+            "not deflate": bytes([0x77]) + stream[1:],
+            "a 64 KB window": bytes([0x88, 31 - (0x88 << 8) % 31]) + stream[2:],
+            "a preset dictionary": bytes([0x78, 0xBB]) + stream[2:],
+        }
+        for name, bad in wrong.items():
+            data = _stream_png(img, bad, [len(bad) // 2])
+            assert _compiled(data) is None, name
+            want = _opencv(data)
+            if want is None:
+                with pytest.raises(BadImage):
+                    decode_png(data, rgb=True)
+            else:
+                assert np.array_equal(decode_png(data, rgb=True), want), name
 
 
 def test_images_past_opencvs_pixel_limit_are_left_to_it(monkeypatch):
