@@ -76,6 +76,16 @@ def _opencv(data: bytes) -> np.ndarray | None:
     return None if img is None else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
+def _decodes_as_opencv(data: bytes, name: str) -> None:
+    """decode_png gives OpenCV's pixels, or raises BadImage where OpenCV refuses the file."""
+    want = _opencv(data)
+    if want is None:
+        with pytest.raises(BadImage):
+            decode_png(data, rgb=True)
+    else:
+        assert np.array_equal(decode_png(data, rgb=True), want), name
+
+
 def _compiled(data: bytes) -> np.ndarray | None:
     """The compiled pass alone (None where it leaves the PNG to OpenCV)."""
     kern = compiled.kernels()
@@ -175,12 +185,7 @@ def test_unusual_or_damaged_pngs_go_to_opencv():
             w, h = struct.unpack(">II", data[16:24])
             out = np.empty((h, w, 3), np.uint8)
             assert not compiled.kernels().png_rgb(data, h, w, out), name
-        want = _opencv(data)
-        if want is None:
-            with pytest.raises(BadImage):
-                decode_png(data, rgb=True)
-        else:
-            assert np.array_equal(decode_png(data, rgb=True), want), name
+        _decodes_as_opencv(data, name)
     kern = compiled.kernels()
     with pytest.raises(ValueError, match="png_rgb"):
         kern.png_rgb(good, 6, 5, np.empty(10, np.uint8))
@@ -226,12 +231,7 @@ def test_the_zlib_header_and_check_split_anywhere_or_wrong():
         for name, bad in wrong.items():
             data = _stream_png(img, bad, [len(bad) // 2])
             assert _compiled(data) is None, name
-            want = _opencv(data)
-            if want is None:
-                with pytest.raises(BadImage):
-                    decode_png(data, rgb=True)
-            else:
-                assert np.array_equal(decode_png(data, rgb=True), want), name
+            _decodes_as_opencv(data, name)
 
 
 def test_images_past_opencvs_pixel_limit_are_left_to_it(monkeypatch):
