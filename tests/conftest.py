@@ -1,4 +1,5 @@
-"""Shared test fixtures: small houses and environments at a reduced resolution."""
+"""Shared test fixtures: small houses and environments at a reduced resolution, and each
+compiled-kernel test run both ways."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import pytest
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
+from doraemon_replay import compiled
 from doraemon_replay.config import Config, apply_overrides
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
@@ -34,3 +36,13 @@ def env3(house3, small_config):
     env = NavEnv(house3, small_config)
     yield env
     env.close()
+
+
+@pytest.fixture(params=["compiled", "numpy"])
+def kernels(request, monkeypatch):
+    """Each test once with the compiled kernels and once with the numpy / OpenCV paths (the
+    compiled run is skipped where the install built no extension; `.ci/run` requires it)."""
+    if request.param == "compiled" and not compiled.BUILT:
+        pytest.skip("_kernels.c was not built here (no C compiler at install)")
+    monkeypatch.setattr(compiled, "ENABLED", request.param == "compiled")
+    return request.param

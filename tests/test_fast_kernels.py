@@ -93,11 +93,7 @@ class _LoopAori:
 
 
 @pytest.mark.parametrize("seed", range(6))
-@pytest.mark.parametrize("on", [True, False])
-def test_paper_aori_equals_the_loop_over_earlier_steps(seed, on, monkeypatch):
-    if on and not compiled.BUILT:
-        pytest.skip("_kernels.c was not built here (no C compiler at install)")
-    monkeypatch.setattr(compiled, "ENABLED", on)
+def test_paper_aori_equals_the_loop_over_earlier_steps(seed, kernels):
     rng = np.random.default_rng(seed)
     threshold = int(rng.integers(1, 5))
     fast, slow = AoriPaper(explore_threshold=threshold), _LoopAori(threshold)
@@ -208,13 +204,9 @@ def test_visible_keys_compiled_and_numpy_agree(seed, monkeypatch):
         np.testing.assert_array_equal(got[True], got[False])
 
 
-@pytest.mark.parametrize("on", [True, False])
-def test_the_first_changed_row_both_ways(on, monkeypatch):
+def test_the_first_changed_row_both_ways(kernels):
     from doraemon_replay.vlm.keys import _first_changed_row
 
-    if on and not compiled.BUILT:
-        pytest.skip("_kernels.c was not built here (no C compiler at install)")
-    monkeypatch.setattr(compiled, "ENABLED", on)
     rng = np.random.default_rng(12)
     for shape, dtype in (((360, 640, 3), np.uint8), ((37, 21, 3), np.uint8), ((9, 7), np.uint16),
                          ((1, 1), np.uint8), ((64, 64), np.uint8)):
@@ -244,13 +236,9 @@ def test_visible_keys_of_a_box_past_2_63_cells_both_ways(monkeypatch):
         visible_keys(mm, k, pose, grid=1.0, stride=2.5)
 
 
-@pytest.mark.parametrize("on", [True, False])
-def test_the_clean_depth_maximum_both_ways(on, monkeypatch):
+def test_the_clean_depth_maximum_both_ways(kernels):
     from doraemon_replay.agent.core import _clean_depth_max
 
-    if on and not compiled.BUILT:
-        pytest.skip("_kernels.c was not built here (no C compiler at install)")
-    monkeypatch.setattr(compiled, "ENABLED", on)
     rng = np.random.default_rng(8)
     for shape in ((360, 640), (1, 1), (7, 13)):
         clean = rng.uniform(0, 9, shape).astype(np.float32)

@@ -31,13 +31,6 @@ ROOT = Path(__file__).parents[1]
 COMPILED = compiled.BUILT
 
 
-@pytest.fixture(params=["compiled", "numpy"])
-def kernels(request, monkeypatch):
-    """Each test once with the compiled passes and once with numpy's."""
-    if request.param == "compiled" and not COMPILED:
-        pytest.skip("_kernels.c was not built here (no C compiler at install)")
-    monkeypatch.setattr(compiled, "ENABLED", request.param == "compiled")
-    return request.param
 GOLDEN = sorted((ROOT / "fixtures" / "golden").glob("*.mcap")) + sorted(
     (ROOT / "fixtures" / "golden-1.0").glob("*.mcap"))
 

@@ -44,11 +44,7 @@ def _images(rng: np.random.Generator) -> list[np.ndarray]:
             rng.integers(0, 256, (17, 1, 3), dtype=np.uint8), flat]
 
 
-@pytest.mark.parametrize("path", ["compiled", "numpy"])
-def test_rgb_png_decodes_to_the_pixels(path: str, monkeypatch: pytest.MonkeyPatch) -> None:
-    if path == "compiled" and not compiled.BUILT:
-        pytest.skip("_kernels.c was not built here (no C compiler at install)")
-    monkeypatch.setattr(compiled, "ENABLED", path == "compiled")
+def test_rgb_png_decodes_to_the_pixels(kernels: str, monkeypatch: pytest.MonkeyPatch) -> None:
     for image in _images(np.random.default_rng(1)):
         png = encode_png(image, rgb=True)
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and png[12:16] == b"IHDR"
@@ -58,7 +54,7 @@ def test_rgb_png_decodes_to_the_pixels(path: str, monkeypatch: pytest.MonkeyPatc
         # the kernel's inflate and filters, and OpenCV's, on the same bytes
         monkeypatch.setattr(compiled, "ENABLED", not compiled.ENABLED)
         assert np.array_equal(decode_png(png, rgb=True), image)
-        monkeypatch.setattr(compiled, "ENABLED", path == "compiled")
+        monkeypatch.setattr(compiled, "ENABLED", kernels == "compiled")
 
 
 @pytest.mark.skipif(not compiled.BUILT, reason="_kernels.c was not built here")
@@ -81,12 +77,7 @@ def test_rgb_png_compiled_and_numpy_write_the_same_bytes(monkeypatch: pytest.Mon
             _kernels.rgb_png(b"\0" * 12, 2, 2, level)
 
 
-@pytest.mark.parametrize("path", ["compiled", "numpy"])
-def test_rgb_png_refuses_what_it_cannot_write(path: str, monkeypatch: pytest.MonkeyPatch
-                                              ) -> None:
-    if path == "compiled" and not compiled.BUILT:
-        pytest.skip("_kernels.c was not built here (no C compiler at install)")
-    monkeypatch.setattr(compiled, "ENABLED", path == "compiled")
+def test_rgb_png_refuses_what_it_cannot_write(kernels: str) -> None:
     for image in (np.zeros((2, 2, 3), np.uint16), np.ones((2, 2, 3), bool),
                   np.zeros((2, 2, 3), np.int8), np.zeros((2, 0, 3), np.uint8),
                   np.zeros((0, 2, 3), np.uint8), np.zeros((2, 2), np.uint8),
@@ -111,11 +102,7 @@ def _plain_visible(seg: np.ndarray, min_pixels: int) -> list[int]:
     return [int(i) for i, c in zip(ids, counts, strict=True) if i != 0 and c >= min_pixels]
 
 
-@pytest.mark.parametrize("path", ["compiled", "numpy"])
-def test_visible_ids_both_ways(path: str, monkeypatch: pytest.MonkeyPatch) -> None:
-    if path == "compiled" and not compiled.BUILT:
-        pytest.skip("_kernels.c was not built here (no C compiler at install)")
-    monkeypatch.setattr(compiled, "ENABLED", path == "compiled")
+def test_visible_ids_both_ways(kernels: str) -> None:
     rng = np.random.default_rng(5)
     segs = [rng.choice(np.array([0, 3, 7, 11, 65535], np.int32), size=(36, 64)),
             np.repeat(rng.integers(0, 1200, (40, 8), dtype=np.int32), 9, axis=1),
@@ -132,7 +119,7 @@ def test_visible_ids_both_ways(path: str, monkeypatch: pytest.MonkeyPatch) -> No
     for odd in (2**63, -(10**30), 2**64, 2.5, float("inf"), float("-inf"), np.int64(2)):
         assert visible_ids(seg, odd) == _plain_visible(seg, odd)  # type: ignore[arg-type]
         assert visible_ids(seg[:0], odd) == []  # type: ignore[arg-type]
-    if path == "compiled":
+    if kernels == "compiled":
         from doraemon_replay import _kernels
 
         with pytest.raises(ValueError, match="int32"):
