@@ -65,13 +65,13 @@ def encode_png(image: np.ndarray, *, rgb: bool) -> bytes:
     """A lossless PNG of ``image``; with ``rgb``, an (h, w, 3) image in RGB order.
 
     An 8-bit RGB frame gets the Up filter on every row and zlib level 1 in one IDAT:
-    :func:`rgb_png`, compiled where the install built the kernels (the same bytes, a
-    third of OpenCV's time at 640x360, the GIL released throughout). Anything else is
-    OpenCV's PNG.
+    :func:`rgb_png`, compiled where the install built the kernels (the same bytes, about
+    two thirds of OpenCV's time at 640x360, the GIL released throughout). Anything else is
+    OpenCV's PNG (its channels reversed first: OpenCV writes BGR arrays).
     """
     if rgb and _fits_rgb_png(image):
-        return rgb_png(image)
-    arr = _bgr(image) if rgb else np.ascontiguousarray(image)
+        return _up_filtered_png(image)
+    arr = np.ascontiguousarray(image[..., ::-1] if rgb else image)
     ok, buf = cv2.imencode(".png", arr, [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL])
     if not ok:
         raise ValueError("PNG encoding failed")
@@ -95,6 +95,11 @@ def rgb_png(image: np.ndarray) -> bytes:
     if not _fits_rgb_png(image):
         raise ValueError(f"rgb_png: an (h, w, 3) uint8 image up to 65536 a side, not "
                          f"{image.dtype} {image.shape}")
+    return _up_filtered_png(image)
+
+
+def _up_filtered_png(image: np.ndarray) -> bytes:
+    """:func:`rgb_png` of an image :func:`_fits_rgb_png` has accepted."""
     pixels = np.ascontiguousarray(image)
     h, w = pixels.shape[:2]
     kern = compiled.kernels()
@@ -116,11 +121,6 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 def _chunk(kind: bytes, body: bytes) -> bytes:
     return b"".join((struct.pack(">I", len(body)), kind, body,
                      struct.pack(">I", zlib.crc32(body, zlib.crc32(kind)))))
-
-
-def _bgr(image: np.ndarray) -> np.ndarray:
-    """The channels reversed, as OpenCV encodes them."""
-    return np.ascontiguousarray(image[..., ::-1])
 
 
 def visible_ids(segmentation: np.ndarray, min_pixels: int) -> list[int]:
