@@ -1,24 +1,36 @@
 # Two commands do everything on a fresh machine: `make demo` and `make test`.
+# Every venv is installed from its committed lock (requirements/*.lock, see requirements/README.md).
 PYTHON ?= python3.11
 VENV := .venv
 PY := $(VENV)/bin/python
-PIP := $(VENV)/bin/pip
 EXTRAS := sim,embed,vlm,viz,plots,ros2,ray,dev
-# The install is redone when what it builds changes: the project's metadata or the C passes.
-BUILT := pyproject.toml setup.py doraemon_replay/_kernels.c
+LOCK := requirements/dev.lock
+# The CPU build of torch: from a local folder of wheels where there is one (this machine's
+# /opt/wheels), else from PyTorch's CPU index. Both `make` installs and `make lock` use it.
+TORCH_WHEELS ?= /opt/wheels
+TORCH_SOURCE := $(if $(wildcard $(TORCH_WHEELS)/torch-*.whl),--find-links $(TORCH_WHEELS),--extra-index-url https://download.pytorch.org/whl/cpu)
+# The install is redone when what it builds changes: the lock, the project's metadata or the C passes.
+BUILT := $(LOCK) pyproject.toml setup.py doraemon_replay/_kernels.c
 STAMP := $(VENV)/.installed-$(shell cat $(BUILT) | sha1sum | cut -c1-12)
 export MUJOCO_GL ?= egl
 export HF_HUB_OFFLINE := 1
 export TRANSFORMERS_OFFLINE := 1
+# Rerun's analytics stay off in every process and every viewer the tests start.
+export RERUN_TELEMETRY_ENABLED := false
 
-.PHONY: demo test test-core test-clip bench lint install clean
+# $(call from_lock,VENV,LOCK): the lock's exact files (hash-checked, nothing resolved), then the
+# project itself, built by the lock's setuptools.
+define from_lock
+	test -x $(1)/bin/python || $(PYTHON) -m venv $(1)
+	$(1)/bin/python -m pip install -q --require-hashes --no-deps $(TORCH_SOURCE) -r $(2)
+	$(1)/bin/python -m pip install -q --no-deps --no-build-isolation -e .
+	$(1)/bin/python -m pip check
+endef
+
+.PHONY: demo test test-latest test-core test-clip bench lint install lock clean
 
 $(STAMP): $(BUILT)
-	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PIP) install -q --upgrade pip
-	# CPU torch from this machine's disk first, so nothing pulls a CUDA build.
-	$(PIP) install -q torch==2.13.0
-	$(PIP) install -q -e ".[$(EXTRAS)]"
+	$(call from_lock,$(VENV),$(LOCK))
 	rm -f $(VENV)/.installed-*
 	touch $(STAMP)
 
@@ -38,20 +50,40 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(PY) bench/run.py
 
+# The newest releases that pyproject.toml's ranges allow, in a venv of their own, under the same
+# tests: an upstream release that breaks us shows here first. Not part of .ci/run.
+test-latest:
+	rm -rf .venv-latest
+	$(PYTHON) -m venv .venv-latest
+	.venv-latest/bin/python -m pip install -q --upgrade pip
+	.venv-latest/bin/python -m pip install -q $(TORCH_SOURCE) torch==2.13.0
+	.venv-latest/bin/python -m pip install -q --upgrade --upgrade-strategy eager -e ".[$(EXTRAS)]"
+	.venv-latest/bin/python -m pip list --format freeze | grep -i -E '^(rerun-sdk|ray|mujoco|numpy|torch)=='
+	.venv-latest/bin/python -m pytest -m "not clip"
+
+# Re-resolve every lock to the newest releases the ranges allow (uv, pinned here).
+UV_VERSION := 0.13.15
+UV := .venv-lock/bin/uv
+UV_COMPILE := $(UV) pip compile --quiet --upgrade --generate-hashes --python-version 3.11 \
+	--python-platform x86_64-manylinux_2_28 --custom-compile-command "make lock"
+lock:
+	test -x $(UV) || ($(PYTHON) -m venv .venv-lock && .venv-lock/bin/pip install -q uv==$(UV_VERSION))
+	$(UV_COMPILE) $(TORCH_SOURCE) pyproject.toml requirements/build.in \
+	  $(foreach e,$(subst $(comma), ,$(EXTRAS)),--extra $(e)) -o requirements/dev.lock
+	$(UV_COMPILE) pyproject.toml requirements/build.in -o requirements/core.lock
+	$(UV_COMPILE) pyproject.toml requirements/build.in --extra clip --extra dev -o requirements/clip.lock
+comma := ,
+
 # The core alone (no torch, no mujoco) in its own venv, evaluating a fixture.
 test-core:
 	rm -rf .venv-core
-	$(PYTHON) -m venv .venv-core
-	.venv-core/bin/pip install -q --upgrade pip
-	.venv-core/bin/pip install -q -e .
+	$(call from_lock,.venv-core,requirements/core.lock)
 	.venv-core/bin/python tests/core_only_check.py
 
 # open_clip needs torchvision, which only works beside torch 2.14.1 (a CUDA build): own venv.
 test-clip:
-	test -x .venv-clip/bin/python || $(PYTHON) -m venv .venv-clip
-	.venv-clip/bin/pip install -q --upgrade pip
-	.venv-clip/bin/pip install -q -e ".[clip,dev]"
+	$(call from_lock,.venv-clip,requirements/clip.lock)
 	.venv-clip/bin/python -m pytest -m clip tests/test_embedders.py
 
 clean:
-	rm -rf $(VENV) .venv-core .venv-clip demo-output build doraemon_replay/_kernels.*.so
+	rm -rf $(VENV) .venv-core .venv-clip .venv-latest .venv-lock demo-output build doraemon_replay/_kernels.*.so

@@ -78,6 +78,17 @@ def import_ray() -> Any:
     return ray
 
 
+def _local_cluster_token() -> None:
+    """Ray 2.61 turns token authentication on by default. A local cluster that this process
+    starts gets a token of its own for its lifetime (in ``RAY_AUTH_TOKEN``, which every node
+    it starts inherits), unless the user already configured one: nothing is written to
+    ``~/.ray``, and no token reaches a log or a message."""
+    configured = (os.environ.get("RAY_AUTH_TOKEN") or os.environ.get("RAY_AUTH_TOKEN_PATH")
+                  or (Path.home() / ".ray" / "auth_token").is_file())
+    if not configured:
+        os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
+
+
 def worker_env() -> dict[str, str]:
     """The driver's values of :data:`WORKER_ENV` that are set, for the job's runtime env."""
     return {k: os.environ[k] for k in WORKER_ENV if os.environ.get(k)}
@@ -128,6 +139,7 @@ class RayExecutor:
         if address is None:
             # The issue's finding: without this Ray binds every interface and phones home.
             os.environ.update(LOOPBACK_ENV)
+            _local_cluster_token()
             kwargs.update(include_dashboard=False, _node_ip_address="127.0.0.1",
                           num_cpus=self.workers or None)
         else:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -26,11 +27,15 @@ SMALL = ["--set", "sim.width=160", "--set", "sim.height=90", "--set", "ablation.
 RECORD = ["record", "--house-seed", "1", "--max-steps", "8", *SMALL]
 LOOPBACK = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0"}
 KEY = "loopback-key"
+# Ray 2.61 turns token authentication on by default: the test's cluster and every client of it
+# share one token, handed over in the environment as a user's cluster would (README).
+RAY_TOKEN = secrets.token_hex(32)
 
 
 def _env() -> dict[str, str]:
     env = dict(os.environ, PYTHONPATH=str(ROOT), MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"),
-               HF_HUB_OFFLINE="1", TRANSFORMERS_OFFLINE="1", OPENAI_API_KEY=KEY, **LOOPBACK)
+               HF_HUB_OFFLINE="1", TRANSFORMERS_OFFLINE="1", OPENAI_API_KEY=KEY, RAY_AUTH_TOKEN=RAY_TOKEN,
+               **LOOPBACK)
     env.pop("RAY_ADDRESS", None)
     return env
 

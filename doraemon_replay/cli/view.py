@@ -135,7 +135,8 @@ def _web(args: argparse.Namespace, logs: list[Path], save: Path | None,
             with serving(written, port=port, grpc_port=grpc_port, quiet=not args.debug) as proc:
                 print(f"serving {', '.join(w.name for w in written)} on 127.0.0.1 "
                       f"(viewer page :{port}, data :{grpc_port})")
-                print(f"open: {viewer_url(port, grpc_port)}")
+                first = min((min(m) for m in marks.values() if m), default=0)
+                print(f"open: {viewer_url(port, grpc_port, step=first)}")
                 print(f"from another machine, tunnel both ports first: "
                       f"{tunnel_line(port, grpc_port)}")
                 print("Ctrl-C stops the server", flush=True)

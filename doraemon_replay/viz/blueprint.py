@@ -1,7 +1,9 @@
 """The viewer's layout: camera and depth, the top-down map, plots by scale, the VLM text.
 
-It opens paused on the ``step`` timeline. Rerun 0.41 cannot place the time
-cursor from a blueprint, so a replay's first divergence is marked instead:
+It shows the ``step`` timeline. Rerun 0.47 took the play state out of the
+blueprint (it is set on a running viewer now, or by the ``#when=`` fragment of
+a web viewer's address, which :mod:`doraemon_replay.viz.web` adds), and no
+blueprint can place the time cursor, so a replay's first divergence is marked:
 the time panel's selection starts there, and ``replay/diverged`` steps up in
 the decision plot. A GOAT log (``goat``) adds the goal image beside depth and
 segmentation, the goal text and the subgoal rows above the plots, and the
@@ -83,6 +85,6 @@ def blueprint(prefixes: Sequence[str], *, first_divergence: int | None = None,
             min=first_divergence, max=max(first_divergence, last_step or first_divergence))
     return rrb.Blueprint(
         rrb.Horizontal(*columns, side, column_shares=[4] * len(columns) + [5]),
-        rrb.TimePanel(timeline="step", play_state="paused", state="collapsed",
+        rrb.TimePanel(timeline="step", state="collapsed",
                       time_selection=selection),
         collapse_panels=True)

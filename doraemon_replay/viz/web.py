@@ -39,10 +39,11 @@ def rerun_binary() -> str:
     return found
 
 
-def viewer_url(port: int, grpc_port: int, host: str = HOST) -> str:
-    """The page to open: the viewer, told where its data is."""
+def viewer_url(port: int, grpc_port: int, host: str = HOST, step: int = 0) -> str:
+    """The page to open: the viewer, told where its data is and, by the ``#when=`` fragment
+    (Rerun 0.47 keeps no play state in a blueprint), to put its time cursor on ``step``."""
     data = f"rerun+http://{host}:{grpc_port}/proxy"
-    return f"http://{host}:{port}/?url={quote(data, safe='')}"
+    return f"http://{host}:{port}/?url={quote(data, safe='')}#when=step@{int(step)}"
 
 
 def tunnel_line(port: int, grpc_port: int) -> str:
