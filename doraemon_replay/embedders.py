@@ -18,6 +18,7 @@ from typing import Protocol
 
 import numpy as np
 
+from doraemon_replay import fixedmath
 from doraemon_replay.errors import InputError, UsageError
 
 EMBEDDERS: tuple[str, ...] = ("minilm", "clip")
@@ -51,7 +52,7 @@ def _idle_threads_sleep() -> None:
 
 def _unit(v: np.ndarray) -> np.ndarray:
     v = np.asarray(v, dtype=np.float32).reshape(-1)
-    n = float(np.linalg.norm(v))
+    n = fixedmath.norm(v)
     return v / np.float32(n) if n > 0 else v
 
 

@@ -16,7 +16,7 @@ from types import ModuleType
 
 import numpy as np
 
-from doraemon_replay import compiled
+from doraemon_replay import compiled, fixedmath
 from doraemon_replay.config import StuckConfig
 
 _EPS = 1e-12
@@ -287,13 +287,13 @@ def visible_keys(
         idx = np.flatnonzero(ok)
         zk = z[idx]
     # The rays times depth as rows (x, y, z), taken by index (faster than boolean
-    # selections), and the rotation as R[:2] @ [x; y; z]: the (N, 3) @ R[:2].T product of
-    # the points transposed, bit for bit, with each world axis a contiguous row.
+    # selections), and the rotation as R[:2] @ [x; y; z] in a fixed order of operations (no
+    # BLAS, whose last bits depend on the CPU), with each world axis a contiguous row.
     pts = np.empty((3, len(idx)))
     for j in range(2):
         np.multiply(cols[j].take(idx), zk, out=pts[j])
     pts[2] = zk  # every ray's z is 1.0, and 1.0 * z is z
-    world_xy = t_world_camera[:2, :3] @ pts
+    world_xy = fixedmath.matmul(t_world_camera[:2, :3], pts)
     # floor((xy + t) / grid), each operation in place on the product's own rows
     for j in range(2):
         row = world_xy[j]
@@ -307,7 +307,7 @@ def _compiled_mm_keys(kern: ModuleType, d: np.ndarray, cols: tuple[np.ndarray, .
                       stride: int, max_depth: float, t_world_camera: np.ndarray,
                       grid: float) -> np.ndarray | None:
     """:func:`visible_keys` of a C-contiguous millimetre image with the compiled passes
-    before and after the rotation (the rotation is the same BLAS product): the same keys;
+    before and after the rotation (the same fixed-order product): the same keys;
     None where a cell lies beyond 32 bits (numpy's path decides those)."""
     h, w = d.shape
     metres, usable = _mm_tables(max_depth)
@@ -315,7 +315,7 @@ def _compiled_mm_keys(kern: ModuleType, d: np.ndarray, cols: tuple[np.ndarray, .
     n = kern.mm_points(d, h, w, stride, cols[0], cols[1], metres, usable.view(np.uint8), buf)
     if not n:
         return np.zeros(0, dtype=np.int64)
-    world_xy = t_world_camera[:2, :3] @ buf[:3 * n].reshape(3, n)
+    world_xy = fixedmath.matmul(t_world_camera[:2, :3], buf[:3 * n].reshape(3, n))
     got = kern.cell_keys(np.ascontiguousarray(world_xy, dtype=np.float64),
                          float(t_world_camera[0, 3]), float(t_world_camera[1, 3]), float(grid))
     return None if got is None else np.frombuffer(got, dtype=np.int64).copy()

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 import cv2
 import numpy as np
 
+from doraemon_replay import fixedmath
 from doraemon_replay.types import CameraIntrinsics, Pose
 from recorders.ros2_bag import Bag
 from recorders.ros2_poses import MAX_POSE_AGE_NS, Track, dynamic_events, static_edges
@@ -85,7 +86,7 @@ def _camera_poses(rgb: list[tuple[int, ImageRef, str]], timed: dict[str, list[St
             j = bisect.bisect_right(times, t) - 1
             mount = buf.lookup(track.base, frame)
             if j >= 0 and mount is not None and t - times[j] <= MAX_POSE_AGE_NS:
-                m = pose_matrix(track.poses[j][1]) @ mount
+                m = fixedmath.matmul(pose_matrix(track.poses[j][1]), mount)
         out.append(m)
     return out
 

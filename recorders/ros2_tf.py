@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from doraemon_replay import fixedmath
 from doraemon_replay.types import Pose
 
 MAX_CHAIN = 64  # deeper than any robot's tree: a longer walk is a loop in the transforms
@@ -76,5 +77,5 @@ class TfBuffer:
             if edge is None:
                 return None
             frame, tf = edge
-            m = tf @ m
+            m = fixedmath.matmul(tf, m)
         return None

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.spatial.distance import pdist
 
+from doraemon_replay import fixedmath
 from doraemon_replay.agent.core import Agent, _clean_depth_max
 from doraemon_replay.agent.hierarchy import _mean, _mean_rows, flat_clusters
 from doraemon_replay.agent.memory import OBJECT_WORDS, ROOM_WORDS, MemoryNode, caption_keywords
@@ -93,7 +94,7 @@ def test_sanitize_flags_as_the_masks_give(values):
 
 # -- retrieval scores -----------------------------------------------------------------
 def _plain_score(node, node_id, level, q, cfg):
-    cos = float(np.clip(np.dot(node.embedding.astype(np.float64), q.embedding.astype(np.float64)),
+    cos = float(np.clip(fixedmath.dot(node.embedding, q.embedding.astype(np.float64)),
                         -1.0, 1.0))
     sem = (1.0 + cos) / 2.0 if cfg.semantic_form == "normalized" else min(1.0, max(0.0, cos))
     d = math.hypot(node.x - q.x, node.y - q.y)

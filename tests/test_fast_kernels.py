@@ -18,11 +18,11 @@ def _dense_free_distances(cloud: PointCloud, thetas: np.ndarray, radius: float) 
     d = np.stack([np.cos(thetas), np.sin(thetas)], axis=0)
     if len(cloud.floor) == 0:
         return np.zeros(len(thetas))
-    along_f = cloud.floor @ d
+    along_f = cloud.floor[:, :1] * d[0] + cloud.floor[:, 1:] * d[1]
     perp_f = np.abs(cloud.floor[:, :1] * d[1] - cloud.floor[:, 1:] * d[0])
     out = np.where((perp_f < radius) & (along_f > 0), along_f, 0.0).max(axis=0)
     if len(cloud.obstacles):
-        along_o = cloud.obstacles @ d
+        along_o = cloud.obstacles[:, :1] * d[0] + cloud.obstacles[:, 1:] * d[1]
         perp_o = np.abs(cloud.obstacles[:, :1] * d[1] - cloud.obstacles[:, 1:] * d[0])
         hit = (perp_o < radius) & (along_o > -radius)
         out = np.minimum(out, np.where(hit, along_o, np.inf).min(axis=0) - radius)
@@ -63,7 +63,7 @@ def test_corridors_of_large_clouds_equal_the_dense_test(seed):
     got, nearest = ray_distances(cloud, thetas, 0.17)
     np.testing.assert_array_equal(got, _dense_free_distances(cloud, thetas, 0.17))
     d = np.stack([np.cos(thetas), np.sin(thetas)], axis=0)
-    along = obstacles @ d
+    along = obstacles[:, :1] * d[0] + obstacles[:, 1:] * d[1]
     perp = np.abs(obstacles[:, :1] * d[1] - obstacles[:, 1:] * d[0])
     dense = np.where((perp < 0.17) & (along > -0.17), along, np.inf).min(axis=0)
     assert nearest.tobytes() == dense.tobytes()

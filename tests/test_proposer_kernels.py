@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
-from doraemon_replay import compiled
+from doraemon_replay import compiled, fixedmath
 from doraemon_replay.agent.exploration import TILE, ExplorationMap
 from doraemon_replay.agent.proposer import (
     DEPTH_STRIDE,
@@ -46,7 +46,7 @@ def _plain_ground_points(obs: Observation, sim: SimConfig, tol: float) -> PointC
     v, u = np.mgrid[0:h, 0:w]
     ru, rv = (u * DEPTH_STRIDE - k.cx) / k.fx, (v * DEPTH_STRIDE - k.cy) / k.fy
     z = depth[ok].astype(np.float64)
-    rot = obs.t_world_camera[:3, :3] @ np.stack([ru[ok] * z, rv[ok] * z, z])
+    rot = fixedmath.matmul(obs.t_world_camera[:3, :3], np.stack([ru[ok] * z, rv[ok] * z, z]))
     t = obs.t_world_camera[:3, 3]
     dx = (rot[0] + t[0]) - obs.pose.x
     dy = (rot[1] + t[1]) - obs.pose.y
@@ -71,11 +71,11 @@ def _dense_rays(cloud: PointCloud, thetas: np.ndarray, radius: float
     nearest = np.full(len(thetas), np.inf)
     if len(cloud.floor) == 0:
         return np.zeros(len(thetas)), nearest
-    along = cloud.floor @ d
+    along = cloud.floor[:, :1] * d[0] + cloud.floor[:, 1:] * d[1]
     perp = np.abs(cloud.floor[:, :1] * d[1] - cloud.floor[:, 1:] * d[0])
     out = np.where((perp < radius) & (along > 0), along, 0.0).max(axis=0)
     if len(cloud.obstacles):
-        along = cloud.obstacles @ d
+        along = cloud.obstacles[:, :1] * d[0] + cloud.obstacles[:, 1:] * d[1]
         perp = np.abs(cloud.obstacles[:, :1] * d[1] - cloud.obstacles[:, 1:] * d[0])
         nearest = np.where((perp < radius) & (along > -radius), along, np.inf).min(axis=0)
         out = np.minimum(out, nearest - radius)
@@ -107,7 +107,7 @@ def test_golden_frames_clouds_and_kernelss_equal_the_plain_formulas(path, kernel
         # The entries read from a product of some rows are the whole product's.
         d = np.stack([np.cos(thetas), np.sin(thetas)], axis=0)
         for pts in (cloud.floor, cloud.obstacles):
-            whole = pts @ d
+            whole = pts[:, :1] * d[0] + pts[:, 1:] * d[1]
             for m in (1, 2, 3, 5, 8, 33, 100):
                 rows = rng.choice(len(pts), size=min(m, len(pts)), replace=m > len(pts))
                 cols = rng.integers(0, len(thetas), len(rows))

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from doraemon_replay import compiled
+from doraemon_replay import compiled, fixedmath
 from doraemon_replay.agent.annotate import annotate, label_positions
 from doraemon_replay.agent.decision import Decision
 from doraemon_replay.agent.ensurance import StuckDetector, choose_escape
@@ -325,7 +325,7 @@ class Agent:
         caption = self._ask("caption", caption_prompt(), obs, (obs.rgb,)).strip()
         text = first_words(caption, cfg.caption_words) or "nothing"
         emb = self.embedder.embed(text)
-        o_t = (1.0 + float(np.dot(emb.astype(np.float64), self.query_embedding))) / 2.0
+        o_t = (1.0 + fixedmath.dot(emb, self.query_embedding)) / 2.0
         node = self.topo.add(MemoryNode(
             id=len(self.topo), step=obs.step, t_s=obs.t_ns / 1e9, x=obs.pose.x, y=obs.pose.y,
             yaw=obs.pose.yaw, caption=caption, keywords=caption_keywords(caption),

@@ -30,6 +30,7 @@ from scipy.cluster.hierarchy import linkage
 from scipy.spatial import ConvexHull, QhullError
 from scipy.spatial.distance import pdist, squareform
 
+from doraemon_replay import fixedmath
 from doraemon_replay.agent.memory import ROOM_WORDS, MemoryNode
 from doraemon_replay.config import MemoryConfig
 from doraemon_replay.vlm.commonsense import room_votes
@@ -87,7 +88,7 @@ def leaf_id(node: MemoryNode) -> str:
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
-    n = float(np.linalg.norm(v))
+    n = fixedmath.norm(v)
     return (v / n).astype(np.float32) if n > 0 else v.astype(np.float32)
 
 
@@ -343,7 +344,7 @@ def _part_areas(part: list[MemoryNode], cfg: MemoryConfig,
     xy = np.array([[m.x, m.y] for m in part])
     emb = np.stack([m.embedding for m in part]).astype(np.float64)
     spatial = squareform(pdist(xy)) if len(part) > 1 else np.zeros((1, 1))
-    cos = np.clip(emb @ emb.T, -1.0, 1.0)
+    cos = np.clip(fixedmath.gram(emb), -1.0, 1.0)
     dist = cfg.spatial_weight * spatial + (1.0 - cfg.spatial_weight) * (1.0 - cos)
     np.fill_diagonal(dist, 0.0)
     labels = _cluster(list(range(len(part))), dist, threshold)

@@ -27,7 +27,7 @@ from types import ModuleType
 
 import numpy as np
 
-from doraemon_replay import compiled
+from doraemon_replay import compiled, fixedmath
 from doraemon_replay.agent.exploration import ExplorationMap
 from doraemon_replay.config import ProposerConfig, SimConfig
 from doraemon_replay.types import CameraIntrinsics, Observation
@@ -116,9 +116,9 @@ def ground_points(obs: Observation, sim: SimConfig, tol: float) -> PointCloud:
     for row in (0, 1):
         rays[row].take(valid, out=cam[row])
         cam[row] *= cam[2]
-    # The rotation as R @ [x; y; z] (rows of x, y, z): the matrix product of the
-    # (N, 3) @ R.T form transposed, bit for bit, and each world axis a contiguous row.
-    rot = obs.t_world_camera[:3, :3] @ cam
+    # The rotation as R @ [x; y; z] (rows of x, y, z) in a fixed order of operations (no
+    # BLAS: its kernel, and so the last bits, depend on the CPU), each world axis a row.
+    rot = fixedmath.matmul(obs.t_world_camera[:3, :3], cam)
     t = obs.t_world_camera[:3, 3]
     height = rot[2] + t[2]
     height -= obs.pose.z
@@ -142,7 +142,7 @@ def ground_points(obs: Observation, sim: SimConfig, tol: float) -> PointCloud:
 def _compiled_ground_points(kern: ModuleType, full: np.ndarray, obs: Observation,
                             sim: SimConfig, tol: float) -> PointCloud:
     """:func:`ground_points` with the compiled passes before and after the rotation (the
-    rotation itself is the same BLAS product): the same points, bit for bit."""
+    rotation itself is the same fixed-order product): the same points, bit for bit."""
     h, w = -(-full.shape[0] // DEPTH_STRIDE), -(-full.shape[1] // DEPTH_STRIDE)
     rays = _pixel_rays(h, w, obs.intrinsics)
     buf = np.empty(3 * h * w)
@@ -152,7 +152,7 @@ def _compiled_ground_points(kern: ModuleType, full: np.ndarray, obs: Observation
         empty = np.zeros((0, 2))
         return PointCloud(empty, empty, 0)
     cam = buf[:3 * n_valid].reshape(3, n_valid)
-    rot = obs.t_world_camera[:3, :3] @ cam  # as ground_points makes it
+    rot = fixedmath.matmul(obs.t_world_camera[:3, :3], cam)  # as ground_points makes it
     t = obs.t_world_camera[:3, 3]
     local = np.empty((n_valid, 2))
     n_floor, n_kept = kern.split_ground(
@@ -201,9 +201,9 @@ def _dense_extreme(pts: np.ndarray, d: np.ndarray, radius: float, *, floor: bool
                    along: np.ndarray | None = None) -> np.ndarray:
     """Per direction: the farthest floor point (0 if none) or the nearest obstacle point
     (inf if none) inside the body-wide corridor, testing every (point, direction) pair
-    (``along``: the rows of ``pts @ d`` when the caller has them)."""
+    (``along``: the rows of :func:`_along` when the caller has them)."""
     if along is None:
-        along = pts @ d  # (N, K)
+        along = _along(pts, d)  # (N, K)
     perp = np.abs(pts[:, :1] * d[1] - pts[:, 1:] * d[0])
     if floor:
         return np.where((perp < radius) & (along > 0), along, 0.0).max(axis=0)
@@ -218,17 +218,20 @@ FINE_STEP = 4 * WINDOW_MARGIN
 CLOSE = 1e-12  # relative: far above an along's rounding (~1e-15)
 
 
+def _along(pts: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """``pts @ d`` (N, K) as ``x * cos + y * sin``: two products, each rounded, then their
+    sum (no BLAS, whose FMA or not depends on the CPU; the compiled search's order too)."""
+    return pts[:, :1] * d[0] + pts[:, 1:2] * d[1]
+
+
 def _product_rows(pts: np.ndarray, rows: np.ndarray, d: np.ndarray,
                   cols: np.ndarray | None = None) -> np.ndarray:
-    """Rows ``rows`` of ``pts @ d`` (or, with ``cols``, entry ``cols[j]`` of row
-    ``rows[j]``), as that whole product holds them: the same matrix product of just those
-    rows. Each entry of a matrix product with an inner dimension of 2 is a fixed
-    sequence of two multiply-adds (BLAS gemm on any number of rows, checked on every
-    golden frame by tests/test_proposer_kernels.py); a single row would go to gemv
-    instead, so it is made two."""
-    sub = pts[rows] if len(rows) > 1 else pts[np.repeat(rows, 2)]
-    prod = (sub @ d)[:len(rows)]
-    return prod if cols is None else prod[np.arange(len(rows)), cols]
+    """Rows ``rows`` of :func:`_along` (or, with ``cols``, entry ``cols[j]`` of row
+    ``rows[j]``): the same two products and sum, for just those entries."""
+    x, y = pts[rows, 0], pts[rows, 1]
+    if cols is None:
+        return x[:, None] * d[0] + y[:, None] * d[1]
+    return x * d[0].take(cols) + y * d[1].take(cols)
 
 
 _DIRECTIONS: dict[tuple[str, bytes], tuple[np.ndarray, tuple[float, float] | None]] = {}
@@ -434,8 +437,8 @@ def project(obs: Observation, xy: tuple[float, float], inv: np.ndarray | None = 
     """Pixel of a floor point, or None behind the camera (``inv``: the inverse of
     ``obs.t_world_camera`` when the caller has it already)."""
     if inv is None:
-        inv = np.linalg.inv(obs.t_world_camera)
-    cam = inv @ np.array([xy[0], xy[1], obs.pose.z, 1.0])
+        inv = fixedmath.rigid_inverse(obs.t_world_camera)
+    cam = fixedmath.matmul(inv, np.array([xy[0], xy[1], obs.pose.z, 1.0]))
     if cam[2] <= 1e-6:
         return None
     k = obs.intrinsics
@@ -497,7 +500,7 @@ class ActionProposer:
                 kept.append(row)
         kept.sort(key=lambda t: -t[0])  # numbered left to right in the image
         cands = []
-        inv = np.linalg.inv(obs.t_world_camera)  # once per frame for every projection
+        inv = fixedmath.rigid_inverse(obs.t_world_camera)  # once per frame for every projection
         for i, (theta, r, rf, _, explored) in enumerate(kept, start=1):
             r_step = max(min_step, r * scale) if scale < 1.0 else r
             r_step = min(r_step, r)

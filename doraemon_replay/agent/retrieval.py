@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from doraemon_replay import fixedmath
 from doraemon_replay.agent.hierarchy import Hierarchy, HNode, leaf_id
 from doraemon_replay.agent.memory import MemoryNode
 from doraemon_replay.config import RetrievalConfig
@@ -69,7 +70,7 @@ class RetrievalResult:
 def score(node: HNode | MemoryNode, node_id: str, level: int, q: Query,
           cfg: RetrievalConfig) -> Scored:
     q64, task, n_task = _prepared(q)
-    cos = float(np.dot(node.embedding.astype(np.float64), q64))
+    cos = fixedmath.dot(node.embedding, q64)
     if cos > 1.0:  # np.clip to [-1, 1] of a scalar (a NaN stays NaN, as there)
         cos = 1.0
     elif cos < -1.0:

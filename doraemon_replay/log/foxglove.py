@@ -25,6 +25,7 @@ from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 
+from doraemon_replay import fixedmath
 from doraemon_replay.log.schema import FRAME_BASE, FRAME_CAMERA, FRAME_WORLD
 from doraemon_replay.types import CameraIntrinsics, Pose
 from doraemon_replay.world.parts import Part
@@ -109,7 +110,7 @@ def transforms(t_ns: int, pose: Pose, t_world_camera: np.ndarray | None) -> Fram
         c, s = math.cos(pose.yaw), math.sin(pose.yaw)
         t_world_base = np.array([[c, -s, 0, pose.x], [s, c, 0, pose.y], [0, 0, 1, pose.z],
                                  [0, 0, 0, 1.0]])
-        t_base_cam = np.linalg.inv(t_world_base) @ t_world_camera
+        t_base_cam = fixedmath.matmul(fixedmath.rigid_inverse(t_world_base), t_world_camera)
         tr = t_base_cam[:3, 3]
         out.append(FrameTransform(timestamp=ts, parent_frame_id=FRAME_BASE,
                                   child_frame_id=FRAME_CAMERA,

@@ -15,6 +15,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from doraemon_replay import fixedmath
 from doraemon_replay.config import SimConfig
 from doraemon_replay.errors import HouseError, InputError
 from doraemon_replay.world.geometry import Obstacles2D
@@ -212,7 +213,7 @@ def _geoms_aabb(model: mujoco.MjModel, data: mujoco.MjData,
     for g in geoms:
         c, h = model.geom_aabb[g, :3], model.geom_aabb[g, 3:]
         corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h + c
-        world = corners @ data.geom_xmat[g].reshape(3, 3).T + data.geom_xpos[g]
+        world = fixedmath.matmul(corners, data.geom_xmat[g].reshape(3, 3).T) + data.geom_xpos[g]
         lo, hi = np.minimum(lo, world.min(axis=0)), np.maximum(hi, world.max(axis=0))
     if not np.all(np.isfinite(lo)):
         return np.zeros(3), np.zeros(3)

@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from doraemon_replay import fixedmath
 from doraemon_replay.config import Config
 from doraemon_replay.errors import InputError
 from doraemon_replay.sim.build import CompiledHouse, compile_house
@@ -161,7 +162,7 @@ class NavEnv(gymnasium.Env[Observation, Action]):
         self._set_pose(self._pose)
         cam = self.house.camera_id
         t_wc = np.eye(4)
-        t_wc[:3, :3] = self.data.cam_xmat[cam].reshape(3, 3) @ _CV_FROM_MJ
+        t_wc[:3, :3] = fixedmath.matmul(self.data.cam_xmat[cam].reshape(3, 3), _CV_FROM_MJ)
         t_wc[:3, 3] = self.data.cam_xpos[cam]
         h, w = self.config.sim.height, self.config.sim.width
         if self.renderer is not None:

@@ -201,8 +201,11 @@ class CachedVlm:
                                        input_tokens=int(hit["tokens"]["input"]),
                                        output_tokens=int(hit["tokens"]["output"]), key=key,
                                        injected=tuple(hit.get("injected") or ()))
+                # Who answered, not how this run fetched it: a re-recording from the cache
+                # writes the record it read (older refreshed logs said "cache": their origin).
                 self._emit(request, response, ordinal, payload["images"],
-                           cached_source=str(hit["source"]))
+                           cached_source=str(hit.get("origin") or hit["source"]),
+                           cached_latency=hit.get("latency_ms"))
                 return response
             if self.mode == "replay":
                 raise CacheMiss(request, key, self.cache.nearest(request))
@@ -222,7 +225,8 @@ class CachedVlm:
         return response
 
     def _emit(self, request: VlmRequest, response: VlmResponse, ordinal: int,
-              image_hashes: list[str], *, cached_source: str | None = None) -> Record:
+              image_hashes: list[str], *, cached_source: str | None = None,
+              cached_latency: float | None = None) -> Record:
         record: Record = {
             "step": request.step, "role": request.role, "model": response.model,
             "key": response.key, "ordinal": ordinal, "prompt": request.prompt,
@@ -232,7 +236,8 @@ class CachedVlm:
                            "max_output_tokens": request.generation.max_output_tokens},
             "answer": response.text,
             "tokens": {"input": response.input_tokens, "output": response.output_tokens},
-            "latency_ms": response.latency_ms, "source": response.source,
+            "latency_ms": cached_latency if cached_source else response.latency_ms,
+            "source": cached_source or response.source,
             "origin": cached_source or response.source,
             "injected": [dict(e) for e in response.injected],
         }

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from doraemon_replay import fixedmath
 from doraemon_replay.world.geometry import Obstacles2D
 
 
@@ -65,7 +66,7 @@ def move_forward(obstacles: Obstacles2D, x: float, y: float, yaw: float, distanc
         if not slide:
             break
         normal = _normal(obstacles, samples[first])
-        tangent = direction - float(direction @ normal) * normal
+        tangent = direction - fixedmath.dot(direction, normal) * normal
         length = float(np.hypot(*tangent))
         if length < 1e-6 or remaining <= 1e-9:
             break
