@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from doraemon_replay import compiled
+
 _BLOCK_BYTES = 1 << 24  # the Gram matrix is built in row blocks of at most this many bytes
 
 
@@ -45,8 +47,17 @@ def tree_sum(terms: np.ndarray) -> np.ndarray:
 
 
 def dot(a: np.ndarray, b: np.ndarray) -> float:
-    """``a . b`` of two 1-D vectors."""
+    """``a . b`` of two 1-D vectors (the compiled kernel, where built, does the same
+    operations: it is called per memory node, where numpy's calls cost ten times more)."""
+    kern = compiled.kernels()
+    if kern is not None and a.ndim == b.ndim == 1 and a.dtype in _DOT_TYPES \
+            and b.dtype == np.float64 and a.flags.c_contiguous and b.flags.c_contiguous \
+            and a.shape == b.shape:
+        return float(kern.tree_dot(a, a.dtype == np.float32, b))
     return float(tree_sum(np.multiply(a, b, dtype=np.float64)))
+
+
+_DOT_TYPES = (np.dtype(np.float32), np.dtype(np.float64))
 
 
 def row_dots(m: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -56,9 +67,13 @@ def row_dots(m: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def gram(m: np.ndarray) -> np.ndarray:
     """``m @ m.T`` (n, n), each entry a :func:`dot` of two rows (so it is symmetric)."""
-    m = np.asarray(m, dtype=np.float64)
+    m = np.ascontiguousarray(m, dtype=np.float64)
     n, k = m.shape
     out = np.empty((n, n))
+    kern = compiled.kernels()
+    if kern is not None:
+        kern.tree_gram(m, n, k, out)
+        return out
     rows = max(1, _BLOCK_BYTES // max(1, 8 * n * max(k, 1)))
     for i in range(0, n, rows):
         out[i:i + rows] = tree_sum(m[i:i + rows, None, :] * m[None, :, :])
@@ -79,10 +94,11 @@ def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     b2 = b[:, None] if vec else b
     if a.shape[-1] != b2.shape[0]:
         raise ValueError(f"matmul: shapes {a.shape} and {b.shape} do not align")
-    acc = a[..., :, 0:1] * b2[0:1, :]
+    acc: np.ndarray = a[..., :, 0:1] * b2[0:1, :]
     for j in range(1, b2.shape[0]):
         acc = acc + a[..., :, j:j + 1] * b2[j:j + 1, :]
-    return acc[..., 0] if vec else acc
+    out: np.ndarray = acc[..., 0] if vec else acc
+    return out
 
 
 def rigid_inverse(t: np.ndarray) -> np.ndarray:
