@@ -10,7 +10,7 @@ LOCK := requirements/dev.lock
 TORCH_WHEELS ?= /opt/wheels
 TORCH_SOURCE := $(if $(wildcard $(TORCH_WHEELS)/torch-*.whl),--find-links $(TORCH_WHEELS),--extra-index-url https://download.pytorch.org/whl/cpu)
 # The install is redone when what it builds changes: the lock, the project's metadata or the C passes.
-BUILT := $(LOCK) pyproject.toml setup.py doraemon_replay/_kernels.c
+BUILT := $(LOCK) pyproject.toml setup.py $(sort $(shell find doraemon_replay -name '*.c' -o -name '*.h'))
 STAMP := $(VENV)/.installed-$(shell cat $(BUILT) | sha1sum | cut -c1-12)
 export MUJOCO_GL ?= egl
 export HF_HUB_OFFLINE := 1

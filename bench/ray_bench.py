@@ -12,6 +12,7 @@ cluster has more cores than one machine.
 from __future__ import annotations
 
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -29,8 +30,13 @@ RECORD = ["record", "--house-seed", "1", "--episodes", str(EPISODES), "--max-ste
           "--set", "sim.width=320", "--set", "sim.height=180"]
 
 
+# Ray 2.61 turns token authentication on: the bench's cluster and its clients share one token.
+_TOKEN = secrets.token_hex(32)
+
+
 def _env() -> dict[str, str]:
     env = dict(os.environ, RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0", RAY_USAGE_STATS_ENABLED="0",
+               RAY_AUTH_TOKEN=os.environ.get("RAY_AUTH_TOKEN") or _TOKEN,
                PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH"))
                                           if p),
                MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), HF_HUB_OFFLINE="1",

@@ -1,10 +1,12 @@
-"""The compiled kernels (``_kernels.c``, built by setup.py), where the install built them.
+"""The compiled kernels (``_kernels.c`` and one C file per domain, built by setup.py), where
+the install built them.
 
-The proposer's unprojection and corridor search, the agent's depth check, the first row an
-arrow was drawn on (for the VLM key's hash), the paper AORI's visible cells and per-step
-update, an RGB frame's PNG decoding and encoding, and a segmentation frame's visible ids
-each have a numpy (or OpenCV) path and a compiled one that gives the same values bit for
-bit (the same IEEE operations in the same order, or integers; tests run both).
+The proposer's unprojection and corridor search (``agent/proposer.c``), the agent's depth
+check (``agent/core.c``), the first row an arrow was drawn on, for the VLM key's hash
+(``vlm/keys.c``), the paper AORI's visible cells and per-step update (``metrics.c``), a
+segmentation frame's visible ids (``log/writer.c``) and fixedmath's dot and Gram matrix
+(``fixedmath.c``) each have a numpy path and a compiled one that gives the same values bit
+for bit (the same IEEE operations in the same order, or integers; tests run both).
 Without a C compiler at install time the module is missing and the other paths run;
 ``DORAEMON_COMPILED=0`` runs them anyway.
 """

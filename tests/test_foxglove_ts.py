@@ -1,5 +1,6 @@
 """Foxglove reads our logs: the official TypeScript MCAP reader (``@mcap/core`` with zstd)
-decodes a freshly recorded log's depth and segmentation as ``foxglove.RawImage``.
+decodes a freshly recorded log's RGB (``rgb8``), depth and segmentation (``16UC1``) as
+``foxglove.RawImage``.
 
 Needs Node.js and ``npm ci --prefix tests/node`` (``.ci/run`` does it from the committed
 lockfile); without them the test is skipped and says why.
@@ -32,7 +33,7 @@ def _node() -> str:
     return node
 
 
-def test_typescript_reader_decodes_depth_and_segmentation_as_raw_images(tmp_path):
+def test_typescript_reader_decodes_rgb_depth_and_segmentation_as_raw_images(tmp_path):
     node = _node()
     out = tmp_path / "logs"
     subprocess.run([sys.executable, "-m", "doraemon_replay.cli.main", "record", "--house-seed",
@@ -45,12 +46,15 @@ def test_typescript_reader_decodes_depth_and_segmentation_as_raw_images(tmp_path
     assert res.returncode == 0, res.stderr
     seen = json.loads(res.stdout)
     with EpisodeLog(log) as lg:
-        ours = {t: [image_pixels(m.data).astype(np.int64) for m in lg.messages([t])]
-                for t in (topics.DEPTH, topics.SEGMENTATION)}
+        ours = {t: [image_pixels(m.data, rgb=t == topics.RGB).astype(np.int64)
+                    for m in lg.messages([t])]
+                for t in (topics.RGB, topics.DEPTH, topics.SEGMENTATION)}
     for topic, arrays in ours.items():
         got = seen[topic]
-        assert got["schema"] == "foxglove.RawImage" and got["encoding"] == "16UC1"
-        assert (got["width"], got["height"], got["step"]) == (160, 90, 320)
+        rgb = topic == topics.RGB
+        assert got["schema"] == "foxglove.RawImage"
+        assert got["encoding"] == ("rgb8" if rgb else "16UC1")
+        assert (got["width"], got["height"], got["step"]) == (160, 90, 480 if rgb else 320)
         assert got["frame_id"] == "camera"
         assert len(got["messages"]) == len(arrays) >= 1
         for m, a in zip(got["messages"], arrays, strict=True):

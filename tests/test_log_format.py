@@ -12,7 +12,7 @@ from mcap.reader import make_reader
 
 from doraemon_replay.log import schema as topics
 from doraemon_replay.log.doctor import check
-from doraemon_replay.log.reader import EpisodeLog, decode_png, decode_raw, image_pixels
+from doraemon_replay.log.reader import EpisodeLog, decode_compressed, decode_raw, image_pixels
 from doraemon_replay.log.writer import LogWriter
 from doraemon_replay.quantize import depth_to_mm, mm_to_depth
 from doraemon_replay.types import CameraIntrinsics, Observation, Pose
@@ -46,9 +46,9 @@ def raw_log(tmp_path_factory) -> tuple[Path, list[Observation]]:
 
 
 def test_version_is_at_least_1_1():
-    # 1.1: raw depth and segmentation; 1.2 added the GOAT subgoal topics.
+    # 1.1: raw depth and segmentation; 1.2 added the GOAT subgoal topics; 1.3: raw rgb8.
     major, minor = map(int, topics.SCHEMA_VERSION.split("."))
-    assert (major, minor) >= (1, 1) and topics.SCHEMA_MAJOR == major
+    assert (major, minor) >= (1, 3) and topics.SCHEMA_MAJOR == major
 
 
 def test_depth_and_segmentation_are_raw_16uc1(raw_log):
@@ -59,10 +59,13 @@ def test_depth_and_segmentation_are_raw_16uc1(raw_log):
         by_topic = {ch.topic: summary.schemas[ch.schema_id].name
                     for ch in summary.channels.values()}
     assert by_topic[topics.DEPTH] == by_topic[topics.SEGMENTATION] == "foxglove.RawImage"
-    assert by_topic[topics.RGB] == "foxglove.CompressedImage"  # RGB stays lossless PNG
+    assert by_topic[topics.RGB] == "foxglove.RawImage"  # 1.3: raw rgb8 under the chunk's zstd
     with EpisodeLog(path) as log:
         msgs = [m for m in log.messages([topics.DEPTH, topics.SEGMENTATION])]
+        rgb = [m.data for m in log.messages([topics.RGB])]
     obs = frames[0]
+    assert [(m.encoding, m.step, m.frame_id) for m in rgb[:1]] == [("rgb8", 64 * 3, "camera")]
+    assert np.array_equal(decode_raw(rgb[0]), obs.rgb)
     for m in msgs[:2]:
         assert m.data.encoding == "16UC1" and m.data.frame_id == "camera"
         assert (m.data.width, m.data.height, m.data.step) == (64, 36, 128)
@@ -107,7 +110,7 @@ def test_1_0_logs_keep_reading(log):
         frames = list(lg.frames())
     assert images and all(m.schema == "foxglove.CompressedImage" for m in images)
     for m in images:  # a 1.0 image is a 16-bit PNG, decoded to the same pixels
-        np.testing.assert_array_equal(image_pixels(m.data), decode_png(m.data.data, rgb=False))
+        np.testing.assert_array_equal(image_pixels(m.data), decode_compressed(m.data.data, rgb=False))
     assert frames and all(obs.depth.dtype == np.float32 for _, obs in frames)
     assert check(log).status == "healthy"
 

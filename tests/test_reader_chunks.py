@@ -20,6 +20,7 @@ from doraemon_replay.log import reader as rd
 from doraemon_replay.log.validate import BadRecord
 
 GOLDEN = sorted(Path(__file__).resolve().parent.parent.glob("fixtures/golden*/*.mcap"))
+GOLDEN_1_2 = next(p for p in GOLDEN if p.parent.name == "golden-1.2")
 
 
 def _bodies(path: Path) -> list[bytes]:
@@ -156,7 +157,9 @@ def _with_trns(png: bytes) -> bytes:
     return png[:33] + chunk + png[33:]  # right after the IHDR
 
 
-def test_an_rgb_png_decodes_to_the_same_pixels_straight_to_rgb() -> None:
+def test_a_compressed_frame_decodes_to_the_same_pixels_straight_to_rgb() -> None:
+    """A 1.0-1.2 log's PNG frames (and any plain RGB PNG or JPEG) decode to the pixels the
+    1.2 reader gave; anything else with ``rgb`` is 8-bit RGB, as the agent takes it."""
     import cv2
     import numpy as np
 
@@ -167,16 +170,17 @@ def test_an_rgb_png_decodes_to_the_same_pixels_straight_to_rgb() -> None:
         "rgb": img, "rgba": np.dstack([img, img[..., 0]]), "gray": img[..., 0],
         "rgb16": img.astype(np.uint16) * 257, "gray16": img[..., 0].astype(np.uint16) * 3}.items()}
     pngs["rgb+tRNS"] = _with_trns(pngs["rgb"])
-    with rd.EpisodeLog(GOLDEN[0]) as log:
+    pngs["jpeg"] = cv2.imencode(".jpg", img)[1].tobytes()
+    with rd.EpisodeLog(GOLDEN_1_2) as log:
         from doraemon_replay.log.schema import RGB
 
         pngs |= {f"golden{i}": m.data.data for i, m in enumerate(log.messages([RGB])) if i < 3}
-    assert rd.plain_rgb_png(pngs["rgb"]) and rd.plain_rgb_png(pngs["golden0"])
-    assert not any(rd.plain_rgb_png(pngs[k]) for k in ("rgba", "gray", "rgb16", "rgb+tRNS"))
-    assert _old_decode_png(pngs["rgb+tRNS"], rgb=True).shape[2] == 4  # why it is excluded
     for name, png in pngs.items():
-        for rgb in (True, False):
-            new, old = rd.decode_png(png, rgb=rgb), _old_decode_png(png, rgb=rgb)
-            assert new.dtype == old.dtype and np.array_equal(new, old), (name, rgb)
+        old = _old_decode_png(png, rgb=False)
+        assert np.array_equal(rd.decode_compressed(png, rgb=False), old), name
+        new = rd.decode_compressed(png, rgb=True)
+        assert new.dtype == np.uint8 and new.shape == (*old.shape[:2], 3), name
+        if name in ("rgb", "jpeg") or name.startswith("golden"):
+            assert np.array_equal(new, _old_decode_png(png, rgb=True)), name
     with pytest.raises(rd.BadImage):
-        rd.decode_png(pngs["rgb"][:200], rgb=True)
+        rd.decode_compressed(pngs["rgb"][:200], rgb=True)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from doraemon_replay.executor import prefetch
-from doraemon_replay.log.reader import decode_png
+from doraemon_replay.log.reader import decode_compressed
 from doraemon_replay.quantize import DEPTH_SCALE_MM, mm_to_depth
 from doraemon_replay.vlm.keys import FrameHashes, Prehashed, image_hash, prehash
 
@@ -61,16 +61,17 @@ def test_depth_in_metres_is_the_two_step_float32_division_for_every_16_bit_value
 
 
 @pytest.mark.parametrize("shape", [(9, 7, 3), (9, 7, 4), (9, 7)])
-def test_rgb_decoding_swaps_the_channels_exactly(shape):
+def test_rgb_decoding_gives_rgb8_with_the_channels_swapped_exactly(shape):
     rng = np.random.default_rng(2)
     img = rng.integers(0, 256, size=shape, dtype=np.uint8)
     ok, png = cv2.imencode(".png", img)
     assert ok
-    out = decode_png(png.tobytes(), rgb=True)
-    expected = np.ascontiguousarray(img[..., ::-1])
+    out = decode_compressed(png.tobytes(), rgb=True)
+    bgr = np.dstack([img] * 3) if img.ndim == 2 else img[..., :3]
+    expected = np.ascontiguousarray(bgr[..., ::-1])
     assert out.flags.c_contiguous and out.dtype == expected.dtype
     np.testing.assert_array_equal(out, expected)
-    np.testing.assert_array_equal(decode_png(png.tobytes(), rgb=False), img)
+    np.testing.assert_array_equal(decode_compressed(png.tobytes(), rgb=False), img)
 
 
 def test_prefetch_keeps_order_and_stops_early():

@@ -68,10 +68,10 @@ def test_a_workers_error_comes_back_as_the_exception_and_the_others_go_on(execut
 
 
 def test_an_image_that_does_not_decode_is_an_input_error_not_a_crash():
-    from doraemon_replay.log.reader import decode_png, decode_raw
+    from doraemon_replay.log.reader import decode_compressed, decode_raw
 
     with pytest.raises(InputError, match=r"does not decode.*doraemon doctor"):
-        decode_png(b"not a png", rgb=True)
+        decode_compressed(b"not a png", rgb=True)
     foreign = SimpleNamespace(encoding="bgr16", height=2, width=2, step=8, data=b"\0" * 16)
     with pytest.raises(InputError, match="'bgr16' is not one this toolkit writes") as exc:
         decode_raw(foreign)

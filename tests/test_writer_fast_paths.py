@@ -1,12 +1,11 @@
-"""The recorder's fast paths write exactly what the plain ones did: PNGs of the same pixels
-(the compiled and numpy encoders the same bytes), the depth millimetres, a step record's
+"""The recorder's fast paths write exactly what the plain ones did: RGB frames as raw rgb8
+pixels (a bag's compressed frames as they came), the depth millimetres, a step record's
 visible objects, and the order of batched records."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import zlib
 from pathlib import Path
 
 import cv2
@@ -14,11 +13,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from doraemon_replay import compiled
-from doraemon_replay.log.foxglove import RawImage
-from doraemon_replay.log.reader import decode_png
+from doraemon_replay.log.foxglove import RawImage, rgb_image
 from doraemon_replay.log.records import StepRecord
-from doraemon_replay.log.writer import LogWriter, encode_png, rgb_png, visible_ids
+from doraemon_replay.log.writer import LogWriter, visible_ids
 from doraemon_replay.quantize import as_logged, depth_to_mm, logged_mm
 from doraemon_replay.types import CameraIntrinsics, Observation, Pose
 
@@ -44,57 +41,50 @@ def _images(rng: np.random.Generator) -> list[np.ndarray]:
             rng.integers(0, 256, (17, 1, 3), dtype=np.uint8), flat]
 
 
-def test_rgb_png_decodes_to_the_pixels(kernels: str, monkeypatch: pytest.MonkeyPatch) -> None:
-    for image in _images(np.random.default_rng(1)):
-        png = encode_png(image, rgb=True)
-        assert png[:8] == b"\x89PNG\r\n\x1a\n" and png[12:16] == b"IHDR"
-        back = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_UNCHANGED)
-        assert np.array_equal(back[..., ::-1].reshape(image.shape), image)
-        assert np.array_equal(decode_png(png, rgb=True), image)  # the reader's own path
-        # the kernel's inflate and filters, and OpenCV's, on the same bytes
-        monkeypatch.setattr(compiled, "ENABLED", not compiled.ENABLED)
-        assert np.array_equal(decode_png(png, rgb=True), image)
-        monkeypatch.setattr(compiled, "ENABLED", kernels == "compiled")
+def test_rgb_frames_are_raw_rgb8_images_of_the_very_pixels(tmp_path: Path) -> None:
+    """Format 1.3: every RGB frame (any layout, strided views too) is a foxglove.RawImage
+    ``rgb8`` holding the pixels as they are; the reader gives them back exactly."""
+    from doraemon_replay.log.reader import EpisodeLog, image_pixels
+    from doraemon_replay.log.schema import RGB, SUBGOAL_IMAGE
+
+    rng = np.random.default_rng(2)
+    images = _images(rng)
+    path = tmp_path / "frames.mcap"
+    with LogWriter(path, {"schema_version": "1.3"}) as w:
+        for t, image in enumerate(images):
+            w.robot_frame(t, Pose(0.0, 0.0, 0.0, 0.0), rgb=image)
+            w.image(SUBGOAL_IMAGE, t, image)
+            w.end_step()
+    with EpisodeLog(path) as log:
+        for topic in (RGB, SUBGOAL_IMAGE):
+            got = [m.data for m in log.messages([topic])]
+            assert [(m.encoding, m.step) for m in got] == [("rgb8", 3 * i.shape[1]) for i in images]
+            for m, image in zip(got, images, strict=True):
+                assert np.array_equal(image_pixels(m, rgb=True), image)
+    with pytest.raises(ValueError, match="rgb8"):
+        rgb_image(0, np.zeros((4, 4), np.uint8))
 
 
-@pytest.mark.skipif(not compiled.BUILT, reason="_kernels.c was not built here")
-def test_rgb_png_compiled_and_numpy_write_the_same_bytes(monkeypatch: pytest.MonkeyPatch
-                                                        ) -> None:
-    from doraemon_replay import _kernels
+def test_a_bags_compressed_frames_are_kept_as_they_came(tmp_path: Path) -> None:
+    from doraemon_replay.log.reader import EpisodeLog, image_pixels
+    from doraemon_replay.log.schema import RGB
 
-    if _kernels.ZLIB_VERSION != zlib.ZLIB_RUNTIME_VERSION:
-        pytest.skip(f"the kernel links zlib {_kernels.ZLIB_VERSION}, Python's zlib is "
-                    f"{zlib.ZLIB_RUNTIME_VERSION}: the streams may differ (the pixels do not)")
-    for image in _images(np.random.default_rng(2)):
-        fast = rgb_png(image)
-        monkeypatch.setattr(compiled, "ENABLED", False)
-        assert rgb_png(image) == fast
-        monkeypatch.setattr(compiled, "ENABLED", True)
-    with pytest.raises(ValueError, match="bad image size"):
-        _kernels.rgb_png(b"\0" * 11, 2, 2, 1)
-    for level in (0, 10):  # level 0's stored blocks follow the output buffer: not zlib's
-        with pytest.raises(ValueError, match="bad image size"):
-            _kernels.rgb_png(b"\0" * 12, 2, 2, level)
-
-
-def test_rgb_png_refuses_what_it_cannot_write(kernels: str) -> None:
-    for image in (np.zeros((2, 2, 3), np.uint16), np.ones((2, 2, 3), bool),
-                  np.zeros((2, 2, 3), np.int8), np.zeros((2, 0, 3), np.uint8),
-                  np.zeros((0, 2, 3), np.uint8), np.zeros((2, 2), np.uint8),
-                  np.zeros((2, 2, 4), np.uint8)):
-        with pytest.raises(ValueError, match="uint8 image"):
-            rgb_png(image)
-
-
-def test_other_images_go_to_opencv() -> None:
-    deep = np.random.default_rng(4).integers(0, 65536, (5, 6, 3), dtype=np.uint16)
-    back = cv2.imdecode(np.frombuffer(encode_png(deep, rgb=True), np.uint8),
-                        cv2.IMREAD_UNCHANGED)
-    assert back.dtype == np.uint16 and np.array_equal(back[..., ::-1], deep)
-    grey = np.arange(30, dtype=np.uint8).reshape(5, 6)
-    back = cv2.imdecode(np.frombuffer(encode_png(grey, rgb=False), np.uint8),
-                        cv2.IMREAD_UNCHANGED)
-    assert np.array_equal(back, grey)
+    image = np.random.default_rng(3).integers(0, 256, (24, 32, 3), dtype=np.uint8)
+    jpeg = cv2.imencode(".jpg", image[..., ::-1])[1].tobytes()
+    png = cv2.imencode(".png", image[..., ::-1])[1].tobytes()
+    path = tmp_path / "bag.mcap"
+    with LogWriter(path, {"schema_version": "1.3"}, compressed_rgb=True) as w:
+        w.robot_frame(0, Pose(0.0, 0.0, 0.0, 0.0), rgb=("jpeg", jpeg))
+        w.robot_frame(1, Pose(0.0, 0.0, 0.0, 0.0), rgb=("png", png))
+        with pytest.raises(ValueError, match="compressed_rgb"):
+            w.robot_frame(2, Pose(0.0, 0.0, 0.0, 0.0), rgb=image)
+    with EpisodeLog(path) as log:
+        got = [m.data for m in log.messages([RGB])]
+    assert [(m.format, m.data) for m in got] == [("jpeg", jpeg), ("png", png)]
+    assert np.array_equal(image_pixels(got[1], rgb=True), image)  # PNG: lossless, RGB order
+    want = cv2.cvtColor(cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR),
+                        cv2.COLOR_BGR2RGB)
+    assert np.array_equal(image_pixels(got[0], rgb=True), want)
 
 
 def _plain_visible(seg: np.ndarray, min_pixels: int) -> list[int]:

@@ -30,8 +30,8 @@ from doraemon_replay.log.schema import FRAME_BASE, FRAME_CAMERA, FRAME_WORLD
 from doraemon_replay.types import CameraIntrinsics, Pose
 from doraemon_replay.world.parts import Part
 
-__all__ = ["MESSAGE_TYPES", "MONO16", "CompressedImage", "RawImage", "calibration", "image",
-           "log_line", "matrix_quaternion", "pose_in_frame", "raw_image", "scene", "stamp",
+__all__ = ["MESSAGE_TYPES", "MONO16", "RGB8", "CompressedImage", "RawImage", "calibration", "image",
+           "log_line", "matrix_quaternion", "pose_in_frame", "raw_image", "rgb_image", "scene", "stamp",
            "transforms", "yaw_quaternion"]
 
 MESSAGE_TYPES: dict[str, Any] = {  # the generated protobuf classes are untyped
@@ -72,8 +72,23 @@ def matrix_quaternion(r: np.ndarray) -> Quaternion:
     return Quaternion(x=x, y=y, z=z, w=w)
 
 
-def image(t_ns: int, png: bytes) -> CompressedImage:
-    return CompressedImage(timestamp=stamp(t_ns), frame_id=FRAME_CAMERA, data=png, format="png")
+def image(t_ns: int, data: bytes, fmt: str = "png") -> CompressedImage:
+    """A compressed frame as it came (a ROS 2 bag's JPEG or PNG), not re-encoded."""
+    return CompressedImage(timestamp=stamp(t_ns), frame_id=FRAME_CAMERA, data=data, format=fmt)
+
+
+RGB8 = "rgb8"
+
+
+def rgb_image(t_ns: int, pixels: np.ndarray) -> RawImage:
+    """An (h, w, 3) ``uint8`` RGB image as ``foxglove.RawImage`` (``rgb8``, rows of ``3 w``
+    bytes): the MCAP chunk's zstd compresses it to about half its PNG, losslessly."""
+    arr = np.asarray(pixels)
+    if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[2] != 3:
+        raise ValueError(f"an rgb8 image is (h, w, 3) uint8, got {arr.dtype} {arr.shape}")
+    h, w = arr.shape[:2]
+    return RawImage(timestamp=stamp(t_ns), frame_id=FRAME_CAMERA, width=w, height=h,
+                    encoding=RGB8, step=3 * w, data=np.ascontiguousarray(arr).tobytes())
 
 
 def raw_image(t_ns: int, pixels: np.ndarray) -> RawImage:

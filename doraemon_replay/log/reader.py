@@ -33,7 +33,6 @@ from mcap.records import Message as McapMessage
 from mcap.stream_reader import CRCValidationError, get_chunk_data_stream
 from mcap.summary import Summary
 
-from doraemon_replay import compiled
 from doraemon_replay.log import foxglove as fx
 from doraemon_replay.log.errors import DamagedLog, NewerSchema, NotOurLog
 from doraemon_replay.log.json_decode import loads as json_loads
@@ -569,68 +568,24 @@ class BadImage(BadRecord, ValueError):
     decoders raised before."""
 
 
-_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _IMREAD_COLOR_RGB: int | None = getattr(cv2, "IMREAD_COLOR_RGB", None)  # OpenCV 4.10 on
 
 
-def plain_rgb_png(data: bytes) -> bool:
-    """Whether ``data`` is a PNG of 8-bit RGB pixels with no transparent colour (``tRNS``,
-    which OpenCV turns into a fourth channel): what our recorder writes. OpenCV decodes
-    such a PNG straight to RGB, the very pixels it decodes to BGR, channels swapped."""
-    if len(data) < 33 or data[:8] != _PNG_SIGNATURE or data[12:16] != b"IHDR" \
-            or data[24] != 8 or data[25] != 2:  # IHDR: bit depth 8, colour type 2 (RGB)
-        return False
-    pos = 8
-    while pos + 8 <= len(data):  # the chunks before the pixels: is there a tRNS?
-        kind = bytes(data[pos + 4:pos + 8])
-        if kind == b"IDAT":
-            return True
-        if kind == b"tRNS":
-            return False
-        pos += 12 + int.from_bytes(data[pos:pos + 4], "big")
-    return False
-
-
-def _opencv_pixel_limit() -> int:
-    """The most pixels OpenCV decodes (``OPENCV_IO_MAX_IMAGE_PIXELS``, else 2**30)."""
-    text = os.environ.get("OPENCV_IO_MAX_IMAGE_PIXELS", "")
-    try:
-        return min(1 << 30, int(text)) if text else 1 << 30
-    except ValueError:
-        return 0  # a setting we cannot read: OpenCV's own parse decides every image
-
-
-def decode_png(data: bytes, *, rgb: bool) -> np.ndarray:
-    if rgb and plain_rgb_png(data):
-        kern = compiled.kernels()
-        if kern is not None:  # one pass with the GIL released; OpenCV for anything unusual
-            width, height = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
-            # Beyond OpenCV's pixel limit it refuses the image; and deflate inflates at most
-            # 1032:1, so a header claiming more than that of its file is damage (no
-            # allocation of what a few bytes claim).
-            if 0 < width <= 1 << 16 and 0 < height <= 1 << 16 \
-                    and width * height <= _opencv_pixel_limit() \
-                    and height * (3 * width + 1) <= 1100 * len(data):
-                pixels = np.empty((height, width, 3), dtype=np.uint8)
-                if kern.png_rgb(data, height, width, pixels):
-                    return pixels
-    if rgb and _IMREAD_COLOR_RGB is not None and plain_rgb_png(data):
-        # No BGR image and no channel swap: a pass over the pixels less.
-        rgb_img = cv2.imdecode(np.frombuffer(data, np.uint8), _IMREAD_COLOR_RGB)
-        if rgb_img is None:
-            raise BadImage("an image does not decode" + DAMAGED)
-        return cast("np.ndarray", rgb_img)
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+def decode_compressed(data: bytes | memoryview, *, rgb: bool) -> np.ndarray:
+    """The pixels of a ``foxglove.CompressedImage`` (a 1.0-1.2 log's PNG frames, a ROS 2
+    bag's JPEG or PNG), decoded by OpenCV: with ``rgb``, 8-bit RGB (straight to RGB where
+    OpenCV can, no BGR image and channel swap: a pass over the pixels less), else as stored."""
+    buf = np.frombuffer(data, np.uint8)
+    if rgb and _IMREAD_COLOR_RGB is not None:
+        img = cv2.imdecode(buf, _IMREAD_COLOR_RGB)
+    elif rgb:
+        img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        img = None if img is None else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    else:
+        img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
     if img is None:
         raise BadImage("an image does not decode" + DAMAGED)
-    if not rgb:
-        return img
-    if img.ndim == 3 and img.shape[2] == 3:
-        # The same channel swap as the reversed view below, done by OpenCV in one pass
-        # (the view's copy cost as much as the PNG decode itself).
-        out: np.ndarray = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-        return out
-    return np.ascontiguousarray(img[..., ::-1])
+    return cast("np.ndarray", img)
 
 
 RAW_DTYPES: dict[str, tuple[str, int]] = {  # encoding -> (little-endian dtype, channels)
@@ -673,11 +628,11 @@ def _proto(schema_name: str, data: bytes | memoryview) -> Any:
 
 
 def image_pixels(msg: Any, *, rgb: bool = False) -> np.ndarray:
-    """Pixels of an image message as the log stores them: a 1.1 ``RawImage`` (a copy-free
-    view) or a 1.0 ``CompressedImage`` (PNG, decoded)."""
+    """Pixels of an image message as the log stores them: a ``RawImage`` (a copy-free view;
+    depth since 1.1, RGB since 1.3) or a ``CompressedImage`` (PNG or JPEG, decoded)."""
     if isinstance(msg, fx.RawImage):
         return decode_raw(msg)
-    return decode_png(msg.data, rgb=rgb)
+    return decode_compressed(msg.data, rgb=rgb)
 
 
 def intrinsics_from(cal: Any) -> CameraIntrinsics:

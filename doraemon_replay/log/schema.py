@@ -7,9 +7,13 @@ every minor version of its major; a newer major is refused by name.
 
 from __future__ import annotations
 
-SCHEMA_VERSION = "1.2"
+SCHEMA_VERSION = "1.3"
 # 1.1: depth and segmentation are foxglove.RawImage (16UC1) instead of 16-bit PNG in
 # foxglove.CompressedImage; 1.0 logs keep reading (the reader goes by each channel's schema).
+# 1.3: RGB (the camera's and a GOAT goal image) is foxglove.RawImage (rgb8) under the chunk's
+# zstd instead of PNG in foxglove.CompressedImage: half the bytes, lossless, and no codec of
+# our own. A log imported from a ROS 2 bag of compressed images keeps the bag's JPEG/PNG in
+# CompressedImage on /camera/rgb. Older logs keep reading (OpenCV decodes their PNGs).
 SCHEMA_MAJOR = 1
 PROFILE = ""  # our logs use standard schemas (protobuf) and JSON; no MCAP profile
 METADATA_NAME = "doraemon.episode"
@@ -36,10 +40,10 @@ FRAME_BASE = "base_link"
 FRAME_CAMERA = "camera"
 
 PROTOBUF_TOPICS: dict[str, str] = {
-    RGB: "foxglove.CompressedImage", DEPTH: "foxglove.RawImage",
+    RGB: "foxglove.RawImage", DEPTH: "foxglove.RawImage",
     SEGMENTATION: "foxglove.RawImage", CALIBRATION: "foxglove.CameraCalibration",
     TF: "foxglove.FrameTransforms", POSE: "foxglove.PoseInFrame", SCENE: "foxglove.SceneUpdate",
-    LOG: "foxglove.Log", SUBGOAL_IMAGE: "foxglove.CompressedImage",
+    LOG: "foxglove.Log", SUBGOAL_IMAGE: "foxglove.RawImage",
 }
 
 

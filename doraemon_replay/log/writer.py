@@ -2,8 +2,8 @@
 
 All MCAP writes happen on one writer thread fed through an ordered queue, so
 the bytes are the same on every run however the threads are scheduled, and
-the caller's loop never waits for PNG encoding (RGB) or compression (depth and
-segmentation are raw 16UC1 images that the chunk's zstd compresses). Small
+the caller's loop never waits for serialising or compressing a frame (RGB, depth
+and segmentation are raw images, rgb8 and 16UC1, that the chunk's zstd compresses). Small
 records are handed over in one batch with the next frame or ``end_step`` (one
 wake-up of the writer thread instead of one per record), in the order queued. Each
 ``end_step`` finishes the chunk in progress and flushes the file, so a
@@ -15,14 +15,11 @@ from __future__ import annotations
 import json
 import os
 import queue
-import struct
 import threading
-import zlib
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import IO, Any, cast
 
-import cv2
 import numpy as np
 from mcap.writer import CompressionType, IndexType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
@@ -54,73 +51,8 @@ from doraemon_replay.quantize import logged_mm
 from doraemon_replay.types import CameraIntrinsics, Observation, Pose
 from doraemon_replay.world.parts import Part
 
-PNG_LEVEL = 1  # lossless either way; level 1 is ~3x faster to encode than the default 3
 LIBRARY = f"doraemon-replay/{__version__}"
 _STOP = object()
-# Larger frames (over 256 MB of scanlines) go to OpenCV, which splits the IDAT.
-_ONE_IDAT = 1 << 28
-
-
-def encode_png(image: np.ndarray, *, rgb: bool) -> bytes:
-    """A lossless PNG of ``image``; with ``rgb``, an (h, w, 3) image in RGB order.
-
-    An 8-bit RGB frame gets the Up filter on every row and zlib level 1 in one IDAT:
-    :func:`rgb_png`, compiled where the install built the kernels (the same bytes, about
-    two thirds of OpenCV's time at 640x360, the GIL released throughout). Anything else is
-    OpenCV's PNG (its channels reversed first: OpenCV writes BGR arrays).
-    """
-    if rgb and _fits_rgb_png(image):
-        return _up_filtered_png(image)
-    arr = np.ascontiguousarray(image[..., ::-1] if rgb else image)
-    ok, buf = cv2.imencode(".png", arr, [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL])
-    if not ok:
-        raise ValueError("PNG encoding failed")
-    return buf.tobytes()
-
-
-def _fits_rgb_png(image: np.ndarray) -> bool:
-    """An (h, w, 3) uint8 image of 1 to 65536 pixels a side whose scanlines fit one IDAT."""
-    return (image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3
-            and 0 < image.shape[0] <= 1 << 16 and 0 < image.shape[1] <= 1 << 16
-            and image.shape[0] * (3 * image.shape[1] + 1) <= _ONE_IDAT)
-
-
-def rgb_png(image: np.ndarray) -> bytes:
-    """The 8-bit RGB PNG of an (h, w, 3) uint8 image: the Up filter on every row (the
-    first row's bytes as they are), the scanlines as ``zlib.compress`` at ``PNG_LEVEL`` in
-    one IDAT. The Up filter needs no choice per row and zstd shrinks its output as well as
-    libpng's adaptive choice (measured on 640x360 frames); the compiled kernel and this
-    numpy path give the same bytes when they link the same zlib. ValueError for any other
-    image (:func:`encode_png` takes those)."""
-    if not _fits_rgb_png(image):
-        raise ValueError(f"rgb_png: an (h, w, 3) uint8 image up to 65536 a side, not "
-                         f"{image.dtype} {image.shape}")
-    return _up_filtered_png(image)
-
-
-def _up_filtered_png(image: np.ndarray) -> bytes:
-    """:func:`rgb_png` of an image :func:`_fits_rgb_png` has accepted."""
-    pixels = np.ascontiguousarray(image)
-    h, w = pixels.shape[:2]
-    kern = compiled.kernels()
-    if kern is not None:
-        return cast(bytes, kern.rgb_png(pixels, h, w, PNG_LEVEL))
-    rows = pixels.reshape(h, 3 * w)
-    lines = np.empty((h, 3 * w + 1), np.uint8)
-    lines[:, 0] = 2
-    lines[0, 1:] = rows[0]
-    np.subtract(rows[1:], rows[:-1], out=lines[1:, 1:])
-    ihdr = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
-    return b"".join((PNG_SIGNATURE, _chunk(b"IHDR", ihdr),
-                     _chunk(b"IDAT", zlib.compress(lines.data, PNG_LEVEL)), _chunk(b"IEND", b"")))
-
-
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-
-
-def _chunk(kind: bytes, body: bytes) -> bytes:
-    return b"".join((struct.pack(">I", len(body)), kind, body,
-                     struct.pack(">I", zlib.crc32(body, zlib.crc32(kind)))))
 
 
 def visible_ids(segmentation: np.ndarray, min_pixels: int) -> list[int]:
@@ -173,8 +105,11 @@ class LogWriter:
     """One MCAP episode log. Use as a context manager or call :meth:`close`."""
 
     def __init__(self, path: str | Path, metadata: Metadata | Mapping[str, str], *,
-                 overwrite: bool = False, extra_topics: Iterable[str] = ()) -> None:
-        """``metadata``: the record (a new log) or its MCAP strings as read (a copy)."""
+                 overwrite: bool = False, extra_topics: Iterable[str] = (),
+                 compressed_rgb: bool = False) -> None:
+        """``metadata``: the record (a new log) or its MCAP strings as read (a copy).
+        ``compressed_rgb``: the RGB channel holds ``foxglove.CompressedImage`` (a ROS 2 bag's
+        own JPEG or PNG frames, given to :meth:`robot_frame` as ``(format, bytes)``)."""
         self.path = Path(path)
         strings = metadata.to_mcap() if isinstance(metadata, Metadata) else dict(metadata)
         # Written as NAME.partial and renamed on close: NAME never holds an unfinished log.
@@ -187,7 +122,11 @@ class LogWriter:
         self._channels: dict[str, int] = {}
         self._sequence: dict[str, int] = {}
         schema_ids: dict[str, int] = {}
-        for topic, name in sorted(PROTOBUF_TOPICS.items()):
+        self._compressed_rgb = compressed_rgb
+        topics = dict(PROTOBUF_TOPICS)
+        if compressed_rgb:
+            topics[RGB] = "foxglove.CompressedImage"
+        for topic, name in sorted(topics.items()):
             if name not in schema_ids:
                 fds = build_file_descriptor_set(fx.MESSAGE_TYPES[name])
                 schema_ids[name] = self._mcap.register_schema(name, "protobuf",
@@ -212,10 +151,16 @@ class LogWriter:
         """Queue one observation: images, calibration, transforms and pose at ``obs.t_ns``."""
         self._put(("frame", obs), now=True)  # encoded while the caller's agent thinks
 
-    def robot_frame(self, t_ns: int, pose: Pose, *, rgb: np.ndarray | None = None,
+    def robot_frame(self, t_ns: int, pose: Pose, *,
+                    rgb: np.ndarray | tuple[str, bytes] | None = None,
                     depth_mm: np.ndarray | None = None, intrinsics: CameraIntrinsics | None = None,
                     t_world_camera: np.ndarray | None = None) -> None:
-        """Queue whatever a robot step has: the pose always, images and calibration if present."""
+        """Queue whatever a robot step has: the pose always, images and calibration if present
+        (``rgb``: pixels, or a compressed frame's ``(format, bytes)`` for a writer made with
+        ``compressed_rgb``)."""
+        if rgb is not None and isinstance(rgb, tuple) != self._compressed_rgb:
+            raise ValueError("robot_frame: a compressed frame (format, bytes) needs a writer made "
+                             "with compressed_rgb=True, and pixels one made without")
         self._put(("robot", t_ns, pose, rgb, depth_mm, intrinsics, t_world_camera), now=True)
 
     def scene(self, t_ns: int, parts: list[Part], highlight: set[int]) -> None:
@@ -223,7 +168,7 @@ class LogWriter:
 
     def image(self, topic: str, t_ns: int, rgb: np.ndarray) -> None:
         """Queue an extra RGB image (a GOAT goal image), lossless like the camera's."""
-        self._put(("proto", topic, t_ns, fx.image(t_ns, encode_png(rgb, rgb=True))))
+        self._put(("proto", topic, t_ns, fx.rgb_image(t_ns, rgb)))
 
     def log(self, t_ns: int, message: str, *, level: int = 2) -> None:
         self._put(("proto", LOG, t_ns, fx.log_line(t_ns, message, level=level)))
@@ -323,7 +268,7 @@ class LogWriter:
         if kind == "frame":
             obs: Observation = item[1]
             t = obs.t_ns
-            self._add(RGB, t, fx.image(t, encode_png(obs.rgb, rgb=True)).SerializeToString())
+            self._add(RGB, t, fx.rgb_image(t, obs.rgb).SerializeToString())
             self._add(DEPTH, t, fx.raw_image(t, logged_mm(obs)).SerializeToString())
             if obs.segmentation is not None:
                 seg = np.clip(obs.segmentation, 0, 65535).astype(np.uint16)
@@ -333,8 +278,10 @@ class LogWriter:
             self._add(POSE, t, fx.pose_in_frame(t, obs.pose).SerializeToString())
         elif kind == "robot":
             _, t, pose, rgb, depth_mm, intr, t_wc = item
-            if rgb is not None:
-                self._add(RGB, t, fx.image(t, encode_png(rgb, rgb=True)).SerializeToString())
+            if isinstance(rgb, tuple):  # a bag's own JPEG/PNG (format, bytes), as it came
+                self._add(RGB, t, fx.image(t, rgb[1], rgb[0]).SerializeToString())
+            elif rgb is not None:
+                self._add(RGB, t, fx.rgb_image(t, rgb).SerializeToString())
             if depth_mm is not None:
                 self._add(DEPTH, t, fx.raw_image(t, depth_mm).SerializeToString())
             if intr is not None:

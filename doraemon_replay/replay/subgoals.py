@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from doraemon_replay.agent.core import Agent
-from doraemon_replay.log.reader import EpisodeLog, decode_png
+from doraemon_replay.log.reader import EpisodeLog, image_pixels
 from doraemon_replay.log.records import GoatTask
 from doraemon_replay.log.schema import SUBGOAL_IMAGE
 from doraemon_replay.types import Task
@@ -36,7 +36,7 @@ class SubgoalDriver:
         images: dict[int, np.ndarray] = {}
         if tasks:
             wanted = [k for k, t in enumerate(tasks) if t.kind == "image"]
-            frames = [decode_png(m.data.data, rgb=True) for m in log.messages([SUBGOAL_IMAGE])]
+            frames = [image_pixels(m.data, rgb=True) for m in log.messages([SUBGOAL_IMAGE])]
             images = dict(zip(wanted, frames, strict=False))
         return cls(task, seed, tasks, images)
 

@@ -28,7 +28,7 @@ import math
 from typing import Any
 
 from doraemon_replay.log import schema as topics
-from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.log.reader import EpisodeLog, image_pixels
 from doraemon_replay.log.records import GoatTask, SubgoalRecord
 from doraemon_replay.viz.bundles import StepBundle
 from doraemon_replay.viz.camera import MEDIA_TYPES
@@ -153,6 +153,9 @@ class GoalStage:
         media = MEDIA_TYPES.get(str(getattr(image, "format", "")).lower())
         if image is not None and media is not None:
             rec.log(f"{p}goal/image", rr.EncodedImage(contents=image.data, media_type=media))
+            self.showing_image = True
+        elif image is not None:  # a 1.3 goal image: raw rgb8 pixels
+            rec.log(f"{p}goal/image", rr.Image(image_pixels(image, rgb=True)))
             self.showing_image = True
         elif self.showing_image:
             rec.log(f"{p}goal/image", rr.Clear(recursive=False))

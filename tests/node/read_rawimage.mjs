@@ -1,10 +1,11 @@
 // Reads a doraemon-replay log with the official TypeScript MCAP reader (@mcap/core, zstd
-// chunks through fzstd) and decodes its depth and segmentation as foxglove.RawImage with
+// chunks through fzstd) and decodes its RGB, depth and segmentation as foxglove.RawImage with
 // protobufjs from the schema the file carries, as Foxglove does.
 //
 // Usage: node read_rawimage.mjs LOG.mcap
 // Prints one JSON object: per topic, the schema, encoding, size and, per message, the
-// pixel sum / min / max / zero count of the little-endian uint16 pixels.
+// sample sum / min / max / zero count (the little-endian uint16 pixels of 16UC1, each byte
+// of rgb8, whose rows are width * 3 bytes of R, G, B).
 import { open } from "node:fs/promises";
 
 import { McapIndexedReader } from "@mcap/core";
@@ -12,7 +13,7 @@ import { decompress } from "fzstd";
 import protobuf from "protobufjs";
 import descriptor from "protobufjs/ext/descriptor/index.js";
 
-const TOPICS = ["/camera/depth", "/camera/segmentation"];
+const TOPICS = ["/camera/rgb", "/camera/depth", "/camera/segmentation"];
 
 class FileReadable {
   constructor(handle) {
@@ -29,6 +30,22 @@ class FileReadable {
 }
 
 function pixelStats(img) {
+  if (img.encoding === "rgb8") {
+    let sum = 0;
+    let min = 255;
+    let max = 0;
+    let zeros = 0;
+    for (let row = 0; row < img.height; row++) {
+      for (let i = 0; i < img.width * 3; i++) {
+        const v = img.data[row * img.step + i];
+        sum += v;
+        if (v < min) min = v;
+        if (v > max) max = v;
+        if (v === 0) zeros++;
+      }
+    }
+    return { sum, min, max, zeros };
+  }
   if (img.encoding !== "16UC1" && img.encoding !== "mono16") {
     throw new Error(`unexpected encoding ${img.encoding}`);
   }
@@ -72,7 +89,8 @@ async function main() {
         types.set(schema.id, protobuf.Root.fromDescriptor(set).lookupType(schema.name));
       }
       const img = types.get(schema.id).decode(message.data);
-      if (img.step < img.width * 2 || img.data.length < img.step * img.height) {
+      const bytesPerPixel = img.encoding === "rgb8" ? 3 : 2;
+      if (img.step < img.width * bytesPerPixel || img.data.length < img.step * img.height) {
         throw new Error(`${channel.topic}: ${img.data.length} bytes for ${img.width}x${img.height}`);
       }
       const entry = (out[channel.topic] ??= {

@@ -1,0 +1,99 @@
+/* fixedmath.py's dot and Gram matrix, compiled: the same halving-tree sums. */
+#include "_kernels.h"
+
+/* fixedmath's halving-tree sum (doraemon_replay/fixedmath.py), the same IEEE operations in the
+ * same order: the k terms padded with +0.0 to the next power of two w, then t[i] += t[i + w/2]
+ * for i < w/2, halving w until one term is left. Products are rounded before any sum
+ * (-ffp-contract=off), as numpy's multiply then add. */
+static double tree_sum(double *t, Py_ssize_t k) {
+    if (k <= 0) return 0.0;
+    Py_ssize_t w = 1;
+    while (w < k) w <<= 1;
+    for (Py_ssize_t i = k; i < w; i++) t[i] = 0.0;
+    while (w > 1) {
+        w >>= 1;
+        for (Py_ssize_t i = 0; i < w; i++) t[i] = t[i] + t[i + w];
+    }
+    return t[0];
+}
+
+static Py_ssize_t pow2_at_least(Py_ssize_t k) {
+    Py_ssize_t w = 1;
+    while (w < k) w <<= 1;
+    return w;
+}
+
+/* a . b with a float32 (a_is_f32) or float64 and b float64, each product in float64. */
+PyObject *tree_dot(PyObject *self, PyObject *args) {
+    Py_buffer a_b, b_b;
+    int a_is_f32;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*py*", &a_b, &a_is_f32, &b_b)) return NULL;
+    PyObject *result = NULL;
+    double *t = NULL;
+    Py_ssize_t size = a_is_f32 ? 4 : 8, k = b_b.len / 8;
+    if (b_b.len % 8 || a_b.len != k * size || !aligned(&a_b, size) || !aligned(&b_b, 8)
+            || k > ((Py_ssize_t)1 << 40)) {
+        PyErr_SetString(PyExc_ValueError, "tree_dot: buffers of unequal length or alignment");
+        goto done;
+    }
+    t = PyMem_Malloc((size_t)pow2_at_least(k > 0 ? k : 1) * sizeof(double));
+    if (t == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const double *b = b_b.buf;
+    if (a_is_f32) {
+        const float *a = a_b.buf;
+        for (Py_ssize_t i = 0; i < k; i++) t[i] = (double)a[i] * b[i];
+    } else {
+        const double *a = a_b.buf;
+        for (Py_ssize_t i = 0; i < k; i++) t[i] = a[i] * b[i];
+    }
+    result = PyFloat_FromDouble(tree_sum(t, k));
+done:
+    PyMem_Free(t);
+    PyBuffer_Release(&a_b);
+    PyBuffer_Release(&b_b);
+    return result;
+}
+
+/* m @ m.T of n float64 rows of k into out (n * n float64), each entry a tree_dot of two rows
+ * (so exactly symmetric). */
+PyObject *tree_gram(PyObject *self, PyObject *args) {
+    Py_buffer m_b, out_b;
+    Py_ssize_t n, k;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*nnw*", &m_b, &n, &k, &out_b)) return NULL;
+    PyObject *result = NULL;
+    double *t = NULL;
+    if (n < 0 || k < 0 || n > ((Py_ssize_t)1 << 20) || k > ((Py_ssize_t)1 << 20)
+            || m_b.len != n * k * 8 || out_b.len != n * n * 8 || !aligned(&m_b, 8)
+            || !aligned(&out_b, 8)) {
+        PyErr_SetString(PyExc_ValueError, "tree_gram: bad row or output buffers");
+        goto done;
+    }
+    t = PyMem_Malloc((size_t)pow2_at_least(k > 0 ? k : 1) * sizeof(double));
+    if (t == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const double *m = m_b.buf;
+    double *out = out_b.buf;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < n; i++) {
+        for (Py_ssize_t j = i; j < n; j++) {
+            const double *a = m + i * k, *b = m + j * k;
+            for (Py_ssize_t x = 0; x < k; x++) t[x] = a[x] * b[x];
+            out[i * n + j] = out[j * n + i] = tree_sum(t, k);
+        }
+    }
+    Py_END_ALLOW_THREADS
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyMem_Free(t);
+    PyBuffer_Release(&m_b);
+    PyBuffer_Release(&out_b);
+    return result;
+}
