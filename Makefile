@@ -27,7 +27,7 @@ define from_lock
 	$(1)/bin/python -m pip check
 endef
 
-.PHONY: demo test test-latest test-core test-clip bench lint install lock clean
+.PHONY: demo test test-latest test-sanitize test-core test-clip bench lint install lock clean
 
 $(STAMP): $(BUILT)
 	$(call from_lock,$(VENV),$(LOCK))
@@ -60,6 +60,23 @@ test-latest:
 	.venv-latest/bin/python -m pip install -q --upgrade --upgrade-strategy eager -e ".[$(EXTRAS)]"
 	.venv-latest/bin/python -m pip list --format freeze | grep -i -E '^(rerun-sdk|ray|mujoco|numpy|torch)=='
 	.venv-latest/bin/python -m pytest -m "not clip"
+
+# The compiled kernels under AddressSanitizer and UndefinedBehaviorSanitizer: a copy of the
+# working tree in build/sanitize, its extension built with DORAEMON_SANITIZE=1 (setup.py: every
+# UB check aborts), then the kernel tests (each run compiled and numpy) and the fuzz tests,
+# with the sanitizer runtimes preloaded into the venv's Python (not built with them). Leak
+# checks are off: CPython's own allocations at exit are not ours.
+SANITIZE_TESTS := tests/test_proposer_kernels.py tests/test_fast_kernels.py tests/test_fixedmath.py \
+	tests/test_writer_fast_paths.py tests/test_agent_exact.py tests/test_fuzz_logs.py \
+	$(wildcard tests/test_fuzz_ros2.py)
+test-sanitize: $(STAMP)
+	rm -rf build/sanitize && mkdir -p build/sanitize
+	git ls-files -z --cached --others --exclude-standard | xargs -0 cp --parents -t build/sanitize
+	cd build/sanitize && DORAEMON_SANITIZE=1 ../../$(PY) setup.py -q build_ext --inplace
+	cd build/sanitize && LD_PRELOAD="$$(gcc -print-file-name=libasan.so) $$(gcc -print-file-name=libubsan.so)" \
+	  ASAN_OPTIONS=detect_leaks=0:abort_on_error=1:strict_string_checks=1 \
+	  UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 PYTHONPATH=$$PWD \
+	  ../../$(PY) -m pytest -p no:cacheprovider -q $(SANITIZE_TESTS)
 
 # Re-resolve every lock to the newest releases the ranges allow (uv, pinned here).
 UV_VERSION := 0.13.15
