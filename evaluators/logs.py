@@ -11,7 +11,7 @@ import functools
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -22,6 +22,9 @@ from doraemon_replay.log.records import EpisodeRecord
 from doraemon_replay.quantize import mm_to_depth
 from doraemon_replay.thread_limits import one_blas_thread
 from evaluators.measures import DEFAULT_MEASURES, EvalStep, Measure, evaluate_episode
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 
 def _lazy(fn: Any) -> Any:
@@ -217,3 +220,24 @@ def _keys() -> tuple[str, ...]:
     from doraemon_replay.config import all_keys
 
     return tuple(all_keys())
+
+
+def fill_setting_columns(rows: pd.DataFrame, paths: list[str]) -> pd.DataFrame:
+    """A config key one log overrides is a column of every row: the other logs get their own
+    value of it (their preset's), so ``--by KEY`` groups them all. ``rows[i]`` is
+    ``paths[i]``'s row (``doraemon eval`` and :func:`doraemon_replay.api.evaluate`)."""
+    from doraemon_replay.config import all_keys, get_value
+
+    keys = [c for c in rows.columns if "." in c and c in set(all_keys(Config()))]
+    missing = [k for k in keys if rows[k].isna().any()]
+    if not missing:
+        return rows
+    for i, path in enumerate(paths):
+        if not rows.loc[i, missing].isna().any():
+            continue
+        with EpisodeLog(path) as log:
+            cfg = log.config
+        for k in missing:
+            if rows.at[i, k] is None or rows.at[i, k] != rows.at[i, k]:
+                rows.at[i, k] = get_value(cfg, k)
+    return rows

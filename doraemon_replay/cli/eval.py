@@ -105,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
     from doraemon_replay.cli.replay import reads_first
     from doraemon_replay.config import Config
     from doraemon_replay.executor import each
+    from evaluators.logs import fill_setting_columns
     from evaluators.table import differences, format_summary, summarise
 
     for target, flag in ((args.out, "--out"), (args.csv, "--csv"), (args.subgoals, "--subgoals")):
@@ -134,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"none of the {len(jobs)} logs could be read"
                          + (f"; {bad[0]['error']}" if len(bad) == 1 else ""))
     rows = pd.DataFrame([d["row"] for d in good])
-    rows = _fill_setting_columns(rows, [d["path"] for d in good])
+    rows = fill_setting_columns(rows, [d["path"] for d in good])
     if args.json:
         records = [{k: _clean(v) for k, v in r.items()} for r in rows.to_dict(orient="records")]
         print(json.dumps(records, indent=1, default=str))
@@ -210,27 +211,6 @@ def _subgoal_summary(paths: list[str], out: str, say: Any) -> None:
     say("per subgoal index:")
     say(by_subgoal_index(table).to_string(**fmt))
     say(f"wrote the subgoal table ({len(table)} rows) to {out}")
-
-
-def _fill_setting_columns(rows: Any, paths: list[str]) -> Any:
-    """A config key one log overrides is a column of every row: the other logs get their own
-    value of it (their preset's), so ``--by KEY`` groups them all."""
-    from doraemon_replay.config import Config, all_keys, get_value
-    from doraemon_replay.log.reader import EpisodeLog
-
-    keys = [c for c in rows.columns if "." in c and c in set(all_keys(Config()))]
-    missing = [k for k in keys if rows[k].isna().any()]
-    if not missing:
-        return rows
-    for i, path in enumerate(paths):
-        if not rows.loc[i, missing].isna().any():
-            continue
-        with EpisodeLog(path) as log:
-            cfg = log.config
-        for k in missing:
-            if rows.at[i, k] is None or rows.at[i, k] != rows.at[i, k]:
-                rows.at[i, k] = get_value(cfg, k)
-    return rows
 
 
 def _sweep_summary(path: str, say: Any) -> None:

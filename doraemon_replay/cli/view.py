@@ -77,12 +77,11 @@ def run(args: argparse.Namespace) -> int:
     marks: dict[str, dict[int, str]] = {}
     whatif = {}
     if args.replay:
-        from doraemon_replay.replay.strict import replay_log
+        from doraemon_replay.replay.strict import divergence_marks, replay_log
 
         for p in logs:
             report = replay_log(p, keep_going=True)
-            marks[str(p)] = {s["step"]: "diverged: " + s["divergence"]["field"]
-                             for s in report.per_step if not s["ok"]}
+            marks[str(p)] = divergence_marks(report)
             print(f"{p.name}: " + ("all steps match" if report.ok else
                                    f"{len(marks[str(p)])} divergent steps, first "
                                    f"{report.first.describe().splitlines()[0]}"))

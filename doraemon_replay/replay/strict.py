@@ -76,6 +76,12 @@ class ReplayReport:
                 "steps_detail": self.per_step}
 
 
+def divergence_marks(report: ReplayReport) -> dict[int, str]:
+    """The divergent steps of a ``keep_going`` report, as the viewer marks them."""
+    return {s["step"]: "diverged: " + s["divergence"]["field"] for s in report.per_step
+            if not s["ok"]}
+
+
 def _vlm_detail(misses: list[dict[str, Any]]) -> str:
     if not misses:
         return ""

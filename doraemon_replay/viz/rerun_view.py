@@ -97,8 +97,11 @@ def _is_goat(path: Path) -> bool:
 def build(logs: Sequence[Path], *, save: Path | None, spawn: bool,
           marks: dict[str, dict[int, str]] | None = None,
           whatif: dict[str, list[dict[str, Any]]] | None = None,
-          compare: bool = False) -> list[Path]:
-    """One recording per log (or one side-by-side recording with ``compare``)."""
+          compare: bool = False, notebook: bool = False,
+          size: tuple[int | None, int | None] = (None, None)) -> list[Path]:
+    """One recording per log (or one side-by-side recording with ``compare``): saved to
+    ``save``, sent to a spawned viewer, or with ``notebook`` shown in the notebook's output
+    (Rerun's notebook widget, ``size`` its width and height in pixels)."""
     rr = rerun()
     written = []
     groups = [list(logs)] if compare else [[p] for p in logs]
@@ -116,11 +119,14 @@ def build(logs: Sequence[Path], *, save: Path | None, spawn: bool,
             rec.save(str(target), default_blueprint=bp)
         elif spawn:
             rec.spawn(default_blueprint=bp)
+        elif notebook:
+            rec.notebook_show(width=size[0], height=size[1], blueprint=bp)
         for path, prefix in zip(group, prefixes, strict=True):
             log_episode(rec, path, prefix=prefix, marks=(marks or {}).get(str(path)),
                         whatif=(whatif or {}).get(str(path)))
         rec.flush()
-        rec.disconnect()
+        if not notebook:  # the notebook widget keeps reading from the recording
+            rec.disconnect()
         if target is not None:
             written.append(target)
     return written
