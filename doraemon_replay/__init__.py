@@ -1,7 +1,7 @@
 """doraemon-replay: record, replay, evaluate and view the DORAEMON navigation agent.
 
 ``import doraemon_replay as dr`` gives the Python API of :mod:`doraemon_replay.api`
-(``dr.open_log``, ``dr.evaluate``, ``dr.summarise``, ``dr.replay``, ``dr.view``, ...),
+(``dr.open_log``, ``dr.evaluate``, ``dr.summarise``, ``dr.replay_log``, ``dr.view``, ...),
 the same calls the CLI verbs make. They are loaded on first use, so importing the
 package stays cheap and needs neither torch nor MuJoCo.
 
@@ -26,7 +26,7 @@ _API = "doraemon_replay.api"
 _LAZY: dict[str, str] = {
     **{name: _API for name in (
         "open_log", "open_logs", "log_paths", "evaluate", "summarise", "differences",
-        "subgoals", "replay", "whatif", "view", "notebook_viewer_available")},
+        "subgoals", "replay_log", "whatif", "view", "notebook_viewer_available")},
     "EpisodeLog": "doraemon_replay.log.reader",
     "ReplayReport": "doraemon_replay.replay.strict",
     "Divergence": "doraemon_replay.replay.strict",

@@ -5,7 +5,7 @@ from doraemon_replay.api import log_paths as log_paths
 from doraemon_replay.api import notebook_viewer_available as notebook_viewer_available
 from doraemon_replay.api import open_log as open_log
 from doraemon_replay.api import open_logs as open_logs
-from doraemon_replay.api import replay as replay
+from doraemon_replay.api import replay_log as replay_log
 from doraemon_replay.api import subgoals as subgoals
 from doraemon_replay.api import summarise as summarise
 from doraemon_replay.api import view as view

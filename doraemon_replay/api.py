@@ -10,7 +10,7 @@ notebook and the command line give the same tables and reports:
   DataFrame, same columns; :func:`summarise` and :func:`differences` its
   grouped summary with bootstrap intervals (``--by``); :func:`subgoals`
   ``--subgoals``'s per-subgoal table;
-- :func:`replay`: ``doraemon replay``'s strict replay of one log, its report
+- :func:`replay_log`: ``doraemon replay``'s strict replay of one log, its report
   as an object; :func:`whatif`: ``doraemon whatif``;
 - :func:`view`: ``doraemon view``'s recording, inline in a notebook through
   Rerun's notebook widget when ``rerun-notebook`` is installed, else written
@@ -22,7 +22,7 @@ Example:
 
     rows = dr.evaluate("fixtures/golden/*.mcap")
     dr.summarise(rows, by=["vlm_backend"])
-    report = dr.replay("fixtures/golden/house3_ep001_seed5127529666979967580_cfg05f50d82.mcap")
+    report = dr.replay_log("fixtures/golden/house3_ep001_seed5127529666979967580_cfg05f50d82.mcap")
     assert report.ok, report.first.describe()
 
 Nothing here is imported by ``import doraemon_replay``: the package loads this
@@ -161,18 +161,19 @@ def subgoals(paths: PathsLike) -> pd.DataFrame:
     return subgoal_table([str(p) for p in log_paths(paths)])
 
 
-def replay(path: str | Path, *, tolerance: float = 0.0, keep_going: bool = False) -> ReplayReport:
+def replay_log(path: str | Path, *, tolerance: float = 0.0, keep_going: bool = False
+               ) -> ReplayReport:
     """``doraemon replay`` of one log: today's agent against every logged decision.
 
     The report's ``ok`` says whether every step matched; ``first`` is the first
     :class:`~doraemon_replay.replay.strict.Divergence` (``first.describe()`` is the CLI's
     text), ``to_dict()`` the ``--report`` JSON. ``keep_going`` compares every step.
     """
-    from doraemon_replay.replay.strict import replay_log
+    from doraemon_replay.replay import strict
 
     if tolerance < 0:
         raise UsageError("tolerance must be >= 0")
-    return replay_log(path, tolerance=tolerance, keep_going=keep_going)
+    return strict.replay_log(path, tolerance=tolerance, keep_going=keep_going)
 
 
 def whatif(path: str | Path, overrides: Sequence[str], *, vlm: str | None = None) -> WhatIfReport:
@@ -223,5 +224,5 @@ def view(paths: PathsLike, *, save: str | Path | None = None, replay: bool = Fal
 
 __all__ = [
     "DEFAULT_BY", "PathsLike", "differences", "evaluate", "log_paths", "notebook_viewer_available",
-    "open_log", "open_logs", "replay", "subgoals", "summarise", "view", "whatif",
+    "open_log", "open_logs", "replay_log", "subgoals", "summarise", "view", "whatif",
 ]
