@@ -27,7 +27,7 @@ define from_lock
 	$(1)/bin/python -m pip check
 endef
 
-.PHONY: demo test test-latest test-core test-clip bench lint install lock clean
+.PHONY: demo test test-latest test-core test-clip bench lint docs install lock clean
 
 $(STAMP): $(BUILT)
 	$(call from_lock,$(VENV),$(LOCK))
@@ -49,6 +49,11 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) bench/run.py
+
+# The documentation site, into site/; its reference pages are generated from the code by the
+# hook docs/hooks/reference.py at every build, and --strict fails on any broken link.
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet
 
 # The newest releases that pyproject.toml's ranges allow, in a venv of their own, under the same
 # tests: an upstream release that breaks us shows here first. Not part of .ci/run.
@@ -86,4 +91,4 @@ test-clip:
 	.venv-clip/bin/python -m pytest -m clip tests/test_embedders.py
 
 clean:
-	rm -rf $(VENV) .venv-core .venv-clip .venv-latest .venv-lock demo-output build doraemon_replay/_kernels.*.so
+	rm -rf $(VENV) .venv-core .venv-clip .venv-latest .venv-lock demo-output build site doraemon_replay/_kernels.*.so
