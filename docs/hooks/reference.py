@@ -23,6 +23,7 @@ import contextlib
 import importlib
 import json
 import os
+import re
 import sys
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -209,6 +210,22 @@ def on_files(files: Any, config: Any) -> Any:
     for uri, page in PAGES.items():
         files.append(File.generated(config, uri, content=page()))
     return files
+
+
+# The code's docstrings cite with Sphinx roles (":class:`~doraemon_replay.log.reader.EpisodeLog`"),
+# which Markdown renders as the role's name before a code span: the span alone is kept, and
+# a leading "~" shortens the name to its last part, as Sphinx does.
+_ROLE = re.compile(r":(?:func|class|mod|meth|data|attr|exc|obj):<code>(~?)([\w.]+)</code>")
+
+
+def _code_span(m: re.Match[str]) -> str:
+    name = m.group(2).rsplit(".", 1)[-1] if m.group(1) else m.group(2)
+    return f"<code>{name}</code>"
+
+
+def on_page_content(html: str, **_: Any) -> str:
+    """MkDocs hook: the API pages' Sphinx roles as plain code spans."""
+    return _ROLE.sub(_code_span, html)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""The README's view figure, taken from Rerun's real web viewer in headless Chromium.
+"""The view figure of the README and the viewing guide, from Rerun's real web viewer in headless
+Chromium.
 
 Example (from the repository root; needs chromium and `npm ci` in docs/screenshots):
 
@@ -35,6 +36,8 @@ sys.path.insert(0, str(ROOT))
 from doraemon_replay.viz.web import serving, viewer_url  # noqa: E402
 
 GOLDEN = sorted((ROOT / "fixtures" / "golden").glob("*.mcap"))
+# The log docs/view_web.png shows: the longest golden that succeeds (32 steps, noisy stand-in).
+FIGURE_LOG = ROOT / "fixtures" / "golden" / "house5_ep002_seed4798071711077901425_cfgfad94903.mcap"
 
 
 def chromium() -> str | None:
@@ -142,11 +145,13 @@ def shoot(rrd: Path, out: Path, *, settle_ms: int = 15000, click_time: float | N
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--log", type=Path, default=GOLDEN[0] if GOLDEN else None)
+    ap.add_argument("--log", type=Path, default=FIGURE_LOG if FIGURE_LOG.exists() else GOLDEN[0])
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "view_web.png")
     ap.add_argument("--click-time", type=float, default=0.75,
                     help="show the step at this fraction of the episode (default 0.75)")
     ap.add_argument("--settle-ms", type=int, default=15000)
+    ap.add_argument("--timeout", type=float, default=300.0,
+                    help="seconds the browser may take (a long log on a busy machine needs more)")
     args = ap.parse_args(argv)
     why = missing()
     if why:
@@ -160,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         # shoot.mjs runs in this folder: a relative --out is the caller's
         report = shoot(rrd, args.out.resolve(), settle_ms=args.settle_ms,
-                       click_time=args.click_time)
+                       click_time=args.click_time, timeout=args.timeout)
     print(json.dumps(report, indent=2))
     ok = report["canvas"] and report["overlay"] is None and report.get("ready", True)
     print(f"wrote {args.out}" if ok else "the viewer did not render; see the report above")
