@@ -59,7 +59,7 @@ def commands(body: str) -> list[list[str]]:
 
 
 def documents() -> list[Path]:
-    return [README, *sorted((ROOT / "docs").rglob("*.md"))]
+    return [README, *sorted(p for p in (ROOT / "docs").rglob("*.md") if "node_modules" not in p.parts)]
 
 
 def test_readme_is_a_front_door() -> None:

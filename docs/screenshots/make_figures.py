@@ -86,11 +86,13 @@ def panel(img: Any, region: tuple[float, float, float, float] = CAMERA_PANEL) ->
 
 
 def drawn(part: Any) -> bool:
-    """A panel shows a picture: varied, and not mostly its background colour."""
+    """A panel shows a picture: varied, and not mostly its background colour. A flat-shaded
+    160x90 MuJoCo frame scaled up to the panel has fewer than 20 distinct colours (a blank
+    panel with its caption fails the other two tests)."""
     import numpy as np
 
     _, counts = np.unique(part.reshape(-1, 3), axis=0, return_counts=True)
-    return bool(part.std() > 15 and counts.max() < 0.6 * counts.sum() and len(counts) > 40)
+    return bool(part.std() > 15 and counts.max() < 0.6 * counts.sum() and len(counts) > 12)
 
 
 def camera_drawn(path: Path) -> bool:
