@@ -128,6 +128,7 @@ def log_format_page() -> str:
         lines.append(f"| `{topic}` | `{kind.TITLE}` ([{kind.__name__}](#{kind.__name__.lower()})) "
                      "| JSON |")
     lines.append("")
+    lines += _metadata_section(schema.METADATA_NAME)
     for topic, kind in RECORD_TYPES.items():
         js = kind.json_schema()
         required = set(js.get("required", []))
@@ -142,6 +143,24 @@ def log_format_page() -> str:
         lines += ["    " + line for line in json.dumps(js, indent=2, sort_keys=True).splitlines()]
         lines += ["    ```", ""]
     return "\n".join(lines)
+
+
+def _metadata_section(name: str) -> list[str]:
+    import dataclasses
+
+    from doraemon_replay.log.records import Metadata
+
+    lines = [f"## Metadata `{name}`", "", " ".join((Metadata.__doc__ or "").split()) + " Its keys:", "",
+             "| key | type | required | encoding | description |", "|---|---|---|---|---|"]
+    for f in dataclasses.fields(Metadata):
+        if "rule" not in f.metadata:
+            continue
+        required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+        typ = _type_of(f.metadata["rule"].schema()).replace("|", "\\|")
+        encoding = "JSON text" if f.name in Metadata.JSON_FIELDS else "string"
+        lines.append(f"| `{f.name}` | {typ} | {'yes' if required else ''} | {encoding} | "
+                     f"{f.metadata.get('doc') or ''} |")
+    return [*lines, ""]
 
 
 def _error_classes() -> list[type]:
