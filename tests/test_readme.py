@@ -4,7 +4,7 @@ The fenced blocks marked ``<!-- runnable -->`` run, in order, in a fresh folder 
 golden logs (``fixtures/``), with ``doraemon`` on PATH; the ``text`` block after one holds
 lines its output must contain (``...`` stands for anything). Every other ``doraemon`` line in
 a ``bash`` block of README.md or docs/ is parsed by the CLI's own parser (verbs, flags and
-their values), and every ``make`` target it names exists.
+their values), and every ``make`` target it names exists; so is every command written inline in their prose.
 """
 
 from __future__ import annotations
@@ -103,6 +103,17 @@ def test_the_parser_check_catches_a_wrong_flag() -> None:
         _parse(cmd, "README.md")
     assert commands("GEMINI_API_KEY=... doraemon record --out a/ \\\n  --vlm gemini\n") == [
         ["doraemon", "record", "--out", "a/", "--vlm", "gemini"]]
+
+
+@pytest.mark.parametrize("doc", documents(), ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_inline_doraemon_command_parses(doc: Path) -> None:
+    """A command written inline (`doraemon view LOG --save ep.rrd`), not a bare verb's name
+    (`doraemon eval`) or an elided one (`doraemon ... --ray-address`)."""
+    prose = FENCE.sub("", doc.read_text()).replace("\n", " ")
+    for m in re.finditer(r"`(doraemon [^`]+)`", prose):
+        words = shlex.split(m.group(1))
+        if len(words) > 2 and "..." not in words:
+            _parse(words, f"{doc.relative_to(ROOT)} (inline)")
 
 
 def _matches(want: str, lines: list[str]) -> bool:
