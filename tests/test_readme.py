@@ -1,7 +1,8 @@
 """Every command in the README and the docs runs as written.
 
 The fenced blocks marked ``<!-- runnable -->`` run, in order, in a fresh folder beside the
-golden logs (``fixtures/``), with ``doraemon`` on PATH; the ``text`` block after one holds
+golden logs (``fixtures/``), with ``doraemon`` on PATH (``<!-- runnable: NAME -->``: with the
+sample bag NAME too, where it is there); the ``text`` block after one holds
 lines its output must contain (``...`` stands for anything). Every other ``doraemon`` line in
 a ``bash`` block of README.md or docs/ is parsed by the CLI's own parser (verbs, flags and
 their values), and every ``make`` target it names exists; so is every command written inline in their prose.
@@ -19,15 +20,24 @@ from pathlib import Path
 import pytest
 
 from doraemon_replay.cli.main import build_parser
+from tests.conftest import SHARED
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
-FENCE = re.compile(r"^(<!-- runnable -->\n)?```(\w+)\n(.*?)^```\n", re.M | re.S)
+FENCE = re.compile(r"^(<!-- runnable(?:: ([\w.-]+))? -->\n)?```(\w+)\n(.*?)^```\n", re.M | re.S)
+# The sample bags beside the checkout (tests/test_ros2.py reads them too): a block marked
+# `<!-- runnable: NAME -->` runs with NAME from there, and is passed over where it is absent.
+SAMPLES = SHARED / "data" / "ros2"
 
 
 def blocks(text: str) -> list[tuple[bool, str, str, int]]:
     """(runnable, language, body, end offset) of each fenced block."""
-    return [(bool(m.group(1)), m.group(2), m.group(3), m.end()) for m in FENCE.finditer(text)]
+    return [(bool(m.group(1)), m.group(3), m.group(4), m.end()) for m in FENCE.finditer(text)]
+
+
+def needs(text: str) -> dict[int, str]:
+    """The sample file each runnable block needs, by the block's end offset."""
+    return {m.end(): m.group(2) for m in FENCE.finditer(text) if m.group(2)}
 
 
 def shown_output(text: str, end: int) -> list[str]:
@@ -132,9 +142,16 @@ def test_the_runnable_blocks_run_and_print_what_the_readme_shows(tmp_path: Path)
     env = {**os.environ, "PATH": f"{bindir}{os.pathsep}{os.environ['PATH']}",
            "PYTHONPATH": str(ROOT), "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
            "HF_HUB_OFFLINE": "1", "TRANSFORMERS_OFFLINE": "1", "RERUN_TELEMETRY_ENABLED": "false"}
+    ran = 0
     for runnable, lang, body, end in blocks(text):
         if not runnable:
             continue
+        sample = needs(text).get(end)
+        if sample:
+            if not (SAMPLES / sample).is_file():
+                continue  # the sample bag is not beside this checkout
+            (tmp_path / sample).symlink_to(SAMPLES / sample)
+        ran += 1
         argv = ["bash", "-euo", "pipefail", "-c", body] if lang == "bash" else [sys.executable, "-c", body]
         res = subprocess.run(argv, cwd=tmp_path, env=env, capture_output=True, text=True,
                              timeout=300)
@@ -144,3 +161,4 @@ def test_the_runnable_blocks_run_and_print_what_the_readme_shows(tmp_path: Path)
         for want in shown_output(text, end):
             if want.strip() != "...":
                 assert _matches(want, lines), f"README shows {want!r}, the block printed:\n{printed}"
+    assert ran >= 5
