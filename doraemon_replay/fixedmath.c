@@ -58,8 +58,27 @@ done:
     return result;
 }
 
+#define LANES 8 /* pairs summed side by side: each lane is one pair's own tree, as scalar */
+
+/* The halving tree of LANES pairs at once: t holds w (a power of two) terms of each pair,
+ * term x of lane l at t[x * LANES + l]. Every lane gets exactly tree_sum's operations (the
+ * lanes never meet), so the SIMD width that runs the inner loop changes no value. */
+static void tree_sum_lanes(double *t, Py_ssize_t w) {
+    while (w > 1) {
+        w >>= 1;
+        for (Py_ssize_t x = 0; x < w; x++) {
+            double *lo = t + x * LANES;
+            const double *hi = t + (x + w) * LANES;
+            for (int l = 0; l < LANES; l++) lo[l] = lo[l] + hi[l];
+        }
+    }
+}
+
 /* m @ m.T of n float64 rows of k into out (n * n float64), each entry a tree_dot of two rows
- * (so exactly symmetric). */
+ * (so exactly symmetric): for each row i, the rows j >= i in groups of LANES, summed side by
+ * side from a transposed copy of m (so a group's terms are contiguous), the tree's first
+ * level done as the products are made (p[x] + p[x + w/2], a padding term being +0.0, as
+ * tree_sum adds it). A group past the last row repeats row i; those lanes are dropped. */
 PyObject *tree_gram(PyObject *self, PyObject *args) {
     Py_buffer m_b, out_b;
     Py_ssize_t n, k;
@@ -73,21 +92,50 @@ PyObject *tree_gram(PyObject *self, PyObject *args) {
         PyErr_SetString(PyExc_ValueError, "tree_gram: bad row or output buffers");
         goto done;
     }
-    t = PyMem_Malloc((size_t)pow2_at_least(k > 0 ? k : 1) * sizeof(double));
-    if (t == NULL) {
+    Py_ssize_t w = pow2_at_least(k > 0 ? k : 1), half = w / 2;
+    double *mt = NULL;
+    t = PyMem_Malloc((size_t)(half > 0 ? half : 1) * LANES * sizeof(double));
+    mt = PyMem_Malloc((size_t)(n * k + LANES * k + 1) * sizeof(double));
+    if (t == NULL || mt == NULL) {
+        PyMem_Free(mt);
         PyErr_NoMemory();
         goto done;
     }
     const double *m = m_b.buf;
     double *out = out_b.buf;
     Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t i = 0; i < n; i++) {
-        for (Py_ssize_t j = i; j < n; j++) {
-            const double *a = m + i * k, *b = m + j * k;
-            for (Py_ssize_t x = 0; x < k; x++) t[x] = a[x] * b[x];
-            out[i * n + j] = out[j * n + i] = tree_sum(t, k);
+    /* mt[x * (n + LANES) + j]: column x of row j; LANES spare columns (zeros) after row n-1 */
+    Py_ssize_t ld = n + LANES;
+    for (Py_ssize_t x = 0; x < k; x++) {
+        for (Py_ssize_t j = 0; j < n; j++) mt[x * ld + j] = m[j * k + x];
+        for (Py_ssize_t j = n; j < ld; j++) mt[x * ld + j] = 0.0;
+    }
+    for (Py_ssize_t i = 0; i < n && k > 1; i++) {
+        const double *a = m + i * k;
+        for (Py_ssize_t j0 = i; j0 < n; j0 += LANES) {
+            for (Py_ssize_t x = 0; x < half; x++) {
+                double *row = t + x * LANES;
+                const double *lo = mt + x * ld + j0;
+                double ax = a[x];
+                if (x + half < k) {
+                    const double *hi = mt + (x + half) * ld + j0;
+                    double ah = a[x + half];
+                    for (int l = 0; l < LANES; l++) row[l] = ax * lo[l] + ah * hi[l];
+                } else {
+                    for (int l = 0; l < LANES; l++) row[l] = ax * lo[l] + 0.0;
+                }
+            }
+            tree_sum_lanes(t, half);
+            for (int l = 0; l < LANES && j0 + l < n; l++)
+                out[i * n + j0 + l] = out[(j0 + l) * n + i] = t[l];
         }
     }
+    if (k == 1)
+        for (Py_ssize_t i = 0; i < n; i++)
+            for (Py_ssize_t j = 0; j < n; j++) out[i * n + j] = m[i] * m[j];
+    PyMem_Free(mt);
+    if (k == 0)
+        for (Py_ssize_t x = 0; x < n * n; x++) out[x] = 0.0;
     Py_END_ALLOW_THREADS
     result = Py_None;
     Py_INCREF(result);

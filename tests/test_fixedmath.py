@@ -86,7 +86,9 @@ def test_the_compiled_dot_and_gram_are_the_numpy_ones_bit_for_bit(kernels: str) 
         a64, b = rng.normal(size=k), rng.normal(size=k)
         assert fixedmath.dot(a32, b) == float(fixedmath.tree_sum(a32.astype(np.float64) * b))
         assert fixedmath.dot(a64, b) == float(fixedmath.tree_sum(a64 * b))
-    m = rng.normal(size=(17, 384))
-    want = np.array([[float(fixedmath.tree_sum(m[i] * m[j])) for j in range(17)]
-                     for i in range(17)])
-    assert fixedmath.gram(m).tobytes() == want.tobytes()
+    for n, k in ((17, 384), (9, 1), (9, 2), (3, 5), (20, 3), (1, 7), (0, 4), (4, 0)):
+        m = rng.normal(size=(n, k))
+        m[:1, :1] = -0.0  # a signed zero takes the same additions on both paths
+        want = np.array([[float(fixedmath.tree_sum(m[i] * m[j])) for j in range(n)]
+                         for i in range(n)]).reshape(n, n)
+        assert fixedmath.gram(m).tobytes() == want.tobytes(), (n, k)
