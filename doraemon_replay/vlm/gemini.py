@@ -12,7 +12,7 @@ import time
 from doraemon_replay.errors import ServiceError, UsageError
 from doraemon_replay.pacing import PACED
 from doraemon_replay.vlm.images import png_bytes
-from doraemon_replay.vlm.secrets import api_key, redact
+from doraemon_replay.vlm.secrets import api_key, environment_secrets, redact
 from doraemon_replay.vlm.types import Source, VlmRequest, VlmResponse
 
 DEFAULT_MODEL = "gemini-2.5-pro"
@@ -33,6 +33,8 @@ class GeminiBackend:
             raise UsageError("the Gemini backend needs google-genai: "
                              "pip install 'doraemon-replay[vlm]'") from None
         self._key = api_key("gemini")
+        # The key as sent and as set (a raw value may carry a newline the client never sends).
+        self._secrets = (self._key, *environment_secrets())
         if not self._key:
             raise UsageError("the Gemini backend needs GEMINI_API_KEY or GOOGLE_API_KEY in the "
                              "environment (keys are never taken from flags)")
@@ -66,10 +68,10 @@ class GeminiBackend:
         except errors.APIError as exc:
             raise ServiceError(redact(f"Gemini {model}: HTTP {exc.code} after "
                                       f"{self.max_retries + 1} attempts: {exc.message}",
-                                      self._key)) from None
+                                      *self._secrets)) from None
         except Exception as exc:  # transport errors, timeouts, unreadable bodies
             raise ServiceError(redact(f"Gemini {model}: {type(exc).__name__}: {exc} "
-                                      f"(after {self.max_retries + 1} attempts)", self._key)) from None
+                                      f"(after {self.max_retries + 1} attempts)", *self._secrets)) from None
         latency = (time.perf_counter() - start) * 1000.0
         usage = response.usage_metadata
         try:

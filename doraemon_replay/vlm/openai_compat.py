@@ -12,7 +12,7 @@ import time
 from doraemon_replay.errors import ServiceError, UsageError
 from doraemon_replay.pacing import PACED
 from doraemon_replay.vlm.images import data_url
-from doraemon_replay.vlm.secrets import api_key, redact
+from doraemon_replay.vlm.secrets import api_key, environment_secrets, redact
 from doraemon_replay.vlm.types import Source, VlmRequest, VlmResponse
 
 DEFAULT_MODEL = "gpt-4o"
@@ -30,6 +30,8 @@ class OpenAIBackend:
             raise UsageError("the OpenAI-compatible backend needs openai: "
                              "pip install 'doraemon-replay[vlm]'") from None
         self._key = api_key("openai")
+        # The key as sent and as set (a raw value may carry a newline the client never sends).
+        self._secrets = (self._key, *environment_secrets())
         if not self._key and base_url is None:
             raise UsageError("the OpenAI backend needs OPENAI_API_KEY in the environment, or "
                              "--vlm-base-url for a local endpoint that needs no key")
@@ -55,10 +57,10 @@ class OpenAIBackend:
         except self._openai.APIStatusError as exc:
             raise ServiceError(redact(f"OpenAI-compatible {model}: HTTP {exc.status_code} after "
                                       f"{self.max_retries + 1} attempts: {exc.message}",
-                                      self._key)) from None
+                                      *self._secrets)) from None
         except Exception as exc:  # timeouts, connection errors, unreadable bodies
             raise ServiceError(redact(f"OpenAI-compatible {model}: {type(exc).__name__}: {exc} "
-                                      f"(after {self.max_retries + 1} attempts)", self._key)) from None
+                                      f"(after {self.max_retries + 1} attempts)", *self._secrets)) from None
         latency = (time.perf_counter() - start) * 1000.0
         text = ""
         try:
