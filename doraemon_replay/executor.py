@@ -18,6 +18,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
+from doraemon_replay import interrupts
 from doraemon_replay.errors import DoraemonError
 
 T = TypeVar("T")
@@ -32,7 +33,7 @@ class SerialExecutor:
     """In this process, in order (``--workers 1``). SIGTERM stops it as Ctrl-C does."""
 
     def run(self, fn: Callable[[T], R], items: Sequence[T]) -> Iterator[tuple[int, R]]:
-        with _handling((signal.SIGTERM,), _raise_interrupt):
+        with _handling((signal.SIGTERM,), interrupts.raise_interrupt):
             for i, item in enumerate(items):
                 yield i, fn(item)
 
@@ -111,6 +112,10 @@ class _Task:
             return self.fn(item)
         except KeyboardInterrupt:
             return _Interrupted(started=True)
+        except Exception as exc:
+            if interrupts.is_interrupt(exc):  # the stop, wrapped by ctypes on its way up
+                return _Interrupted(started=True)
+            raise
         finally:
             _BUSY = False
 
@@ -128,12 +133,8 @@ def _worker_init() -> None:
 def _worker_stop(signum: int, frame: Any) -> None:
     global _STOPPING
     _STOPPING = True
-    if _BUSY:
+    if _BUSY and not interrupts.deferred(signum, frame):  # never inside a ctypes call
         raise KeyboardInterrupt
-
-
-def _raise_interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
 
 
 @contextlib.contextmanager

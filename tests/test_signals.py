@@ -79,3 +79,140 @@ def test_a_signal_stops_every_worker_and_finishes_their_logs(tmp_path, workers, 
             return
         time.sleep(0.2)
     pytest.fail("a worker outlived the recorder")
+
+
+GOLDEN = sorted((ROOT / "fixtures" / "golden").glob("*.mcap"))
+
+
+def _catches(pid: int, sig: int) -> bool:
+    """Whether process ``pid`` has a handler of its own for ``sig`` (Linux /proc)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("SigCgt:"):
+            return bool(int(line.split()[1], 16) >> (sig - 1) & 1)
+    return False
+
+
+def _verb(verb: str, tmp: Path) -> list[str]:
+    if verb == "record":
+        return ["record", "--house-seed", "3", "--episodes", "2", "--max-steps", "50",
+                "--out", str(tmp / "logs"), "--set", "sim.width=160", "--set", "sim.height=90"]
+    return [verb, *map(str, GOLDEN)]
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs Linux /proc")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["TERM", "INT"])
+@pytest.mark.parametrize("after", [0.0, 0.3], ids=["at-once", "0.3s"])
+@pytest.mark.parametrize("verb", ["record", "eval", "replay"])
+def test_a_signal_in_a_verbs_first_moments_is_interrupted(tmp_path, verb, after, sig):
+    """Finding 18 (issue 30): SIGTERM in the first half second exited 143 (the handler came
+    late, after the imports). Now the CLI's first act installs it: 130, one line, no
+    traceback, whenever the signal comes. ``at-once`` is the moment the handler is there
+    (or 0.5 s, should it never come)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    proc = subprocess.Popen([sys.executable, "-m", "doraemon_replay.cli.main",
+                             *_verb(verb, tmp_path)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
+    try:
+        deadline = time.monotonic() + 0.5
+        while not _catches(proc.pid, signal.SIGTERM) and time.monotonic() < deadline:
+            time.sleep(0.002)
+        time.sleep(after)
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(sig)
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, (proc.returncode, stderr)
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
+    assert "interrupted" in stderr
+    assert list(tmp_path.rglob("*.partial")) == []
+
+
+def _wrapped_interrupt() -> None:
+    """A KeyboardInterrupt raised in a ctypes argument converter, as PyOpenGL's EGL handles
+    convert in Python: ctypes turns it into ArgumentError("argument 1: KeyboardInterrupt")."""
+    import ctypes
+
+    class Converter:
+        @classmethod
+        def from_param(cls, value: object) -> object:
+            raise KeyboardInterrupt
+
+    fn = ctypes.CDLL(None).abs
+    fn.argtypes = [Converter]
+    fn(1)
+
+
+def test_a_keyboard_interrupt_wrapped_by_ctypes_is_interrupted(monkeypatch, capsys):
+    """Finding 21 (issue 30): a Ctrl-C during a ctypes call ended in 'internal error:
+    ArgumentError: argument 1: KeyboardInterrupt' (exit 70). It is 130, in the CLI and in a
+    worker's task."""
+    import ctypes
+
+    from doraemon_replay import executor, interrupts
+    from doraemon_replay.cli import main as cli
+
+    with pytest.raises(ctypes.ArgumentError) as exc:
+        _wrapped_interrupt()
+    assert interrupts.is_interrupt(exc.value)
+    assert not interrupts.is_interrupt(ValueError("argument 1: KeyboardInterrupt"))
+
+    def run(args: object) -> int:
+        _wrapped_interrupt()
+        return 0
+
+    monkeypatch.setattr(cli, "build_parser", lambda: _Parser(run))
+    assert cli.main(["record"]) == 130
+    err = capsys.readouterr().err
+    assert err.strip() == "doraemon record: interrupted", err
+    result = executor._Task(lambda item: _wrapped_interrupt())(0)
+    assert isinstance(result, executor._Interrupted) and result.started
+
+
+class _Parser:
+    """A stand-in parser whose one verb is ``run``."""
+
+    def __init__(self, run: object) -> None:
+        self.run = run
+
+    def parse_args(self, argv: list[str]) -> object:
+        import argparse
+
+        return argparse.Namespace(verb=argv[0], _run=self.run, debug=False)
+
+
+def test_a_stop_never_raises_inside_a_ctypes_call(monkeypatch):
+    """Finding 21, the cause: the stop's handler defers while ctypes or PyOpenGL code runs
+    (raising there is what ctypes wraps), and the signal comes again a moment later."""
+    import ctypes
+
+    from doraemon_replay import interrupts
+
+    caught: list[BaseException] = []
+    # A converter as PyOpenGL's EGL handles have (OpenGL._opaque), run as that package's
+    # code: the stop arrives while ctypes converts the argument.
+    space: dict[str, object] = {"__name__": "OpenGL._interrupt_test", "ctypes": ctypes,
+                                "os": os, "signal": signal}
+    exec(compile(
+        "class Converter:\n"
+        "    @classmethod\n"
+        "    def from_param(cls, value):\n"
+        "        os.kill(os.getpid(), signal.SIGTERM)\n"
+        "        return ctypes.c_long(value)\n", "<OpenGL._opaque-like>", "exec"), space)
+    Converter = space["Converter"]
+
+    fn = ctypes.CDLL(None).labs
+    fn.argtypes, fn.restype = [Converter], ctypes.c_long
+    previous = signal.signal(signal.SIGTERM, interrupts.raise_interrupt)
+    try:
+        try:
+            fn(5)
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline:  # the deferred delivery arrives here
+                time.sleep(0.001)
+        except BaseException as exc:  # what the handler raised, whatever it is
+            caught.append(exc)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert len(caught) == 1 and type(caught[0]) is KeyboardInterrupt, caught

@@ -14,11 +14,13 @@ import os
 import sys
 import traceback
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from doraemon_replay import __version__
-from doraemon_replay.cli.common import OneLineParser
+from doraemon_replay import __version__, interrupts
 from doraemon_replay.errors import EXIT_INTERRUPTED, DoraemonError
+
+if TYPE_CHECKING:
+    from doraemon_replay.cli.common import OneLineParser
 
 EXIT_INTERNAL = 70
 
@@ -42,6 +44,8 @@ VERBS: dict[str, str] = {
 
 
 def build_parser() -> OneLineParser:
+    from doraemon_replay.cli.common import OneLineParser
+
     parser = OneLineParser(prog="doraemon", description="Record, replay, evaluate and view "
                            "DORAEMON navigation episodes.")
     parser.add_argument("--version", action="version", version=f"doraemon-replay {__version__}")
@@ -57,6 +61,18 @@ def build_parser() -> OneLineParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    # Before the verbs' imports (the first second of a run): an early Ctrl-C or SIGTERM is 130.
+    previous = interrupts.install()
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # before the verb's own handler (or after it)
+        print("doraemon: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        interrupts.restore(previous)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "verb", None):
@@ -120,6 +136,9 @@ def _run(args: argparse.Namespace, debug: bool) -> int:
         print(f"doraemon {args.verb}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     except Exception as exc:  # a bug: one line, unless --debug
+        if interrupts.is_interrupt(exc):  # a Ctrl-C that a wrapper (ctypes) got hold of
+            print(f"doraemon {args.verb}: interrupted", file=sys.stderr)
+            return EXIT_INTERRUPTED
         if debug:
             traceback.print_exc()
         print(f"doraemon {args.verb}: internal error: {type(exc).__name__}: {exc} "
