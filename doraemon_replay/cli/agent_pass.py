@@ -29,6 +29,7 @@ from doraemon_replay.cli.common import (
     executor_from,
     vlm_name,
 )
+from doraemon_replay.cli.printable import shown
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -70,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     ex = executor_from(args, files=lambda j: _files(j, args.force), requests_per_minute=rpm)
     res = next(r for _, r in ex.run(agent_pass_job, [job]))
     if res["note"]:
-        print(f"note: {res['note']}")
+        print(shown(f"note: {res['note']}"))
     print(f"agent pass over {args.log}: {res['steps']} steps, {res['nodes']} memory nodes "
           f"(vlm {res['vlm']}) -> {res['out']}")
     return 0

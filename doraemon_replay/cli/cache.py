@@ -17,6 +17,7 @@ import argparse
 from pathlib import Path
 
 from doraemon_replay.cli.common import add_debug_flag
+from doraemon_replay.cli.printable import shown
 from doraemon_replay.outputs import atomic_output, check_output
 
 
@@ -53,10 +54,10 @@ def run(args: argparse.Namespace) -> int:
             _check_cache_file(Path(src))
             for record in ResponseCache.load(Path(src)).records():
                 cache.add(record)
-        print(f"{src}: {len(cache) - before} new answers")
+        print(shown(f"{src}: {len(cache) - before} new answers"))
     with atomic_output(out, force=args.force, inputs=sources) as part:
         cache.save(part)
-    print(f"wrote {len(cache)} answers to {out}")
+    print(shown(f"wrote {len(cache)} answers to {out}"))
     return 0
 
 

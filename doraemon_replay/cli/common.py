@@ -7,6 +7,7 @@ import sys
 from collections.abc import Callable
 from typing import Any, NoReturn
 
+from doraemon_replay.cli.printable import shown
 from doraemon_replay.config import Config, apply_overrides, preset
 from doraemon_replay.errors import EXIT_USAGE, UsageError
 
@@ -15,7 +16,7 @@ class OneLineParser(argparse.ArgumentParser):
     """argparse, but a usage error is one line on standard error and exit code 2."""
 
     def error(self, message: str) -> NoReturn:
-        sys.stderr.write(f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+        sys.stderr.write(shown(f"{self.prog}: error: {message} (see '{self.prog} --help')") + "\n")
         raise SystemExit(EXIT_USAGE)
 
 
@@ -121,7 +122,7 @@ def distinct_paths(paths: list[str]) -> list[str]:
         first.setdefault(key, p)
     for key, n in seen.items():
         if n > 1:
-            print(f"note: {first[key]} was given {n} times; it is one episode and counted once",
+            print(f"note: {shown(first[key])} was given {n} times; it is one episode and counted once",
                   file=sys.stderr)
     return list(first.values())
 def add_executor_flags(p: argparse.ArgumentParser) -> None:

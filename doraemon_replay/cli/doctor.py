@@ -17,6 +17,7 @@ import argparse
 import sys
 
 from doraemon_replay.cli.common import add_debug_flag
+from doraemon_replay.cli.printable import shown
 from doraemon_replay.errors import UsageError
 
 
@@ -35,16 +36,16 @@ def run(args: argparse.Namespace) -> int:
         if len(args.logs) != 1:
             raise UsageError("--recover takes exactly one LOG")
         steps, lacks = recover(args.logs[0], args.recover)
-        print(f"recovered {steps} steps from {args.logs[0]} into {args.recover}"
-              + (f" (lacks: {', '.join(lacks)})" if lacks else ""))
+        print(shown(f"recovered {steps} steps from {args.logs[0]} into {args.recover}"
+                    + (f" (lacks: {', '.join(lacks)})" if lacks else "")))
         verdict = check(args.recover)
-        print("\n".join(verdict.lines()))
+        print("\n".join(map(shown, verdict.lines())))
         return verdict.exit_code
     worst = 0
     for path in args.logs:
         verdict = check(path)
         # A file that is no log of ours is an input error: on standard error, as errors are.
         stream = sys.stderr if verdict.status == "foreign" and not args.json else sys.stdout
-        print(dumps(verdict) if args.json else "\n".join(verdict.lines()), file=stream)
+        print(dumps(verdict) if args.json else "\n".join(map(shown, verdict.lines())), file=stream)
         worst = max(worst, verdict.exit_code)
     return worst

@@ -47,6 +47,7 @@ from doraemon_replay.cli.common import (
     executor_from,
     positive_int,
 )
+from doraemon_replay.cli.printable import shown
 from doraemon_replay.errors import DoraemonError, InputError
 from doraemon_replay.outputs import (
     atomic_output,
@@ -129,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
     bad = [d for d in done if "error" in d]
     good = [d for d in done if "row" in d]
     for d in bad:
-        print(f"skipped {d['path']}: {d['error']}", file=sys.stderr)
+        print(shown(f"skipped {d['path']}: {d['error']}"), file=sys.stderr)
     if not good:
         raise InputError(f"none of the {len(jobs)} logs could be read"
                          + (f"; {bad[0]['error']}" if len(bad) == 1 else ""))
@@ -189,10 +190,10 @@ def run(args: argparse.Namespace) -> int:
             raise output_error(out, exc) from None
         finally:
             shutil.rmtree(staging, ignore_errors=True)
-        say(f"wrote {len(figures)} figures to {out}")
+        say(shown(f"wrote {len(figures)} figures to {out}"))
     for target, label in ((args.out, "table"), (args.csv, "CSV")):
         if target:
-            say(f"wrote the {label} ({len(rows)} rows) to {target}")
+            say(shown(f"wrote the {label} ({len(rows)} rows) to {target}"))
     if bad and args.strict:
         raise InputError(f"{len(bad)} of {len(jobs)} logs could not be read (--strict)")
     return 0

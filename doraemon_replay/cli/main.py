@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 from doraemon_replay import __version__, interrupts
+from doraemon_replay.cli.printable import EscapingStream, shown
 from doraemon_replay.errors import EXIT_INTERRUPTED, DoraemonError
 
 if TYPE_CHECKING:
@@ -79,14 +80,14 @@ def _main(argv: Sequence[str] | None) -> int:
         parser.print_help(sys.stderr)
         return 2
     debug = bool(getattr(args, "debug", False))
-    stdout = sys.stdout
-    safe = PipeSafe(stdout)
-    sys.stdout = safe  # type: ignore[assignment]
+    stdout, stderr = sys.stdout, sys.stderr
+    safe = PipeSafe(EscapingStream(stdout))
+    sys.stdout, sys.stderr = safe, EscapingStream(stderr)  # type: ignore[assignment]
     try:
         return _run(args, debug)
     finally:
         safe.flush()  # while a closed pipe is still caught here, not at interpreter exit
-        sys.stdout = stdout
+        sys.stdout, sys.stderr = stdout, stderr
 
 
 class PipeSafe:
@@ -130,7 +131,7 @@ def _run(args: argparse.Namespace, debug: bool) -> int:
     except DoraemonError as exc:
         if debug:
             traceback.print_exc()
-        print(f"doraemon {args.verb}: error: {exc}", file=sys.stderr)
+        _say(f"doraemon {args.verb}: error: {exc}")
         return exc.exit_code
     except KeyboardInterrupt:
         print(f"doraemon {args.verb}: interrupted", file=sys.stderr)
@@ -141,9 +142,18 @@ def _run(args: argparse.Namespace, debug: bool) -> int:
             return EXIT_INTERRUPTED
         if debug:
             traceback.print_exc()
-        print(f"doraemon {args.verb}: internal error: {type(exc).__name__}: {exc} "
-              "(rerun with --debug for the traceback)", file=sys.stderr)
+        _say(f"doraemon {args.verb}: internal error: {type(exc).__name__}: {exc} "
+             "(rerun with --debug for the traceback)")
         return EXIT_INTERNAL
+
+
+def _say(line: str) -> None:
+    """An error line as the README promises it: one line, whatever names or text a library
+    put in it (control characters escaped), and no API key (belt and braces: the clients
+    redact their own messages)."""
+    from doraemon_replay.vlm.secrets import environment_secrets, redact
+
+    print(shown(redact(line, *environment_secrets())), file=sys.stderr)
 
 
 if __name__ == "__main__":

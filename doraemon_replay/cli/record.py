@@ -44,6 +44,7 @@ from doraemon_replay.cli.common import (
     positive_int,
     seed_int,
 )
+from doraemon_replay.cli.printable import shown
 from doraemon_replay.errors import DoraemonError, InputError
 from doraemon_replay.executor import each
 from doraemon_replay.outputs import make_folder
@@ -128,10 +129,10 @@ def run(args: argparse.Namespace) -> int:
 
     def say(res: dict[str, Any]) -> None:
         spl = "-" if res["spl"] is None else f"{res['spl']:.2f}"
-        tqdm.write(f"house {res['house_seed']} episode {res['index']:>3} {res['target']:<11} "
-                   f"success={res['success']!s:<5}"
-                   f" spl={spl} steps={res['steps']:>2} {res['stop_reason']:<10}"
-                   f" -> {res['path']}{note}")
+        tqdm.write(shown(f"house {res['house_seed']} episode {res['index']:>3} "
+                         f"{res['target']:<11} success={res['success']!s:<5}"
+                         f" spl={spl} steps={res['steps']:>2} {res['stop_reason']:<10}"
+                         f" -> {res['path']}{note}"))
 
     run_jobs(args, configs, record_episode, jobs, say, what="episodes")
     return 0
@@ -149,9 +150,9 @@ def run_jobs(args: argparse.Namespace, configs: list[Config],
             bar.update(1)
             if isinstance(res, DoraemonError):
                 failures.append(res)
-                tqdm.write(f"episode {getattr(jobs[i], 'index', i)}: error: {res}")
+                tqdm.write(shown(f"episode {getattr(jobs[i], 'index', i)}: error: {res}"))
             elif "skipped" in res:
-                tqdm.write(f"skip {res['skipped']}")
+                tqdm.write(shown(f"skip {res['skipped']}"))
             else:
                 say(res)
     if failures:
@@ -177,7 +178,7 @@ def planned_jobs(args: argparse.Namespace, configs: list[Config], seeds: list[in
                 job = make_job(config, seed, index)
                 path = planned(job)
                 if path.exists() and not args.force:
-                    print(f"skip {path}: it exists (pass --force to overwrite it)")
+                    print(shown(f"skip {path}: it exists (pass --force to overwrite it)"))
                     continue
                 jobs.append(job)
     return jobs

@@ -40,6 +40,7 @@ from doraemon_replay.cli.common import (
     executor_from,
     positive_int,
 )
+from doraemon_replay.cli.printable import shown
 from doraemon_replay.errors import EXIT_CHECK_FAILED, EXIT_INPUT, DoraemonError, UsageError
 from doraemon_replay.outputs import check_output, write_bytes
 
@@ -121,18 +122,18 @@ def run(args: argparse.Namespace) -> int:
     done = [r for r in results if r is not None]
     unreadable = [r for r in done if "unreadable" in r]
     for r in unreadable:
-        tqdm.write(f"{r['log']}: unreadable: {r['unreadable']}", file=sys.stderr)
+        tqdm.write(shown(f"{r['log']}: unreadable: {r['unreadable']}"), file=sys.stderr)
         if args.output_format == "github":
             print(github_annotation(r))
     for r in done:
         if "unreadable" in r:
             continue
         if r["ok"]:
-            print(f"{r['log']}: all {r['steps']} steps match")
+            print(shown(f"{r['log']}: all {r['steps']} steps match"))
         elif args.output_format == "github":
             print(github_annotation(r))
         else:
-            print(f"{r['log']}: DIVERGED at {r['text']}")
+            print(f"{shown(r['log'])}: DIVERGED at " + "\n".join(map(shown, r["text"].splitlines())))
     if args.tolerance:
         print(f"(floats compared within {args.tolerance} absolute; prompts and keys exactly)")
     if args.report:

@@ -28,6 +28,7 @@ from doraemon_replay.cli.common import (
     executor_from,
     positive_int,
 )
+from doraemon_replay.cli.printable import shown
 from doraemon_replay.errors import DoraemonError, InputError
 
 
@@ -76,11 +77,11 @@ def run(args: argparse.Namespace) -> int:
     for (log, _, _), r in zip(jobs, results, strict=True):
         if isinstance(r, DoraemonError):
             if len(jobs) > 1:
-                print(f"{log}: error: {r}")
+                print(shown(f"{log}: error: {r}"))
             continue
         spl = "-" if r["spl"] is None else f"{r['spl']:.2f}"
-        print(f"resimulated {r['log']}: success={r['success']} spl={spl} steps={r['steps']} "
-              f"{r['stop_reason']} -> {r['path']}")
+        print(shown(f"resimulated {r['log']}: success={r['success']} spl={spl} "
+                    f"steps={r['steps']} {r['stop_reason']} -> {r['path']}"))
     if len(failures) == 1 and len(jobs) == 1:
         raise failures[0]  # the worker's own error, exit code and all
     if failures:

@@ -20,6 +20,7 @@ from typing import Any
 from tqdm import tqdm
 
 from doraemon_replay.cli.common import add_debug_flag, add_executor_flags, executor_from, positive_int
+from doraemon_replay.cli.printable import shown
 from doraemon_replay.errors import DoraemonError, InputError, UsageError
 from doraemon_replay.outputs import atomic_output, check_output
 
@@ -73,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     with tqdm(total=len(jobs), desc="sweep", unit="run") as bar:
         for i, row in each(executor_from(args, files=reads_first), _one, jobs):
             if isinstance(row, DoraemonError):
-                tqdm.write(f"{Path(jobs[i][0]).name}: {row}")
+                tqdm.write(shown(f"{Path(jobs[i][0]).name}: {row}"))
             else:
                 good.append(row)
             bar.update(1)
@@ -89,5 +90,5 @@ def run(args: argparse.Namespace) -> int:
     with atomic_output(out, force=args.force, inputs=args.logs) as part:
         table.to_parquet(part, index=False)
     print(table.drop(columns=["overrides"]).to_string(index=False, max_colwidth=40))
-    print(f"wrote {len(table)} rows ({len(args.logs)} logs x {len(combos)} settings) to {out}")
+    print(shown(f"wrote {len(table)} rows ({len(args.logs)} logs x {len(combos)} settings) to {out}"))
     return 0

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from doraemon_replay.cli.common import add_debug_flag
+from doraemon_replay.cli.printable import shown
 from doraemon_replay.errors import InputError, UsageError
 from doraemon_replay.outputs import check_output
 
@@ -83,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
             report = replay_log(p, keep_going=True)
             marks[str(p)] = {s["step"]: "diverged: " + s["divergence"]["field"]
                              for s in report.per_step if not s["ok"]}
-            print(f"{p.name}: " + ("all steps match" if report.ok else
+            print(shown(p.name) + ": " + ("all steps match" if report.ok else
                                    f"{len(marks[str(p)])} divergent steps, first "
                                    f"{report.first.describe().splitlines()[0]}"))
     if args.overrides:
@@ -100,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     written = build(logs, save=save, spawn=save is None, marks=marks, whatif=whatif,
                     compare=bool(args.compare))
     for w in written:
-        print(f"wrote {w} ({w.stat().st_size // 1024} KiB); open it with: rerun {w}")
+        print(shown(f"wrote {w} ({w.stat().st_size // 1024} KiB); open it with: rerun {w}"))
     return 0
 
 
@@ -133,7 +134,7 @@ def _web(args: argparse.Namespace, logs: list[Path], save: Path | None,
         previous = signal.signal(signal.SIGTERM, stop)  # a service manager's stop, too
         try:
             with serving(written, port=port, grpc_port=grpc_port, quiet=not args.debug) as proc:
-                print(f"serving {', '.join(w.name for w in written)} on 127.0.0.1 "
+                print(f"serving {', '.join(shown(w.name) for w in written)} on 127.0.0.1 "
                       f"(viewer page :{port}, data :{grpc_port})")
                 first = min((min(m) for m in marks.values() if m), default=0)
                 print(f"open: {viewer_url(port, grpc_port, step=first)}")

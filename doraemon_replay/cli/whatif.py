@@ -35,6 +35,7 @@ from doraemon_replay.cli.common import (
     positive_int,
     vlm_name,
 )
+from doraemon_replay.cli.printable import shown
 from doraemon_replay.errors import EXIT_INPUT, DoraemonError, UsageError
 from doraemon_replay.outputs import check_output, write_bytes
 
@@ -88,10 +89,10 @@ def run(args: argparse.Namespace) -> int:
     rows: list[dict[str, Any]] = []
     for (path, _, _), done in zip(jobs, results, strict=True):
         if isinstance(done, DoraemonError):
-            tqdm.write(f"{path}: unreadable: {done}", file=sys.stderr)
+            tqdm.write(shown(f"{path}: unreadable: {done}"), file=sys.stderr)
             rows.append({"log": path, "unreadable": str(done)})
         elif done is not None:
-            print("\n".join(done["lines"]))
+            print("\n".join(map(shown, done["lines"])))
             rows.append(done)
     if args.report:
         write_bytes(args.report, (json.dumps(rows, indent=1, sort_keys=True, default=str)
