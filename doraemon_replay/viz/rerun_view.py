@@ -20,6 +20,7 @@ from doraemon_replay.errors import UsageError
 from doraemon_replay.log import schema as topics
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.log.subgoals import is_goat
+from doraemon_replay.viz.analytics import analytics_off
 from doraemon_replay.viz.blueprint import blueprint
 from doraemon_replay.viz.bundles import step_bundles
 from doraemon_replay.viz.camera import CameraStage
@@ -94,6 +95,7 @@ def _is_goat(path: Path) -> bool:
         return is_goat(log)
 
 
+@analytics_off()  # the SDK here and a viewer it spawns: no usage events leave the machine
 def build(logs: Sequence[Path], *, save: Path | None, spawn: bool,
           marks: dict[str, dict[int, str]] | None = None,
           whatif: dict[str, list[dict[str, Any]]] | None = None,

@@ -19,6 +19,7 @@ from pathlib import Path
 from urllib.parse import quote
 
 from doraemon_replay.errors import InputError, UsageError
+from doraemon_replay.viz.analytics import rerun_env
 
 HOST = "127.0.0.1"
 
@@ -88,7 +89,7 @@ def serving(recordings: Sequence[Path], *, port: int, grpc_port: int, quiet: boo
     proc = subprocess.Popen(
         [rerun_binary(), "--serve-web", *map(str, recordings), "--bind", HOST,
          "--web-viewer-port", str(port), "--port", str(grpc_port)],
-        stdin=subprocess.DEVNULL, stdout=out, stderr=out,
+        stdin=subprocess.DEVNULL, stdout=out, stderr=out, env=rerun_env(),  # no analytics
         start_new_session=True,  # our Ctrl-C handling stops it, not the terminal's signal
         preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
     try:
