@@ -15,6 +15,7 @@ import signal
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
@@ -57,15 +58,21 @@ class ProcessExecutor:
         with ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
                                  initializer=_worker_init) as pool:
             with _handling((signal.SIGINT, signal.SIGTERM), lambda *_: stop.request(pool)):
-                pending: dict[Any, int] = {pool.submit(_Task(fn), item): i
-                                           for i, item in enumerate(items)}
+                with _blocked(STOP_SIGNALS):  # the workers start here, and start with it
+                    pending: dict[Any, int] = {pool.submit(_Task(fn), item): i
+                                               for i, item in enumerate(items)}
                 while pending:
                     done, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
                     for fut in sorted(done, key=lambda f: pending[f]):
                         index = pending.pop(fut)
                         if fut.cancelled():
                             continue
-                        result = fut.result()
+                        try:
+                            result = fut.result()
+                        except BrokenProcessPool:
+                            if stop.requested:  # a worker the stop reached as it started
+                                raise KeyboardInterrupt from None
+                            raise
                         if not isinstance(result, _Interrupted):
                             yield index, result
                     if stop.requested:
@@ -124,10 +131,31 @@ _BUSY = False
 _STOPPING = False
 
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def _blocked(signals: Sequence[int]) -> Iterator[None]:
+    """``signals`` held back in this thread for the block (a signal that comes meanwhile is
+    delivered at its end), and in every process started in it: a spawned worker inherits
+    the mask, so a Ctrl-C or a stop while its interpreter starts waits for its handlers
+    (:func:`_worker_init`) instead of killing it (the pool would then be broken)."""
+    from multiprocessing import resource_tracker
+
+    # Started first: starting it unblocks these signals again (it protects itself the same way).
+    resource_tracker.ensure_running()
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, signals)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 def _worker_init() -> None:
     """In each worker: Ctrl-C reaches the parent, which stops the workers with SIGTERM."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _worker_stop)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)  # held back since the start
 
 
 def _worker_stop(signum: int, frame: Any) -> None:

@@ -1,11 +1,13 @@
 """Ctrl-C and SIGTERM as one KeyboardInterrupt, from a process's first line to its last.
 
-- :func:`install` puts the handlers in place before anything heavy is imported, so a
-  signal in a verb's first moments is "interrupted" (exit 130) like any other;
+- :func:`hold` (the CLI package's first act) and :func:`install` (``main``'s) put the
+  handlers in place before anything heavy is imported, so a signal in a verb's first
+  moments is "interrupted" (exit 130) like any other;
 - :func:`raise_interrupt` never raises inside ctypes' argument conversion: a
   KeyboardInterrupt raised there comes out as ``ctypes.ArgumentError("argument 1:
   KeyboardInterrupt: ")``, which no ``except KeyboardInterrupt`` sees (PyOpenGL's EGL
-  handles convert in Python, in every ``eglMakeCurrent`` of a MuJoCo render);
+  handles convert in Python, in every ``eglMakeCurrent`` of a MuJoCo render); nor inside
+  an import (see :func:`in_import`): the signal comes again a moment later;
 - :func:`is_interrupt` recognises an interrupt that a wrapper got hold of anyway.
 """
 
@@ -20,6 +22,7 @@ from typing import Any
 
 # Modules whose Python code runs inside a ctypes call (argument converters, callbacks).
 _CTYPES_MODULES = ("ctypes", "OpenGL")
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 RETRY_S = 0.01  # how soon a deferred signal is delivered again
 _WRAPPED = re.compile(r"argument \d+: KeyboardInterrupt\b")
 
@@ -30,10 +33,22 @@ def in_ctypes_call(frame: FrameType | None) -> bool:
     return any(name == m or name.startswith(m + ".") for m in _CTYPES_MODULES)
 
 
+def in_import(frame: FrameType | None) -> bool:
+    """Whether ``frame`` runs inside an ``import``. An interrupt raised there leaves a module
+    half made, and when a C extension's own Python code (``PyRun_String``) is what it
+    interrupts, CPython notes an "unhandled" KeyboardInterrupt that no ``except`` clears:
+    the process then kills itself with SIGINT at exit, whatever exit code ``main`` returned."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib."):
+            return True
+        frame = frame.f_back
+    return False
+
+
 def deferred(signum: int, frame: FrameType | None) -> bool:
     """True, and the signal delivered again shortly, when raising now would raise inside a
-    ctypes call; False when the handler can act now."""
-    if not in_ctypes_call(frame):
+    ctypes call or an import; False when the handler can act now."""
+    if not (in_ctypes_call(frame) or in_import(frame)):
         return False
     timer = threading.Timer(RETRY_S, os.kill, (os.getpid(), signum))
     timer.daemon = True
@@ -48,6 +63,28 @@ def raise_interrupt(signum: int, frame: FrameType | None) -> None:
 
 
 Handlers = dict[int, Any]
+_HELD: list[int] = []
+
+
+def _hold(signum: int, frame: FrameType | None) -> None:
+    _HELD.append(signum)
+
+
+def hold() -> None:
+    """Until :func:`install`: a SIGINT or SIGTERM is only noted (for the CLI's very first
+    lines, before ``main`` runs: an interrupt raised in the middle of an import would be
+    a traceback). :func:`install` then raises it as KeyboardInterrupt."""
+    if threading.current_thread() is threading.main_thread():
+        for sig in STOP_SIGNALS:
+            if signal.getsignal(sig) is not signal.SIG_IGN:
+                signal.signal(sig, _hold)
+
+
+def deliver_held() -> None:
+    """Raise the interrupt that came while :func:`hold` was in place, if one did."""
+    if _HELD:
+        _HELD.clear()
+        raise KeyboardInterrupt
 
 
 def install() -> Handlers:
@@ -56,7 +93,7 @@ def install() -> Handlers:
     :func:`restore`. Main thread only (elsewhere nothing changes)."""
     if threading.current_thread() is not threading.main_thread():
         return {}
-    return {sig: signal.signal(sig, raise_interrupt) for sig in (signal.SIGINT, signal.SIGTERM)
+    return {sig: signal.signal(sig, raise_interrupt) for sig in STOP_SIGNALS
             if signal.getsignal(sig) is not signal.SIG_IGN}
 
 

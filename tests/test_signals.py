@@ -93,16 +93,18 @@ def _catches(pid: int, sig: int) -> bool:
 
 
 def _verb(verb: str, tmp: Path) -> list[str]:
-    if verb == "record":
+    if verb.startswith("record"):
+        workers = verb.removeprefix("record-workers") or "1"
         return ["record", "--house-seed", "3", "--episodes", "2", "--max-steps", "50",
-                "--out", str(tmp / "logs"), "--set", "sim.width=160", "--set", "sim.height=90"]
+                "--workers", workers, "--out", str(tmp / "logs"), "--set", "sim.width=160",
+                "--set", "sim.height=90"]
     return [verb, *map(str, GOLDEN)]
 
 
 @pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs Linux /proc")
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["TERM", "INT"])
 @pytest.mark.parametrize("after", [0.0, 0.3], ids=["at-once", "0.3s"])
-@pytest.mark.parametrize("verb", ["record", "eval", "replay"])
+@pytest.mark.parametrize("verb", ["record", "record-workers2", "eval", "replay"])
 def test_a_signal_in_a_verbs_first_moments_is_interrupted(tmp_path, verb, after, sig):
     """Finding 18 (issue 30): SIGTERM in the first half second exited 143 (the handler came
     late, after the imports). Now the CLI's first act installs it: 130, one line, no
@@ -216,3 +218,69 @@ def test_a_stop_never_raises_inside_a_ctypes_call(monkeypatch):
     finally:
         signal.signal(signal.SIGTERM, previous)
     assert len(caught) == 1 and type(caught[0]) is KeyboardInterrupt, caught
+
+
+def test_a_stop_never_raises_inside_an_import(tmp_path, monkeypatch):
+    """An interrupt in the middle of an import waits for the import to finish: a module is
+    never left half made, and CPython's 'unhandled KeyboardInterrupt' note (set when one
+    passes through a C extension's own Python code) cannot turn exit 130 into a SIGINT death."""
+    from doraemon_replay import interrupts
+
+    (tmp_path / "interrupted_import.py").write_text(
+        "import os, signal\n"
+        "os.kill(os.getpid(), signal.SIGTERM)\n"
+        "total = sum(range(200_000))\n"
+        "DONE = True\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    caught: list[BaseException] = []
+    previous = signal.signal(signal.SIGTERM, interrupts.raise_interrupt)
+    try:
+        try:
+            import interrupted_import  # noqa: F401
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline:
+                time.sleep(0.001)
+        except BaseException as exc:  # what the handler raised, whatever it is
+            caught.append(exc)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        sys.modules.pop("interrupted_import", None)
+    assert len(caught) == 1 and type(caught[0]) is KeyboardInterrupt, caught
+    assert caught[0].__traceback__ is not None
+    frames = [f.f_code.co_filename for f, _ in __import__("traceback").walk_tb(
+        caught[0].__traceback__)]
+    assert not any("interrupted_import" in f for f in frames), frames  # raised after it
+
+
+def _children(pid: int) -> list[int]:
+    path = Path(f"/proc/{pid}/task/{pid}/children")
+    return [int(c) for c in path.read_text().split()] if path.exists() else []
+
+
+@pytest.mark.skipif(not Path(f"/proc/{os.getpid()}/task/{os.getpid()}/children").exists(),
+                    reason="needs Linux /proc/PID/task/PID/children")
+@pytest.mark.parametrize("target", ["group", "parent"])
+def test_a_signal_while_the_workers_start_is_interrupted(tmp_path, target):
+    """Finding 21's neighbour: Ctrl-C (or the parent's stop) reaching a worker whose
+    interpreter was still starting killed it, and the broken pool was exit 70. Workers now
+    start with the signals held back until their handlers are in place."""
+    out = tmp_path / "logs"
+    proc = _start(out, 2)
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline:  # the pool's workers (and the resource tracker)
+            if len(_children(proc.pid)) >= 3:
+                break
+            assert proc.poll() is None, proc.communicate()
+            time.sleep(0.005)
+        if target == "group":
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            os.kill(proc.pid, signal.SIGTERM)
+        _, stderr = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, (proc.returncode, stderr)
+    assert "Traceback" not in stderr and "internal error" not in stderr, stderr
+    assert list(out.glob("*.partial")) == []

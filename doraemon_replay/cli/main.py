@@ -65,6 +65,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     # Before the verbs' imports (the first second of a run): an early Ctrl-C or SIGTERM is 130.
     previous = interrupts.install()
     try:
+        interrupts.deliver_held()  # one that came while the CLI's own modules were imported
         return _main(argv)
     except KeyboardInterrupt:  # before the verb's own handler (or after it)
         print("doraemon: interrupted", file=sys.stderr)
