@@ -53,6 +53,9 @@ VERBS = {
     "cache-export": lambda h: ["cache", "export", h["good"], "--out",
                                h["folder"] / f"{HOSTILE}.jsonl"],
     "view-save": lambda h: ["view", h["good"], "--save", h["folder"] / f"{HOSTILE}.rrd"],
+    "agent-pass": lambda h: ["agent-pass", h["good"], "--out", h["folder"] / f"{HOSTILE}.mcap"],
+    "sim": lambda h: ["sim", "--house-seed", "3", "--set", "sim.width=160", "--out",
+                      h["folder"] / f"{HOSTILE}.png"],
     "usage-error": lambda h: ["replay", h["good"], "--tolerance", HOSTILE],
     "record-out-is-a-file": lambda h: ["record", "--house-seed", "3", "--episodes", "1",
                                        "--out", h["bad"]],
@@ -61,7 +64,7 @@ VERBS = {
 
 @pytest.mark.parametrize("verb", list(VERBS))
 def test_no_control_character_of_a_name_reaches_the_streams_raw(hostile, verb):
-    if verb in ("eval-csv", "cache-export", "view-save"):
+    if verb in ("eval-csv", "cache-export", "view-save", "agent-pass", "sim"):
         hostile["folder"].mkdir()
     proc = _cli(*map(str, VERBS[verb](hostile)))
     for name, text in (("stdout", proc.stdout), ("stderr", proc.stderr)):

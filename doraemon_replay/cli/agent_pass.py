@@ -72,6 +72,6 @@ def run(args: argparse.Namespace) -> int:
     res = next(r for _, r in ex.run(agent_pass_job, [job]))
     if res["note"]:
         print(shown(f"note: {res['note']}"))
-    print(f"agent pass over {args.log}: {res['steps']} steps, {res['nodes']} memory nodes "
-          f"(vlm {res['vlm']}) -> {res['out']}")
+    print(shown(f"agent pass over {args.log}: {res['steps']} steps, {res['nodes']} memory "
+                f"nodes (vlm {res['vlm']}) -> {res['out']}"))
     return 0

@@ -26,6 +26,7 @@ import argparse
 from pathlib import Path
 
 from doraemon_replay.cli.common import OneLineParser, add_debug_flag, add_vlm_flags
+from doraemon_replay.cli.printable import shown
 from doraemon_replay.errors import EXIT_CHECK_FAILED, EXIT_INPUT
 
 
@@ -51,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     staging = Path(args.staging) if args.staging else default_staging(golden_dir)
     if args.accept and staging_is_current(golden_dir, staging):
         manifest = read_manifest(staging) or {}
-        print(f"accepting the logs staged in {staging} (DIR unchanged since that refresh):")
+        print(shown(f"accepting the logs staged in {staging} (DIR unchanged since that refresh):"))
         print(manifest.get("table", ""))
         if any(entry.get("how") == "failed" for entry in manifest.get("logs", [])):
             return _refuse(golden_dir)
@@ -68,8 +69,8 @@ def run(args: argparse.Namespace) -> int:
     if args.accept:
         code = _accept(golden_dir, staging)
     else:
-        print(f"{len(staged)} staged in {staging}; {golden_dir} is unchanged. Review the table, "
-              f"then: doraemon golden refresh {args.dir} --accept")
+        print(shown(f"{len(staged)} staged in {staging}; {golden_dir} is unchanged. Review the "
+                    f"table, then: doraemon golden refresh {args.dir} --accept"))
         code = 0
     if failed:
         return EXIT_INPUT
@@ -77,8 +78,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _refuse(golden_dir: Path) -> int:
-    print(f"not accepting: a golden could not be re-recorded (see above); {golden_dir} is "
-          "unchanged")
+    print(shown(f"not accepting: a golden could not be re-recorded (see above); {golden_dir} is "
+                "unchanged"))
     return EXIT_INPUT
 
 
@@ -87,6 +88,6 @@ def _accept(golden_dir: Path, staging: Path) -> int:
 
     moved = accept(golden_dir, staging)
     for golden, kept in moved:
-        print(f"accepted {golden} (the old log is kept as {kept.name})")
-    print(f"{len(moved)} accepted into {golden_dir}")
+        print(shown(f"accepted {golden} (the old log is kept as {kept.name})"))
+    print(shown(f"{len(moved)} accepted into {golden_dir}"))
     return 0

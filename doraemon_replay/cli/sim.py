@@ -26,6 +26,7 @@ from doraemon_replay.cli.common import (
     config_from,
     non_negative_int,
 )
+from doraemon_replay.cli.printable import shown
 from doraemon_replay.errors import InputError, UsageError
 from doraemon_replay.outputs import check_output, write_bytes
 from doraemon_replay.world.spec import HouseSpec
@@ -113,6 +114,6 @@ def run(args: argparse.Namespace) -> int:
         view = (f" from ({g.view.x:.2f}, {g.view.y:.2f}, yaw {g.view.yaw:.2f})"
                 if g.view is not None else "")
         print(f"  goal {g.kind:<8} {g.text:<45} objects {','.join(map(str, g.object_ids))}{view}")
-    print(f"map written to {out}" + (f", spec to {args.spec_out}" if args.spec_out else ""))
+    print(shown(f"map written to {out}" + (f", spec to {args.spec_out}" if args.spec_out else "")))
     return 0
 
