@@ -131,7 +131,7 @@ _BUSY = False
 _STOPPING = False
 
 
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+STOP_SIGNALS = interrupts.STOP_SIGNALS
 
 
 @contextlib.contextmanager

@@ -67,7 +67,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         interrupts.deliver_held()  # one that came while the CLI's own modules were imported
         return _main(argv)
-    except KeyboardInterrupt:  # before the verb's own handler (or after it)
+    except KeyboardInterrupt:  # while the parser is built, or once the verb has returned
         print("doraemon: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     finally:
