@@ -15,8 +15,6 @@ STAMP := $(VENV)/.installed-$(shell cat $(BUILT) | sha1sum | cut -c1-12)
 export MUJOCO_GL ?= egl
 export HF_HUB_OFFLINE := 1
 export TRANSFORMERS_OFFLINE := 1
-# Rerun's analytics stay off in every process and every viewer the tests start.
-export RERUN_TELEMETRY_ENABLED := false
 
 # $(call from_lock,VENV,LOCK): the lock's exact files (hash-checked, nothing resolved), then the
 # project itself, built by the lock's setuptools.

@@ -14,11 +14,14 @@ import os
 import sys
 import traceback
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from doraemon_replay import __version__
-from doraemon_replay.cli.common import OneLineParser
+from doraemon_replay import __version__, interrupts
+from doraemon_replay.cli.printable import EscapingStream, shown
 from doraemon_replay.errors import EXIT_INTERRUPTED, DoraemonError
+
+if TYPE_CHECKING:
+    from doraemon_replay.cli.common import OneLineParser
 
 EXIT_INTERNAL = 70
 
@@ -42,6 +45,8 @@ VERBS: dict[str, str] = {
 
 
 def build_parser() -> OneLineParser:
+    from doraemon_replay.cli.common import OneLineParser
+
     parser = OneLineParser(prog="doraemon", description="Record, replay, evaluate and view "
                            "DORAEMON navigation episodes.")
     parser.add_argument("--version", action="version", version=f"doraemon-replay {__version__}")
@@ -57,20 +62,33 @@ def build_parser() -> OneLineParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    # Before the verbs' imports (the first second of a run): an early Ctrl-C or SIGTERM is 130.
+    previous = interrupts.install()
+    try:
+        interrupts.deliver_held()  # one that came while the CLI's own modules were imported
+        return _main(argv)
+    except KeyboardInterrupt:  # while the parser is built, or once the verb has returned
+        print("doraemon: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        interrupts.restore(previous)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "verb", None):
         parser.print_help(sys.stderr)
         return 2
     debug = bool(getattr(args, "debug", False))
-    stdout = sys.stdout
-    safe = PipeSafe(stdout)
-    sys.stdout = safe  # type: ignore[assignment]
+    stdout, stderr = sys.stdout, sys.stderr
+    safe = PipeSafe(EscapingStream(stdout))
+    sys.stdout, sys.stderr = safe, EscapingStream(stderr)  # type: ignore[assignment]
     try:
         return _run(args, debug)
     finally:
         safe.flush()  # while a closed pipe is still caught here, not at interpreter exit
-        sys.stdout = stdout
+        sys.stdout, sys.stderr = stdout, stderr
 
 
 class PipeSafe:
@@ -114,17 +132,29 @@ def _run(args: argparse.Namespace, debug: bool) -> int:
     except DoraemonError as exc:
         if debug:
             traceback.print_exc()
-        print(f"doraemon {args.verb}: error: {exc}", file=sys.stderr)
+        _say(f"doraemon {args.verb}: error: {exc}")
         return exc.exit_code
     except KeyboardInterrupt:
         print(f"doraemon {args.verb}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     except Exception as exc:  # a bug: one line, unless --debug
+        if interrupts.is_interrupt(exc):  # a Ctrl-C that a wrapper (ctypes) got hold of
+            print(f"doraemon {args.verb}: interrupted", file=sys.stderr)
+            return EXIT_INTERRUPTED
         if debug:
             traceback.print_exc()
-        print(f"doraemon {args.verb}: internal error: {type(exc).__name__}: {exc} "
-              "(rerun with --debug for the traceback)", file=sys.stderr)
+        _say(f"doraemon {args.verb}: internal error: {type(exc).__name__}: {exc} "
+             "(rerun with --debug for the traceback)")
         return EXIT_INTERNAL
+
+
+def _say(line: str) -> None:
+    """An error line as the README promises it: one line, whatever names or text a library
+    put in it (control characters escaped), and no API key (belt and braces: the clients
+    redact their own messages)."""
+    from doraemon_replay.vlm.secrets import environment_secrets, redact
+
+    print(shown(redact(line, *environment_secrets())), file=sys.stderr)
 
 
 if __name__ == "__main__":
