@@ -9,6 +9,7 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from doraemon_replay.cli.main import main
@@ -122,18 +123,20 @@ def test_the_goal_image_shows_while_its_subgoal_is_active(goat_view):
     subs, got = goat_view["subs"], goat_view["rows"]
     image_subs = [s for s in subs if s["kind"] == "image"]
     assert image_subs and len(goat_view["images"]) == len(image_subs)
-    shown = {step: bytes(cols["EncodedImage:blob"][0]) for step, cols in got["/goal/image"]
-             if "EncodedImage:blob" in cols}
+    # Format 1.3 goal images are raw rgb8: shown as an Image of the very pixels.
+    shown = {step: cols for step, cols in got["/goal/image"]
+             if any(c.startswith("Image:buffer") for c in cols)}
     assert sorted(shown) == [s["start_step"] for s in image_subs]
     for s, image in zip(image_subs, goat_view["images"], strict=True):
-        assert shown[s["start_step"]] == bytes(image.data)  # the log's PNG, as recorded
-        assert cols_at(got["/goal/image"], s["start_step"])["EncodedImage:media_type"] == [
-            "image/png"]
+        cols = shown[s["start_step"]]
+        buffer = next(v for c, v in cols.items() if c.startswith("Image:buffer"))
+        assert bytes(np.asarray(buffer[0], dtype=np.uint8)) == bytes(image.data)
     # The next, non-image subgoal clears it: only a Clear is logged at its first step.
     after = subs[image_subs[-1]["index"] + 1]
     assert after["kind"] == "category"
     cleared = cols_at(got["/goal/image"], after["start_step"])
-    assert cleared and not any(c.startswith("EncodedImage") for c in cleared), cleared
+    assert cleared and not any(c.startswith(("EncodedImage", "Image:buffer")) for c in cleared), \
+        cleared
 
 
 def test_retrieved_nodes_are_marked_per_subgoal(goat_view):
