@@ -61,21 +61,59 @@ def output_error(path: str | Path, exc: OSError) -> InputError:
     return InputError(f"cannot write {path}: {reason}; {hint}")
 
 
-def _same_file(a: Path, b: Path) -> bool:
+def _identity(path: Path) -> tuple[int, int] | None:
+    """The (device, inode) of what ``path`` names, through symbolic links; None if nothing."""
     try:
-        return a.resolve() == b.resolve() or (a.exists() and b.exists() and os.path.samefile(a, b))
-    except OSError:
-        return False
+        st = os.stat(path)
+    except (OSError, ValueError):
+        return None
+    return st.st_dev, st.st_ino
+
+
+def input_identities(inputs: Iterable[str | Path]) -> dict[tuple[int, int], Path]:
+    """The files the ``inputs`` are, by (device, inode): a hard or symbolic link to one is that
+    file. A folder input (a ROS 2 bag) brings every file under it (its split files)."""
+    ids: dict[tuple[int, int], Path] = {}
+    for src in inputs:
+        src = Path(src)
+        ident = _identity(src)
+        if ident is None:
+            continue
+        ids[ident] = src
+        if src.is_dir():
+            for folder, _, files in os.walk(src):
+                for name in files:
+                    f = Path(folder) / name
+                    ident = _identity(f)
+                    if ident is not None:
+                        ids.setdefault(ident, f)
+    return ids
+
+
+def _input_named(path: Path, ids: dict[tuple[int, int], Path]) -> Path | None:
+    ident = _identity(path)
+    return ids.get(ident) if ident is not None else None
 
 
 def check_output(path: str | Path, *, force: bool = False, inputs: Iterable[str | Path] = (),
-                 flag: str = "--out") -> Path:
-    """Check that ``path`` may be written, create its missing parent folders, and return it."""
+                 flag: str = "--out", atomic: bool = False) -> Path:
+    """Check that ``path`` may be written, create its missing parent folders, and return it.
+
+    ``atomic``: the caller writes through :func:`atomic_output`, which stages under a name that
+    is no input; otherwise the caller stages at ``NAME.partial`` and that must be no input.
+    """
     out = Path(path)
-    for src in inputs:
-        if _same_file(out, Path(src)):
-            raise InputError(f"{flag} {out} is also an input; name a new file (an input is "
-                             "never overwritten)")
+    ids = input_identities(inputs)
+    src = _input_named(out, ids)
+    if src is not None:
+        same = "" if src == out else f" (the same file as {src})"
+        raise InputError(f"{flag} {out} is also an input{same}; name a new file (an input is "
+                         "never overwritten)")
+    if not atomic:
+        src = _input_named(partial_path(out), ids)
+        if src is not None:
+            raise InputError(f"{flag} {out}: it would be written as {partial_path(out)}, which "
+                             "is an input; name another output")
     try:
         st = out.stat()
     except FileNotFoundError:
@@ -92,6 +130,21 @@ def check_output(path: str | Path, *, force: bool = False, inputs: Iterable[str 
             raise OutputExists(f"{out} exists; pass --force to overwrite it")
     make_folder(out.parent, purpose=f"cannot write {out}: ")
     return out
+
+
+def check_outputs(paths: Iterable[str | Path], *, force: bool = False,
+                  inputs: Iterable[str | Path] = (), flag: str = "--out",
+                  atomic: bool = False) -> list[Path]:
+    """:func:`check_output` for each of several outputs of one run (derived names included),
+    which must also be distinct from each other."""
+    outs: list[Path] = []
+    for p in paths:
+        out = check_output(p, force=force, inputs=inputs, flag=flag, atomic=atomic)
+        if any(os.path.abspath(out) == os.path.abspath(o) for o in outs):
+            raise InputError(f"{flag}: {out} would be written twice in one run; name the "
+                             "outputs apart")
+        outs.append(out)
+    return outs
 
 
 def make_folder(folder: str | Path, *, purpose: str = "") -> Path:
@@ -118,27 +171,54 @@ def publish(partial: Path, final: Path) -> None:
         raise output_error(final, exc) from None
 
 
+def _create_staging(final: Path) -> Path:
+    """Create and return a new, empty staging file beside ``final``: ``NAME.partial``, or
+    ``NAME.N.partial`` when that name is taken (an input, or an earlier run's leftover, which
+    is never written over)."""
+    for n in range(100):
+        part = partial_path(final) if n == 0 else final.with_name(f"{final.name}.{n}"
+                                                                    f"{PARTIAL_SUFFIX}")
+        try:
+            fd = os.open(part, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o644)
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            raise output_error(final, exc) from None
+        os.close(fd)
+        return part
+    raise InputError(f"cannot write {final}: {final.name}.*.partial are all taken by earlier "
+                     "runs; remove them")
+
+
+def _discard(part: Path) -> None:
+    """Remove a staging file; a failure here (a read-only or vanished folder) must not hide
+    the error that got us here."""
+    with suppress(OSError):
+        part.unlink(missing_ok=True)
+
+
 @contextmanager
 def atomic_output(path: str | Path, *, force: bool = False, inputs: Iterable[str | Path] = (),
                   flag: str = "--out") -> Iterator[Path]:
-    """Yield the ``.partial`` path to write; on success it becomes ``path``.
+    """Yield a new staging path to write (``NAME.partial``); on success it becomes ``path``.
 
-    On any failure the partial file is removed (a half-written table or figure
-    is worth nothing) and an OS error becomes one :class:`InputError` line.
+    The staging file is created here, exclusively, so it is never an input or another
+    run's file. On any failure it is removed (a half-written table or figure is worth
+    nothing) and an OS error, the cleanup's included, becomes one :class:`InputError` line.
     """
-    final = check_output(path, force=force, inputs=inputs, flag=flag)
-    part = partial_path(final)
+    final = check_output(path, force=force, inputs=inputs, flag=flag, atomic=True)
+    part = _create_staging(final)
     try:
         yield part
+        if not part.exists():  # pragma: no cover - a writer that ignored the path it was given
+            raise InputError(f"{final}: nothing was written")
+        publish(part, final)
     except OSError as exc:
-        part.unlink(missing_ok=True)
+        _discard(part)
         raise output_error(final, exc) from None
     except BaseException:
-        part.unlink(missing_ok=True)
+        _discard(part)
         raise
-    if not part.exists():  # pragma: no cover - a writer that ignored the path it was given
-        raise InputError(f"{final}: nothing was written")
-    publish(part, final)
 
 
 def write_bytes(path: str | Path, data: bytes, *, force: bool = False,
@@ -245,8 +325,11 @@ def claim(target: str | Path) -> Claim | Holder:
             raise output_error(file, exc) from None
         try:
             os.write(fd, body)
-        finally:
+        except OSError as exc:  # a full disk: no claim, and no empty claim file left
             os.close(fd)
+            _discard(file)
+            raise output_error(file, exc) from None
+        os.close(fd)
         return Claim(target, file)
     holder = claim_holder(file)
     return holder if holder is not None else Holder(None, None, True)

@@ -46,6 +46,26 @@ def revisit_grid(path: Sequence[tuple[float, float]], cell: float = 0.2) -> dict
     return counts
 
 
+def figure_names(paths: Sequence[str | Path]) -> list[str]:
+    """A distinct name per log for its figures: the log's base name, or, for logs that share
+    one (``a/run.mcap`` and ``b/run.mcap``), as many parent folders as tell them apart
+    (``a_run``, ``b_run``); the same path twice gets a number."""
+    parts = [[*Path(p).parent.parts, Path(p).stem] for p in paths]
+    names = [ps[-1] for ps in parts]
+    for depth in range(2, max((len(ps) for ps in parts), default=1) + 1):
+        clash = {n for n in names if names.count(n) > 1}
+        if not clash:
+            break
+        names = ["_".join(ps[-depth:]).strip("/") if n in clash else n
+                 for n, ps in zip(names, parts, strict=True)]
+    seen: dict[str, int] = {}
+    out = []
+    for n in names:
+        seen[n] = seen.get(n, 0) + 1
+        out.append(n if seen[n] == 1 else f"{n}_{seen[n]}")
+    return out
+
+
 def trajectory(out: Path, name: str, result: Mapping[str, Any], house: Mapping[str, Any] | None,
                goal_ids: Sequence[int] = ()) -> Path:
     plt = _plt()

@@ -24,6 +24,7 @@ from types import TracebackType
 from typing import Any
 
 from doraemon_replay.errors import InputError
+from doraemon_replay.inputs import check_input, open_input
 
 ACCEPTED = ("accepted: a rosbag2 .db3 (sqlite3) or .mcap file, or a bag folder of them "
             "(with or without metadata.yaml)")
@@ -120,10 +121,13 @@ def open_bag(path: str | Path, *, distro: str | None = None) -> Bag:
         raise InputError(f"ROS distribution {distro!r} is not known; use one of {', '.join(DISTROS)}")
     if not path.exists():
         raise InputError(f"{path}: no such bag; {ACCEPTED}")
+    check_input(path, folder_ok=True)
     if path.is_dir():
         files, storage, meta_distro = _folder(path)
     else:
         files, storage, meta_distro = [path], bag_kind(path), None
+    for f in files:  # a FIFO among a folder's files would block its reader forever
+        check_input(f)
     named = meta_distro or (_db3_distro(files[0]) if storage == "sqlite3" else None)
     if distro is not None:
         chosen, source = distro, "--ros-distro"
@@ -159,7 +163,7 @@ def cdr_header(data: bytes) -> tuple[int, str] | None:
 def bag_kind(path: Path) -> str:
     """"mcap" or "sqlite3" for a rosbag2 storage file; otherwise say what the file is."""
     try:
-        with path.open("rb") as fh:
+        with open_input(path) as fh:
             head = fh.read(16)
     except OSError as exc:
         raise InputError(f"{path}: cannot be read ({exc.strerror})") from None
@@ -232,6 +236,8 @@ def _folder(path: Path) -> tuple[list[Path], str, str | None]:
     meta = path / "metadata.yaml"
     if meta.exists():
         import yaml
+
+        check_input(meta)
 
         try:
             info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]

@@ -17,6 +17,7 @@ import argparse
 from pathlib import Path
 
 from doraemon_replay.cli.common import add_debug_flag
+from doraemon_replay.inputs import check_input
 from doraemon_replay.outputs import atomic_output, check_output
 
 
@@ -41,7 +42,9 @@ def run(args: argparse.Namespace) -> int:
     from doraemon_replay.vlm.cache import ResponseCache
 
     sources = args.logs if args.action == "export" else args.caches
-    out = check_output(args.out, force=args.force, inputs=sources)
+    for src in sources:  # a FIFO or a folder is refused before anything is read
+        check_input(src)
+    out = check_output(args.out, force=args.force, inputs=sources, atomic=True)
     cache = ResponseCache()
     for src in sources:
         before = len(cache)

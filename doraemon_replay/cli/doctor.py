@@ -24,6 +24,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("logs", nargs="+", metavar="LOG")
     p.add_argument("--recover", default=None, metavar="OUT",
                    help="write what can be salvaged from LOG into the new log OUT")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --recover file")
     p.add_argument("--json", action="store_true", help="print verdicts as JSON lines")
     add_debug_flag(p)
 
@@ -34,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     if args.recover:
         if len(args.logs) != 1:
             raise UsageError("--recover takes exactly one LOG")
-        steps, lacks = recover(args.logs[0], args.recover)
+        steps, lacks = recover(args.logs[0], args.recover, force=args.force)
         print(f"recovered {steps} steps from {args.logs[0]} into {args.recover}"
               + (f" (lacks: {', '.join(lacks)})" if lacks else ""))
         verdict = check(args.recover)

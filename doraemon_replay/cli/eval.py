@@ -51,6 +51,7 @@ from doraemon_replay.errors import DoraemonError, InputError
 from doraemon_replay.outputs import (
     atomic_output,
     check_output,
+    check_outputs,
     make_folder,
     output_error,
     publish,
@@ -109,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
 
     for target, flag in ((args.out, "--out"), (args.csv, "--csv"), (args.subgoals, "--subgoals")):
         if target:
-            check_output(target, force=args.force, inputs=args.inputs, flag=flag)
+            check_output(target, force=args.force, inputs=args.inputs, flag=flag, atomic=True)
     say = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
     by = [c.strip() for c in args.by.split(",") if c.strip()]
     tables = [p for p in args.inputs if p.endswith(".parquet")]
@@ -162,7 +163,8 @@ def run(args: argparse.Namespace) -> int:
     summary = summarise(rows, by)
     say(format_summary(summary, differences(rows, by), notes))
     if args.subgoals:
-        _subgoal_summary([d["path"] for d in good], args.subgoals, say)
+        _subgoal_summary([d["path"] for d in good], args.subgoals, say, force=args.force,
+                         inputs=args.inputs)
     if args.action_changes:
         from evaluators.changes import action_changes, format_changes
 
@@ -171,12 +173,16 @@ def run(args: argparse.Namespace) -> int:
         from evaluators import plots
 
         out = make_folder(args.plots)
-        names = [Path(d["path"]).name for d in good]
+        # Logs that share a base name (a/run.mcap, b/run.mcap) get figures of their own.
+        names = [f"{n}.mcap" for n in plots.figure_names([d["path"] for d in good])]
         figures = [*(out / f"{kind}_{Path(n).stem}.png" for n in names
                      for kind in ("trajectory", "series")), out / "groups.png"]
-        for fig in figures:  # refuse before drawing anything: no figure is half replaced
-            check_output(fig, force=args.force, inputs=args.inputs, flag="--plots")
-        staging = Path(tempfile.mkdtemp(prefix=".plots-", dir=out))
+        # Refused before drawing anything: no figure is half replaced.
+        check_outputs(figures, force=args.force, inputs=args.inputs, flag="--plots")
+        try:
+            staging = Path(tempfile.mkdtemp(prefix=".plots-", dir=out))
+        except OSError as exc:
+            raise output_error(out, exc) from None
         try:
             for d, name in zip(good, names, strict=True):
                 plots.trajectory(staging, name, {**d["result"], "success": d["row"]["success"]},
@@ -198,11 +204,13 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _subgoal_summary(paths: list[str], out: str, say: Any) -> None:
+def _subgoal_summary(paths: list[str], out: str, say: Any, *, force: bool,
+                     inputs: list[str]) -> None:
     from evaluators.subgoals import by_subgoal_index, kind_summary, subgoal_table
 
     table = subgoal_table(paths)
-    table.to_parquet(out, index=False)
+    with atomic_output(out, force=force, inputs=inputs, flag="--subgoals") as part:
+        table.to_parquet(part, index=False)
     fmt = {"float_format": lambda v: f"{v:.1f}", "na_rep": "-", "index": False}
     say("per goal kind (SR and SPL over subgoals; GOAT's success: an instance goal only at "
         "that instance):")

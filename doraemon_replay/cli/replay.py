@@ -28,7 +28,6 @@ import argparse
 import json
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
@@ -41,7 +40,7 @@ from doraemon_replay.cli.common import (
     positive_int,
 )
 from doraemon_replay.errors import EXIT_CHECK_FAILED, EXIT_INPUT, DoraemonError, UsageError
-from doraemon_replay.outputs import check_output, write_bytes
+from doraemon_replay.outputs import atomic_output, check_output, write_bytes
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -54,7 +53,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--format", dest="output_format", default="text", choices=["text", "github"],
                    help="'github' prints ::error annotations for GitHub Actions")
     p.add_argument("--workers", type=positive_int, default=1, metavar="K")
-    p.add_argument("--force", action="store_true", help="overwrite an existing --report file")
+    p.add_argument("--force", action="store_true", help="overwrite existing --report and --junit files")
     # The old spellings of `whatif` and `agent-pass`, kept for one release (not in --help).
     hidden = argparse.SUPPRESS
     p.add_argument("--set", dest="overrides", action="append", default=[], help=hidden)
@@ -110,8 +109,12 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"strict replay takes no {flag} (every answer comes from the log); "
                              f"{flag} belongs to {verbs}")
     args.logs = distinct_paths(args.logs)
-    if args.report:
-        check_output(args.report, force=args.force, inputs=args.logs, flag="--report")
+    # Refused before any work: an output that is an input, exists (without --force), or
+    # cannot be written. The JUnit file is an output like any other (a CI job that re-runs
+    # in one workspace passes --force, or writes a fresh path).
+    for target, flag in ((args.report, "--report"), (args.junit, "--junit")):
+        if target:
+            check_output(target, force=args.force, inputs=args.logs, flag=flag, atomic=True)
     jobs = [(p, args.tolerance) for p in args.logs]
     results: list[dict[str, Any] | None] = [None] * len(jobs)
     with tqdm(total=len(jobs), desc="replay", unit="log", disable=len(jobs) < 2) as bar:
@@ -143,12 +146,8 @@ def run(args: argparse.Namespace) -> int:
                                   + "\n").encode(), force=args.force, inputs=args.logs,
                     flag="--report")
     if args.junit:
-        try:
-            Path(args.junit).parent.mkdir(parents=True, exist_ok=True)  # CI: reports/junit.xml
-            write_junit(done, args.junit)
-        except OSError as exc:
-            raise UsageError(f"--junit {args.junit}: cannot write the report ({exc.strerror}); "
-                             "choose a writable path") from None
+        with atomic_output(args.junit, force=args.force, inputs=args.logs, flag="--junit") as part:
+            write_junit(done, part)
     diverged = [r for r in done if "ok" in r and not r["ok"]]
     matched = [r for r in done if r.get("ok")]
     if len(done) > 1:

@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     combos = settings(args.grid)
     for combo in combos:
         apply_overrides(Config(), combo)
-    out = check_output(args.out, force=args.force, inputs=args.logs)
+    out = check_output(args.out, force=args.force, inputs=args.logs, atomic=True)
     vlm = "standin" if args.vlm in ("standin", "oracle") else None
     jobs = [(p, combo, vlm) for p in args.logs for combo in combos]
     good: list[dict[str, Any]] = []

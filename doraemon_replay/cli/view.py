@@ -28,7 +28,8 @@ from typing import Any
 
 from doraemon_replay.cli.common import add_debug_flag
 from doraemon_replay.errors import InputError, UsageError
-from doraemon_replay.outputs import check_output
+from doraemon_replay.inputs import check_input
+from doraemon_replay.outputs import check_outputs
 
 DEFAULT_PORT = 9090  # Rerun's own default for its web viewer
 
@@ -52,18 +53,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from doraemon_replay.viz.rerun_view import build, rerun
+    from doraemon_replay.viz.rerun_view import build, recordings_of, rerun, save_targets
 
     rerun()  # the viz extra must be there before anything else happens
     logs = [Path(p) for p in (args.compare or args.logs)]
     if not logs:
         raise UsageError("name at least one LOG (or --compare A B)")
     for p in logs:
-        if not p.exists():
-            raise InputError(f"{p}: no such file")
+        check_input(p)
     save = Path(args.save) if args.save else None
-    if save is not None:
-        check_output(save, force=args.force, inputs=logs, flag="--save")
+    if save is not None:  # every file it will write (SAVE_0, SAVE_1, ... for several logs)
+        targets = save_targets(save, len(recordings_of(logs, compare=bool(args.compare))))
+        check_outputs(targets, force=args.force, inputs=logs, flag="--save", atomic=True)
     if not args.web and (args.port is not None or args.grpc_port is not None):
         raise UsageError("--port and --grpc-port go with --web (serving the web viewer)")
     if args.web:
@@ -98,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
     if args.web:
         return _web(args, logs, save, marks, whatif)
     written = build(logs, save=save, spawn=save is None, marks=marks, whatif=whatif,
-                    compare=bool(args.compare))
+                    compare=bool(args.compare), force=args.force)
     for w in written:
         print(f"wrote {w} ({w.stat().st_size // 1024} KiB); open it with: rerun {w}")
     return 0
@@ -125,7 +126,7 @@ def _web(args: argparse.Namespace, logs: list[Path], save: Path | None,
     with tempfile.TemporaryDirectory(prefix="doraemon-view-") as tmp:
         target = save if save is not None else Path(tmp) / f"{logs[0].stem}.rrd"
         written = build(logs, save=target, spawn=False, marks=marks, whatif=whatif,
-                        compare=bool(args.compare))
+                        compare=bool(args.compare), force=args.force)
 
         def stop(signum: int, frame: object) -> None:
             raise KeyboardInterrupt

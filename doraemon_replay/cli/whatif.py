@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
     logs = distinct_paths(args.logs)
     apply_overrides(Config(), args.overrides)  # refuse a bad key before reading any log
     if args.report:
-        check_output(args.report, force=args.force, inputs=logs, flag="--report")
+        check_output(args.report, force=args.force, inputs=logs, flag="--report", atomic=True)
     jobs = [(p, list(args.overrides), vlm) for p in logs]
     results: list[dict[str, Any] | DoraemonError | None] = [None] * len(jobs)
     with tqdm(total=len(jobs), desc="whatif", unit="log", disable=len(jobs) < 2) as bar:

@@ -33,6 +33,7 @@ from doraemon_replay.log.reader import (
     check_magic,
     image_pixels,
     json_record,
+    open_log_file,
 )
 from doraemon_replay.log.schema import DEPTH, EPISODE, METADATA_NAME, RGB, SEGMENTATION, STEP
 from doraemon_replay.log.validate import RECORDS, BadRecord, metadata_problems, problem, where
@@ -161,7 +162,7 @@ def _scan(path: Path) -> _Scan:
         elif isinstance(record, Metadata) and record.name == METADATA_NAME:
             scan.metadata = dict(record.metadata)
 
-    with path.open("rb") as fh:
+    with open_log_file(path) as fh:
         try:
             for record in StreamReader(fh, emit_chunks=True, validate_crcs=False).records:
                 if isinstance(record, Chunk):
@@ -186,7 +187,8 @@ def recover(path: str | Path, out: str | Path, *, force: bool = False) -> tuple[
     skipped; every intact step before and after them is kept.
     """
     path, out = Path(path), Path(out)
-    check_output(out, force=force, inputs=[path], flag="--recover")
+    # Staged under a name that is no input: `doctor X.mcap.partial --recover X.mcap` works.
+    check_output(out, force=force, inputs=[path], flag="--recover", atomic=True)
     scan = _scan(path)
     if scan.metadata is None:
         raise NotOurLog(f"{path}: no doraemon.episode metadata survives: nothing to recover")

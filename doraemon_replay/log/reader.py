@@ -18,7 +18,7 @@ import threading
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar, cast
+from typing import TYPE_CHECKING, Any, BinaryIO, TypeVar, cast
 
 import cv2
 import numpy as np
@@ -34,6 +34,8 @@ from mcap.stream_reader import CRCValidationError, get_chunk_data_stream
 from mcap.summary import Summary
 
 from doraemon_replay import compiled
+from doraemon_replay.errors import InputError
+from doraemon_replay.inputs import open_input
 from doraemon_replay.log import foxglove as fx
 from doraemon_replay.log.errors import DamagedLog, NewerSchema, NotOurLog
 from doraemon_replay.log.json_decode import loads as json_loads
@@ -98,12 +100,19 @@ class Message:
     data: Any  # a dict for JSON channels, a protobuf message otherwise (undecoded: a memoryview)
 
 
+def open_log_file(path: Path) -> BinaryIO:
+    """``path`` opened for reading; what is no regular file (a FIFO, a pipe, a device, a
+    folder) is refused at once, never waited on."""
+    try:
+        return open_input(path)
+    except InputError as exc:
+        raise NotOurLog(str(exc)) from None
+
+
 def check_magic(path: Path) -> None:
     try:
-        with path.open("rb") as fh:
+        with open_log_file(path) as fh:
             head = fh.read(len(MAGIC))
-    except FileNotFoundError:
-        raise NotOurLog(f"{path}: no such file") from None
     except OSError as exc:
         raise NotOurLog(f"{path}: cannot be read ({exc.strerror})") from None
     if not head:
@@ -121,7 +130,7 @@ class EpisodeLog:
         self.path = Path(path)
         self.validate = validate
         check_magic(self.path)
-        self._fh = self.path.open("rb")
+        self._fh = open_log_file(self.path)
         try:
             self._reader = SeekingReader(self._fh, validate_crcs=True)
             fd = self._fh.fileno()

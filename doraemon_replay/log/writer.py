@@ -19,6 +19,7 @@ import struct
 import threading
 import zlib
 from collections.abc import Iterable, Mapping
+from contextlib import suppress
 from pathlib import Path
 from typing import IO, Any, cast
 
@@ -179,27 +180,32 @@ class LogWriter:
         strings = metadata.to_mcap() if isinstance(metadata, Metadata) else dict(metadata)
         # Written as NAME.partial and renamed on close: NAME never holds an unfinished log.
         self.partial = _open_partial(self.path, overwrite=overwrite)
-        self._fh: IO[bytes] = self.partial.open("wb")
-        self._mcap = Writer(self._fh, compression=CompressionType.ZSTD, index_types=IndexType.ALL,
-                            enable_crcs=True, enable_data_crcs=True)
-        self._mcap.start(profile=PROFILE, library=LIBRARY)
-        self._mcap.add_metadata(METADATA_NAME, dict(sorted(strings.items())))
-        self._channels: dict[str, int] = {}
-        self._sequence: dict[str, int] = {}
-        schema_ids: dict[str, int] = {}
-        for topic, name in sorted(PROTOBUF_TOPICS.items()):
-            if name not in schema_ids:
-                fds = build_file_descriptor_set(fx.MESSAGE_TYPES[name])
-                schema_ids[name] = self._mcap.register_schema(name, "protobuf",
-                                                              fds.SerializeToString())
-            self._channels[topic] = self._mcap.register_channel(topic, "protobuf",
-                                                                schema_ids[name])
-        for topic in sorted(set(JSON_SCHEMAS) | set(extra_topics)):
-            sid = self._mcap.register_schema(JSON_SCHEMAS[topic]["title"], "jsonschema",
-                                             schema_bytes(topic))
-            self._channels[topic] = self._mcap.register_channel(topic, "json", sid)
-        # Metadata and channels are on disk before the first step.
-        self._mcap.flush()  # type: ignore[no-untyped-call]
+        try:
+            self._fh: IO[bytes] = self.partial.open("wb")
+            self._mcap = Writer(self._fh, compression=CompressionType.ZSTD, index_types=IndexType.ALL,
+                                enable_crcs=True, enable_data_crcs=True)
+            self._mcap.start(profile=PROFILE, library=LIBRARY)
+            self._mcap.add_metadata(METADATA_NAME, dict(sorted(strings.items())))
+            self._channels: dict[str, int] = {}
+            self._sequence: dict[str, int] = {}
+            schema_ids: dict[str, int] = {}
+            for topic, name in sorted(PROTOBUF_TOPICS.items()):
+                if name not in schema_ids:
+                    fds = build_file_descriptor_set(fx.MESSAGE_TYPES[name])
+                    schema_ids[name] = self._mcap.register_schema(name, "protobuf",
+                                                                  fds.SerializeToString())
+                self._channels[topic] = self._mcap.register_channel(topic, "protobuf",
+                                                                    schema_ids[name])
+            for topic in sorted(set(JSON_SCHEMAS) | set(extra_topics)):
+                sid = self._mcap.register_schema(JSON_SCHEMAS[topic]["title"], "jsonschema",
+                                                 schema_bytes(topic))
+                self._channels[topic] = self._mcap.register_channel(topic, "json", sid)
+            # Metadata and channels are on disk before the first step.
+            self._mcap.flush()  # type: ignore[no-untyped-call]
+        except OSError as exc:  # a full disk or a vanished folder before the first step
+            with suppress(OSError, AttributeError):
+                self._fh.close()
+            raise output_error(self.partial, exc) from None
         self._queue: queue.Queue[Any] = queue.Queue(maxsize=16)  # batches of items
         self._pending: list[tuple[Any, ...]] = []  # items not yet handed to the writer thread
         self._error: BaseException | None = None
@@ -264,7 +270,10 @@ class LogWriter:
         except OSError as exc:
             self._error = exc
         finally:
-            self._fh.close()
+            try:
+                self._fh.close()  # flushes what is buffered: a full disk may show only here
+            except OSError as exc:
+                self._error = self._error or exc
         if self._error is not None:
             raise _surfaced(self.partial, self._error)
         publish(self.partial, self.path)

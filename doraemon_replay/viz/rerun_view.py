@@ -12,6 +12,7 @@ with the number of steps. Timelines: ``step`` and ``sim_time``.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,7 @@ from doraemon_replay.errors import UsageError
 from doraemon_replay.log import schema as topics
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.log.subgoals import is_goat
+from doraemon_replay.outputs import atomic_output, check_outputs
 from doraemon_replay.viz.blueprint import blueprint
 from doraemon_replay.viz.bundles import step_bundles
 from doraemon_replay.viz.camera import CameraStage
@@ -29,7 +31,7 @@ from doraemon_replay.viz.memory import MemoryStage
 from doraemon_replay.viz.series import SeriesStage
 from doraemon_replay.viz.text import TextStage
 
-__all__ = ["blueprint", "build", "log_episode", "rerun"]
+__all__ = ["blueprint", "build", "log_episode", "recordings_of", "rerun", "save_targets"]
 
 
 def rerun() -> Any:
@@ -94,33 +96,84 @@ def _is_goat(path: Path) -> bool:
         return is_goat(log)
 
 
+def save_targets(save: Path, recordings: int) -> list[Path]:
+    """The .rrd file of each recording: SAVE itself for one, SAVE_0, SAVE_1, ... for several."""
+    if recordings == 1:
+        return [save]
+    return [save.with_name(f"{save.stem}_{g}{save.suffix}") for g in range(recordings)]
+
+
+def recordings_of(logs: Sequence[Path], *, compare: bool) -> list[list[Path]]:
+    """The logs of each recording: one per log, or all in one side by side (``compare``)."""
+    return [list(logs)] if compare else [[p] for p in logs]
+
+
 def build(logs: Sequence[Path], *, save: Path | None, spawn: bool,
           marks: dict[str, dict[int, str]] | None = None,
           whatif: dict[str, list[dict[str, Any]]] | None = None,
-          compare: bool = False) -> list[Path]:
-    """One recording per log (or one side-by-side recording with ``compare``)."""
+          compare: bool = False, force: bool = False,
+          inputs: Sequence[Path] = ()) -> list[Path]:
+    """One recording per log (or one side-by-side recording with ``compare``).
+
+    With ``save`` each recording is written through :func:`atomic_output` (staged, renamed
+    when complete; an existing file only with ``force``; never over one of ``logs`` or
+    ``inputs``; an OS error is one input-error line), so a failed write leaves no
+    half-written .rrd under its final name.
+    """
     rr = rerun()
     written = []
-    groups = [list(logs)] if compare else [[p] for p in logs]
-    for g, group in enumerate(groups):
-        prefixes = [f"{chr(65 + i)}/" for i in range(len(group))] if compare else [""]
-        rec = rr.RecordingStream("doraemon-replay", recording_id=group[0].stem)
-        group_marks = [k for path in group for k in (marks or {}).get(str(path), {})]
-        first = min(group_marks) if group_marks else None
-        bp = blueprint(prefixes, first_divergence=first,
-                       last_step=_last_step(group[-1]) if first is not None else None,
-                       goat=any(_is_goat(path) for path in group))
-        target = None
-        if save is not None:
-            target = save if len(groups) == 1 else save.with_name(f"{save.stem}_{g}{save.suffix}")
-            rec.save(str(target), default_blueprint=bp)
-        elif spawn:
-            rec.spawn(default_blueprint=bp)
+    groups = recordings_of(logs, compare=compare)
+    targets = save_targets(save, len(groups)) if save is not None else [None] * len(groups)
+    if save is not None:  # every name is checked before the first is written
+        check_outputs(targets, force=force, inputs=[*logs, *inputs], flag="--save", atomic=True)
+    for group, target in zip(groups, targets, strict=True):
+        if target is None:
+            _record(rr, group, False, spawn=spawn, marks=marks, whatif=whatif, compare=compare)
+            continue
+        data = _record(rr, group, True, spawn=False, marks=marks, whatif=whatif,
+                       compare=compare)
+        with atomic_output(target, force=force, inputs=[*logs, *inputs], flag="--save") as part:
+            with part.open("wb") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fsync(fh.fileno())
+        written.append(target)
+    return written
+
+
+def _record(rr: Any, group: list[Path], keep: bool, *, spawn: bool,
+            marks: dict[str, dict[int, str]] | None,
+            whatif: dict[str, list[dict[str, Any]]] | None, compare: bool) -> bytes:
+    """One recording of ``group``: its .rrd bytes (``keep``), or sent to a spawned viewer.
+
+    The bytes are streamed into memory and written by the caller, not by Rerun's file sink:
+    that one reports a failed write (a full disk) with lines of its own on standard error,
+    and its flush can then wait forever.
+    """
+    prefixes = [f"{chr(65 + i)}/" for i in range(len(group))] if compare else [""]
+    rec = rr.RecordingStream("doraemon-replay", recording_id=group[0].stem)
+    group_marks = [k for path in group for k in (marks or {}).get(str(path), {})]
+    first = min(group_marks) if group_marks else None
+    bp = blueprint(prefixes, first_divergence=first,
+                   last_step=_last_step(group[-1]) if first is not None else None,
+                   goat=any(_is_goat(path) for path in group))
+    stream = None
+    if keep:
+        stream = rec.binary_stream()
+        # What save(default_blueprint=...) writes: the default, not forced active.
+        rec.send_blueprint(bp, make_active=False, make_default=True)
+    elif spawn:
+        rec.spawn(default_blueprint=bp)
+    data = b""
+    try:
         for path, prefix in zip(group, prefixes, strict=True):
             log_episode(rec, path, prefix=prefix, marks=(marks or {}).get(str(path)),
                         whatif=(whatif or {}).get(str(path)))
         rec.flush()
+        if stream is not None:
+            data = stream.read(flush=True) or b""
+    finally:
         rec.disconnect()
-        if target is not None:
-            written.append(target)
-    return written
+    if stream is not None:
+        data += stream.read(flush=True) or b""
+    return data

@@ -24,6 +24,7 @@ from typing import Any, Literal
 
 from doraemon_replay.config import VlmConfig
 from doraemon_replay.errors import CheckFailed, InputError, ServiceError, UsageError
+from doraemon_replay.inputs import open_input
 from doraemon_replay.vlm.keys import base_payload, key_from_payload
 from doraemon_replay.vlm.types import VlmBackend, VlmRequest, VlmResponse
 
@@ -144,7 +145,8 @@ class ResponseCache:
     @classmethod
     def load(cls, path: Path) -> ResponseCache:
         try:
-            lines = Path(path).read_text(encoding="utf-8").splitlines()
+            with open_input(path) as fh:  # a FIFO or a device is refused, never waited on
+                lines = fh.read().decode("utf-8").splitlines()
             header = json.loads(lines[0]) if lines else {}
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise InputError(f"{path}: not a VLM cache file ({exc})") from None
