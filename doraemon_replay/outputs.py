@@ -129,7 +129,23 @@ def check_output(path: str | Path, *, force: bool = False, inputs: Iterable[str 
         if not force:
             raise OutputExists(f"{out} exists; pass --force to overwrite it")
     make_folder(out.parent, purpose=f"cannot write {out}: ")
+    _check_writable(out)
     return out
+
+
+def _check_writable(out: Path) -> None:
+    """Refuse at once a folder the file cannot be created in (a read-only mount, no write
+    permission), rather than after the work that was to fill it. ``access`` answers for the
+    real user, and for root on a read-only mount too; a full disk shows only when written."""
+    folder = out.parent
+    try:
+        read_only = bool(os.statvfs(folder).f_flag & os.ST_RDONLY)
+    except OSError as exc:
+        raise output_error(out, exc) from None
+    if read_only:
+        raise output_error(out, OSError(errno.EROFS, os.strerror(errno.EROFS)))
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise output_error(out, OSError(errno.EACCES, os.strerror(errno.EACCES)))
 
 
 def check_outputs(paths: Iterable[str | Path], *, force: bool = False,

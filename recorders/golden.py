@@ -20,11 +20,13 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
+from contextlib import suppress
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from doraemon_replay.errors import DoraemonError, InputError, UsageError
+from doraemon_replay.outputs import make_folder, output_error, publish, write_bytes
 
 MANIFEST = "doraemon-golden-refresh.json"
 MANIFEST_FORMAT = "doraemon-golden-refresh"
@@ -177,7 +179,7 @@ def _refresh_one(old: Path, staging: Path, *, vlm: str | None, vlm_model: str | 
         new, _ = resim(old, work, cache_mode="fallback", vlm=_backend_of(backend, vlm),
                        vlm_model=vlm_model, vlm_base_url=vlm_base_url, force=True)
         staged = staging / old.name
-        new.replace(staged)
+        publish(new, staged)
         shutil.rmtree(work, ignore_errors=True)
         outcome.how = "re-recorded"
         outcome.after = metrics_of(staged)
@@ -197,13 +199,17 @@ def refresh(golden_dir: str | Path, staging: str | Path | None = None, *, vlm: s
     staging = Path(staging) if staging is not None else default_staging(golden_dir)
     logs = golden_logs(golden_dir)
     _check_staging(golden_dir, staging)
-    staging.mkdir(parents=True, exist_ok=True)
+    make_folder(staging, purpose="--staging: ")
     head = {"format": MANIFEST_FORMAT, "version": MANIFEST_VERSION,
             "golden_dir": str(golden_dir.resolve())}
     # Marked ours but incomplete at once: an interrupted refresh is neither accepted nor refused.
-    (staging / MANIFEST).write_text(json.dumps(head | {"complete": False, "logs": []}) + "\n")
+    write_bytes(staging / MANIFEST, (json.dumps(head | {"complete": False, "logs": []})
+                                     + "\n").encode(), force=True, flag="--staging")
     for leftover in staging.glob("*.mcap"):  # our own earlier staging: replaced, like demo-output
-        leftover.unlink()
+        try:
+            leftover.unlink()
+        except OSError as exc:
+            raise output_error(leftover, exc) from None
     result = Refresh(golden_dir, staging)
     for old in tqdm(logs, desc="golden refresh", unit="log", disable=len(logs) < 2):
         result.outcomes.append(_refresh_one(old, staging, vlm=vlm, vlm_model=vlm_model,
@@ -211,7 +217,8 @@ def refresh(golden_dir: str | Path, staging: str | Path | None = None, *, vlm: s
     shutil.rmtree(staging / _WORK, ignore_errors=True)
     manifest = head | {"complete": True, "table": result.table(),
                        "logs": [asdict(o) | {"staged": o.staged} for o in result.outcomes]}
-    (staging / MANIFEST).write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    write_bytes(staging / MANIFEST, (json.dumps(manifest, indent=1, sort_keys=True)
+                                     + "\n").encode(), force=True, flag="--staging")
     return result
 
 
@@ -272,12 +279,19 @@ def accept(golden_dir: str | Path, staging: str | Path | None = None) -> list[tu
             continue
         golden = golden_dir / entry["name"]
         kept = backup_name(golden)
-        golden.replace(kept)
-        shutil.move(str(staging / entry["name"]), str(golden))
+        try:
+            golden.replace(kept)
+        except OSError as exc:  # a read-only DIR: the first move fails, nothing has moved
+            raise output_error(golden, exc) from None
+        try:
+            shutil.move(str(staging / entry["name"]), str(golden))
+        except OSError as exc:
+            raise output_error(golden, exc) from None
         moved.append((golden, kept))
-    (staging / MANIFEST).unlink()
-    if not any(staging.iterdir()):
-        staging.rmdir()
+    with suppress(OSError):  # the goldens are in place; a staging folder left is harmless
+        (staging / MANIFEST).unlink()
+        if not any(staging.iterdir()):
+            staging.rmdir()
     return moved
 
 

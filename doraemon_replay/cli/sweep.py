@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -70,15 +71,18 @@ def run(args: argparse.Namespace) -> int:
     vlm = "standin" if args.vlm in ("standin", "oracle") else None
     jobs = [(p, combo, vlm) for p in args.logs for combo in combos]
     good: list[dict[str, Any]] = []
+    errors: list[str] = []
     with tqdm(total=len(jobs), desc="sweep", unit="run") as bar:
         for i, row in each(executor_from(args, files=reads_first), _one, jobs):
             if isinstance(row, DoraemonError):
-                tqdm.write(f"{Path(jobs[i][0]).name}: {row}")
+                errors.append(str(row))
+                tqdm.write(f"{Path(jobs[i][0]).name}: {row}", file=sys.stderr)
             else:
                 good.append(row)
             bar.update(1)
-    if not good:
-        raise InputError("no log could be swept")
+    if not good:  # with one cause, the cause itself (it names the log)
+        raise InputError("no log could be swept" + (f": {errors[0]}" if len(set(errors)) == 1
+                                                    else ""))
     table = pd.DataFrame(good).sort_values(["log", "overrides"]).reset_index(drop=True)
     for combo in combos:
         for key_value in combo:

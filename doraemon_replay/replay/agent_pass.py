@@ -25,6 +25,7 @@ from doraemon_replay.log.records import (
     write_decision,
 )
 from doraemon_replay.log.writer import LogWriter
+from doraemon_replay.outputs import check_output
 from doraemon_replay.quantize import depth_to_mm
 from doraemon_replay.types import Task
 from doraemon_replay.vlm.backends import OLD_NAMES, make_backend
@@ -40,10 +41,7 @@ def agent_pass(path: str | Path, out: str | Path, *, task: str | None, vlm: str 
                overrides: list[str] | None = None, embedder: str = "minilm",
                force: bool = False) -> dict[str, Any]:
     path, out = Path(path), Path(out)
-    if out.exists() and not force:
-        raise InputError(f"{out} exists; pass --force to overwrite it")
-    if out.resolve() == path.resolve():
-        raise InputError(f"{out} is the input log; the agent pass writes a new one")
+    check_output(out, force=force, inputs=[path])  # by inode: a link to the log is the log
     with EpisodeLog(path) as log:
         logged_task = log.task
         category = task or (logged_task.category if logged_task else None)
