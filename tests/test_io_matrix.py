@@ -171,10 +171,20 @@ CASES: dict[str, tuple[str | None, Build]] = {
     "record --out": (None, lambda i, o: ["record", "--house-seed", "3", "--max-steps", "1",
                                          "--set", "sim.width=160", "--set", "sim.height=90",
                                          "--out", str(o)]),
+    "record --out, 2 workers": (None, lambda i, o: ["record", "--house-seed", "3", "--max-steps",
+                                                    "1", "--episodes", "2", "--workers", "2",
+                                                    "--set", "sim.width=160", "--set",
+                                                    "sim.height=90", "--out", str(o)]),
+    "sim --spec-out": (None, lambda i, o: ["sim", "--house-seed", "3", "--out",
+                                           str(o.parent.parent / "house.png"), "--spec-out",
+                                           str(o)]),
+    "resim --out": ("log", lambda i, o: ["resim", str(i.log), "--out", str(o)]),
+    "demo --out": (None, lambda i, o: ["demo", "--out", str(o), "--episodes", "1"]),
     "golden refresh --staging": ("log", lambda i, o: ["golden", "refresh", str(i.goldens),
                                                       "--staging", str(o)]),
 }
-FOLDER_OUTPUTS = {"eval --plots", "record --out", "golden refresh --staging"}
+FOLDER_OUTPUTS = {"eval --plots", "record --out", "record --out, 2 workers", "resim --out",
+                  "demo --out", "golden refresh --staging"}
 FILE_NAMES = {"view --save": "v.rrd", "view --save, several logs": "v.rrd",
               "view --web --save": "v.rrd", "eval --out": "t.parquet", "eval --csv": "t.csv",
               "eval --subgoals": "s.parquet", "doctor --recover": "r.mcap",
@@ -182,7 +192,7 @@ FILE_NAMES = {"view --save": "v.rrd", "view --save, several logs": "v.rrd",
               "replay --report": "r.json", "replay --junit": "j.xml",
               "whatif --report": "w.json", "sweep --out": "s.parquet",
               "agent-pass --out": "a.mcap", "import-ros2 --out": "i.mcap",
-              "sim --out": "house.png"}
+              "sim --out": "house.png", "sim --spec-out": "spec.json"}
 
 
 def _target(case: str, folder: Path) -> Path:
@@ -197,7 +207,7 @@ def _refused(capsys: pytest.CaptureFixture[str], argv: list[str], where: Path,
     lines = _error_lines(err)
     assert code == 3, (argv, err)
     assert str(where) in err, (argv, err)
-    if argv[0] != "record":  # record also says, per episode, which one failed
+    if argv[0] not in ("record", "demo"):  # these also say, per episode, which one failed
         assert len(lines) == 1, (argv, err)
     after = {name: _digest(getattr(inputs, name)) for name in before}
     assert after == before, argv
@@ -528,3 +538,25 @@ def test_figure_names_are_distinct_and_short():
     assert figure_names(["r/a/s.mcap", "r/b/s.mcap", "t.mcap"]) == ["a_s", "b_s", "t"]
     twice = figure_names(["a/s.mcap", "a/s.mcap"])  # one log by two spellings (a link)
     assert len(set(twice)) == 2 and twice[0] != "s"
+
+
+def test_golden_accept_into_a_read_only_folder_is_exit_3_and_moves_nothing(tmp_path, capsys):
+    goldens = tmp_path / "goldens"
+    _mount(goldens, "size=4m")
+    try:
+        shutil.copy(LOG, goldens / LOG.name)
+        staging = tmp_path / "staging"
+        assert _run(capsys, "golden", "refresh", str(goldens), "--staging", str(staging))[0] \
+            in (0, 1)
+        res = subprocess.run(["mount", "-o", "remount,ro", str(goldens)], capture_output=True,
+                             text=True, timeout=30)
+        if res.returncode != 0:
+            pytest.skip(f"cannot remount read-only: {res.stderr.strip()}")
+        before = _digest(goldens)
+        code, _, err = _run(capsys, "golden", "refresh", str(goldens), "--staging",
+                            str(staging), "--accept")
+        assert code == 3 and "read-only" in err and str(goldens) in err, err
+        assert len([ln for ln in _error_lines(err) if "error" in ln]) == 1, err
+        assert _digest(goldens) == before and (staging / LOG.name).is_file()
+    finally:
+        _umount(goldens)

@@ -20,6 +20,7 @@ output in --out and nothing else: a folder it did not make is never emptied.
 from __future__ import annotations
 
 import argparse
+import errno
 import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -34,6 +35,7 @@ from doraemon_replay.cli.common import (
     positive_int,
 )
 from doraemon_replay.errors import CheckFailed, InputError, UsageError
+from doraemon_replay.outputs import output_error, write_bytes
 
 if TYPE_CHECKING:
     from doraemon_replay.config import Config
@@ -64,10 +66,20 @@ def prepare_out(out: Path) -> None:
             raise InputError(f"{out} holds files the demo did not write; choose another --out")
         shutil.rmtree(out)
     out.mkdir(parents=True)
-    (out / MARKER).write_text("written by 'doraemon demo'; the next demo run replaces it\n")
+    write_bytes(out / MARKER, b"written by 'doraemon demo'; the next demo run replaces it\n",
+                force=True)
 
 
 def run(args: argparse.Namespace) -> int:
+    # Everything the demo writes is under --out: any OS error (a read-only or full disk) is
+    # that folder's, in one line.
+    try:
+        return _demo(args)
+    except OSError as exc:
+        raise output_error(Path(args.out), exc) from None
+
+
+def _demo(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from doraemon_replay.config import standin_label
@@ -88,7 +100,8 @@ def run(args: argparse.Namespace) -> int:
     prepare_out(out)
     logs_dir = out / "logs"
     logs_dir.mkdir()
-    cv2.imwrite(str(out / "house.png"), render_topdown(house.spec, goal_ids=()))
+    if not cv2.imwrite(str(out / "house.png"), render_topdown(house.spec, goal_ids=())):
+        raise OSError(errno.EIO, "the map image could not be written", str(out / "house.png"))
     print(f"[1/6] house {args.house_seed}: {len(house.spec.rooms)} rooms, "
           f"{len(house.spec.objects)} objects -> {out / 'house.png'}")
     logs = []
