@@ -39,7 +39,14 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar
 
 from doraemon_replay.errors import ServiceError, UsageError
-from doraemon_replay.outputs import CLAIM_SUFFIX, PARTIAL_SUFFIX, write_bytes
+from doraemon_replay.inputs import check_input, open_input
+from doraemon_replay.outputs import (
+    CLAIM_SUFFIX,
+    PARTIAL_SUFFIX,
+    make_folder,
+    output_error,
+    write_bytes,
+)
 from doraemon_replay.pacing import announce_ray_pace, restore_env, start_ray_pace
 
 T = TypeVar("T")
@@ -249,9 +256,12 @@ def _place_probes(specs: list[Files]) -> dict[str, str]:
     probes: dict[str, str] = {}
     for spec in specs:
         if spec.writes and spec.writes not in probes:
-            Path(spec.writes).mkdir(parents=True, exist_ok=True)
+            make_folder(spec.writes, purpose="cannot write there: ")
             probe = Path(spec.writes) / f"{PROBE_PREFIX}{secrets.token_hex(8)}"
-            probe.write_bytes(b"")
+            try:
+                probe.write_bytes(b"")
+            except OSError as exc:
+                raise output_error(probe, exc) from None
             probes[spec.writes] = str(probe)
     return probes
 
@@ -272,10 +282,15 @@ def _stage(spec: Files, mode: str, probes: dict[str, str], ship: bool, ray: Any)
         return _Staged("shared")
     reads = []
     for p in spec.reads:
-        st = os.stat(p)
+        st = os.stat(check_input(p))  # a FIFO is refused here, not waited on by read_bytes
         reads.append((p, st.st_size, st.st_mtime_ns))
-    blobs = tuple(ray.put(Path(p).read_bytes()) for p in spec.reads) if ship else ()
+    blobs = tuple(ray.put(_read(p)) for p in spec.reads) if ship else ()
     return _Staged(mode, tuple(reads), blobs, spec.writes, probes.get(spec.writes or ""))
+
+
+def _read(path: str) -> bytes:
+    with open_input(path) as fh:
+        return fh.read()
 
 
 def _task(fn: Callable[[Any], Any], item: Any, staged: _Staged) -> dict[str, Any]:

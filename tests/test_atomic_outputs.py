@@ -201,3 +201,28 @@ def test_claims_are_released_and_retaken(tmp_path):
     assert isinstance(second, Claim)
     second.release()
     assert not list(tmp_path.iterdir())
+
+
+def test_a_staging_name_is_never_an_input_or_an_earlier_file(tmp_path):
+    """Issue 30, finding 4: ``NAME.partial`` may be the very log being read (or a partial an
+    earlier run left): atomic_output stages beside it; a writer that stages at NAME.partial
+    itself (the log writer) is refused."""
+    from doraemon_replay.errors import InputError
+    from doraemon_replay.outputs import check_output
+
+    final = tmp_path / "X.mcap"
+    taken = partial_path(final)
+    taken.write_bytes(b"the input")
+    with atomic_output(final, inputs=[taken]) as part:
+        assert part != taken and part.name.endswith(".partial") and part.exists()
+        part.write_bytes(b"new")
+    assert final.read_bytes() == b"new" and taken.read_bytes() == b"the input"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["X.mcap", "X.mcap.partial"]
+    (tmp_path / "Y.mcap.partial").write_bytes(b"y")
+    with pytest.raises(InputError, match="which is an input"):
+        check_output(tmp_path / "Y.mcap", force=True, inputs=[tmp_path / "Y.mcap.partial"])
+    # A FIFO at the staging name is never opened (it would block): the next name is used.
+    os.mkfifo(partial_path(tmp_path / "Z.json"))
+    with atomic_output(tmp_path / "Z.json") as part:
+        part.write_bytes(b"{}")
+    assert (tmp_path / "Z.json").read_bytes() == b"{}"
