@@ -1,4 +1,4 @@
-"""Log figures: bytes per step (format 1.1 against the same steps in 1.0's PNG encoding),
+"""Log figures: bytes per step (format 1.3 against the same steps in 1.2's and 1.0's PNG encodings),
 recording overhead, summary reads and streamed-read memory."""
 
 from __future__ import annotations
@@ -41,8 +41,19 @@ PNG_1_0 = [cv2.IMWRITE_PNG_COMPRESSION, 1]  # what the 1.0 writer used
 
 
 def as_format_1_0(src: Path, dst: Path) -> None:
-    """The same log with depth and segmentation as 1.0 wrote them: 16-bit PNG in a
-    ``foxglove.CompressedImage``, one chunk per step as the recorder flushes them."""
+    """The same log as 1.0 wrote it: RGB as 8-bit PNG, depth and segmentation as 16-bit
+    PNG, each in a ``foxglove.CompressedImage``, one chunk per step as the recorder flushes."""
+    _rewrite(src, dst, "1.0", png_depth=True)
+
+
+def as_format_1_2(src: Path, dst: Path) -> None:
+    """The same log as 1.2 wrote it: RGB as 8-bit PNG in a ``foxglove.CompressedImage``
+    (re-encoded here by OpenCV at zlib level 1; 1.2's own encoder, deleted with format 1.3,
+    wrote the Up filter at level 1), depth and segmentation raw as in 1.3."""
+    _rewrite(src, dst, "1.2", png_depth=False)
+
+
+def _rewrite(src: Path, dst: Path, version: str, *, png_depth: bool) -> None:
     png_schema = build_file_descriptor_set(CompressedImage).SerializeToString()
     with src.open("rb") as fin, dst.open("wb") as fout:
         reader = make_reader(fin)
@@ -50,13 +61,15 @@ def as_format_1_0(src: Path, dst: Path) -> None:
                    enable_crcs=True, enable_data_crcs=True)
         w.start()
         for m in reader.iter_metadata():
-            w.add_metadata(m.name, {**m.metadata, "schema_version": "1.0"})
+            w.add_metadata(m.name, {**m.metadata, "schema_version": version})
         schemas: dict[int, int] = {}
         channels: dict[int, int] = {}
         for schema, channel, msg in reader.iter_messages(log_time_order=False):
             raw = schema is not None and schema.name == "foxglove.RawImage"
+            img = RawImage.FromString(msg.data) if raw else None
+            as_png = img is not None and (png_depth or img.encoding == "rgb8")
             if channel.id not in channels:
-                if raw:
+                if as_png:
                     sid = w.register_schema("foxglove.CompressedImage", "protobuf", png_schema)
                 else:
                     key = schema.id if schema else 0
@@ -67,9 +80,12 @@ def as_format_1_0(src: Path, dst: Path) -> None:
                 channels[channel.id] = w.register_channel(channel.topic, channel.message_encoding,
                                                           sid)
             data = msg.data
-            if raw:
-                img = RawImage.FromString(data)
-                pixels = np.frombuffer(img.data, "<u2").reshape(img.height, img.width)
+            if as_png and img is not None:
+                if img.encoding == "rgb8":  # OpenCV writes BGR arrays
+                    pixels = np.frombuffer(img.data, np.uint8).reshape(img.height, img.width, 3)
+                    pixels = np.ascontiguousarray(pixels[..., ::-1])
+                else:
+                    pixels = np.frombuffer(img.data, "<u2").reshape(img.height, img.width)
                 ok, png = cv2.imencode(".png", pixels, PNG_1_0)
                 assert ok
                 data = CompressedImage(timestamp=img.timestamp, frame_id=img.frame_id,
@@ -116,13 +132,15 @@ def _read_rss(path: Path) -> float:
 def run(work: Workload, rounds: int = 15) -> dict[str, tuple[float, str]]:
     figs: dict[str, tuple[float, str]] = {}
     new_bytes = sum(p.stat().st_size for p in work.logs)
-    old_bytes = 0
+    old_bytes = {"1_0": 0, "1_2": 0}
     for p in work.logs:
-        old = work.folder / f"{p.stem}.format-1.0.mcap"
-        as_format_1_0(p, old)
-        old_bytes += old.stat().st_size
+        for version, rewrite in (("1_0", as_format_1_0), ("1_2", as_format_1_2)):
+            old = work.folder / f"{p.stem}.format-{version}.mcap"
+            rewrite(p, old)
+            old_bytes[version] += old.stat().st_size
     figs["log_bytes_per_step_640x360"] = (new_bytes / work.steps, "bytes")
-    figs["log_bytes_per_step_640x360_format_1_0"] = (old_bytes / work.steps, "bytes")
+    figs["log_bytes_per_step_640x360_format_1_2"] = (old_bytes["1_2"] / work.steps, "bytes")
+    figs["log_bytes_per_step_640x360_format_1_0"] = (old_bytes["1_0"] / work.steps, "bytes")
     with tempfile.TemporaryDirectory() as tmp:
         tmpd = Path(tmp)
         steps_cfg = [*LONG, "sim.max_steps=40"]

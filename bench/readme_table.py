@@ -49,9 +49,10 @@ ROWS: list[tuple[str, str, tuple[str, ...], str]] = [
       "hierarchy_rebuild_s_1000_nodes_as_the_agent_runs_it",
       "hierarchy_rebuild_s_2000_nodes_as_the_agent_runs_it",
       "hierarchy_rebuild_s_10000_nodes_as_the_agent_runs_it"), "flat per step"),
-    ("log bytes per step at 640x360: format 1.2 (raw depth) / the same steps in 1.0 (PNG depth)",
-     "{:.1f} KB / {:.1f} KB",
-     ("log_bytes_per_step_640x360", "log_bytes_per_step_640x360_format_1_0"), ""),
+    ("log bytes per step at 640x360: format 1.3 (raw RGB and depth) / the same steps in 1.2 "
+     "(PNG RGB) / in 1.0 (PNG RGB and depth)", "{:.1f} KB / {:.1f} KB / {:.1f} KB",
+     ("log_bytes_per_step_640x360", "log_bytes_per_step_640x360_format_1_2",
+      "log_bytes_per_step_640x360_format_1_0"), "< 64.6 KB (1.2's)"),
     ("record overhead (same episode, recording on / off: median over 15 adjacent pairs)",
      "{:.3f}", ("record_overhead_ratio",), "< 1.05"),
     ("the same in CPU time / the best run of each kind set against each other",
@@ -88,7 +89,8 @@ ROWS: list[tuple[str, str, tuple[str, ...], str]] = [
     ("ROS 2 import, 640x480 RGB + depth at 15 Hz for 60 s ({ros2_import_bag_mb:.0f} MB bag)",
      "{:.0f} msg/s, {:.1f} MB/s", ("ros2_import_messages_per_s", "ros2_import_mb_per_s"), ""),
 ]
-KB = {"log_bytes_per_step_640x360", "log_bytes_per_step_640x360_format_1_0"}
+KB = {"log_bytes_per_step_640x360", "log_bytes_per_step_640x360_format_1_2",
+      "log_bytes_per_step_640x360_format_1_0"}
 
 
 def _value(results: dict[str, Any], name: str) -> float:

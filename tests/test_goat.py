@@ -124,7 +124,7 @@ def test_goat_log_names_its_subgoals_everywhere(goat_log):
     assert [s["index"] for s in subs] == [0, 1, 2, 3]
     assert [s["kind"] for s in subs] == kinds
     assert len(images) == kinds.count("image")
-    assert all(im.data.format == "png" for im in images)
+    assert all(im.data.encoding == "rgb8" for im in images)  # format 1.3: raw, lossless
     # Each step carries its subgoal; the subgoals' step ranges tile the episode.
     for s in subs:
         assert all(st["subgoal"] == s["index"] for st in steps[s["start_step"]:s["end_step"]])

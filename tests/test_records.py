@@ -177,7 +177,7 @@ def test_a_new_log_carries_the_generated_schemas(tmp_path: Path) -> None:
 @pytest.mark.parametrize("path", GOLDENS + GOLDENS_1_0, ids=lambda p: f"{p.parent.name}/{p.name}")
 def test_older_logs_read_through_the_records_unchanged(path: Path) -> None:
     with EpisodeLog(path) as log:
-        assert log.meta.schema_version in ("1.0", "1.1", "1.2")
+        assert log.meta.schema_version in ("1.0", "1.1", "1.2", "1.3")
         assert log.house is not None and log.sim_episode is not None
         assert log.task is not None and log.seeds.house_seed is not None
         assert Metadata.from_mcap(log.raw_metadata).to_json() == log.meta.to_json()

@@ -94,7 +94,7 @@ def _catches(pid: int, sig: int) -> bool:
 
 def _verb(verb: str, tmp: Path) -> list[str]:
     if verb.startswith("record"):
-        workers = verb.removeprefix("record-workers") or "1"
+        workers = verb.removeprefix("record-workers") if verb != "record" else "1"
         return ["record", "--house-seed", "3", "--episodes", "2", "--max-steps", "50",
                 "--workers", workers, "--out", str(tmp / "logs"), "--set", "sim.width=160",
                 "--set", "sim.height=90"]
