@@ -87,7 +87,7 @@ class Bag:
                 raise
             except Exception as exc:  # storage errors (sqlite, mcap chunks) are of several types
                 raise InputError(f"{self.path}: a damaged bag, reading stopped "
-                                 f"({type(exc).__name__}: {str(exc)[:120]})") from None
+                                 f"({_one_line(exc)})") from None
 
     def decode(self, topic: str, data: bytes) -> Any | None:
         """A message of the topic from its CDR bytes; None (and counted) if it does not decode."""
@@ -233,19 +233,27 @@ def _folder(path: Path) -> tuple[list[Path], str, str | None]:
     if meta.exists():
         import yaml
 
+        if not meta.is_file():
+            raise InputError(f"{meta}: not a file (a rosbag2 metadata.yaml is one); move it "
+                             "aside to read the folder's files as they are")
         try:
-            info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+            info = yaml.safe_load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
             storage = str(info["storage_identifier"])
             files = [path / Path(f).name for f in info["relative_file_paths"]]
-        except (yaml.YAMLError, KeyError, TypeError) as exc:
-            raise InputError(f"{meta}: not a rosbag2 metadata.yaml ({type(exc).__name__}: {exc}); "
-                             "move it aside to read the folder's files as they are") from None
+            missing = [f.name for f in files if not f.exists()]
+            distro = info.get("ros_distro")
+        except OSError as exc:
+            raise InputError(f"{meta}: cannot be read ({exc.strerror or exc})") from None
+        except (yaml.YAMLError, KeyError, TypeError, AttributeError, ValueError,
+                RecursionError) as exc:
+            raise InputError(f"{meta}: not a rosbag2 metadata.yaml ({_one_line(exc)}); move it "
+                             "aside to read the folder's files as they are") from None
         if storage not in ("sqlite3", "mcap"):
             raise InputError(f"{meta}: storage {storage!r} cannot be read; {ACCEPTED}")
-        missing = [f.name for f in files if not f.exists()]
+        if not files:
+            raise InputError(f"{meta}: names no bag files (relative_file_paths is empty)")
         if missing:
             raise InputError(f"{meta}: the bag's files {', '.join(missing)} are missing")
-        distro = info.get("ros_distro")
         return files, storage, str(distro) if distro else None
     files = sorted([*path.glob("*.db3"), *path.glob("*.mcap")], key=_natural)
     if not files:
@@ -257,6 +265,16 @@ def _folder(path: Path) -> tuple[list[Path], str, str | None]:
     return files, kinds.pop(), None
 
 
+def _one_line(exc: BaseException) -> str:
+    """An exception as one line: a YAML error's problem and where, not its 4-line excerpt."""
+    problem = getattr(exc, "problem", None)
+    mark = getattr(exc, "problem_mark", None)
+    if problem and mark is not None:
+        return f"{type(exc).__name__}: {problem} at line {mark.line + 1}, column {mark.column + 1}"
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text[:160]}" if text else type(exc).__name__
+
+
 def _readers(path: Path, files: list[Path], storage: str) -> list[Any]:
     from rosbags.rosbag2.reader import DirectoryReader
     from rosbags.rosbag2.storage_mcap import McapReader
@@ -264,11 +282,14 @@ def _readers(path: Path, files: list[Path], storage: str) -> list[Any]:
 
     # A folder with metadata.yaml is read as rosbag2 itself reads it (split order, compression);
     # bare files and folders without one file by file, with the same storage readers.
-    if path.is_dir() and (path / "metadata.yaml").exists():
-        todo: list[Any] = [DirectoryReader(path)]
-    else:
-        plugin = McapReader if storage == "mcap" else Sqlite3Reader
-        todo = [plugin(f) for f in files]
+    try:
+        if path.is_dir() and (path / "metadata.yaml").exists():
+            todo: list[Any] = [DirectoryReader(path)]
+        else:
+            plugin = McapReader if storage == "mcap" else Sqlite3Reader
+            todo = [plugin(f) for f in files]
+    except Exception as exc:  # rosbags reads metadata.yaml itself here, with its own errors
+        raise InputError(f"{path}: cannot be read as a ROS 2 bag ({_one_line(exc)})") from None
     opened: list[Any] = []
     for reader in todo:
         try:
@@ -279,10 +300,16 @@ def _readers(path: Path, files: list[Path], storage: str) -> list[Any]:
             where = getattr(reader, "path", path)
             hint = ("; if it is truncated, try 'mcap recover' from the mcap CLI"
                     if storage == "mcap" else "")
-            raise InputError(f"{where}: cannot be read as a ROS 2 bag ({type(exc).__name__}: "
-                             f"{str(exc)[:160]}){hint}") from None
+            raise InputError(f"{where}: cannot be read as a ROS 2 bag ({_one_line(exc)}){hint}"
+                             ) from None
         opened.append(reader)
     return opened
+
+
+# Type stores built from a bag's definitions over a distribution's, by those definitions: a
+# store takes a quarter of a second to build (and its decoders to compile), and the bags of one
+# robot, read one after the other, carry the same definitions.
+_STORES: dict[tuple[str, str], Any] = {}
 
 
 def _types(readers: list[Any], distro: str, notes: list[str]) -> tuple[Any, dict[str, Topic]]:
@@ -310,13 +337,22 @@ def _types(readers: list[Any], distro: str, notes: list[str]) -> tuple[Any, dict
             broken.add(conn.msgtype)
     store = standard
     if own:
-        store = get_typestore(Stores.EMPTY)
-        try:
-            store.register({**standard.fielddefs, **own})
-        except Exception as exc:  # definitions that contradict each other
-            notes.append(f"the bag's message definitions do not register ({exc}); standard "
-                         f"types of {distro} used")
-            store, own = standard, {}
+        key = (distro, repr(sorted(own.items())))
+        cached = _STORES.get(key)
+        if cached is not None:
+            store = cached
+        else:
+            store = get_typestore(Stores.EMPTY)
+            try:
+                store.register({**standard.fielddefs, **own})
+            except Exception as exc:  # definitions that contradict each other
+                notes.append(f"the bag's message definitions do not register ({exc}); standard "
+                             f"types of {distro} used")
+                store, own = standard, {}
+            else:
+                if len(_STORES) >= 8:
+                    _STORES.clear()
+                _STORES[key] = store
     if broken:
         notes.append(f"definitions the bag carries that cannot be parsed: {', '.join(sorted(broken))}")
     topics: dict[str, Topic] = {}

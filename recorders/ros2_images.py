@@ -11,6 +11,7 @@ the bag.
 from __future__ import annotations
 
 import bisect
+import math
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -19,9 +20,16 @@ from typing import TYPE_CHECKING, Any
 import cv2
 import numpy as np
 
+from doraemon_replay.log.rules import MAX_COORD, MAX_NUMBER
 from doraemon_replay.types import CameraIntrinsics, Pose
 from recorders.ros2_bag import Bag
-from recorders.ros2_poses import MAX_POSE_AGE_NS, Track, dynamic_events, static_edges
+from recorders.ros2_poses import (
+    MAX_POSE_AGE_NS,
+    Track,
+    dynamic_events,
+    sane_time,
+    static_edges,
+)
 from recorders.ros2_tf import TfBuffer, edges, pose_matrix
 
 if TYPE_CHECKING:
@@ -30,6 +38,7 @@ if TYPE_CHECKING:
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
 INFO = "sensor_msgs/msg/CameraInfo"
+MAX_PIXELS = 1 << 15  # a side longer than this is no camera's image
 NEAREST_NS = 500_000_000  # an image further than this from a step's time is not the step's
 
 
@@ -49,6 +58,7 @@ class Camera:
     depth: list[tuple[int, ImageRef, str]]
     infos: list[Stamped]
     poses: list[np.ndarray | None]
+    bad_infos: int = 0  # CameraInfo messages left out: not a camera's intrinsics
 
 
 def images(timed: dict[str, list[Stamped]], choice: Choice, track: Track) -> Camera:
@@ -57,11 +67,38 @@ def images(timed: dict[str, list[Stamped]], choice: Choice, track: Track) -> Cam
     def typed(topic: str | None) -> list[tuple[int, ImageRef, str]]:
         if not topic:
             return []
-        return sorted(((t, m, choice.types[topic]) for t, m in timed[topic]), key=lambda i: i[0])
+        return sorted(((t, m, choice.types[topic]) for t, m in timed[topic] if sane_time(t)),
+                      key=lambda i: i[0])
 
     rgb, depth = typed(choice.rgb), typed(choice.depth)
-    infos = sorted(timed.get(choice.info, []) if choice.info else [], key=lambda i: i[0])
-    return Camera(rgb, depth, infos, _camera_poses(rgb, timed, choice, track))
+    timed_infos = [(t, m) for t, m in timed.get(choice.info, []) if sane_time(t)] \
+        if choice.info else []
+    infos = sorted(((t, m) for t, m in timed_infos if sane_intrinsics(m) is not None),
+                   key=lambda i: i[0])
+    return Camera(rgb, depth, infos, _camera_poses(rgb, timed, choice, track),
+                  len(timed_infos) - len(infos))
+
+
+def sane_matrix(m: np.ndarray | None) -> np.ndarray | None:
+    """A camera pose the log's records accept (finite, within MAX_COORD), else None."""
+    if m is None or not np.all(np.isfinite(m)) or np.abs(m).max() > MAX_COORD:
+        return None
+    return m
+
+
+def sane_intrinsics(msg: Any) -> CameraIntrinsics | None:
+    """The intrinsics of a CameraInfo, or None when they are not a camera's (NaN, 0 or
+    negative focal lengths, an image of no pixels)."""
+    try:
+        cam = intrinsics(msg)
+    except (ValueError, IndexError, TypeError, OverflowError):
+        return None
+    values = (cam.fx, cam.fy, cam.cx, cam.cy)
+    if not (0 < cam.width <= MAX_PIXELS and 0 < cam.height <= MAX_PIXELS
+            and all(math.isfinite(v) and abs(v) <= MAX_NUMBER for v in values)
+            and cam.fx > 0 and cam.fy > 0):
+        return None
+    return cam
 
 
 def _camera_poses(rgb: list[tuple[int, ImageRef, str]], timed: dict[str, list[Stamped]],
@@ -86,7 +123,7 @@ def _camera_poses(rgb: list[tuple[int, ImageRef, str]], timed: dict[str, list[St
             mount = buf.lookup(track.base, frame)
             if j >= 0 and mount is not None and t - times[j] <= MAX_POSE_AGE_NS:
                 m = pose_matrix(track.poses[j][1]) @ mount
-        out.append(m)
+        out.append(sane_matrix(m))
     return out
 
 
@@ -145,7 +182,13 @@ class Pixels:
                 continue
             msg = self.bag.decode(topic, data)
             role, ty = self.kinds[topic]
-            img = None if msg is None else _rgb(msg, ty) if role == "rgb" else _depth_mm(msg, ty)
+            try:
+                img = None if msg is None else _rgb(msg, ty) if role == "rgb" else \
+                    _depth_mm(msg, ty)
+            except (ValueError, TypeError, OverflowError, cv2.error):  # sizes that do not fit
+                img = None
+            if img is not None and (img.size == 0 or max(img.shape[:2]) > MAX_PIXELS):
+                img = None
             yield topic, index, img
 
 

@@ -37,7 +37,7 @@ from typing import Any
 
 from doraemon_replay.config import Config
 from doraemon_replay.errors import InputError
-from doraemon_replay.log.records import EpisodeRecord, Metadata, step_record
+from doraemon_replay.log.records import EpisodeRecord, Metadata, Record, step_record
 from doraemon_replay.log.writer import LogWriter
 from doraemon_replay.metrics import spl
 from doraemon_replay.types import Pose, wrap_angle
@@ -59,6 +59,7 @@ ODOM = "nav_msgs/msg/Odometry"
 TFM = "tf2_msgs/msg/TFMessage"
 POSES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped")
 OTHER_CLOCK_NS = 1_000_000_000  # header stamps this far from the log time are another clock
+MAX_STEPS = 1_000_000  # steps of one imported log: 11 days at one a second
 
 
 @dataclass
@@ -131,6 +132,10 @@ def import_bag(bag: str | Path, out: str | Path, options: ImportOptions | None =
         timed = stamp_times(raw, choice, opt, notes)
         track = poses(timed, choice, opt, skipped, notes, bag)
         camera = images(timed, choice, track)
+        if camera.bad_infos:
+            skipped["camera_infos_out_of_range"] = camera.bad_infos
+            notes.append(f"{camera.bad_infos} CameraInfo messages left out: not a camera's "
+                         "intrinsics (non-finite, zero or negative focal lengths, no pixels)")
         steps = resample(track.poses, camera.rgb, opt, skipped)
         used = {"pose": f"{track.topic} ({track.kind})", "rgb": choice.rgb or "-",
                 "depth": choice.depth or "-", "camera_info": choice.info or "-"}
@@ -327,7 +332,13 @@ def resample(stream: list[tuple[int, Pose]], rgbs: list[tuple[int, Any, str]],
                     or abs(wrap_angle(p.yaw - last.yaw)) >= opt.every_rad):
                 out.append((t, p))
     else:
-        step = int(opt.every_s * 1e9)
+        step = max(1, int(opt.every_s * 1e9))
+        planned = (times[-1] - times[0]) // step + 1
+        if planned > MAX_STEPS:
+            raise InputError(
+                f"the poses span {(times[-1] - times[0]) / 1e9:.6g} s (t={times[0]} to "
+                f"{times[-1]} ns): a step every {opt.every_s:g} s would make {planned} steps, "
+                f"more than {MAX_STEPS}; pass a larger --every-seconds, or --every-meters")
         t = times[0]
         while t <= times[-1]:
             p = pose_at(t)
@@ -363,12 +374,10 @@ def _path_between(stream: list[tuple[int, Pose]], times: list[int], t0: int, t1:
 def write(out: Path, steps: list[tuple[int, Pose]], track: Track, camera: Camera,
           opt: ImportOptions, summary: ImportSummary, pixels: Pixels, files: list[Path], *,
           force: bool) -> float:
-    """Write the log; returns its path length."""
-    from tqdm import tqdm
-
-    poses_, times = track.poses, [t for t, _ in track.poses]
+    """Write the log, every record checked by the log's own rules first; returns its path
+    length. A record the rules refuse stops the import (exit 3) and nothing is published."""
     config = Config()
-    t0 = poses_[0][0]
+    t0 = track.poses[0][0]
     skipped = summary.skipped
     meta = Metadata.of(
         source="ros2", config=config, task={"category": opt.task, "instruction": None},
@@ -379,11 +388,41 @@ def write(out: Path, steps: list[tuple[int, Pose]], track: Track, camera: Camera
                     "time_source": opt.time_source, "policy": opt.policy,
                     "first_stamp_ns": t0, "skipped": skipped, "notes": summary.notes},
         embedder="none")
+    problems = Metadata.problems(meta.to_json())
+    if problems:  # a note or a frame name the bag gave that no log may hold
+        raise InputError(f"{summary.topics['pose']}: the log's {problems[0]}")
     out.parent.mkdir(parents=True, exist_ok=True)
+    w = LogWriter(out, meta, overwrite=force)
+    try:
+        total = _write_steps(w, steps, track, camera, opt, summary, pixels)
+    except BaseException:
+        # Nothing half-written is published: a log the toolkit would refuse is not a log.
+        w.abandon()
+        w.partial.unlink(missing_ok=True)
+        raise
+    w.close()
+    return total
+
+
+def _checked(record: Record, where: str) -> Record:
+    """``record`` if the log's rules accept it; else the import stops, naming the sample."""
+    what = type(record).problem(record.to_json())
+    if what is not None:
+        raise InputError(f"{where}: {what}; the bag's values are out of the range a log holds "
+                         "(the log was not written)")
+    return record
+
+
+def _write_steps(w: LogWriter, steps: list[tuple[int, Pose]], track: Track, camera: Camera,
+                 opt: ImportOptions, summary: ImportSummary, pixels: Pixels) -> float:
+    from tqdm import tqdm
+
+    poses_, times = track.poses, [t for t, _ in track.poses]
+    t0 = poses_[0][0]
+    skipped = summary.skipped
     total = 0.0
-    with LogWriter(out, meta, overwrite=force) as w, \
-            tqdm(total=len(steps), desc="import: write", unit="step", disable=None,
-                 leave=False) as bar:
+    with tqdm(total=len(steps), desc="import: write", unit="step", disable=None,
+              leave=False) as bar:
         for k, (ts, pose) in enumerate(steps):
             t_next = steps[k + 1][0] if k + 1 < len(steps) else ts
             moved = _path_between(poses_, times, ts, t_next)
@@ -396,13 +435,15 @@ def write(out: Path, steps: list[tuple[int, Pose]], track: Track, camera: Camera
                 if rgb_img is None:
                     skipped["undecodable_images"] += 1
                 t_wc = camera.poses[j]
-            if camera.infos:
+            if camera.infos:  # each one a camera's (images() left out the others)
                 intr = intrinsics(latest(camera.infos, ts) or camera.infos[0][1])
             rel = ts - t0
+            record = _checked(step_record(step=k, t_ns=rel, pose=pose, pose_after=after,
+                                          moved=moved, t_world_camera=t_wc, stamp_ns=ts),
+                              f"{track.topic} at t={ts} ns (step {k})")
             w.robot_frame(rel, pose, rgb=rgb_img, depth_mm=depth_mm, intrinsics=intr,
                           t_world_camera=t_wc)
-            w.record(rel, step_record(step=k, t_ns=rel, pose=pose, pose_after=after,
-                                      moved=moved, t_world_camera=t_wc, stamp_ns=ts))
+            w.record(rel, record)
             w.end_step()
             bar.update()
         final = steps[-1][1]
@@ -412,9 +453,9 @@ def write(out: Path, steps: list[tuple[int, Pose]], track: Track, camera: Camera
             success = math.hypot(final.x - opt.goal[0], final.y - opt.goal[1]) <= opt.goal_radius
             geo = max(0.0, math.hypot(steps[0][1].x - opt.goal[0], steps[0][1].y - opt.goal[1])
                       - opt.goal_radius)
-        w.record(steps[-1][0] - t0, EpisodeRecord(
+        w.record(steps[-1][0] - t0, _checked(EpisodeRecord(
             success=success, spl=spl(bool(success), geo, total) if success is not None
             else None, path_length=total, geodesic_distance=geo, steps=len(steps),
             stop_reason="end_of_bag", target=opt.task, final_pose=final.to_dict(),
-            found_object=None, interrupted=False))
+            found_object=None, interrupted=False), f"{track.topic} over the whole bag"))
     return total

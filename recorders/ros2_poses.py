@@ -9,11 +9,13 @@ whole bag (:mod:`recorders.ros2_tf`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from doraemon_replay.errors import InputError
+from doraemon_replay.log.rules import MAX_COORD, MAX_INT
 from doraemon_replay.types import Pose
 from recorders.ros2_tf import Edge, TfBuffer, edges, planar, yaw_of
 
@@ -49,7 +51,13 @@ def poses(timed: dict[str, list[Stamped]], choice: Choice, opt: ImportOptions,
             tracks.extend(found)
         else:
             tracks.append(_message_track(kind, topic, timed[topic]))
+    bad = {id(t): in_range(t) for t in tracks}
     with_poses = [t for t in tracks if t.poses]
+    if not with_poses and any(n for n, _ in bad.values()):
+        n, first = next(v for v in bad.values() if v[0])
+        raise InputError(f"{bag}: every pose is out of range ({n} skipped; the first: {first}): "
+                         f"coordinates must be finite and within {MAX_COORD:g} m, times "
+                         f"within [0, {MAX_INT}] ns")
     if not with_poses:
         tf_frames = sorted(static_edges(timed, choice).keys() | _dynamic_frames(timed, choice))
         hint = (f"; the TF tree has frames {', '.join(tf_frames)}: name them with --world-frame "
@@ -71,6 +79,11 @@ def poses(timed: dict[str, list[Stamped]], choice: Choice, opt: ImportOptions,
     if not moving:
         notes.append(f"every pose candidate has positions all zero; {track.topic} used")
     skipped["pose_without_transform"] = misses.get(id(track), 0)
+    n, first = bad[id(track)]
+    if n:
+        skipped["poses_out_of_range"] = n
+        notes.append(f"{n} poses out of range left out (non-finite, beyond {MAX_COORD:g} m, or "
+                     f"a time outside [0, {MAX_INT}] ns); the first: {first}")
     fuller = [t for t in with_poses if t.kind == "tf" and track.kind == "tf"
               and t.base == track.base and len(t.poses) > len(track.poses)]
     if fuller:
@@ -79,6 +92,31 @@ def poses(timed: dict[str, list[Stamped]], choice: Choice, opt: ImportOptions,
                      f"--world-frame {fuller[0].world} for more of the path")
     track.poses.sort(key=lambda p: p[0])
     return track
+
+
+def sane_time(t: int) -> bool:
+    """A time a log can hold (MCAP times and our records are non-negative int64)."""
+    return 0 <= t <= MAX_INT
+
+
+def sane_pose(p: Pose) -> bool:
+    """A pose the log's records accept: finite, within MAX_COORD metres."""
+    return all(math.isfinite(v) and abs(v) <= MAX_COORD for v in (p.x, p.y, p.z)) and \
+        math.isfinite(p.yaw)
+
+
+def in_range(track: Track) -> tuple[int, str]:
+    """Drop the poses no log may hold (NaN, infinities, 1e300 m, a time before 0 or past
+    int64) from ``track``; how many, and the first of them (topic, time, value)."""
+    kept = [(t, p) for t, p in track.poses if sane_time(t) and sane_pose(p)]
+    n = len(track.poses) - len(kept)
+    first = ""
+    if n:
+        t, p = next((t, p) for t, p in track.poses if not (sane_time(t) and sane_pose(p)))
+        first = (f"{track.topic} at t={t} ns: x={p.x:g}, y={p.y:g}, z={p.z:g}, "
+                 f"yaw={p.yaw:g}")
+        track.poses = kept
+    return n, first
 
 
 def _message_track(kind: str, topic: str, items: list[Stamped]) -> Track:

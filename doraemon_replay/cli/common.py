@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Callable
 from typing import Any, NoReturn
@@ -42,6 +43,47 @@ def positive_int(text: str) -> int:
     if value == 0:
         raise argparse.ArgumentTypeError("expected a positive integer, got 0")
     return value
+
+
+def finite_float(text: str, *, low: float | None = None, high: float | None = None,
+                 low_open: bool = False) -> float:
+    """A finite float within [low, high] (``low_open``: above low); NaN and infinities are
+    refused, as is a number that overflows to one (``1e309``)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    if low is not None and (value <= low if low_open else value < low):
+        raise argparse.ArgumentTypeError(
+            f"expected a number {'above' if low_open else 'of at least'} {low:g}, got {text!r}")
+    if high is not None and value > high:
+        raise argparse.ArgumentTypeError(f"expected a number of at most {high:g}, got {text!r}")
+    return value
+
+
+def float_in(low: float | None = None, high: float | None = None, *,
+             low_open: bool = False) -> Callable[[str], float]:
+    """An argparse type: :func:`finite_float` within the given range."""
+    def parse(text: str) -> float:
+        return finite_float(text, low=low, high=high, low_open=low_open)
+
+    parse.__name__ = "number"  # what argparse names in "invalid number value"
+    return parse
+
+
+def ray_address(text: str) -> str:
+    """``--ray-address``: ``auto``, ``HOST:PORT`` or ``ray://HOST:PORT`` (a port 1-65535)."""
+    host, _, port = text.removeprefix("ray://").rpartition(":")
+    bare = host[1:-1] if host.startswith("[") and host.endswith("]") else host  # [IPv6]
+    if text == "auto":
+        return text
+    if (not bare or (":" in bare and bare == host) or any(c.isspace() for c in bare)
+            or not port.isdigit() or not 0 < int(port) < 65536):
+        raise argparse.ArgumentTypeError(f"expected auto, HOST:PORT or ray://HOST:PORT, got "
+                                         f"{text!r}")
+    return text
 
 
 def add_config_flags(p: argparse.ArgumentParser) -> None:
@@ -130,7 +172,7 @@ def add_executor_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--executor", default="local", choices=["local", "ray"],
                    help="where the tasks run: this machine's processes, or a Ray cluster "
                         "(the [ray] extra; default: local)")
-    p.add_argument("--ray-address", default=None, metavar="HOST:PORT",
+    p.add_argument("--ray-address", default=None, metavar="HOST:PORT", type=ray_address,
                    help="with --executor ray: the address `ray start --head` printed, or "
                         "ray://HOST:10001 (default: $RAY_ADDRESS, else a Ray on 127.0.0.1 for the run)")
     p.add_argument("--ray-files", default="auto", choices=["auto", "shared", "driver"],

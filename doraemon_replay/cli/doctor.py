@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     for path in args.logs:
         verdict = check(path)
         # A file that is no log of ours is an input error: on standard error, as errors are.
-        stream = sys.stderr if verdict.status == "foreign" and not args.json else sys.stdout
+        stream = sys.stderr if verdict.exit_code == 3 and not args.json else sys.stdout
         print(dumps(verdict) if args.json else "\n".join(verdict.lines()), file=stream)
         worst = max(worst, verdict.exit_code)
     return worst

@@ -26,11 +26,16 @@ depend on the choice. No success or SPL unless you name a --goal X,Y.
 from __future__ import annotations
 
 import argparse
+import math
 
-from doraemon_replay.cli.common import add_debug_flag
+from doraemon_replay.cli.common import add_debug_flag, finite_float, float_in
 from doraemon_replay.errors import InputError, UsageError
+from doraemon_replay.log.rules import MAX_COORD
 from doraemon_replay.outputs import check_output
 from recorders.ros2_bag import DISTROS
+
+MIN_EVERY_S = 0.001  # a step a millisecond: finer than any pose topic a robot publishes
+MAX_EVERY_S = 86_400.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -43,11 +48,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--time", choices=["header", "log"], default="header",
                    help="header stamps (default) or the bag's log time")
     group = p.add_mutually_exclusive_group()
-    group.add_argument("--every-seconds", type=float, default=None, metavar="S")
-    group.add_argument("--every-meters", type=float, default=None, metavar="M")
+    group.add_argument("--every-seconds", type=float_in(MIN_EVERY_S, MAX_EVERY_S), default=None,
+                       metavar="S", help=f"a step every S seconds (default 1; {MIN_EVERY_S:g} "
+                                         f"to {MAX_EVERY_S:g})")
+    group.add_argument("--every-meters", type=float_in(0.0, MAX_COORD, low_open=True),
+                       default=None, metavar="M",
+                       help=f"a step every M metres (above 0, at most {MAX_COORD:g})")
     group.add_argument("--on-image", action="store_true", help="a step per RGB image")
-    p.add_argument("--every-radians", type=float, default=0.5, metavar="R",
-                   help="with --every-meters: also step after turning this much (default 0.5)")
+    p.add_argument("--every-radians", type=float_in(0.0, math.tau, low_open=True), default=0.5,
+                   metavar="R", help="with --every-meters: also step after turning this much "
+                                     "(default 0.5; above 0, at most 2 pi)")
     p.add_argument("--world-frame", default=None, help="TF world frame (default: map, else odom)")
     p.add_argument("--base-frame", default=None,
                    help="TF base frame (default: base_link, else base_footprint)")
@@ -56,7 +66,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "bag's own distribution, else humble)")
     p.add_argument("--task", default=None, metavar="CATEGORY", help="the target, if any")
     p.add_argument("--goal", default=None, metavar="X,Y", help="a goal position for success/SPL")
-    p.add_argument("--goal-radius", type=float, default=0.5, metavar="M")
+    p.add_argument("--goal-radius", type=float_in(0.0, MAX_COORD, low_open=True), default=0.5,
+                   metavar="M", help="success within this distance of --goal (default 0.5)")
     p.add_argument("--force", action="store_true")
     add_debug_flag(p)
 
@@ -65,16 +76,14 @@ def run(args: argparse.Namespace) -> int:
     from recorders.ros2_import import ImportOptions, import_bag
 
     goal = None
-    if args.goal:
+    if args.goal is not None:
         try:
-            gx, gy = (float(v) for v in args.goal.split(","))
-        except ValueError:
-            raise UsageError(f"--goal expects X,Y in metres, got {args.goal!r}") from None
+            gx, gy = (finite_float(v, low=-MAX_COORD, high=MAX_COORD)
+                      for v in args.goal.split(","))
+        except (ValueError, argparse.ArgumentTypeError):
+            raise UsageError(f"--goal expects X,Y in metres, two finite numbers within "
+                             f"{MAX_COORD:g} m, got {args.goal!r}") from None
         goal = (gx, gy)
-    for name in ("every_seconds", "every_meters", "every_radians", "goal_radius"):
-        value = getattr(args, name)
-        if value is not None and value <= 0:
-            raise UsageError(f"--{name.replace('_', '-')} must be positive")
     check_output(args.out, force=args.force, inputs=[args.bag])
     _refuse_our_own_log(args.bag)
     policy = "image" if args.on_image else "distance" if args.every_meters else "seconds"

@@ -38,6 +38,7 @@ from doraemon_replay.cli.common import (
     add_executor_flags,
     distinct_paths,
     executor_from,
+    float_in,
     positive_int,
 )
 from doraemon_replay.errors import EXIT_CHECK_FAILED, EXIT_INPUT, DoraemonError, UsageError
@@ -46,7 +47,7 @@ from doraemon_replay.outputs import check_output, write_bytes
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("logs", nargs="+", metavar="LOG")
-    p.add_argument("--tolerance", type=float, default=0.0, metavar="ABS",
+    p.add_argument("--tolerance", type=float_in(0.0), default=0.0, metavar="ABS",
                    help="compare floats within this absolute tolerance (default: exactly)")
     p.add_argument("--report", default=None, metavar="JSON", help="write the full comparison")
     p.add_argument("--junit", default=None, metavar="XML",

@@ -40,11 +40,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def settings(grid: list[str]) -> list[list[str]]:
     axes = []
+    keys: set[str] = set()
     for item in grid:
         key, sep, values = item.partition("=")
-        if not sep or not values:
+        key = key.strip()
+        if not sep or not values or not key:
             raise UsageError(f"--grid {item!r} is not KEY=V1,V2,...")
-        axes.append([f"{key}={v.strip()}" for v in values.split(",") if v.strip()])
+        # A key twice (or a value twice) would make settings that are one setting: each would
+        # write, or skip, the same output.
+        if key in keys:
+            raise UsageError(f"--grid names {key} twice: give its values once, "
+                             f"--grid {key}=V1,V2,...")
+        keys.add(key)
+        given = [v.strip() for v in values.split(",") if v.strip()]
+        if len(set(given)) != len(given):
+            raise UsageError(f"--grid {item!r} names a value twice")
+        axes.append([f"{key}={v}" for v in given])
     return [list(combo) for combo in itertools.product(*axes)] if axes else [[]]
 
 

@@ -31,6 +31,7 @@ from doraemon_replay.log.reader import (
     READ_ERRORS,
     EpisodeLog,
     check_magic,
+    check_version,
     image_pixels,
     json_record,
 )
@@ -43,17 +44,18 @@ from doraemon_replay.outputs import atomic_output, check_output
 @dataclass
 class Verdict:
     path: Path
-    status: str  # "healthy" | "damaged" | "foreign"
+    status: str  # "healthy" | "damaged" | "foreign" | "unreadable" (a schema we cannot read)
     problems: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     steps: int = 0
 
     @property
     def exit_code(self) -> int:
-        return {"healthy": 0, "damaged": 1, "foreign": 3}[self.status]
+        return {"healthy": 0, "damaged": 1, "foreign": 3, "unreadable": 3}[self.status]
 
     def lines(self) -> list[str]:
-        head = {"healthy": "healthy", "damaged": "DAMAGED", "foreign": "NOT A LOG OF OURS"}
+        head = {"healthy": "healthy", "damaged": "DAMAGED", "foreign": "NOT A LOG OF OURS",
+                "unreadable": "CANNOT BE READ (schema version)"}
         out = [f"{self.path}: {head[self.status]} ({self.steps} steps)"]
         out += [f"  problem: {p}" for p in self.problems]
         out += [f"  note: {n}" for n in self.notes]
@@ -68,8 +70,8 @@ def check(path: str | Path) -> Verdict:
         return Verdict(path, "foreign", [str(exc)])
     except DamagedLog as exc:
         return _damaged_verdict(path, exc)
-    except LogError as exc:  # a newer schema: not damage, and not ours to read
-        return Verdict(path, "foreign", [str(exc)])
+    except LogError as exc:  # a newer or unknown schema: not damage, and not ours to read
+        return Verdict(path, "unreadable", [str(exc)])
     v = Verdict(path, "healthy")
     with log:
         if log.recovered:
@@ -190,6 +192,7 @@ def recover(path: str | Path, out: str | Path, *, force: bool = False) -> tuple[
     scan = _scan(path)
     if scan.metadata is None:
         raise NotOurLog(f"{path}: no doraemon.episode metadata survives: nothing to recover")
+    check_version(path, scan.metadata)  # a log this toolkit cannot read is not its to salvage
     topic_of = {cid: ch.topic for cid, ch in scan.channels.items()}
     messages, bad = _valid_messages(path, scan, topic_of)
     step_times = [m.log_time for m in messages if topic_of.get(m.channel_id) == STEP]

@@ -17,5 +17,9 @@ class NewerSchema(LogError):
     """A log of a schema major version this toolkit does not read."""
 
 
+class UnknownSchema(LogError):
+    """A log whose ``schema_version`` is not ``MAJOR.MINOR`` or names no version we wrote."""
+
+
 class DamagedLog(LogError):
     """A truncated or corrupted log; ``doraemon doctor LOG --recover OUT`` salvages it."""

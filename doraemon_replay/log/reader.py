@@ -35,7 +35,7 @@ from mcap.summary import Summary
 
 from doraemon_replay import compiled
 from doraemon_replay.log import foxglove as fx
-from doraemon_replay.log.errors import DamagedLog, NewerSchema, NotOurLog
+from doraemon_replay.log.errors import DamagedLog, LogError, NewerSchema, NotOurLog, UnknownSchema
 from doraemon_replay.log.json_decode import loads as json_loads
 from doraemon_replay.log.records import (
     EpisodeRecord,
@@ -51,12 +51,10 @@ from doraemon_replay.log.schema import (
     EPISODE,
     METADATA_NAME,
     RGB,
-    SCHEMA_MAJOR,
-    SCHEMA_VERSION,
     SEGMENTATION,
     STEP,
     VLM,
-    major_of,
+    version_problem,
 )
 from doraemon_replay.log.summary import read_open
 from doraemon_replay.log.validate import BadRecord, check_metadata, check_record
@@ -88,6 +86,22 @@ def _damaged(path: Path, exc: BaseException) -> DamagedLog:
         detail += f": {str(exc).splitlines()[0][:120]}"
     return DamagedLog(f"{path}: truncated or damaged log ({detail}); run "
                       f"'doraemon doctor {path} --recover OUT.mcap' to salvage its steps")
+
+
+def check_version(path: Path, raw: dict[str, str]) -> None:
+    """Refuse a log whose ``schema_version`` this toolkit cannot read: a newer one
+    (:class:`NewerSchema`), or one that is not ``MAJOR.MINOR`` or older than any we wrote
+    (:class:`UnknownSchema`); both exit 3."""
+    found = version_problem(raw.get("schema_version"))
+    if found is None:
+        return
+    kind, why = found
+    by = raw.get("toolkit_version", "?")
+    if kind == "newer":
+        raise NewerSchema(f"{path}: {why}; it was written by doraemon-replay {by}: upgrade to "
+                          "that version or newer")
+    raise UnknownSchema(f"{path}: {why}, written by {by!r}: the log was edited or is not "
+                        "ours; it cannot be read")
 
 
 @dataclass
@@ -150,12 +164,11 @@ class EpisodeLog:
             self._fh.close()
             raise _damaged(self.path, EOFError("no summary section"))
         self.summary = summary
-        version = raw.get("schema_version", "0")
-        if major_of(version) > SCHEMA_MAJOR:
+        try:
+            check_version(self.path, raw)
+        except LogError:
             self._fh.close()
-            raise NewerSchema(f"{self.path}: log schema {version} is newer than this toolkit reads "
-                              f"({SCHEMA_VERSION}); it was written by doraemon-replay "
-                              f"{raw.get('toolkit_version', '?')}: upgrade to that version or newer")
+            raise
         self.raw_metadata = raw
         # The decoded strings, for inspection; code reads the typed ``meta`` and its accessors.
         self.metadata: dict[str, Any] = Metadata.decode(raw)

@@ -1,11 +1,15 @@
 """Topics and schema versions of the log (the records and their JSON schemas:
 :mod:`doraemon_replay.log.records`).
 
-``SCHEMA_VERSION`` is ``MAJOR.MINOR``: a reader reads every older version and
-every minor version of its major; a newer major is refused by name.
+``SCHEMA_VERSION`` is ``MAJOR.MINOR``, two integers: a reader reads every
+version up to its own (1.0 to ``SCHEMA_VERSION``) and refuses, by name, a newer
+one (a newer minor too: a reader cannot know what that minor added) and any
+text that is not two integers (:func:`version_problem`).
 """
 
 from __future__ import annotations
+
+import re
 
 SCHEMA_VERSION = "1.2"
 # 1.1: depth and segmentation are foxglove.RawImage (16UC1) instead of 16-bit PNG in
@@ -43,8 +47,30 @@ PROTOBUF_TOPICS: dict[str, str] = {
 }
 
 
-def major_of(version: str) -> int:
-    try:
-        return int(str(version).split(".")[0])
-    except ValueError:
-        return -1
+_VERSION = re.compile(r"(0|[1-9][0-9]{0,8})\.(0|[1-9][0-9]{0,8})")
+
+
+def parse_version(text: object) -> tuple[int, int] | None:
+    """``"1.2"`` -> ``(1, 2)``; None for anything else (``1``, ``1.2.3``, ``-1.0``, ``NaN``, ...)."""
+    match = _VERSION.fullmatch(text) if isinstance(text, str) else None
+    return None if match is None else (int(match[1]), int(match[2]))
+
+
+# What this reader reads, fixed when the module loads (a test that patches SCHEMA_VERSION to
+# write a newer log must not make the reader accept it).
+READS = parse_version(SCHEMA_VERSION) or (SCHEMA_MAJOR, 0)
+OLDEST = (1, 0)
+
+
+def version_problem(text: object) -> tuple[str, str] | None:
+    """``("newer"|"unknown", why)`` when a log of schema ``text`` cannot be read, else None."""
+    version = parse_version(text)
+    if version is None:
+        shown = "no schema_version" if text is None else f"schema_version {text!r}"
+        return "unknown", f"{shown} is not MAJOR.MINOR (two integers, as {SCHEMA_VERSION!r})"
+    if version > READS:
+        return "newer", f"log schema {text} is newer than this toolkit reads ({SCHEMA_VERSION})"
+    if version < OLDEST:
+        return "unknown", (f"log schema {text} is unknown (this toolkit reads "
+                           f"{OLDEST[0]}.{OLDEST[1]} to {SCHEMA_VERSION})")
+    return None
