@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from doraemon_replay.config import Config
+from doraemon_replay.log.interrupted import free_name
 from doraemon_replay.log.records import (
     EpisodeRecord,
     Metadata,
@@ -169,5 +170,9 @@ class McapRecorder(EpisodeObserver):
         if self.writer is None:
             return
         self.writer.record(end_time(result, self._t_ns), self.episode_record(result))
+        if result.stop_reason == "interrupted":
+            # Not the episode asked for: kept beside it under a name that says so, so that a
+            # re-run of the command records NAME.mcap again (doraemon_replay.log.interrupted).
+            self.writer.path = self.path = free_name(self.writer.path)
         self.writer.close()
         self.writer = None

@@ -244,7 +244,7 @@ def test_ctrl_c_finishes_the_file_and_marks_it_interrupted(tmp_path):
     with EpisodeLog(log) as opened:
         episode = opened.episode()
     assert episode["stop_reason"] == "interrupted" and episode["interrupted"] is True
-    assert check(log).status == "healthy"
+    assert check(log).status == "interrupted" and check(log).exit_code == 1
 
 
 def test_rerun_opens_a_log_with_images_and_poses(tmp_path, recorded):

@@ -5,8 +5,9 @@ Example:
     doraemon doctor logs/house3_ep000_seed2276155542799778241.mcap
     doraemon doctor crashed.mcap --recover salvaged.mcap
 
-Verdict exit codes: 0 healthy, 1 damaged, 3 not a log of ours (random bytes,
-a ROS 2 bag, a newer schema). --recover writes a new valid log marked
+Verdict exit codes: 0 healthy, 1 damaged or interrupted (a whole log of an
+episode stopped before its end: record it again), 3 not a log of ours (random
+bytes, a ROS 2 bag) or a schema version this toolkit cannot read. --recover writes a new valid log marked
 "recovered" from every step completed before the damage; the input is never
 touched, and doctor then accepts the output, noting what it lacks.
 """
@@ -39,7 +40,8 @@ def run(args: argparse.Namespace) -> int:
               + (f" (lacks: {', '.join(lacks)})" if lacks else ""))
         verdict = check(args.recover)
         print("\n".join(verdict.lines()))
-        return verdict.exit_code
+        # recover publishes only a log this doctor accepts (an interrupted episode stays so)
+        return 0
     worst = 0
     for path in args.logs:
         verdict = check(path)

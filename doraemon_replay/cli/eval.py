@@ -20,6 +20,9 @@ retrieval.top_k), so --by turns a record --grid folder into an ablation
 table. A value that does not apply is null. Unreadable logs are
 listed and skipped; the command exits 3 only if nothing could be read (or on
 any unreadable log with --strict). Every table names its AORI variants.
+Episodes stopped before their end (interrupted: Ctrl-C during record) are left
+out of the table and of SR/SPL, and the command says how many;
+--include-interrupted counts them.
 
 GOAT logs: the episode row's success and spl are the means over its subgoals;
 --subgoals FILE writes one row per subgoal (log, subgoal, kind, goal, success,
@@ -73,6 +76,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-paper-aori", action="store_true",
                    help="skip the paper AORI (it decodes every depth image)")
     p.add_argument("--strict", action="store_true", help="exit 3 on any unreadable log")
+    p.add_argument("--include-interrupted", action="store_true",
+                   help="count episodes stopped before their end (Ctrl-C) in the table and "
+                        "SR/SPL; by default they are left out, and how many is said")
     p.add_argument("--action-changes", action="store_true",
                    help="also count, per setting, the episodes whose actions (and Exec prompts) "
                         "differ from the baseline setting's run of the same episode")
@@ -133,6 +139,15 @@ def run(args: argparse.Namespace) -> int:
     if not good:
         raise InputError(f"none of the {len(jobs)} logs could be read"
                          + (f"; {bad[0]['error']}" if len(bad) == 1 else ""))
+    # An interrupted episode is not a failure of the agent: counted, it would bias SR and SPL.
+    stopped = [d for d in good if d["row"].get("stop_reason") == "interrupted"]
+    if stopped and not args.include_interrupted:
+        good = [d for d in good if d["row"].get("stop_reason") != "interrupted"]
+        print(f"left out {len(stopped)} interrupted episode(s), stopped before their end (e.g. "
+              f"{stopped[0]['path']}); --include-interrupted counts them", file=sys.stderr)
+        if not good:
+            raise InputError(f"all {len(stopped)} readable logs are of interrupted episodes: "
+                             "record them again, or pass --include-interrupted")
     rows = pd.DataFrame([d["row"] for d in good])
     rows = _fill_setting_columns(rows, [d["path"] for d in good])
     if args.json:

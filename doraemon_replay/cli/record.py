@@ -12,10 +12,14 @@ Example:
 Files are named house<S>_ep<NNN>_seed<episode seed>.mcap, with _cfg<digest>
 before the extension when the config differs from its preset (so the settings
 of a --grid never collide). Each is written as
-NAME.mcap.partial from the first step and renamed when the episode ends (an
-interrupted one too, marked so), so a failed or killed recorder leaves only the
-.partial (`doraemon doctor FILE.partial --recover OUT` salvages it) and a re-run
-records that episode again. An existing log is never overwritten without
+NAME.mcap.partial from the first step and renamed when the episode ends, so a
+failed or killed recorder leaves only the .partial (`doraemon doctor
+FILE.partial --recover OUT` salvages it) and a re-run records that episode
+again. An episode interrupted by Ctrl-C (or SIGTERM) is finished, marked
+interrupted, as NAME.interrupted.mcap (NAME.interrupted-2.mcap, ... beside an
+earlier one): it is kept, eval leaves it out unless --include-interrupted, and a
+re-run records NAME.mcap (an interrupted log an older toolkit wrote as NAME.mcap
+is moved to that name first). An existing log is never overwritten without
 --force: it is skipped, and the skip is reported. Runs sharing one --out folder
 each claim their episodes (NAME.mcap.claim), so none records another's; the
 claim of a process that is gone is taken over. The
@@ -169,7 +173,10 @@ def job_options(args: argparse.Namespace) -> dict[str, Any]:
 def planned_jobs(args: argparse.Namespace, configs: list[Config], seeds: list[int],
                  make_job: Callable[[Config, int, int], J], planned: Callable[[J], Path]) -> list[J]:
     """A job for every (config, house, episode), less those whose log exists (without
-    --force), each named on standard output."""
+    --force), each named on standard output. An existing log of an interrupted episode does
+    not count: it is moved to its interrupted name and the episode recorded again."""
+    from doraemon_replay.log.interrupted import is_interrupted_log, move_aside
+
     jobs = []
     for config in configs:
         for seed in seeds:
@@ -177,8 +184,14 @@ def planned_jobs(args: argparse.Namespace, configs: list[Config], seeds: list[in
                 job = make_job(config, seed, index)
                 path = planned(job)
                 if path.exists() and not args.force:
-                    print(f"skip {path}: it exists (pass --force to overwrite it)")
-                    continue
+                    if not is_interrupted_log(path):
+                        print(f"skip {path}: it exists (pass --force to overwrite it)")
+                        continue
+                    # An interrupted episode (published under the final name by an older
+                    # toolkit) is kept under an interrupted name and recorded again.
+                    kept = move_aside(path)
+                    print(f"{path} is an interrupted episode: kept as {kept.name}, recording "
+                          "it again")
                 jobs.append(job)
     return jobs
 

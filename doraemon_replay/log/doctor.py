@@ -26,16 +26,29 @@ from mcap.records import Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, IndexType, Writer
 
+from doraemon_replay.errors import InputError
 from doraemon_replay.log.errors import DamagedLog, LogError, NotOurLog
 from doraemon_replay.log.reader import (
     READ_ERRORS,
+    DamagedChunk,
     EpisodeLog,
+    _proto,
     check_magic,
     check_version,
     image_pixels,
     json_record,
 )
-from doraemon_replay.log.schema import DEPTH, EPISODE, METADATA_NAME, RGB, SEGMENTATION, STEP
+from doraemon_replay.log.schema import (
+    DEPTH,
+    EPISODE,
+    LOG,
+    METADATA_NAME,
+    RGB,
+    SCENE,
+    SEGMENTATION,
+    STEP,
+    TIMING,
+)
 from doraemon_replay.log.validate import RECORDS, BadRecord, metadata_problems, problem, where
 from doraemon_replay.log.writer import LIBRARY
 from doraemon_replay.outputs import atomic_output, check_output
@@ -44,17 +57,21 @@ from doraemon_replay.outputs import atomic_output, check_output
 @dataclass
 class Verdict:
     path: Path
-    status: str  # "healthy" | "damaged" | "foreign" | "unreadable" (a schema we cannot read)
+    # "healthy" | "damaged" | "interrupted" (whole, but the episode stopped before its end)
+    # | "foreign" | "unreadable" (a schema this toolkit cannot read)
+    status: str
     problems: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     steps: int = 0
 
     @property
     def exit_code(self) -> int:
-        return {"healthy": 0, "damaged": 1, "foreign": 3, "unreadable": 3}[self.status]
+        return {"healthy": 0, "damaged": 1, "interrupted": 1, "foreign": 3,
+                "unreadable": 3}[self.status]
 
     def lines(self) -> list[str]:
-        head = {"healthy": "healthy", "damaged": "DAMAGED", "foreign": "NOT A LOG OF OURS",
+        head = {"healthy": "healthy", "damaged": "DAMAGED", "interrupted": "INTERRUPTED",
+                "foreign": "NOT A LOG OF OURS",
                 "unreadable": "CANNOT BE READ (schema version)"}
         out = [f"{self.path}: {head[self.status]} ({self.steps} steps)"]
         out += [f"  problem: {p}" for p in self.problems]
@@ -82,8 +99,10 @@ def check(path: str | Path) -> Verdict:
         expected = 0
         images = 0
         episode = None
+        damaged: list[DamagedChunk] = []
+        interrupted = False
         try:
-            for m in log.messages():
+            for m in log.messages(damaged=damaged):
                 if m.topic in RECORDS:
                     what = problem(m.topic, m.data)
                     if what is not None:
@@ -110,13 +129,45 @@ def check(path: str | Path) -> Verdict:
             v.problems.append(str(exc))
         except DamagedLog as exc:
             v.problems.append(str(exc))
+        lost = sorted({t for c in damaged for t in c.topics})
+        if damaged:
+            v.problems.append(_chunk_damage(damaged, lost))
         if episode is None and not log.recovered:
-            v.problems.append("no episode record (/doraemon/episode): the recorder did not finish")
+            if damaged and (EPISODE in lost or not all(c.topics for c in damaged)):
+                v.problems.append("no episode record (/doraemon/episode): it is in a damaged "
+                                  "chunk")
+            else:
+                v.problems.append("no episode record (/doraemon/episode): the recorder did not "
+                                  "finish")
+        elif isinstance(episode, dict) and episode.get("interrupted") is True:
+            interrupted = True
+            v.notes.append("the episode was interrupted before its end (Ctrl-C or a stop): "
+                           "eval leaves it out unless --include-interrupted; record it again "
+                           "(a re-run of the record command does)")
         v.notes.append(f"{images} images decoded; schema {log.meta.schema_version}; "
                        f"source {log.source}")
     if v.problems:
         v.status = "damaged"
+    elif interrupted:
+        v.status = "interrupted"
     return v
+
+
+# Topics that no verb's result depends on: the viewer's scene, log lines, wall-clock timings.
+OPTIONAL_TOPICS = frozenset({SCENE, LOG, TIMING})
+
+
+def _chunk_damage(damaged: list[DamagedChunk], lost: list[str]) -> str:
+    """One problem line for the chunks that fail: what they held, and what that means."""
+    n = len(damaged)
+    head = f"{n} chunk(s) fail their CRC or do not decompress"
+    if all(c.topics for c in damaged) and set(lost) <= OPTIONAL_TOPICS:
+        return (f"{head}, holding only optional topics ({', '.join(lost)}): every step and the "
+                "episode record are intact, so replay and eval read the log; the viewer lacks "
+                f"what they held ('doraemon doctor LOG --recover OUT.mcap' writes a log "
+                "without them)")
+    what = ", ".join(lost) if all(c.topics for c in damaged) else "topics the index does not name"
+    return f"{head}, holding {what} (first: {damaged[0].error})"
 
 
 def _damaged_verdict(path: Path, exc: DamagedLog) -> Verdict:
@@ -207,7 +258,8 @@ def recover(path: str | Path, out: str | Path, *, force: bool = False) -> tuple[
         lacks.append(f"{scan.bad_chunks} damaged chunk(s)")
     if bad:
         lacks.append(f"{bad} bad record(s)")
-    meta = dict(scan.metadata)
+    meta, dropped = _sound_metadata(scan.metadata)
+    lacks += [f"metadata {name} (damaged)" for name in dropped]
     meta.update({"recovered": "true", "recovered_from": path.name,
                  "recovered_lacks": ", ".join(lacks), "recovered_steps": str(len(step_times))})
     with atomic_output(out, force=force, inputs=[path], flag="--recover") as part:
@@ -226,7 +278,24 @@ def recover(path: str | Path, out: str | Path, *, force: bool = False) -> tuple[
                     w.add_message(cid_map[m.channel_id], log_time=m.log_time, data=m.data,
                                   publish_time=m.publish_time, sequence=m.sequence)
             w.finish()  # type: ignore[no-untyped-call]
+        # Only a log this doctor accepts is published: what it still finds is said, and
+        # nothing is written (the staging file goes with the error).
+        verdict = check(part)
+        if verdict.status not in ("healthy", "interrupted"):
+            raise InputError(f"{path}: nothing recoverable was written: the salvaged log would "
+                             f"still be {verdict.status} ({'; '.join(verdict.problems)[:300]})")
     return len(step_times), lacks
+
+
+def _sound_metadata(raw: dict[str, str]) -> tuple[dict[str, str], list[str]]:
+    """The metadata strings without the JSON fields that fail their rules (damaged bytes);
+    and the names of those left out."""
+    from doraemon_replay.log.records import Metadata as Meta
+
+    decoded = Meta.decode(raw)
+    dropped = [name for name in Meta.JSON_FIELDS
+               if name in decoded and Meta.problems({name: decoded[name]})]
+    return {k: v for k, v in raw.items() if k not in dropped}, dropped
 
 
 def _valid_messages(path: Path, scan: _Scan,
@@ -234,8 +303,20 @@ def _valid_messages(path: Path, scan: _Scan,
     """The scanned messages without the JSON records that fail validation (and their count)."""
     kept: list[Message] = []
     bad = 0
+    schema_of = {cid: scan.schemas[ch.schema_id].name for cid, ch in scan.channels.items()
+                 if ch.schema_id in scan.schemas}
     for m in scan.messages:
         topic = topic_of.get(m.channel_id)
+        if topic not in RECORDS and m.channel_id in schema_of:
+            # A protobuf message whose bytes do not parse (or an image that does not decode)
+            # would end every reader's pass over the salvaged log.
+            try:
+                msg = _proto(schema_of[m.channel_id], m.data)
+                if topic in (RGB, DEPTH, SEGMENTATION):
+                    image_pixels(msg, rgb=topic == RGB)
+            except (*READ_ERRORS, ValueError):
+                bad += 1
+                continue
         if topic in RECORDS:
             try:
                 data = json_record(path, topic, m.data, m.log_time)

@@ -105,6 +105,17 @@ def check_version(path: Path, raw: dict[str, str]) -> None:
 
 
 @dataclass
+class DamagedChunk:
+    """A chunk that fails its CRC or does not decompress, as its index describes it."""
+
+    offset: int
+    topics: list[str]  # empty when the index names none
+    error: str
+    start_ns: int
+    end_ns: int
+
+
+@dataclass
 class Message:
     topic: str
     log_time: int
@@ -282,17 +293,24 @@ class EpisodeLog:
         return {ch.topic: counts.get(cid, 0) for cid, ch in self.summary.channels.items()}
 
     def messages(self, topics: Iterable[str] | None = None, *,
-                 undecoded: Iterable[str] = ()) -> Iterator[Message]:
+                 undecoded: Iterable[str] = (),
+                 damaged: list[DamagedChunk] | None = None) -> Iterator[Message]:
         """Messages in the order they were written (decoded); damage raises DamagedLog.
 
         The protobuf messages of the ``undecoded`` topics come as their serialized bytes, a
         read-only ``memoryview`` of the chunk read (no copy of an image nobody looks at;
         it holds that chunk in memory while it lives): :func:`decode_message` decodes one.
+
+        ``damaged``: a chunk that fails its CRC or does not decompress is appended to this
+        list (with the topics its index names) and reading goes on after it, as doctor
+        reads a log to say what the damage holds.
         """
         wanted = list(topics) if topics is not None else None
         raw = frozenset(undecoded)
+        order = self._file_order(wanted) if damaged is None else \
+            self._file_order_past_damage(wanted, damaged)
         try:
-            for schema, channel, msg in self._file_order(wanted):
+            for schema, channel, msg in order:
                 name = schema.name if schema else ""
                 data: Any
                 if channel.topic in raw and channel.message_encoding != "json":
@@ -306,6 +324,34 @@ class EpisodeLog:
                 yield Message(channel.topic, msg.log_time, name, data)
         except READ_ERRORS as exc:
             raise _damaged(self.path, exc) from None
+
+    def _file_order_past_damage(self, topics: list[str] | None, damaged: list[DamagedChunk]
+                                ) -> Iterator[tuple[Any, Any, Any]]:
+        """:meth:`_file_order`, one chunk after the other, a damaged chunk noted and passed."""
+        summary = self.summary
+        if not summary.chunk_indexes:
+            yield from self._file_order(topics)
+            return
+        ids = None if topics is None else {cid for cid, ch in summary.channels.items()
+                                           if ch.topic in topics}
+        fd = self._fh.fileno()
+        size = os.fstat(fd).st_size
+        for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            held = set(index.message_index_offsets)
+            if ids is not None and held and not ids.intersection(held):
+                continue
+            try:
+                out = chunk_messages(read_chunk(fd, index.chunk_start_offset, size), ids)
+            except READ_ERRORS as exc:
+                names = sorted({summary.channels[c].topic for c in held
+                                if c in summary.channels})
+                damaged.append(DamagedChunk(index.chunk_start_offset, names,
+                                            str(_damaged(self.path, exc)),
+                                            index.message_start_time, index.message_end_time))
+                continue
+            for record in out:
+                channel = summary.channels[record.channel_id]
+                yield summary.schemas.get(channel.schema_id), channel, record
 
     def _file_order(self, topics: list[str] | None) -> Iterator[tuple[Any, Any, Any]]:
         """(schema, channel, message) in file order, one chunk in memory at a time.
