@@ -21,6 +21,10 @@ Edge = tuple[str, np.ndarray]  # parent frame, parent-from-child
 
 
 def yaw_of(q: Any) -> float:
+    """The yaw of a quaternion; NaN when any component is not finite (atan2 would make a
+    finite angle of an infinite one)."""
+    if not all(math.isfinite(float(v)) for v in (q.x, q.y, q.z, q.w)):
+        return math.nan
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
