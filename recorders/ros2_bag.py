@@ -306,21 +306,49 @@ def _readers(path: Path, files: list[Path], storage: str) -> list[Any]:
     return opened
 
 
-# Type stores built from a bag's definitions over a distribution's, by those definitions: a
-# store takes a quarter of a second to build (and its decoders to compile), and the bags of one
-# robot, read one after the other, carry the same definitions.
-_STORES: dict[tuple[str, str], Any] = {}
+# Type stores built from a bag's definitions over a distribution's, by the definitions' text:
+# parsing them and building a store takes a quarter of a second (and its decoders compile on
+# first use), and the bags of one robot, read one after the other, carry the same definitions.
+_STORES: dict[tuple[str, str], tuple[Any, set[str], str]] = {}
 
 
 def _types(readers: list[Any], distro: str, notes: list[str]) -> tuple[Any, dict[str, Topic]]:
     """A type store (the bag's definitions over the distribution's) and the bag's topics."""
+    from rosbags.typesys import Stores, get_typestore
+
+    standard = get_typestore(Stores[f"ROS2_{distro.upper()}"])
+    conns = [c for r in readers for c in r.connections]
+    key = (distro, repr(sorted({(c.msgtype, str(c.msgdef.format), c.msgdef.data)
+                                for c in conns})))
+    if key in _STORES:
+        store, broken, failed = _STORES[key]
+    else:
+        store, broken, failed = _store(conns, standard, distro)
+        if len(_STORES) >= 8:
+            _STORES.clear()
+        _STORES[key] = store, broken, failed
+    if failed:
+        notes.append(failed)
+    if broken:
+        notes.append(f"definitions the bag carries that cannot be parsed: {', '.join(sorted(broken))}")
+    topics: dict[str, Topic] = {}
+    for conn in conns:
+        have = topics.get(conn.topic)
+        count = conn.msgcount + (have.count if have else 0)
+        topics[conn.topic] = Topic(conn.topic, conn.msgtype, conn.ext.serialization_format, count,
+                                   conn.msgtype in store.fielddefs,
+                                   conn.msgtype in standard.fielddefs)
+    return store, dict(sorted(topics.items()))
+
+
+def _store(conns: list[Any], standard: Any, distro: str) -> tuple[Any, set[str], str]:
+    """The type store of the bag's own definitions over the standard ones; the types whose
+    definitions do not parse; a note when they do not register together (else "")."""
     from rosbags.interfaces import MessageDefinitionFormat
     from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
-    standard = get_typestore(Stores[f"ROS2_{distro.upper()}"])
     own: dict[str, Any] = {}
     broken: set[str] = set()
-    conns = [c for r in readers for c in r.connections]
     for conn in conns:
         fmt, text = conn.msgdef.format, conn.msgdef.data
         if fmt == MessageDefinitionFormat.NONE or conn.msgtype in own or conn.msgtype in broken:
@@ -335,31 +363,12 @@ def _types(readers: list[Any], distro: str, notes: list[str]) -> tuple[Any, dict
                     own.update(get_types_from_idl(part.split("\n", 1)[1]))
         except Exception:  # a custom definition the parser refuses must not stop the import
             broken.add(conn.msgtype)
-    store = standard
-    if own:
-        key = (distro, repr(sorted(own.items())))
-        cached = _STORES.get(key)
-        if cached is not None:
-            store = cached
-        else:
-            store = get_typestore(Stores.EMPTY)
-            try:
-                store.register({**standard.fielddefs, **own})
-            except Exception as exc:  # definitions that contradict each other
-                notes.append(f"the bag's message definitions do not register ({exc}); standard "
-                             f"types of {distro} used")
-                store, own = standard, {}
-            else:
-                if len(_STORES) >= 8:
-                    _STORES.clear()
-                _STORES[key] = store
-    if broken:
-        notes.append(f"definitions the bag carries that cannot be parsed: {', '.join(sorted(broken))}")
-    topics: dict[str, Topic] = {}
-    for conn in conns:
-        have = topics.get(conn.topic)
-        count = conn.msgcount + (have.count if have else 0)
-        topics[conn.topic] = Topic(conn.topic, conn.msgtype, conn.ext.serialization_format, count,
-                                   conn.msgtype in store.fielddefs,
-                                   conn.msgtype in standard.fielddefs)
-    return store, dict(sorted(topics.items()))
+    if not own:
+        return standard, broken, ""
+    store = get_typestore(Stores.EMPTY)
+    try:
+        store.register({**standard.fielddefs, **own})
+    except Exception as exc:  # definitions that contradict each other
+        return standard, broken, (f"the bag's message definitions do not register ({exc}); "
+                                  f"standard types of {distro} used")
+    return store, broken, ""

@@ -73,6 +73,10 @@ class TfBuffer:
     def lookup(self, world: str, frame: str) -> np.ndarray | None:
         """world-from-frame, or None while the chain is broken."""
         m = np.eye(4)
+        with np.errstate(invalid="ignore", over="ignore"):  # a NaN transform: the pose says so
+            return self._walk(world, frame, m)
+
+    def _walk(self, world: str, frame: str, m: np.ndarray) -> np.ndarray | None:
         for _ in range(MAX_CHAIN):
             if frame == world:
                 return m

@@ -8,6 +8,7 @@ records (schema 3: no ``message_definitions`` table, no type hashes), and
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import shutil
@@ -43,6 +44,7 @@ DTYPES = {"bool": np.bool_, "byte": np.uint8, "char": np.uint8, "octet": np.uint
           "float32": np.float32, "float64": np.float64}
 
 
+@functools.cache  # a store takes a tenth of a second to build; the fuzz writes hundreds of bags
 def typestore(distro: str = "jazzy") -> Any:
     """The distribution's standard types plus the custom ackermann message."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
