@@ -40,9 +40,14 @@ from doraemon_replay.log.doctor import check
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.log.schema import RGB
 from tests.ros2_bags import (
+    DEFINITIONS,
+    DEPS_HEADER,
+    GEOM,
+    HEADER,
     IMAGE_T,
     INFO_T,
     ODOM_T,
+    ODOMETRY,
     TF_T,
     _optical_quaternion,
     _quat_yaw,
@@ -50,15 +55,19 @@ from tests.ros2_bags import (
     circle,
     odometry,
     transform,
-    write_mcap,
 )
-from tests.ros2_db3 import Event, write_db3
+from tests.ros2_db3 import ACKERMANN, ACKERMANN_T, Event, ackermann, write_db3
 
 # Bags per default run (the issue asks for at least 300); FUZZ_ROS2_BAGS for a longer hunt.
 EXAMPLES = int(os.environ.get("FUZZ_ROS2_BAGS", "320"))
 TABLE = {0, 1, 2, 3, 4, 130}
 WATCHDOG_S = 60  # one bag's import, eval and agent pass; a hang is a failure, not a wait
 
+POSE_T = "geometry_msgs/msg/PoseStamped"
+COMPRESSED_T = "sensor_msgs/msg/CompressedImage"
+POSE_STAMPED = f"{HEADER}\ngeometry_msgs/Pose pose\n{DEPS_HEADER}\n{GEOM}"
+COMPRESSED = f"{HEADER}\nstring format\nuint8[] data\n{DEPS_HEADER}"
+PNG_HEAD = b"\x89PNG\r\n\x1a\n"
 FLOATS = [math.nan, math.inf, -math.inf, 1e300, -1e300, 1e6 + 1, -1e6 - 1, 0.0, 5e5, 1e-300]
 INT32 = [-(2**31), -1, 0, 1, 2**31 - 1]
 UINT32 = [0, 1, 2**32 - 1]
@@ -167,14 +176,53 @@ def mutated(events: list[Event], edits: list[tuple[int, int, int]], order: str,
     return [tuple(e) for e in out]  # type: ignore[misc]
 
 
-def write_bag(root: Path, events: list[Event], form: str) -> tuple[Path, Path]:
+def retyped(events: list[Event], how: str, form: str) -> tuple[list[Event], dict[str, str]]:
+    """The events with message types changed; and definitions an MCAP bag carries in place of
+    the standard ones (a type named for one message and defined as another: ``mislabelled``)."""
+    out: list[Event] = []
+    defs: dict[str, str] = {}
+    for topic, ty, t, msg in events:
+        if ty == ODOM_T and how == "mislabelled" and form.startswith("mcap"):
+            defs[POSE_T] = ODOMETRY  # PoseStamped by name, Odometry by definition
+            out.append(("/odom", POSE_T, t, msg))
+        elif ty == ODOM_T and how in ("pose-stamped", "mislabelled"):
+            out.append(("/pose", POSE_T, t, {"header": msg["header"],
+                                             "pose": msg["pose"]["pose"]}))
+        elif ty == IMAGE_T and how == "compressed" and "color" in topic:
+            data = bytes(msg["data"][:7]) if msg["data"] else b""
+            out.append((topic + "/compressed", COMPRESSED_T, t, {
+                "header": msg["header"], "format": "png", "data": PNG_HEAD + data}))
+        else:
+            out.append((topic, ty, t, msg))
+        if how == "custom" and ty == ODOM_T:
+            out.append(("/drive", ACKERMANN_T, t, ackermann(t % 2**63)))
+    return out, defs
+
+
+def _write_mcap(path: Path, events: list[Event], defs: dict[str, str]) -> None:
+    """Events as a ROS 2 MCAP bag, each type with the definition ``defs`` gives, else ours."""
+    from mcap_ros2.writer import Writer
+
+    known = {**DEFINITIONS, POSE_T: POSE_STAMPED, COMPRESSED_T: COMPRESSED,
+             ACKERMANN_T: f"{ACKERMANN}\n{DEPS_HEADER}",
+             **defs}
+    with path.open("wb") as fh:
+        w = Writer(fh)
+        schemas = {ty: w.register_msgdef(ty, known[ty]) for ty in sorted({e[1] for e in events})}
+        for topic, ty, t, msg in events:
+            w.write_message(topic, schemas[ty], msg, log_time=t, publish_time=t)
+        w.finish()
+
+
+def write_bag(root: Path, events: list[Event], form: str,
+              defs: dict[str, str]) -> tuple[Path, Path]:
     """(what to import, its data file)."""
     if form == "mcap":
-        write_mcap(root / "bag.mcap", events)
+        _write_mcap(root / "bag.mcap", events, defs)
         return root / "bag.mcap", root / "bag.mcap"
     if form == "mcap-folder":
         (root / "mbag").mkdir()
-        write_mcap(root / "mbag" / "mbag_0.mcap", events)
+        _write_mcap(root / "mbag" / "mbag_0.mcap", events, defs)
         return root / "mbag", root / "mbag" / "mbag_0.mcap"
     # SQLite holds int64 times: a .db3 cannot carry a log time past 2**63 - 1.
     events = [(topic, ty, min(t, 2**63 - 1), msg) for topic, ty, t, msg in events]
@@ -248,6 +296,8 @@ bag_spec = st.fixed_dictionaries({
     "tf": st.booleans(), "images": st.sampled_from([0, 0, 0, 2, 3]),
     "edits": st.lists(st.tuples(st.integers(0, 200), st.integers(0, 9), st.integers(0, 12)),
                       max_size=3),
+    "types": st.sampled_from(["keep"] * 4 + ["pose-stamped", "mislabelled", "custom",
+                                             "compressed"]),
     "order": st.sampled_from(["keep", "keep", "keep", "shuffle", "reverse", "duplicate", "drop"]),
     "seed": st.integers(0, 2**16),
     "damage": st.sampled_from(["none"] * 6 + ["truncate", "flip"]),
@@ -267,7 +317,8 @@ def test_hostile_bags_never_crash_hang_or_write_a_log_the_toolkit_rejects(spec):
     try:
         events = mutated(scene(spec["poses"], spec["rate"], spec["tf"], spec["images"]),
                          spec["edits"], spec["order"], spec["seed"])
-        bag, data_file = write_bag(root, events, spec["form"])
+        events, defs = retyped(events, spec["types"], spec["form"])
+        bag, data_file = write_bag(root, events, spec["form"], defs)
         damage(data_file, spec["damage"], spec["where"])
         if spec["yaml"] and spec["form"] == "db3-folder":
             edit_yaml(bag, spec["yaml"])
