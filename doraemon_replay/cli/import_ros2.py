@@ -20,7 +20,20 @@ Time is the header stamp by default (a stamp of zero takes the log time;
 --time log for the bag's log time throughout). Steps: every --every-seconds
 (default 1.0), every --every-meters / --every-radians, or --on-image; each
 step's `moved` integrates the full-rate poses, so the path length does not
-depend on the choice. No success or SPL unless you name a --goal X,Y.
+depend on the choice (at most 1,000,000 steps). No success or SPL unless you
+name a --goal X,Y. Numeric flags are finite and in range (a usage error
+otherwise): --every-seconds 0.001 to 86400, --every-meters and --goal-radius
+above 0 and at most 1e6, --every-radians above 0 and at most 2 pi, --goal
+within 1e6 m.
+
+Samples no log may hold (a NaN or infinite pose, coordinates beyond 1e6 m,
+a time before 0 or past int64, a CameraInfo that is no camera's, an image
+that does not decode) are left out and counted: in the summary line and in
+the log's metadata (provenance.skipped, with a note naming the first). A bag
+whose values would still put a record out of the log's ranges (a path of
+more than 1e8 m, a step of more than 1e6 m) is refused with exit 3 naming
+the topic and time, and nothing is written: every log the importer writes is
+one that eval, doctor and replay accept.
 """
 
 from __future__ import annotations

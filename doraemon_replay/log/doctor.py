@@ -1,18 +1,24 @@
 """Checking a log and salvaging a damaged one.
 
-:func:`check` returns a verdict: ``healthy`` (exit 0), ``damaged`` (exit 1)
-or ``foreign`` (exit 3, not a log of ours: random bytes, a ROS 2 bag). It
+:func:`check` returns a verdict: ``healthy`` (exit 0), ``damaged`` (exit 1),
+``interrupted`` (exit 1: a whole log of an episode stopped before its end),
+``foreign`` (exit 3, not a log of ours: random bytes, a ROS 2 bag) or
+``unreadable`` (exit 3, a schema version this toolkit cannot read). It
 checks the summary and indexes, CRCs, the schema version, every JSON record
 and the metadata against the same rules the reader applies
 (:mod:`doraemon_replay.log.validate`, every bad record listed), a step
 sequence without gaps, that every image decodes and that the episode record
-exists. A log that does not open is counted as far as ``--recover`` could
+exists. A chunk that fails is passed and named with the topics it held, so
+damage to optional topics only (the viewer's ``/scene``, ``/log``) is said to
+be that. A log that does not open is counted as far as ``--recover`` could
 salvage it.
 
 :func:`recover` reads a damaged file record by record, skipping any chunk that
-fails its CRC or does not decompress and any JSON record that fails
-validation, keeps every completed step before and after them, and writes
-them to a new valid log marked ``recovered``; the input is never touched.
+fails its CRC or does not decompress, any JSON record that fails validation,
+any message that does not parse and any metadata field that fails its rule,
+keeps every completed step before and after them, and writes them to a new
+log marked ``recovered``; the input is never touched. The new log is checked
+before it is published: only a log this doctor accepts is ever written.
 """
 
 from __future__ import annotations
