@@ -271,6 +271,7 @@ def one_embedder() -> Iterator[None]:
             loaded[name] = make_embedder(name, **kwargs)
         return loaded[name]
 
+    cached("minilm")  # loaded here, outside any bag's watchdog: a slow disk is no hang
     with pytest.MonkeyPatch.context() as m:
         m.setattr(agent_pass, "make_embedder", cached)
         yield

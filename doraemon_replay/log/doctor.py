@@ -320,7 +320,7 @@ def _valid_messages(path: Path, scan: _Scan,
                 msg = _proto(schema_of[m.channel_id], m.data)
                 if topic in (RGB, DEPTH, SEGMENTATION):
                     image_pixels(msg, rgb=topic == RGB)
-            except (*READ_ERRORS, ValueError):
+            except READ_ERRORS:  # ValueError among them (an image that does not decode)
                 bad += 1
                 continue
         if topic in RECORDS:
