@@ -88,7 +88,7 @@ class Bag:
                 raise
             except Exception as exc:  # storage errors (sqlite, mcap chunks) are of several types
                 raise InputError(f"{self.path}: a damaged bag, reading stopped "
-                                 f"({type(exc).__name__}: {str(exc)[:120]})") from None
+                                 f"({_one_line(exc)})") from None
 
     def decode(self, topic: str, data: bytes) -> Any | None:
         """A message of the topic from its CDR bytes; None (and counted) if it does not decode."""
@@ -239,19 +239,27 @@ def _folder(path: Path) -> tuple[list[Path], str, str | None]:
 
         check_input(meta)
 
+        if not meta.is_file():
+            raise InputError(f"{meta}: not a file (a rosbag2 metadata.yaml is one); move it "
+                             "aside to read the folder's files as they are")
         try:
-            info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+            info = yaml.safe_load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
             storage = str(info["storage_identifier"])
             files = [path / Path(f).name for f in info["relative_file_paths"]]
-        except (yaml.YAMLError, KeyError, TypeError) as exc:
-            raise InputError(f"{meta}: not a rosbag2 metadata.yaml ({type(exc).__name__}: {exc}); "
-                             "move it aside to read the folder's files as they are") from None
+            missing = [f.name for f in files if not f.exists()]
+            distro = info.get("ros_distro")
+        except OSError as exc:
+            raise InputError(f"{meta}: cannot be read ({exc.strerror or exc})") from None
+        except (yaml.YAMLError, KeyError, TypeError, AttributeError, ValueError,
+                RecursionError) as exc:
+            raise InputError(f"{meta}: not a rosbag2 metadata.yaml ({_one_line(exc)}); move it "
+                             "aside to read the folder's files as they are") from None
         if storage not in ("sqlite3", "mcap"):
             raise InputError(f"{meta}: storage {storage!r} cannot be read; {ACCEPTED}")
-        missing = [f.name for f in files if not f.exists()]
+        if not files:
+            raise InputError(f"{meta}: names no bag files (relative_file_paths is empty)")
         if missing:
             raise InputError(f"{meta}: the bag's files {', '.join(missing)} are missing")
-        distro = info.get("ros_distro")
         return files, storage, str(distro) if distro else None
     files = sorted([*path.glob("*.db3"), *path.glob("*.mcap")], key=_natural)
     if not files:
@@ -263,6 +271,16 @@ def _folder(path: Path) -> tuple[list[Path], str, str | None]:
     return files, kinds.pop(), None
 
 
+def _one_line(exc: BaseException) -> str:
+    """An exception as one line: a YAML error's problem and where, not its 4-line excerpt."""
+    problem = getattr(exc, "problem", None)
+    mark = getattr(exc, "problem_mark", None)
+    if problem and mark is not None:
+        return f"{type(exc).__name__}: {problem} at line {mark.line + 1}, column {mark.column + 1}"
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text[:160]}" if text else type(exc).__name__
+
+
 def _readers(path: Path, files: list[Path], storage: str) -> list[Any]:
     from rosbags.rosbag2.reader import DirectoryReader
     from rosbags.rosbag2.storage_mcap import McapReader
@@ -270,11 +288,14 @@ def _readers(path: Path, files: list[Path], storage: str) -> list[Any]:
 
     # A folder with metadata.yaml is read as rosbag2 itself reads it (split order, compression);
     # bare files and folders without one file by file, with the same storage readers.
-    if path.is_dir() and (path / "metadata.yaml").exists():
-        todo: list[Any] = [DirectoryReader(path)]
-    else:
-        plugin = McapReader if storage == "mcap" else Sqlite3Reader
-        todo = [plugin(f) for f in files]
+    try:
+        if path.is_dir() and (path / "metadata.yaml").exists():
+            todo: list[Any] = [DirectoryReader(path)]
+        else:
+            plugin = McapReader if storage == "mcap" else Sqlite3Reader
+            todo = [plugin(f) for f in files]
+    except Exception as exc:  # rosbags reads metadata.yaml itself here, with its own errors
+        raise InputError(f"{path}: cannot be read as a ROS 2 bag ({_one_line(exc)})") from None
     opened: list[Any] = []
     for reader in todo:
         try:
@@ -285,21 +306,55 @@ def _readers(path: Path, files: list[Path], storage: str) -> list[Any]:
             where = getattr(reader, "path", path)
             hint = ("; if it is truncated, try 'mcap recover' from the mcap CLI"
                     if storage == "mcap" else "")
-            raise InputError(f"{where}: cannot be read as a ROS 2 bag ({type(exc).__name__}: "
-                             f"{str(exc)[:160]}){hint}") from None
+            raise InputError(f"{where}: cannot be read as a ROS 2 bag ({_one_line(exc)}){hint}"
+                             ) from None
         opened.append(reader)
     return opened
 
 
+# Type stores built from a bag's definitions over a distribution's, by the definitions' text:
+# parsing them and building a store takes a quarter of a second (and its decoders compile on
+# first use), and the bags of one robot, read one after the other, carry the same definitions.
+_STORES: dict[tuple[str, str], tuple[Any, set[str], str]] = {}
+
+
 def _types(readers: list[Any], distro: str, notes: list[str]) -> tuple[Any, dict[str, Topic]]:
     """A type store (the bag's definitions over the distribution's) and the bag's topics."""
+    from rosbags.typesys import Stores, get_typestore
+
+    standard = get_typestore(Stores[f"ROS2_{distro.upper()}"])
+    conns = [c for r in readers for c in r.connections]
+    key = (distro, repr(sorted({(c.msgtype, str(c.msgdef.format), c.msgdef.data)
+                                for c in conns})))
+    if key in _STORES:
+        store, broken, failed = _STORES[key]
+    else:
+        store, broken, failed = _store(conns, standard, distro)
+        if len(_STORES) >= 8:
+            _STORES.clear()
+        _STORES[key] = store, broken, failed
+    if failed:
+        notes.append(failed)
+    if broken:
+        notes.append(f"definitions the bag carries that cannot be parsed: {', '.join(sorted(broken))}")
+    topics: dict[str, Topic] = {}
+    for conn in conns:
+        have = topics.get(conn.topic)
+        count = conn.msgcount + (have.count if have else 0)
+        topics[conn.topic] = Topic(conn.topic, conn.msgtype, conn.ext.serialization_format, count,
+                                   conn.msgtype in store.fielddefs,
+                                   conn.msgtype in standard.fielddefs)
+    return store, dict(sorted(topics.items()))
+
+
+def _store(conns: list[Any], standard: Any, distro: str) -> tuple[Any, set[str], str]:
+    """The type store of the bag's own definitions over the standard ones; the types whose
+    definitions do not parse; a note when they do not register together (else "")."""
     from rosbags.interfaces import MessageDefinitionFormat
     from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
-    standard = get_typestore(Stores[f"ROS2_{distro.upper()}"])
     own: dict[str, Any] = {}
     broken: set[str] = set()
-    conns = [c for r in readers for c in r.connections]
     for conn in conns:
         fmt, text = conn.msgdef.format, conn.msgdef.data
         if fmt == MessageDefinitionFormat.NONE or conn.msgtype in own or conn.msgtype in broken:
@@ -314,22 +369,12 @@ def _types(readers: list[Any], distro: str, notes: list[str]) -> tuple[Any, dict
                     own.update(get_types_from_idl(part.split("\n", 1)[1]))
         except Exception:  # a custom definition the parser refuses must not stop the import
             broken.add(conn.msgtype)
-    store = standard
-    if own:
-        store = get_typestore(Stores.EMPTY)
-        try:
-            store.register({**standard.fielddefs, **own})
-        except Exception as exc:  # definitions that contradict each other
-            notes.append(f"the bag's message definitions do not register ({exc}); standard "
-                         f"types of {distro} used")
-            store, own = standard, {}
-    if broken:
-        notes.append(f"definitions the bag carries that cannot be parsed: {', '.join(sorted(broken))}")
-    topics: dict[str, Topic] = {}
-    for conn in conns:
-        have = topics.get(conn.topic)
-        count = conn.msgcount + (have.count if have else 0)
-        topics[conn.topic] = Topic(conn.topic, conn.msgtype, conn.ext.serialization_format, count,
-                                   conn.msgtype in store.fielddefs,
-                                   conn.msgtype in standard.fielddefs)
-    return store, dict(sorted(topics.items()))
+    if not own:
+        return standard, broken, ""
+    store = get_typestore(Stores.EMPTY)
+    try:
+        store.register({**standard.fielddefs, **own})
+    except Exception as exc:  # definitions that contradict each other
+        return standard, broken, (f"the bag's message definitions do not register ({exc}); "
+                                  f"standard types of {distro} used")
+    return store, broken, ""

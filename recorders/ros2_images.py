@@ -11,6 +11,7 @@ the bag.
 from __future__ import annotations
 
 import bisect
+import math
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -20,9 +21,16 @@ import cv2
 import numpy as np
 
 from doraemon_replay import fixedmath
+from doraemon_replay.log.rules import MAX_COORD, MAX_NUMBER
 from doraemon_replay.types import CameraIntrinsics, Pose
 from recorders.ros2_bag import Bag
-from recorders.ros2_poses import MAX_POSE_AGE_NS, Track, dynamic_events, static_edges
+from recorders.ros2_poses import (
+    MAX_POSE_AGE_NS,
+    Track,
+    dynamic_events,
+    sane_time,
+    static_edges,
+)
 from recorders.ros2_tf import TfBuffer, edges, pose_matrix
 
 if TYPE_CHECKING:
@@ -31,6 +39,7 @@ if TYPE_CHECKING:
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
 INFO = "sensor_msgs/msg/CameraInfo"
+MAX_PIXELS = 1 << 15  # a side longer than this is no camera's image
 NEAREST_NS = 500_000_000  # an image further than this from a step's time is not the step's
 
 
@@ -50,6 +59,7 @@ class Camera:
     depth: list[tuple[int, ImageRef, str]]
     infos: list[Stamped]
     poses: list[np.ndarray | None]
+    bad_infos: int = 0  # CameraInfo messages left out: not a camera's intrinsics
 
 
 def images(timed: dict[str, list[Stamped]], choice: Choice, track: Track) -> Camera:
@@ -58,11 +68,38 @@ def images(timed: dict[str, list[Stamped]], choice: Choice, track: Track) -> Cam
     def typed(topic: str | None) -> list[tuple[int, ImageRef, str]]:
         if not topic:
             return []
-        return sorted(((t, m, choice.types[topic]) for t, m in timed[topic]), key=lambda i: i[0])
+        return sorted(((t, m, choice.types[topic]) for t, m in timed[topic] if sane_time(t)),
+                      key=lambda i: i[0])
 
     rgb, depth = typed(choice.rgb), typed(choice.depth)
-    infos = sorted(timed.get(choice.info, []) if choice.info else [], key=lambda i: i[0])
-    return Camera(rgb, depth, infos, _camera_poses(rgb, timed, choice, track))
+    timed_infos = [(t, m) for t, m in timed.get(choice.info, []) if sane_time(t)] \
+        if choice.info else []
+    infos = sorted(((t, m) for t, m in timed_infos if sane_intrinsics(m) is not None),
+                   key=lambda i: i[0])
+    return Camera(rgb, depth, infos, _camera_poses(rgb, timed, choice, track),
+                  len(timed_infos) - len(infos))
+
+
+def sane_matrix(m: np.ndarray | None) -> np.ndarray | None:
+    """A camera pose the log's records accept (finite, within MAX_COORD), else None."""
+    if m is None or not np.all(np.isfinite(m)) or np.abs(m).max() > MAX_COORD:
+        return None
+    return m
+
+
+def sane_intrinsics(msg: Any) -> CameraIntrinsics | None:
+    """The intrinsics of a CameraInfo, or None when they are not a camera's (NaN, 0 or
+    negative focal lengths, an image of no pixels)."""
+    try:
+        cam = intrinsics(msg)
+    except (ValueError, IndexError, TypeError, OverflowError):
+        return None
+    values = (cam.fx, cam.fy, cam.cx, cam.cy)
+    if not (0 < cam.width <= MAX_PIXELS and 0 < cam.height <= MAX_PIXELS
+            and all(math.isfinite(v) and abs(v) <= MAX_NUMBER for v in values)
+            and cam.fx > 0 and cam.fy > 0):
+        return None
+    return cam
 
 
 def _camera_poses(rgb: list[tuple[int, ImageRef, str]], timed: dict[str, list[Stamped]],
@@ -87,7 +124,7 @@ def _camera_poses(rgb: list[tuple[int, ImageRef, str]], timed: dict[str, list[St
             mount = buf.lookup(track.base, frame)
             if j >= 0 and mount is not None and t - times[j] <= MAX_POSE_AGE_NS:
                 m = fixedmath.matmul(pose_matrix(track.poses[j][1]), mount)
-        out.append(m)
+        out.append(sane_matrix(m))
     return out
 
 
@@ -110,18 +147,22 @@ class Pixels:
                 self.wanted[self.rgb, camera.rgb[j][1].index] += 1
             if d is not None:
                 self.wanted[self.depth, camera.depth[d][1].index] += 1
-        self.held: dict[tuple[str, int], np.ndarray | None] = {}
+        self.held: dict[tuple[str, int], Any] = {}
         self.stream: Iterator[tuple[str, int, Any]] | None = None
+        # A bag of compressed RGB frames keeps them as they came (format 1.3): the log's RGB
+        # channel is then a foxglove.CompressedImage of the bag's own JPEG or PNG bytes.
+        self.compressed_rgb = bool(camera.rgb) and self.kinds.get(self.rgb, ("", ""))[1] == COMPRESSED
 
-    def at(self, k: int) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """Step k's RGB (uint8) and depth (uint16 mm) images; None where it has none, or where
-        the image does not decode."""
+    def at(self, k: int) -> tuple[np.ndarray | tuple[str, bytes] | None, np.ndarray | None]:
+        """Step k's RGB and depth (uint16 mm) images; None where it has none, or where the
+        image does not decode. RGB is uint8 pixels, or with :attr:`compressed_rgb` the bag's
+        ``(format, bytes)`` (checked to decode), as :meth:`LogWriter.robot_frame` takes it."""
         j, d = self.plan[k]
         rgb = self._get(self.rgb, self.camera.rgb[j][1].index) if j is not None else None
         depth = self._get(self.depth, self.camera.depth[d][1].index) if d is not None else None
         return rgb, depth
 
-    def _get(self, topic: str, index: int) -> np.ndarray | None:
+    def _get(self, topic: str, index: int) -> Any:
         key = (topic, index)
         if self.stream is None:
             self.stream = self._read()
@@ -146,8 +187,26 @@ class Pixels:
                 continue
             msg = self.bag.decode(topic, data)
             role, ty = self.kinds[topic]
-            img = None if msg is None else _rgb(msg, ty) if role == "rgb" else _depth_mm(msg, ty)
+            try:
+                img = None if msg is None else _rgb(msg, ty) if role == "rgb" else \
+                    _depth_mm(msg, ty)
+            except (ValueError, TypeError, OverflowError, cv2.error):  # sizes that do not fit
+                img = None
+            if img is not None and (img.size == 0 or max(img.shape[:2]) > MAX_PIXELS):
+                img = None
+            if img is not None and role == "rgb" and self.compressed_rgb:
+                img = (_format_of(msg), bytes(msg.data))
             yield topic, index, img
+
+
+def _format_of(msg: Any) -> str:
+    """A CompressedImage's format as Foxglove names it (``jpeg``, ``png``): ROS 2 writes
+    e.g. ``rgb8; jpeg compressed bgr8``; the bytes' own signature decides where it is unclear."""
+    text = str(getattr(msg, "format", "")).lower()
+    data = bytes(msg.data[:8])
+    if data.startswith(b"\x89PNG") or ("png" in text and "jpeg" not in text):
+        return "png"
+    return "jpeg"
 
 
 def _rgb(msg: Any, ty: str) -> np.ndarray | None:

@@ -22,6 +22,10 @@ Edge = tuple[str, np.ndarray]  # parent frame, parent-from-child
 
 
 def yaw_of(q: Any) -> float:
+    """The yaw of a quaternion; NaN when any component is not finite (atan2 would make a
+    finite angle of an infinite one)."""
+    if not all(math.isfinite(float(v)) for v in (q.x, q.y, q.z, q.w)):
+        return math.nan
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
@@ -70,6 +74,10 @@ class TfBuffer:
     def lookup(self, world: str, frame: str) -> np.ndarray | None:
         """world-from-frame, or None while the chain is broken."""
         m = np.eye(4)
+        with np.errstate(invalid="ignore", over="ignore"):  # a NaN transform: the pose says so
+            return self._walk(world, frame, m)
+
+    def _walk(self, world: str, frame: str, m: np.ndarray) -> np.ndarray | None:
         for _ in range(MAX_CHAIN):
             if frame == world:
                 return m

@@ -366,3 +366,44 @@ def test_a_map_frame_that_starts_late_is_used_and_the_note_names_the_fuller_worl
     full = import_bag(folder, tmp_path / "odom.mcap", ImportOptions(world_frame="odom"))
     assert full.frames == ("odom", "base_link")
     assert full.path_length == pytest.approx(truth["path_length"], rel=1e-6)
+
+
+def test_a_bags_compressed_rgb_frames_are_kept_as_they_came(tmp_path):
+    """Format 1.3: an import of JPEG (or PNG) RGB frames writes the bag's own bytes in a
+    foxglove.CompressedImage, not re-encoded; the reader decodes them with OpenCV."""
+    import cv2
+    import numpy as np
+
+    from doraemon_replay.log.reader import image_pixels
+    from doraemon_replay.log.schema import RGB
+    from tests.ros2_bags import DEFINITIONS
+    from tests.test_fuzz_ros2 import COMPRESSED, COMPRESSED_T
+
+    events, truth = image_scene(seconds=3.0)
+    frames = []
+    converted = []
+    for topic, ty, t, msg in events:
+        if topic == "/camera/color/image_raw":
+            rgb = np.frombuffer(msg["data"], np.uint8).reshape(msg["height"], msg["width"], 3)
+            jpeg = cv2.imencode(".jpg", rgb[..., ::-1])[1].tobytes()
+            frames.append(jpeg)
+            converted.append(("/camera/color/image_raw/compressed", COMPRESSED_T, t,
+                              {"header": msg["header"], "format": "rgb8; jpeg compressed bgr8",
+                               "data": jpeg}))
+        else:
+            converted.append((topic, ty, t, msg))
+    DEFINITIONS.setdefault(COMPRESSED_T, COMPRESSED)
+    bag, log = tmp_path / "jpeg.mcap", tmp_path / "log.mcap"
+    write_mcap(bag, converted)
+    summary = import_bag(bag, log, ImportOptions(policy="image"))
+    assert summary.steps == truth["images"]
+    with EpisodeLog(log) as lg:
+        msgs = list(lg.messages([RGB]))
+        assert {m.schema for m in msgs} == {"foxglove.CompressedImage"}
+        assert [m.data.format for m in msgs] == ["jpeg"] * len(msgs)
+        assert {bytes(m.data.data) for m in msgs} <= set(frames)  # the bag's bytes, as they came
+        want = cv2.cvtColor(cv2.imdecode(np.frombuffer(frames[0], np.uint8), cv2.IMREAD_COLOR),
+                            cv2.COLOR_BGR2RGB)
+        first = next(m for m in msgs if bytes(m.data.data) == frames[0])
+        assert np.array_equal(image_pixels(first.data, rgb=True), want)
+    assert check(log).status == "healthy"

@@ -36,7 +36,7 @@ from mcap.summary import Summary
 from doraemon_replay.errors import InputError
 from doraemon_replay.inputs import open_input
 from doraemon_replay.log import foxglove as fx
-from doraemon_replay.log.errors import DamagedLog, NewerSchema, NotOurLog
+from doraemon_replay.log.errors import DamagedLog, LogError, NewerSchema, NotOurLog, UnknownSchema
 from doraemon_replay.log.json_decode import loads as json_loads
 from doraemon_replay.log.records import (
     EpisodeRecord,
@@ -52,12 +52,10 @@ from doraemon_replay.log.schema import (
     EPISODE,
     METADATA_NAME,
     RGB,
-    SCHEMA_MAJOR,
-    SCHEMA_VERSION,
     SEGMENTATION,
     STEP,
     VLM,
-    major_of,
+    version_problem,
 )
 from doraemon_replay.log.summary import read_open
 from doraemon_replay.log.validate import BadRecord, check_metadata, check_record
@@ -89,6 +87,33 @@ def _damaged(path: Path, exc: BaseException) -> DamagedLog:
         detail += f": {str(exc).splitlines()[0][:120]}"
     return DamagedLog(f"{path}: truncated or damaged log ({detail}); run "
                       f"'doraemon doctor {path} --recover OUT.mcap' to salvage its steps")
+
+
+def check_version(path: Path, raw: dict[str, str]) -> None:
+    """Refuse a log whose ``schema_version`` this toolkit cannot read: a newer one
+    (:class:`NewerSchema`), or one that is not ``MAJOR.MINOR`` or older than any we wrote
+    (:class:`UnknownSchema`); both exit 3."""
+    found = version_problem(raw.get("schema_version"))
+    if found is None:
+        return
+    kind, why = found
+    by = raw.get("toolkit_version", "?")
+    if kind == "newer":
+        raise NewerSchema(f"{path}: {why}; it was written by doraemon-replay {by}: upgrade to "
+                          "that version or newer")
+    raise UnknownSchema(f"{path}: {why}, written by {by!r}: the log was edited or is not "
+                        "ours; it cannot be read")
+
+
+@dataclass
+class DamagedChunk:
+    """A chunk that fails its CRC or does not decompress, as its index describes it."""
+
+    offset: int
+    topics: list[str]  # empty when the index names none
+    error: str
+    start_ns: int
+    end_ns: int
 
 
 @dataclass
@@ -158,12 +183,11 @@ class EpisodeLog:
             self._fh.close()
             raise _damaged(self.path, EOFError("no summary section"))
         self.summary = summary
-        version = raw.get("schema_version", "0")
-        if major_of(version) > SCHEMA_MAJOR:
+        try:
+            check_version(self.path, raw)
+        except LogError:
             self._fh.close()
-            raise NewerSchema(f"{self.path}: log schema {version} is newer than this toolkit reads "
-                              f"({SCHEMA_VERSION}); it was written by doraemon-replay "
-                              f"{raw.get('toolkit_version', '?')}: upgrade to that version or newer")
+            raise
         self.raw_metadata = raw
         # The decoded strings, for inspection; code reads the typed ``meta`` and its accessors.
         self.metadata: dict[str, Any] = Metadata.decode(raw)
@@ -277,17 +301,24 @@ class EpisodeLog:
         return {ch.topic: counts.get(cid, 0) for cid, ch in self.summary.channels.items()}
 
     def messages(self, topics: Iterable[str] | None = None, *,
-                 undecoded: Iterable[str] = ()) -> Iterator[Message]:
+                 undecoded: Iterable[str] = (),
+                 damaged: list[DamagedChunk] | None = None) -> Iterator[Message]:
         """Messages in the order they were written (decoded); damage raises DamagedLog.
 
         The protobuf messages of the ``undecoded`` topics come as their serialized bytes, a
         read-only ``memoryview`` of the chunk read (no copy of an image nobody looks at;
         it holds that chunk in memory while it lives): :func:`decode_message` decodes one.
+
+        ``damaged``: a chunk that fails its CRC or does not decompress is appended to this
+        list (with the topics its index names) and reading goes on after it, as doctor
+        reads a log to say what the damage holds.
         """
         wanted = list(topics) if topics is not None else None
         raw = frozenset(undecoded)
+        order = self._file_order(wanted) if damaged is None else \
+            self._file_order_past_damage(wanted, damaged)
         try:
-            for schema, channel, msg in self._file_order(wanted):
+            for schema, channel, msg in order:
                 name = schema.name if schema else ""
                 data: Any
                 if channel.topic in raw and channel.message_encoding != "json":
@@ -301,6 +332,34 @@ class EpisodeLog:
                 yield Message(channel.topic, msg.log_time, name, data)
         except READ_ERRORS as exc:
             raise _damaged(self.path, exc) from None
+
+    def _file_order_past_damage(self, topics: list[str] | None, damaged: list[DamagedChunk]
+                                ) -> Iterator[tuple[Any, Any, Any]]:
+        """:meth:`_file_order`, one chunk after the other, a damaged chunk noted and passed."""
+        summary = self.summary
+        if not summary.chunk_indexes:
+            yield from self._file_order(topics)
+            return
+        ids = None if topics is None else {cid for cid, ch in summary.channels.items()
+                                           if ch.topic in topics}
+        fd = self._fh.fileno()
+        size = os.fstat(fd).st_size
+        for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            held = set(index.message_index_offsets)
+            if ids is not None and held and not ids.intersection(held):
+                continue
+            try:
+                out = chunk_messages(read_chunk(fd, index.chunk_start_offset, size), ids)
+            except READ_ERRORS as exc:
+                names = sorted({summary.channels[c].topic for c in held
+                                if c in summary.channels})
+                damaged.append(DamagedChunk(index.chunk_start_offset, names,
+                                            str(_damaged(self.path, exc)),
+                                            index.message_start_time, index.message_end_time))
+                continue
+            for record in out:
+                channel = summary.channels[record.channel_id]
+                yield summary.schemas.get(channel.schema_id), channel, record
 
     def _file_order(self, topics: list[str] | None) -> Iterator[tuple[Any, Any, Any]]:
         """(schema, channel, message) in file order, one chunk in memory at a time.
