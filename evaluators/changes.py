@@ -40,7 +40,20 @@ def read_run(path: str | Path) -> Run:
 def action_changes(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
     """One row per non-baseline setting: ``setting``, ``episodes`` (paired with the baseline),
     ``actions_changed`` and ``exec_prompts_changed`` (counts of episodes)."""
-    runs = [read_run(p) for p in paths]
+    rows = []
+    for setting, base_setting, pairs in _paired([read_run(p) for p in paths]):
+        rows.append({
+            "setting": setting, "baseline": base_setting,
+            "episodes": len(pairs),
+            "actions_changed": sum(a.actions != b.actions for a, b in pairs),
+            "exec_prompts_changed": sum(a.exec_prompts != b.exec_prompts for a, b in pairs),
+        })
+    return rows
+
+
+def _paired(runs: list[Run]) -> list[tuple[str, str, list[tuple[Run, Run]]]]:
+    """Per non-baseline setting: (its name, the baseline's name, (baseline run, its run) per
+    episode both ran)."""
     if not runs:
         return []
     keys = [k for k in all_keys(runs[0].config) if k != "vlm.backend"
@@ -58,19 +71,33 @@ def action_changes(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
     ordered = sorted(by_setting, key=lambda s: json.dumps(s))
     base_key = default if default in by_setting else ordered[0]
     base = by_setting[base_key]
-    rows = []
+    out = []
     for s in ordered:
         if s == base_key:
             continue
-        pairs = [(base[e], r) for e, r in by_setting[s].items() if e in base]
-        rows.append({
-            "setting": " ".join(f"{k}={v}" for k, v in zip(keys, s, strict=True)
-                                if v != get_value(ref, k)) or "(preset)",
-            "baseline": " ".join(f"{k}={v}" for k, v in zip(keys, base_key, strict=True)),
-            "episodes": len(pairs),
-            "actions_changed": sum(a.actions != b.actions for a, b in pairs),
-            "exec_prompts_changed": sum(a.exec_prompts != b.exec_prompts for a, b in pairs),
-        })
+        out.append((
+            " ".join(f"{k}={v}" for k, v in zip(keys, s, strict=True)
+                     if v != get_value(ref, k)) or "(preset)",
+            " ".join(f"{k}={v}" for k, v in zip(keys, base_key, strict=True)),
+            [(base[e], r) for e, r in by_setting[s].items() if e in base]))
+    return out
+
+
+def episode_changes(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
+    """One row per episode of a non-baseline setting, paired as :func:`action_changes` pairs
+    them: ``setting``, ``baseline``, ``log``, ``baseline_log``, ``actions_changed`` and
+    ``first_changed_step`` (the first step whose action differs, or where one run ended
+    earlier; None when none differs)."""
+    rows = []
+    for setting, base_setting, pairs in _paired([read_run(p) for p in paths]):
+        for a, b in pairs:
+            same = zip(a.actions, b.actions, strict=False)
+            first = next((i for i, (x, y) in enumerate(same) if x != y), None)
+            if first is None and len(a.actions) != len(b.actions):
+                first = min(len(a.actions), len(b.actions))
+            rows.append({"setting": setting, "baseline": base_setting, "log": b.path.name,
+                         "baseline_log": a.path.name, "actions_changed": first is not None,
+                         "first_changed_step": first})
     return rows
 
 

@@ -20,6 +20,34 @@ BOOTSTRAP_SEED = 20251213
 BOOTSTRAP_SAMPLES = 2000
 
 
+AORI_NOTE = ("AORI paper: the paper's variant over the camera's visible region (grid {grid} m, "
+             "explore threshold {thr}); AORI position: the authors' code's variant (grid "
+             "{pgrid} m, disk {prad} m around the position). Lower is better.")
+
+
+def table_notes(rows: pd.DataFrame) -> list[str]:
+    """The notes every summary table carries: both AORI variants, what the VLM backend is
+    (the stand-in's numbers are not a VLM's) and the discrete step sizes."""
+    from doraemon_replay.config import Config
+
+    a = Config().aori
+    notes = [AORI_NOTE.format(grid=a.grid, thr=a.explore_threshold, pgrid=a.position_grid,
+                              prad=a.position_radius)]
+    backends = {str(b) for b in rows["vlm_backend"].dropna().unique()}
+    if any(b.startswith("standin") for b in backends):
+        notes.append("vlm = standin:<profile>: the offline stand-in answers from each request "
+                     "alone (prompt, images, what a detector sees) with the profile's assumed "
+                     "error rates; these are a stand-in's numbers on MuJoCo houses, not a VLM's.")
+    if "oracle" in backends:
+        notes.append("vlm = oracle: logs recorded before the stand-in; the oracle answered from "
+                     "simulator ground truth; its success rate is not a VLM's.")
+    if "delta_theta_deg" in rows:
+        notes.append("discrete steps: delta_theta "
+                     + ", ".join(f"{v:g}" for v in sorted(rows["delta_theta_deg"].dropna().unique()))
+                     + " deg, 0.25 m per forward step.")
+    return notes
+
+
 def summarise(rows: pd.DataFrame, by: Sequence[str]) -> pd.DataFrame:
     present = [c for c in by if c in rows.columns]
     groups = rows.groupby(present, dropna=False) if present else [((), rows)]
@@ -103,3 +131,12 @@ def format_summary(summary: pd.DataFrame, diffs: list[dict[str, Any]] | None,
 
 def _label(key: Any) -> str:
     return "/".join(map(str, key)) if isinstance(key, tuple) else str(key)
+
+
+def sweep_summary(table: pd.DataFrame) -> pd.DataFrame:
+    """A ``doraemon sweep`` table's means per setting (``overrides``), with its log count."""
+    numeric = [c for c in table.columns if c not in ("log", "overrides")
+               and pd.api.types.is_numeric_dtype(table[c])]
+    summary = table.groupby("overrides")[numeric].mean().reset_index()
+    summary.insert(1, "logs", table.groupby("overrides")["log"].nunique().to_numpy())
+    return summary

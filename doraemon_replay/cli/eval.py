@@ -56,10 +56,6 @@ from doraemon_replay.outputs import (
     publish,
 )
 
-AORI_NOTE = ("AORI paper: the paper's variant over the camera's visible region (grid {grid} m, "
-             "explore threshold {thr}); AORI position: the authors' code's variant (grid "
-             "{pgrid} m, disk {prad} m around the position). Lower is better.")
-
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("inputs", nargs="+", metavar="LOG", help="logs (.mcap) or sweep tables (.parquet)")
@@ -103,10 +99,9 @@ def run(args: argparse.Namespace) -> int:
     import pandas as pd
 
     from doraemon_replay.cli.replay import reads_first
-    from doraemon_replay.config import Config
     from doraemon_replay.executor import each
     from evaluators.logs import fill_setting_columns
-    from evaluators.table import differences, format_summary, summarise
+    from evaluators.table import differences, format_summary, summarise, table_notes
 
     for target, flag in ((args.out, "--out"), (args.csv, "--csv"), (args.subgoals, "--subgoals")):
         if target:
@@ -145,21 +140,7 @@ def run(args: argparse.Namespace) -> int:
     if args.csv:
         with atomic_output(args.csv, force=args.force, inputs=args.inputs, flag="--csv") as part:
             rows.to_csv(part, index=False)
-    cfg = Config()
-    a = cfg.aori
-    notes = [AORI_NOTE.format(grid=a.grid, thr=a.explore_threshold, pgrid=a.position_grid,
-                              prad=a.position_radius)]
-    backends = {str(b) for b in rows["vlm_backend"].dropna().unique()}
-    if any(b.startswith("standin") for b in backends):
-        notes.append("vlm = standin:<profile>: the offline stand-in answers from each request "
-                     "alone (prompt, images, what a detector sees) with the profile's assumed "
-                     "error rates; these are a stand-in's numbers on MuJoCo houses, not a VLM's.")
-    if "oracle" in backends:
-        notes.append("vlm = oracle: logs recorded before the stand-in; the oracle answered from "
-                     "simulator ground truth; its success rate is not a VLM's.")
-    notes.append("discrete steps: delta_theta "
-                 + ", ".join(f"{v:g}" for v in sorted(rows["delta_theta_deg"].unique()))
-                 + " deg, 0.25 m per forward step.")
+    notes = table_notes(rows)
     summary = summarise(rows, by)
     say(format_summary(summary, differences(rows, by), notes))
     if args.subgoals:
@@ -222,9 +203,8 @@ def _sweep_summary(path: str, say: Any) -> None:
         raise InputError(f"{path}: not a readable Parquet table ({exc})") from None
     if "overrides" not in table.columns:
         raise InputError(f"{path}: not a sweep table (no 'overrides' column); evaluate logs instead")
-    numeric = [c for c in table.columns if c not in ("log", "overrides")
-               and pd.api.types.is_numeric_dtype(table[c])]
-    summary = table.groupby("overrides")[numeric].mean().reset_index()
-    summary.insert(1, "logs", table.groupby("overrides")["log"].nunique().to_numpy())
+    from evaluators.table import sweep_summary
+
+    summary = sweep_summary(table)
     say(f"sweep {path}: {table['log'].nunique()} logs x {len(summary)} settings (means per setting)")
     say(summary.to_string(index=False, float_format=lambda v: f"{v:.3f}", na_rep="-"))

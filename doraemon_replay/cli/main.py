@@ -38,6 +38,7 @@ VERBS: dict[str, str] = {
     "view": "view",
     "import-ros2": "import_ros2",
     "golden": "golden",
+    "report": "report",
 }
 
 
