@@ -47,6 +47,7 @@ nav:
       - Recording: guides/recording.md
       - Replay and goldens in CI: guides/replay-ci.md
       - Offline analysis: guides/analysis.md
+      - The HTML report: guides/report.md
       - GOAT: guides/goat.md
       - Real robots: guides/robots.md
       - Clusters: guides/clusters.md

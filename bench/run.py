@@ -21,7 +21,16 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import bench.view_bench as view_bench
-from bench import agent_bench, eval_bench, log_bench, ray_bench, replay_bench, ros2_bench, sim_bench
+from bench import (
+    agent_bench,
+    eval_bench,
+    log_bench,
+    ray_bench,
+    replay_bench,
+    report_bench,
+    ros2_bench,
+    sim_bench,
+)
 from bench.common import RESULTS, save, save_machine
 from bench.workload import record_workload
 
@@ -38,7 +47,8 @@ def main() -> int:
         print(f"  {len(work.logs)} logs, {work.steps} steps; each run reads them once and "
               f"{len(work.many) // len(work.logs)} times")
         for name, fn in (("agent", agent_bench.run), ("logs", log_bench.run),
-                         ("replay", replay_bench.run), ("evaluators", eval_bench.run)):
+                         ("replay", replay_bench.run), ("evaluators", eval_bench.run),
+                         ("report", report_bench.run)):
             print(f"[{name}]")
             save(fn(work))
     finally:

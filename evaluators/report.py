@@ -173,7 +173,7 @@ def plots(rows: pd.DataFrame, by: Sequence[str], subgoals: pd.DataFrame | None
     labels = ["/".join(map(str, k if isinstance(k, tuple) else (k,))) or "all" for k, _ in groups]
     out = []
 
-    fig, ax = plt.subplots(figsize=(6, 3))
+    fig, ax = plt.subplots(figsize=(4.4, 2.8))
     x = np.arange(len(groups))
     for off, (col, head) in ((-0.2, ("success", "SR (%)")), (0.2, ("spl", "SPL (%)"))):
         means, lo, hi = [], [], []
@@ -189,12 +189,11 @@ def plots(rows: pd.DataFrame, by: Sequence[str], subgoals: pd.DataFrame | None
     ax.set_ylim(0, 105)
     ax.set_ylabel("%")
     ax.legend(fontsize=7)
-    ax.set_title(f"SR and SPL per group, bootstrap 95% intervals (seed {BOOTSTRAP_SEED})",
-                 fontsize=8)
+    ax.set_title(f"SR and SPL, bootstrap 95% intervals (seed {BOOTSTRAP_SEED})", fontsize=8)
     fig.tight_layout()
     out.append(("plot-sr-spl", "SR and SPL per group", _svg(fig)))
 
-    fig, axes = plt.subplots(1, 3, figsize=(9, 2.6))
+    fig, axes = plt.subplots(1, 3, figsize=(7.6, 2.8))
     for ax, col, head in ((axes[0], "aori_paper", "AORI paper"),
                           (axes[1], "aori_position", "AORI position"), (axes[2], "steps", "steps")):
         series = [pd.to_numeric(g[col], errors="coerce").dropna().to_numpy(dtype=float)
@@ -385,9 +384,9 @@ def build_report(inputs: Inputs, *, by: Sequence[str], action_changes: bool = Fa
     rows = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
     all_paths: list[str | None] = [*paths, *([None] * table_rows)]
     all_thumbs: list[str | None] = [*thumbs, *([None] * table_rows)]
-    body: list[str] = []
+    body: dict[str, str] = {}  # section -> its HTML, shown in SECTIONS' order
     if not rows.empty:
-        body.append(_summary_section(rows, by))
+        body["summary"] = _summary_section(rows, by)
         goat_paths = [p for p, r in zip(paths, rows_list, strict=True)
                       if r.get("task_kind") == "goat"]
         subgoals = None
@@ -395,13 +394,13 @@ def build_report(inputs: Inputs, *, by: Sequence[str], action_changes: bool = Fa
             from evaluators.subgoals import subgoal_table
 
             subgoals = subgoal_table(goat_paths)
-        body.append('<h2>Plots</h2><div class="plots">' + "".join(
+        body["plots"] = ('<h2>Plots</h2><div class="plots">' + "".join(
             f'<figure class="plot" id="{pid}"><figcaption>{html.escape(cap)}</figcaption>'
             f"{svg}</figure>" for pid, cap, svg in plots(rows, by, subgoals)) + "</div>")
         if subgoals is not None:
             from evaluators.subgoals import by_subgoal_index, kind_summary
 
-            body.append("<h2>GOAT subgoals</h2><p>SR and SPL over subgoals per goal kind "
+            body["goat"] = ("<h2>GOAT subgoals</h2><p>SR and SPL over subgoals per goal kind "
                         "(an instance goal succeeds only at that instance):</p>"
                         + _table(kind_summary(subgoals), "goat-kinds")
                         + "<p>Per subgoal index:</p>"
@@ -415,7 +414,7 @@ def build_report(inputs: Inputs, *, by: Sequence[str], action_changes: bool = Fa
         changes = {r["log"]: r for r in per}
         changes[""] = {r["baseline_log"]: True for r in per}  # the baselines' own rows
         counts = count_changes(paths)
-        body.append('<h2>Action changes</h2><table id="action-changes"><thead><tr><th>setting'
+        body["changes"] = ('<h2>Action changes</h2><table id="action-changes"><thead><tr><th>setting'
                      "</th><th>baseline</th><th>episodes</th><th>actions changed</th>"
                      "<th>Exec prompts changed</th><th>changed episodes (from step)</th>"
                      "</tr></thead><tbody>" + "".join(
@@ -430,21 +429,21 @@ def build_report(inputs: Inputs, *, by: Sequence[str], action_changes: bool = Fa
                      "nothing to compare.</p>")
     if replays is not None:
         bad = [(k, v) for k, v in replays.items() if not v["ok"]]
-        body.append('<h2>Replay</h2><p id="replay-summary">'
+        body["replay"] = ('<h2>Replay</h2><p id="replay-summary">'
                     f"{len(replays)} logs replayed, {len(bad)} diverged"
                     + (": " + ", ".join(f"{html.escape(k)} at step {v['step']}" for k, v in bad)
                        if bad else "") + "</p>")
     for t, table in sweeps:
-        body.append(f"<h2>Sweep {html.escape(t.name)}</h2><p>{table['log'].nunique()} logs x "
+        body[f"sweep {t}"] = (f"<h2>Sweep {html.escape(t.name)}</h2><p>{table['log'].nunique()} logs x "
                     f"{table['overrides'].nunique()} settings, means per setting:</p>"
-                    + _table(sweep_summary(table), f"sweep-{len(body)}", 3))
+                    + _table(sweep_summary(table), f"sweep-{t.stem}", 3))
     if not rows.empty:
-        body.append('<h2>Episodes</h2><p><input id="filter" type="search" placeholder="filter '
+        body["episodes"] = ('<h2>Episodes</h2><p><input id="filter" type="search" placeholder="filter '
                     'episodes (any text in the row)" size="40"> <span id="shown"></span> '
                     "Click a heading to sort.</p>"
                     + _episode_table(rows, all_paths, all_thumbs, by, replays, changes))
     if skipped:
-        body.append('<h2>Skipped inputs</h2><ul id="skipped">' + "".join(
+        body["skipped"] = ('<h2>Skipped inputs</h2><ul id="skipped">' + "".join(
             f"<li><code>{html.escape(p)}</code>: {html.escape(why)}</li>" for p, why in skipped)
             + "</ul>")
     n = len(rows)
@@ -453,8 +452,15 @@ def build_report(inputs: Inputs, *, by: Sequence[str], action_changes: bool = Fa
                                           + (f" and {table_rows} table rows" if table_rows else "")
                                           + (f", grouped by {', '.join(by)}" if by else "")
                                           + (f"; {len(skipped)} inputs skipped" if skipped else "")),
-                        body="".join(body))
+                        body="".join(body[k] for k in sorted(body, key=_section_rank)))
     return Report(page, n, skipped)
+
+
+SECTIONS = ("skipped", "summary", "replay", "plots", "goat", "episodes", "changes", "sweep")
+
+
+def _section_rank(name: str) -> int:
+    return SECTIONS.index(name.split(" ")[0])
 
 
 def _summary_section(rows: pd.DataFrame, by: Sequence[str]) -> str:

@@ -119,7 +119,7 @@ def check(page: Path, *, timeout: float = 120) -> dict[str, Any]:
     return out
 
 
-def shoot(page: Path, png: Path, *, width: int = 1280, height: int = 1500,
+def shoot(page: Path, png: Path, *, width: int = 1280, height: int = 1400,
           timeout: float = 120) -> Path:
     """A screenshot of the top of ``page`` (network off)."""
     png.parent.mkdir(parents=True, exist_ok=True)
