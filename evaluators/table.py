@@ -33,7 +33,8 @@ def table_notes(rows: pd.DataFrame) -> list[str]:
     a = Config().aori
     notes = [AORI_NOTE.format(grid=a.grid, thr=a.explore_threshold, pgrid=a.position_grid,
                               prad=a.position_radius)]
-    backends = {str(b) for b in rows["vlm_backend"].dropna().unique()}
+    backends = ({str(b) for b in rows["vlm_backend"].dropna().unique()}
+                if "vlm_backend" in rows else set())
     if any(b.startswith("standin") for b in backends):
         notes.append("vlm = standin:<profile>: the offline stand-in answers from each request "
                      "alone (prompt, images, what a detector sees) with the profile's assumed "

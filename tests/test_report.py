@@ -263,6 +263,16 @@ def test_bad_input_follows_the_error_table(ablation, tmp_path, capsys):
     assert main(["report", str(tmp_path / "r.json"), "--out", str(tmp_path / "r.html")]) == 2
     assert "name at least one log" in capsys.readouterr().err
 
+    notes = tmp_path / "notes.txt"
+    notes.write_text("not an input")
+    assert main(["report", *logs, str(notes), "--out", str(tmp_path / "r.html")]) == 2
+    assert "not a log (.mcap)" in capsys.readouterr().err
+    bad_replay = tmp_path / "replay.json"
+    bad_replay.write_text('{"not": "a list"}')
+    assert main(["report", *logs, str(bad_replay), "--out", str(tmp_path / "r.html")]) == 3
+    assert "not a replay --report JSON" in capsys.readouterr().err
+    assert not (tmp_path / "r.html").exists()
+
     broken = tmp_path / "broken.mcap"
     broken.write_bytes(b"not an mcap file")
     out = tmp_path / "r.html"
