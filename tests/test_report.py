@@ -298,3 +298,20 @@ def test_bad_input_follows_the_error_table(ablation, tmp_path, capsys):
     assert main(["report", str(copy), "--out", str(copy), "--force"]) == 3  # an input
     assert copy.read_bytes() == Path(logs[0]).read_bytes()
     assert not list(tmp_path.glob("*.partial"))
+
+
+@needs_browser
+def test_the_stand_ins_injected_errors_are_drawn_when_it_injected_any(tmp_path):
+    golden = sorted((ROOT / "fixtures" / "golden").glob("*.mcap"))  # one noisy stand-in log
+    out = tmp_path / "golden.html"
+    assert main(["report", *map(str, golden), "--by", "vlm_backend", "--out", str(out)]) == 0
+    text = out.read_text(encoding="utf-8")
+    assert_offline(text)
+    assert len(text) < 60_000 * len(golden)  # thumbnails sized for 100 logs under 5 MB
+    report = page.check(out)
+    assert_drawn(report, 2, {"plot-sr-spl", "plot-distributions", "plot-injected"}, len(golden))
+    assert [r[0] for r in report["tables"]["summary"]] == ["standin:noisy", "standin:perfect"]
+    assert "standin:noisy (1 episodes)" in text and "standin:perfect (3 episodes)" in text
+    perfect = tmp_path / "perfect.html"  # the perfect profile injects nothing: no plot
+    assert main(["report", str(golden[0]), "--out", str(perfect)]) == 0
+    assert 'id="plot-injected"' not in perfect.read_text(encoding="utf-8")
