@@ -41,6 +41,7 @@ VERBS: dict[str, str] = {
     "view": "view",
     "import-ros2": "import_ros2",
     "golden": "golden",
+    "report": "report",
 }
 
 
