@@ -86,6 +86,8 @@ ROWS: list[tuple[str, str, tuple[str, ...], str]] = [
      ("replay_100_logs_peak_rss_mib",), "< 1 GiB"),
     ("`.rrd` of a {view_rrd_steps:.0f}-step episode", "{:.2f} s, {:.1f} MB",
      ("view_rrd_s", "view_rrd_mb"), "< 2 s"),
+    ("`doraemon report` of 100 logs (the page's size)", "{:.1f} s, {:.2f} MB",
+     ("report_100_logs_s", "report_100_logs_mb"), "< 10 s, < 5 MB"),
     ("ROS 2 import, 640x480 RGB + depth at 15 Hz for 60 s ({ros2_import_bag_mb:.0f} MB bag)",
      "{:.0f} msg/s, {:.1f} MB/s", ("ros2_import_messages_per_s", "ros2_import_mb_per_s"), ""),
 ]
