@@ -10,6 +10,7 @@ Example:
     git worktree add /tmp/old <commit>
     .venv/bin/python bench/ab.py replay /tmp/old . --rounds 4
     .venv/bin/python bench/ab.py eval /tmp/old . --rounds 4
+    .venv/bin/python bench/ab.py replay /tmp/old . --rounds 4 --own-logs   # each its own logs
 """
 
 from __future__ import annotations
@@ -46,27 +47,37 @@ def _call(checkout: Path, verb: str, paths: Sequence[Path]) -> tuple[float, floa
     return wall, (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
 
 
-def compare(verb: str, checkouts: Sequence[Path], work: Workload, rounds: int) -> list[str]:
+def compare(verb: str, checkouts: Sequence[Path], works: dict[Path, Workload],
+            rounds: int) -> list[str]:
     """One line per checkout: marginal wall and CPU ms a step, and the wall ratio to the
-    plain read (RGB + depth for replay, depth alone for eval) of the same rounds."""
-    extra = work.steps_many - work.steps
+    plain read (RGB + depth for replay, depth alone for eval) of its logs in the same rounds."""
     runs: dict[Path, list[list[float]]] = {c: [[], [], [], []] for c in checkouts}
-    reads = []
+    reads: dict[Path, list[float]] = {c: [] for c in checkouts}
     for _ in range(rounds):
         for c in checkouts:
+            work = works[c]
             small, large = _call(c, verb, work.logs), _call(c, verb, work.many)
             for k, v in enumerate((small[0], large[0], small[1], large[1])):
                 runs[c][k].append(v)
-        wall, _cpu = plain_read_fresh(work.many, [DEPTH] if verb == "eval" else [RGB, DEPTH])
-        reads.append(wall / work.steps_many * 1000)
-    read = min(reads)
-    lines = [f"plain read: {read:.3f} ms/step (best of {rounds})"]
+            if c is checkouts[0] or works[c] is not works[checkouts[0]]:
+                wall, _cpu = plain_read_fresh(work.many,
+                                              [DEPTH] if verb == "eval" else [RGB, DEPTH])
+                reads[c].append(wall / work.steps_many * 1000)
+    lines = []
     for c in checkouts:
+        work = works[c]
+        read = min(reads[c] or reads[checkouts[0]])
         w1, w2, c1, c2 = runs[c]
+        extra = work.steps_many - work.steps
         wall_ms, cpu_ms = marginal_ms(w1, w2, extra), marginal_ms(c1, c2, extra)
-        lines.append(f"{c}: {verb} {wall_ms:.3f} ms/step ({wall_ms / read:.2f}x the read), "
-                     f"CPU {cpu_ms:.3f} ms/step")
+        lines.append(f"{c}: {verb} {wall_ms:.3f} ms/step ({wall_ms / read:.2f}x the read of "
+                     f"its logs, {read:.3f} ms/step), CPU {cpu_ms:.3f} ms/step, "
+                     f"{steps_per_s(wall_ms):.0f} steps/s")
     return lines
+
+
+def steps_per_s(ms: float) -> float:
+    return 1000.0 / ms if ms > 0 else float("inf")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -74,16 +85,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("verb", choices=("replay", "eval"))
     p.add_argument("checkouts", nargs="+", type=Path, metavar="CHECKOUT")
     p.add_argument("--rounds", type=int, default=4)
+    p.add_argument("--own-logs", action="store_true",
+                   help="each checkout records the workload with its own code and is timed on "
+                        "those logs (a strict replay of another version's logs may diverge; a "
+                        "change of the log's encoding is timed on the encoding it writes)")
     args = p.parse_args(argv)
     checkouts = [c.resolve() for c in args.checkouts]
     for c in checkouts:
         if not (c / "doraemon_replay" / "__init__.py").is_file():
             p.error(f"{c} is not a doraemon-replay checkout")
-    work = record_workload()  # recorded by this checkout's code, read by every checkout's
+    if args.own_logs:
+        works = {c: record_workload(c) for c in checkouts}
+    else:
+        work = record_workload()  # recorded by this checkout's code, read by every checkout's
+        works = dict.fromkeys(checkouts, work)
     try:
-        print("\n".join(compare(args.verb, checkouts, work, max(1, args.rounds))))
+        print("\n".join(compare(args.verb, checkouts, works, max(1, args.rounds))))
     finally:
-        work.close()
+        for w in {id(w): w for w in works.values()}.values():
+            w.close()
     return 0
 
 

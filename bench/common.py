@@ -72,18 +72,18 @@ def marginal_ms(small: list[float], large: list[float], extra_steps: int) -> flo
     return (min(large) - min(small)) / extra_steps * 1000
 
 
-def doraemon(*args: str) -> tuple[float, float]:
+def doraemon(*args: str, checkout: Path | None = None) -> tuple[float, float]:
     """(wall seconds, CPU seconds) of one ``doraemon`` CLI call, as a user runs it (the entry
     point's own module, with this checkout first on the path). CPU time (user + system of the
     process and its threads) is what the call costs when the machine is shared."""
     import resource
 
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(
-        [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
+        [str(checkout or ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     res = subprocess.run([sys.executable, "-m", "doraemon_replay.cli.main", *args],
-                         capture_output=True, text=True, env=env)
+                         capture_output=True, text=True, env=env, cwd=checkout)
     dt = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if res.returncode != 0:

@@ -41,11 +41,12 @@ class Workload:
         shutil.rmtree(self.folder, ignore_errors=True)
 
 
-def record_workload() -> Workload:
+def record_workload(checkout: Path | None = None) -> Workload:
+    """The bench's logs, recorded by this checkout's code (or ``checkout``'s)."""
     folder = Path(tempfile.mkdtemp(prefix="doraemon-bench-"))
     out = folder / "logs"
     doraemon("record", "--house-seed", str(HOUSE_SEED), "--episodes", str(EPISODES),
-             "--out", str(out))
+             "--out", str(out), checkout=checkout)
     logs = sorted(out.glob("*.mcap"))
     many_dir = folder / "many"
     many_dir.mkdir()
