@@ -26,13 +26,14 @@ import os
 import random
 import shutil
 import signal
+import struct
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, given, reject, settings
 from hypothesis import strategies as st
 
 from doraemon_replay.cli.main import main
@@ -319,7 +320,10 @@ def test_hostile_bags_never_crash_hang_or_write_a_log_the_toolkit_rejects(spec):
         events = mutated(scene(spec["poses"], spec["rate"], spec["tf"], spec["images"]),
                          spec["edits"], spec["order"], spec["seed"])
         events, defs = retyped(events, spec["types"], spec["form"])
-        bag, data_file = write_bag(root, events, spec["form"], defs)
+        try:
+            bag, data_file = write_bag(root, events, spec["form"], defs)
+        except (struct.error, OverflowError):
+            reject()  # a value the bag writers themselves cannot encode: no such bag exists
         damage(data_file, spec["damage"], spec["where"])
         if spec["yaml"] and spec["form"] == "db3-folder":
             edit_yaml(bag, spec["yaml"])
