@@ -94,10 +94,36 @@ def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     b2 = b[:, None] if vec else b
     if a.shape[-1] != b2.shape[0]:
         raise ValueError(f"matmul: shapes {a.shape} and {b.shape} do not align")
-    acc: np.ndarray = a[..., :, 0:1] * b2[0:1, :]
+    if a.ndim == 2 and a.shape[0] <= _ROWWISE and b2.shape[1] > a.shape[0]:
+        rows = _rowwise(a, b2)
+        return rows[:, 0] if vec else rows
+    # Two buffers for the whole product: each term rounded into ``term``, then added into
+    # ``acc``, the same operations as ``acc + a * b``.
+    acc: np.ndarray = np.multiply(a[..., :, 0:1], b2[0:1, :])
+    term = np.empty_like(acc) if b2.shape[0] > 1 else acc
     for j in range(1, b2.shape[0]):
-        acc = acc + a[..., :, j:j + 1] * b2[j:j + 1, :]
+        np.multiply(a[..., :, j:j + 1], b2[j:j + 1, :], out=term)
+        np.add(acc, term, out=acc)
     out: np.ndarray = acc[..., 0] if vec else acc
+    return out
+
+
+_ROWWISE = 8  # a product with this few rows (a rotation of a frame's points) goes row by row
+
+
+def _rowwise(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """:func:`matmul` one output row at a time, as scalar-times-row ufuncs: the very same
+    operations, about seven times faster than the broadcast (m, 1) x (1, n) products on a
+    camera frame's points (numpy's outer loops are slow there)."""
+    m, k = a.shape
+    out = np.empty((m, b.shape[1]))
+    term = np.empty(b.shape[1])
+    for i in range(m):
+        row = out[i]
+        np.multiply(b[0], a[i, 0], out=row)
+        for j in range(1, k):
+            np.multiply(b[j], a[i, j], out=term)
+            np.add(row, term, out=row)
     return out
 
 

@@ -92,3 +92,13 @@ def test_the_compiled_dot_and_gram_are_the_numpy_ones_bit_for_bit(kernels: str) 
         want = np.array([[float(fixedmath.tree_sum(m[i] * m[j])) for j in range(n)]
                          for i in range(n)]).reshape(n, n)
         assert fixedmath.gram(m).tobytes() == want.tobytes(), (n, k)
+
+
+def test_the_row_by_row_product_is_the_broadcast_one() -> None:
+    rng = np.random.default_rng(5)
+    for m, k, n in ((3, 3, 1000), (2, 3, 77), (8, 3, 9), (4, 4, 5), (1, 2, 3), (9, 3, 50)):
+        a, b = rng.normal(size=(m, k)), rng.normal(size=(k, n))
+        acc = a[:, 0:1] * b[0:1, :]
+        for j in range(1, k):
+            acc = acc + a[:, j:j + 1] * b[j:j + 1, :]
+        assert fixedmath.matmul(a, b).tobytes() == acc.tobytes(), (m, k, n)
