@@ -5,6 +5,8 @@
 static PyMethodDef methods[] = {
     {"tree_dot", tree_dot, METH_VARARGS,
      "tree_dot(a, a_is_float32, b_float64) -> a . b as fixedmath.dot sums it."},
+    {"small_matmul", small_matmul, METH_VARARGS,
+     "small_matmul(a, b, m, k, n, out) -> None: a @ b as fixedmath.matmul sums it."},
     {"tree_gram", tree_gram, METH_VARARGS,
      "tree_gram(m_float64, n, k, out) -> None: m @ m.T as fixedmath.gram makes it."},
     {"close_pairs", close_pairs, METH_VARARGS,

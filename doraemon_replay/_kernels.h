@@ -63,5 +63,6 @@ PyObject *first_difference(PyObject *self, PyObject *args);
 /* fixedmath.c */
 PyObject *tree_dot(PyObject *self, PyObject *args);
 PyObject *tree_gram(PyObject *self, PyObject *args);
+PyObject *small_matmul(PyObject *self, PyObject *args);
 
 #endif

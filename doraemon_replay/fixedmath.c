@@ -145,3 +145,41 @@ done:
     PyBuffer_Release(&out_b);
     return result;
 }
+
+/* a @ b for a (m x k) with few rows and b (k x n), both C-contiguous float64, into out
+ * (m x n): each entry summed left to right, ((a0 b0 + a1 b1) + a2 b2) + ..., each product
+ * rounded before its sum (-ffp-contract=off), as fixedmath.matmul's numpy path. */
+PyObject *small_matmul(PyObject *self, PyObject *args) {
+    Py_buffer a_b, b_b, out_b;
+    Py_ssize_t m, k, n;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*nnnw*", &a_b, &b_b, &m, &k, &n, &out_b)) return NULL;
+    PyObject *result = NULL;
+    if (m < 1 || k < 1 || n < 0 || m > 64 || k > 64 || n > ((Py_ssize_t)1 << 34)
+            || a_b.len != m * k * 8 || b_b.len != k * n * 8 || out_b.len != m * n * 8
+            || !aligned(&a_b, 8) || !aligned(&b_b, 8) || !aligned(&out_b, 8)) {
+        PyErr_SetString(PyExc_ValueError, "small_matmul: bad shapes or buffers");
+        goto done;
+    }
+    const double *a = a_b.buf, *b = b_b.buf;
+    double *out = out_b.buf;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < m; i++) {
+        double *row = out + i * n;
+        const double a0 = a[i * k];
+        for (Py_ssize_t p = 0; p < n; p++) row[p] = b[p] * a0;
+        for (Py_ssize_t j = 1; j < k; j++) {
+            const double aj = a[i * k + j];
+            const double *bj = b + j * n;
+            for (Py_ssize_t p = 0; p < n; p++) row[p] = row[p] + bj[p] * aj;
+        }
+    }
+    Py_END_ALLOW_THREADS
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyBuffer_Release(&a_b);
+    PyBuffer_Release(&b_b);
+    PyBuffer_Release(&out_b);
+    return result;
+}

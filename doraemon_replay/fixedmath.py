@@ -95,7 +95,13 @@ def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     if a.shape[-1] != b2.shape[0]:
         raise ValueError(f"matmul: shapes {a.shape} and {b.shape} do not align")
     if a.ndim == 2 and a.shape[0] <= _ROWWISE and b2.shape[1] > a.shape[0]:
-        rows = _rowwise(a, b2)
+        kern = compiled.kernels()
+        if kern is not None:  # one pass over the points, the same operations
+            a_c, b_c = np.ascontiguousarray(a), np.ascontiguousarray(b2)
+            rows = np.empty((a.shape[0], b2.shape[1]))
+            kern.small_matmul(a_c, b_c, a.shape[0], a.shape[1], b2.shape[1], rows)
+        else:
+            rows = _rowwise(a, b2)
         return rows[:, 0] if vec else rows
     # Two buffers for the whole product: each term rounded into ``term``, then added into
     # ``acc``, the same operations as ``acc + a * b``.

@@ -94,7 +94,7 @@ def test_the_compiled_dot_and_gram_are_the_numpy_ones_bit_for_bit(kernels: str) 
         assert fixedmath.gram(m).tobytes() == want.tobytes(), (n, k)
 
 
-def test_the_row_by_row_product_is_the_broadcast_one() -> None:
+def test_the_row_by_row_product_is_the_broadcast_one(kernels: str) -> None:
     rng = np.random.default_rng(5)
     for m, k, n in ((3, 3, 1000), (2, 3, 77), (8, 3, 9), (4, 4, 5), (1, 2, 3), (9, 3, 50)):
         a, b = rng.normal(size=(m, k)), rng.normal(size=(k, n))
