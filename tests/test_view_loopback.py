@@ -65,7 +65,7 @@ def _traced(tmp_path: Path, cli_args: list[str], *, stop_after_s: int | None
                MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     cli = [sys.executable, "-m", "doraemon_replay.cli.main", *cli_args]
     if stop_after_s is not None:
-        cli = ["timeout", "--preserve-status", "-s", "INT", "-k", "30", str(stop_after_s), *cli]
+        cli = ["timeout", "--preserve-status", "-s", "INT", "-k", "90", str(stop_after_s), *cli]
     script = 'ip link set lo up && exec strace -f -qq -e trace=connect -o "$0" "$@"'
     proc = subprocess.run([*prefix, "sh", "-c", script, str(trace), *cli], capture_output=True,
                           text=True, env=env, cwd=ROOT, timeout=300)
