@@ -24,6 +24,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from doraemon_replay.config_ranges import check as check_ranges
 from doraemon_replay.errors import ConfigError
 
 
@@ -297,9 +298,7 @@ class Config:
 
     def __post_init__(self) -> None:
         # Every way of building a config (preset, stored config, --set) passes here.
-        from doraemon_replay.config_ranges import check
-
-        check(self)
+        check_ranges(self)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

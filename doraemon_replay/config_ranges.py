@@ -21,7 +21,9 @@ from typing import TYPE_CHECKING, Any
 from doraemon_replay.errors import ConfigError
 
 if TYPE_CHECKING:
-    from doraemon_replay.config import Config
+    # Any dataclass, not ``Config`` itself: ``config`` imports this module to check every
+    # config it builds, so naming ``Config`` here would close an import circle.
+    from _typeshed import DataclassInstance
 
 
 @dataclass(frozen=True)
@@ -240,15 +242,19 @@ def _is_section(kind: type) -> bool:
     return dataclasses.is_dataclass(kind)
 
 
-def field_values(cfg: Config) -> dict[str, Any]:
+def field_values(cfg: DataclassInstance) -> dict[str, Any]:
     """Every field of ``cfg`` by dotted name (the top-level ``preset`` too)."""
     out: dict[str, Any] = {}
 
-    def walk(obj: Any, prefix: str) -> None:
-        for name in _field_names(type(obj)):
-            value = getattr(obj, name)
+    # The classes are typed ``type``: mypy checks a ``type[X]`` against the caches' Hashable
+    # by X's unbound ``__hash__`` and rejects it.
+    def walk(obj: object, prefix: str) -> None:
+        kind: type = type(obj)
+        for name in _field_names(kind):
+            value: object = getattr(obj, name)
+            value_kind: type = type(value)
             if (dataclasses.is_dataclass(value) if isinstance(value, type)
-                    else _is_section(type(value))):
+                    else _is_section(value_kind)):
                 walk(value, f"{prefix}{name}.")  # nested sections: vlm.standin.*
             else:
                 out[f"{prefix}{name}"] = value
@@ -257,7 +263,7 @@ def field_values(cfg: Config) -> dict[str, Any]:
     return out
 
 
-def problems(cfg: Config) -> list[str]:
+def problems(cfg: DataclassInstance) -> list[str]:
     """Every field of ``cfg`` outside its documented range (empty when all hold)."""
     out = []
     for key, value in field_values(cfg).items():
@@ -268,7 +274,7 @@ def problems(cfg: Config) -> list[str]:
     return out
 
 
-def check(cfg: Config) -> None:
+def check(cfg: DataclassInstance) -> None:
     """Raise :class:`ConfigError` (exit 2) naming the first field outside its range."""
     found = problems(cfg)
     if found:

@@ -34,7 +34,7 @@ from recorders.ros2_poses import (
 from recorders.ros2_tf import TfBuffer, edges, pose_matrix
 
 if TYPE_CHECKING:
-    from recorders.ros2_import import Choice, Stamped
+    from recorders.ros2_options import Choice, Stamped
 
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
@@ -187,6 +187,7 @@ class Pixels:
                 continue
             msg = self.bag.decode(topic, data)
             role, ty = self.kinds[topic]
+            img: np.ndarray | tuple[str, bytes] | None  # pixels, or an rgb frame's own encoding
             try:
                 img = None if msg is None else _rgb(msg, ty) if role == "rgb" else \
                     _depth_mm(msg, ty)
@@ -194,7 +195,7 @@ class Pixels:
                 img = None
             if img is not None and (img.size == 0 or max(img.shape[:2]) > MAX_PIXELS):
                 img = None
-            if img is not None and role == "rgb" and self.compressed_rgb:
+            if img is not None and msg is not None and role == "rgb" and self.compressed_rgb:
                 img = (_format_of(msg), bytes(msg.data))
             yield topic, index, img
 

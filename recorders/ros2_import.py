@@ -53,6 +53,7 @@ from recorders.ros2_images import (
     intrinsics,
     latest,
 )
+from recorders.ros2_options import Choice, ImportOptions, Stamped
 from recorders.ros2_poses import BASES, MAX_POSE_AGE_NS, WORLDS, Track, poses
 
 ODOM = "nav_msgs/msg/Odometry"
@@ -60,25 +61,6 @@ TFM = "tf2_msgs/msg/TFMessage"
 POSES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped")
 OTHER_CLOCK_NS = 1_000_000_000  # header stamps this far from the log time are another clock
 MAX_STEPS = 1_000_000  # steps of one imported log: 11 days at one a second
-
-
-@dataclass
-class ImportOptions:
-    pose_topic: str | None = None
-    rgb_topic: str | None = None
-    depth_topic: str | None = None
-    info_topic: str | None = None
-    time_source: str = "header"  # "header" or "log"
-    policy: str = "seconds"  # "seconds", "distance" or "image"
-    every_s: float = 1.0
-    every_m: float = 0.5
-    every_rad: float = 0.5
-    world_frame: str | None = None  # default: map if the TF tree has it, else odom
-    base_frame: str | None = None  # default: base_link, else base_footprint
-    ros_distro: str | None = None  # default: the bag's own, else humble
-    task: str | None = None
-    goal: tuple[float, float] | None = None
-    goal_radius: float = 0.5
 
 
 @dataclass
@@ -92,26 +74,6 @@ class ImportSummary:
     storage: str = ""
     distro: str = ""
     notes: list[str] = field(default_factory=list)
-
-
-@dataclass
-class Choice:
-    """Stage 2's result: pose candidates in order of preference and the camera topics."""
-
-    candidates: list[tuple[str, str]]  # (kind, topic): kind is "odometry", "tf" or "pose"
-    tf: list[str]  # dynamic TF topics
-    tf_static: list[str]
-    rgb: str | None
-    depth: str | None
-    info: str | None
-    types: dict[str, str]  # topic -> message type, of the whole bag
-
-    def topics(self) -> set[str]:
-        named = {t for k, t in self.candidates if k != "tf"} | set(self.tf) | set(self.tf_static)
-        return named | {t for t in (self.rgb, self.depth, self.info) if t}
-
-
-Stamped = tuple[int, Any]  # time in ns, message
 
 
 def import_bag(bag: str | Path, out: str | Path, options: ImportOptions | None = None, *,

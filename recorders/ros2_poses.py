@@ -20,7 +20,7 @@ from doraemon_replay.types import Pose
 from recorders.ros2_tf import Edge, TfBuffer, edges, planar, yaw_of
 
 if TYPE_CHECKING:
-    from recorders.ros2_import import Choice, ImportOptions, Stamped
+    from recorders.ros2_options import Choice, ImportOptions, Stamped
 
 WORLDS = ("map", "odom")  # searched in this order when --world-frame is not given
 BASES = ("base_link", "base_footprint")  # searched in this order when --base-frame is not given

@@ -200,3 +200,11 @@ def executor_from(args: argparse.Namespace, *, files: Callable[[Any], Any] | Non
         raise UsageError("--ray-address needs --executor ray")
     local = make_executor(args.workers or 1)
     return Paced(local, requests_per_minute) if requests_per_minute > 0 else local
+
+
+def reads_first(job: tuple[Any, ...]) -> Any:
+    """The files of a job whose first element is the one log it reads (``files=`` of
+    :func:`executor_from` for replay, whatif, eval and sweep)."""
+    from doraemon_replay.executor_ray import Files
+
+    return Files(reads=(job[0],))

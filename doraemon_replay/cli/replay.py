@@ -39,6 +39,7 @@ from doraemon_replay.cli.common import (
     executor_from,
     float_in,
     positive_int,
+    reads_first,
 )
 from doraemon_replay.cli.printable import shown
 from doraemon_replay.errors import EXIT_CHECK_FAILED, EXIT_INPUT, DoraemonError, UsageError
@@ -183,10 +184,3 @@ def _old_spelling(args: argparse.Namespace) -> int:
     from doraemon_replay.cli import whatif
 
     return whatif.run(args)
-
-
-def reads_first(job: tuple[Any, ...]) -> Any:
-    """The files of a job whose first element is the one log it reads."""
-    from doraemon_replay.executor_ray import Files
-
-    return Files(reads=(job[0],))

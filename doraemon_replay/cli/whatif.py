@@ -33,6 +33,7 @@ from doraemon_replay.cli.common import (
     distinct_paths,
     executor_from,
     positive_int,
+    reads_first,
     vlm_name,
 )
 from doraemon_replay.cli.printable import shown
@@ -65,7 +66,6 @@ def whatif_job(job: tuple[str, list[str], str | None]) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from doraemon_replay.cli.replay import reads_first
     from doraemon_replay.config import Config, apply_overrides
     from doraemon_replay.executor import each
 
