@@ -108,7 +108,7 @@ class ClipEmbedder:
         self._model = model
         self._preprocess = preprocess
         self._tokenizer = open_clip.get_tokenizer(arch)
-        self.name = f"clip-{arch.lower()}:{Path(weights).name if checkpoint else weights or 'none'}"
+        self.name = f"clip-{arch.lower()}:{Path(checkpoint).name if checkpoint else weights or 'none'}"
 
     def embed(self, text: str) -> np.ndarray:
         with self._torch.no_grad():

@@ -237,14 +237,18 @@ def model_parts(model: mujoco.MjModel, data: mujoco.MjData, owner_by_geom: np.nd
         kind = "object" if owner else "wall"
         if gtype == mujoco.mjtGeom.mjGEOM_BOX and upright:
             yaw = math.atan2(mat[1, 0], mat[0, 0])
-            parts.append(Part("box", *pos, (size[0], size[1], size[2]), yaw, (0.5, 0.5, 0.5, 1), owner, kind))
+            parts.append(Part("box", pos[0], pos[1], pos[2], (size[0], size[1], size[2]), yaw,
+                              (0.5, 0.5, 0.5, 1), owner, kind))
         elif gtype in (mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_CAPSULE) and upright:
             hz = size[1] + (size[0] if gtype == mujoco.mjtGeom.mjGEOM_CAPSULE else 0.0)
-            parts.append(Part("cylinder", *pos, (size[0], size[0], hz), 0.0, (0.5, 0.5, 0.5, 1), owner, kind))
+            parts.append(Part("cylinder", pos[0], pos[1], pos[2], (size[0], size[0], hz), 0.0,
+                              (0.5, 0.5, 0.5, 1), owner, kind))
         elif gtype == mujoco.mjtGeom.mjGEOM_SPHERE:
-            parts.append(Part("sphere", *pos, (size[0],) * 3, 0.0, (0.5, 0.5, 0.5, 1), owner, kind))
+            parts.append(Part("sphere", pos[0], pos[1], pos[2], (size[0],) * 3, 0.0,
+                              (0.5, 0.5, 0.5, 1), owner, kind))
         else:
             lo, hi = _geoms_aabb(model, data, [g])
             c, h = (lo + hi) / 2, (hi - lo) / 2
-            parts.append(Part("box", *c, (h[0], h[1], h[2]), 0.0, (0.5, 0.5, 0.5, 1), owner, kind))
+            parts.append(Part("box", c[0], c[1], c[2], (h[0], h[1], h[2]), 0.0,
+                              (0.5, 0.5, 0.5, 1), owner, kind))
     return parts

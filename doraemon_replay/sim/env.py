@@ -10,7 +10,7 @@ not Gymnasium space samples; ``observation_space`` describes their arrays.
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium
 import mujoco
@@ -34,7 +34,14 @@ _CV_FROM_MJ = np.diag([1.0, -1.0, -1.0])  # MuJoCo camera axes (x right, y up, z
 class NavEnv(gymnasium.Env[Observation, Action]):
     """One house, many episodes. Not thread-safe: it owns a GL context."""
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    # ``metadata`` is gymnasium.Env's own, {"render_modes": []}: no render modes.
+    # Where NavEnv parts from gymnasium's types (declared once here, each for its reason):
+    # ``spec`` is the house (the recorders read ``env.spec``), not a registry ``EnvSpec``, as
+    # NavEnv is never registered; the spaces describe the arrays inside an Observation and
+    # an Action (the module doc), not the records themselves.
+    spec: HouseSpec  # type: ignore[assignment]
+    observation_space: spaces.Dict  # type: ignore[assignment]
+    action_space: spaces.Box  # type: ignore[assignment]
 
     def __init__(self, house: HouseSpec | CompiledHouse, config: Config | None = None, *,
                  render: bool = True) -> None:

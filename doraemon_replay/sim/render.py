@@ -94,7 +94,7 @@ class RgbdRenderer:
         if getattr(self, "_gl", None) is not None:
             self._con.free()
             self._gl.free()
-            self._gl = None  # type: ignore[assignment]
+            self._gl = None
 
     def __del__(self) -> None:
         try:

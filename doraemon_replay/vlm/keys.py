@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import hashlib
 import json
-from typing import Any
+from collections.abc import Mapping
+from typing import Any, TypedDict
 
 import numpy as np
 
@@ -164,18 +165,29 @@ def _generation(cfg: GenerationConfig) -> dict[str, str]:
             "max_output_tokens": str(int(cfg.max_output_tokens))}
 
 
-def base_payload(request: VlmRequest) -> dict[str, object]:
+class Payload(TypedDict):
+    """What a request's key hashes, but the ordinal."""
+
+    v: int
+    model: str
+    role: str
+    generation: dict[str, str]
+    prompt: str
+    images: list[str]  # the frames' hashes
+
+
+def base_payload(request: VlmRequest) -> Payload:
     """Everything in the key but the ordinal."""
     return {"v": KEY_VERSION, "model": request.model, "role": request.role,
             "generation": _generation(request.generation), "prompt": request.prompt,
             "images": [FRAME_HASHES.get(im, request.step) for im in request.images]}
 
 
-def canonical(payload: dict[str, object]) -> str:
+def canonical(payload: Mapping[str, object]) -> str:
     return json.dumps(payload, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
 
 
-def key_from_payload(payload: dict[str, object], ordinal: int) -> str:
+def key_from_payload(payload: Payload, ordinal: int) -> str:
     return hashlib.sha256(canonical({**payload, "ordinal": int(ordinal)}).encode()).hexdigest()
 
 

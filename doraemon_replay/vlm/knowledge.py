@@ -44,7 +44,7 @@ class KnowledgeGraph:
         if cached is None:
             cached = self._keywords_of()
             object.__setattr__(self, "_keywords", cached)
-        return cached  # type: ignore[no-any-return]
+        return cached
 
     def _keywords_of(self) -> tuple[str, ...]:
         words = [self.target, *self.related_objects, *self.rooms, *self.usual_locations]
@@ -61,7 +61,7 @@ class KnowledgeGraph:
         if cached is None:
             cached = self._summary_of()
             object.__setattr__(self, "_summary", cached)
-        return cached  # type: ignore[no-any-return]
+        return cached
 
     def _summary_of(self) -> str:
         lines = [f"target: {self.target}"]

@@ -52,7 +52,7 @@ class OpenAIBackend:
         start = time.perf_counter()
         try:
             response = self._client.chat.completions.create(
-                model=model, messages=[{"role": "user", "content": content}],  # type: ignore[list-item]
+                model=model, messages=[{"role": "user", "content": content}],
                 temperature=gen.temperature, top_p=gen.top_p, max_tokens=gen.max_output_tokens)
         except self._openai.APIStatusError as exc:
             raise ServiceError(redact(f"OpenAI-compatible {model}: HTTP {exc.status_code} after "

@@ -109,8 +109,9 @@ def parse_done(text: str) -> Parsed:
     return _choose(text, "done", (0, 1), _DONE)
 
 
-def parse_json_object(text: str) -> tuple[dict[str, Any] | None, str]:
-    """The answer's JSON object (strict, else the last embedded one) and how it was found."""
+def parse_json_object(text: object) -> tuple[dict[str, Any] | None, str]:
+    """The answer's JSON object (strict, else the last embedded one) and how it was found;
+    anything but a string (a stored answer that is not text) has none."""
     if not isinstance(text, str):
         return None, "fallback"
     strict = _strict_object(text)

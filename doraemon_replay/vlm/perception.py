@@ -83,7 +83,7 @@ def perceive(rgb: np.ndarray, depth: np.ndarray, segmentation: np.ndarray | None
     ids_sorted, d_sorted = ids_v[order], d_v[order]
     starts = np.searchsorted(ids_sorted, keep, side="left")
     ends = np.searchsorted(ids_sorted, keep, side="right")
-    objects = []
+    objects: list[dict[str, Any]] = []  # the JSON the stand-in and the log read
     for k, oid in enumerate(keep):
         c = int(counts[oid])
         lo, hi = int(starts[k]), int(ends[k])

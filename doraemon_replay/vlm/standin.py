@@ -417,20 +417,23 @@ class StandinVlm:
         drawn = [a for a in moves if a["id"] in labels]
         if not drawn:
             return None
-        return min(drawn, key=lambda a: (abs(labels[a["id"]][0] - px[0])
-                                         + 0.25 * abs(labels[a["id"]][1] - px[1]), a["id"]))["id"]
+        best: int = min(drawn, key=lambda a: (abs(labels[a["id"]][0] - px[0])
+                                              + 0.25 * abs(labels[a["id"]][1] - px[1]), a["id"]))["id"]
+        return best
 
     @staticmethod
     def _toward_bearing(moves: list[dict[str, Any]], ids: list[int], bearing: float) -> int:
         if abs(bearing) > BEHIND_DEG and 0 in ids:
             return 0
-        return min(moves, key=lambda a: (abs(a["deg"] - bearing), a["id"]))["id"]
+        best: int = min(moves, key=lambda a: (abs(a["deg"] - bearing), a["id"]))["id"]
+        return best
 
     @staticmethod
     def _explore(moves: list[dict[str, Any]]) -> int:
         r_max = max(a["r"] for a in moves) or 1.0
-        return max(moves, key=lambda a: ((0.0 if a["explored"] else 1.0) + 0.3 * a["r"] / r_max,
-                                         -a["id"]))["id"]
+        best: int = max(moves, key=lambda a: ((0.0 if a["explored"] else 1.0) + 0.3 * a["r"] / r_max,
+                                              -a["id"]))["id"]
+        return best
 
     # -- the format error ----------------------------------------------------------------
     @staticmethod

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -37,14 +38,14 @@ class Episode:
                 "goal_ids": list(self.goal_ids), "geodesic_distance": self.geodesic_distance}
 
     @classmethod
-    def from_dict(cls, data: dict[str, object]) -> Episode:
+    def from_dict(cls, data: dict[str, Any]) -> Episode:
         task = data["task"]
         assert isinstance(task, dict)
-        return cls(house_seed=data["house_seed"], index=int(data["index"]),  # type: ignore[arg-type]
-                   seed=int(data["seed"]), start=Pose.from_dict(data["start"]),  # type: ignore[arg-type]
+        return cls(house_seed=data["house_seed"], index=int(data["index"]),
+                   seed=int(data["seed"]), start=Pose.from_dict(data["start"]),
                    task=Task(task["category"], task.get("instruction")),
-                   goal_ids=tuple(int(i) for i in data["goal_ids"]),  # type: ignore[union-attr]
-                   geodesic_distance=float(data["geodesic_distance"]))  # type: ignore[arg-type]
+                   goal_ids=tuple(int(i) for i in data["goal_ids"]),
+                   geodesic_distance=float(data["geodesic_distance"]))
 
 
 def episode_seed(house_seed: int | None, index: int) -> int:

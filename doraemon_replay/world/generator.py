@@ -299,12 +299,12 @@ def _overlap(a: tuple[float, ...], b: tuple[float, ...], gap: float) -> bool:
 
 def _furnish(rooms: tuple[Room, ...], doors: tuple[Door, ...], rng: np.random.Generator,
              colours: np.random.Generator) -> tuple[ObjectSpec, ...]:
-    keep_out = []
-    for d in doors:  # keep the way through each door clear on both sides
-        if d.axis == "y":
-            keep_out.append((d.x - 0.8, d.y - d.width / 2 - 0.15, d.x + 0.8, d.y + d.width / 2 + 0.15))
+    keep_out: list[tuple[float, ...]] = []
+    for dr in doors:  # keep the way through each door clear on both sides
+        if dr.axis == "y":
+            keep_out.append((dr.x - 0.8, dr.y - dr.width / 2 - 0.15, dr.x + 0.8, dr.y + dr.width / 2 + 0.15))
         else:
-            keep_out.append((d.x - d.width / 2 - 0.15, d.y - 0.8, d.x + d.width / 2 + 0.15, d.y + 0.8))
+            keep_out.append((dr.x - dr.width / 2 - 0.15, dr.y - 0.8, dr.x + dr.width / 2 + 0.15, dr.y + 0.8))
     objects: list[ObjectSpec] = []
     next_id = 1
     for room in rooms:

@@ -142,7 +142,8 @@ class Obstacles2D:
         t = np.linspace(0.0, 1.0, n)[1:-1]
         pts = a[:, None, :] + t[None, :, None] * (b - a)[:, None, :]
         d = self.distance(pts.reshape(-1, 2)).reshape(len(a), len(t))
-        return np.any(d < 0.0, axis=1)
+        blocked: np.ndarray = np.any(d < 0.0, axis=1)  # numpy types a reduction along an axis Any
+        return blocked
 
 
 def _box_distance(pts: np.ndarray, boxes: np.ndarray) -> np.ndarray:
@@ -154,4 +155,5 @@ def _box_distance(pts: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     ly = np.abs(-s * dx + c * dy) - boxes[None, :, 3]
     outside = np.hypot(np.maximum(lx, 0.0), np.maximum(ly, 0.0))
     inside = np.minimum(np.maximum(lx, ly), 0.0)
-    return outside + inside
+    signed: np.ndarray = outside + inside
+    return signed

@@ -49,7 +49,7 @@ class NavGrid:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.free.shape  # type: ignore[return-value]
+        return self.free.shape
 
     def cell_of(self, x: float, y: float) -> tuple[int, int] | None:
         """``(row, col)`` of the cell holding the point, or None outside the grid."""
@@ -88,8 +88,8 @@ class NavGrid:
             cols.append(index[j2[ok], i2[ok]])
             weights.append(np.full(int(ok.sum()), w))
         n = int(free.sum())
-        r, c, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(weights)
-        self._graph = csr_matrix((np.concatenate([w, w]), (np.concatenate([r, c]),
+        r, c, wt = np.concatenate(rows), np.concatenate(cols), np.concatenate(weights)
+        self._graph = csr_matrix((np.concatenate([wt, wt]), (np.concatenate([r, c]),
                                   np.concatenate([c, r]))), shape=(n, n))
         self._index = index
 
@@ -161,11 +161,13 @@ def viewpoint_mask(grid: NavGrid, obstacles: Obstacles2D, owner: int, *,
 
 def _near_box(boxes: np.ndarray, rect: tuple[float, float, float, float]) -> np.ndarray:
     r = np.hypot(boxes[:, 2], boxes[:, 3])
-    return ((boxes[:, 0] + r >= rect[0]) & (boxes[:, 0] - r <= rect[2])
-            & (boxes[:, 1] + r >= rect[1]) & (boxes[:, 1] - r <= rect[3]))
+    near: np.ndarray = ((boxes[:, 0] + r >= rect[0]) & (boxes[:, 0] - r <= rect[2])
+                        & (boxes[:, 1] + r >= rect[1]) & (boxes[:, 1] - r <= rect[3]))
+    return near
 
 
 def _near_disc(discs: np.ndarray, rect: tuple[float, float, float, float]) -> np.ndarray:
     r = discs[:, 2]
-    return ((discs[:, 0] + r >= rect[0]) & (discs[:, 0] - r <= rect[2])
-            & (discs[:, 1] + r >= rect[1]) & (discs[:, 1] - r <= rect[3]))
+    near: np.ndarray = ((discs[:, 0] + r >= rect[0]) & (discs[:, 0] - r <= rect[2])
+                        & (discs[:, 1] + r >= rect[1]) & (discs[:, 1] - r <= rect[3]))
+    return near

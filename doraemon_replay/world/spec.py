@@ -145,7 +145,7 @@ class HouseSpec:
                     ObjectSpec(**{**o, "size": tuple(o["size"]), "color": tuple(o["color"])})
                     for o in data["objects"]
                 ),
-                bounds=tuple(data["bounds"]),  # type: ignore[arg-type]
+                bounds=tuple(data["bounds"]),
                 wall_height=float(data.get("wall_height", 2.5)),
                 source=str(data.get("source", "generated")),
                 attempt=int(data.get("attempt", 0)),
