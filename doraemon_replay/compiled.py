@@ -16,10 +16,11 @@ from __future__ import annotations
 import os
 from types import ModuleType
 
+_built: ModuleType | None
 try:
     from doraemon_replay import _kernels as _built
 except ImportError:  # pragma: no cover - an install without a C compiler
-    _built = None  # type: ignore[assignment]
+    _built = None
 
 BUILT: bool = _built is not None
 ENABLED: bool = os.environ.get("DORAEMON_COMPILED", "1") != "0"  # tests switch it too

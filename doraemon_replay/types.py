@@ -88,7 +88,8 @@ class Action:
         return {"type": self.type, "r": self.r, "theta": self.theta}
 
     @classmethod
-    def from_dict(cls, data: dict[str, object]) -> Action:
+    def from_dict(cls, data: dict[str, Any]) -> Action:
+        # __post_init__ refuses a type outside ActionType, so a str is checked where it counts.
         return cls(str(data["type"]), float(data["r"]), float(data["theta"]))  # type: ignore[arg-type]
 
 
@@ -251,6 +252,7 @@ class Decision:
             d["query"] = {"text": d["query"]["text"]}
         d["vlm"] = [v["key"] for v in d["vlm"]]
         # As through JSON and back: tuples become lists, exactly as a reader sees the record.
+        # A JSON copy of a dict is a dict; both copies type their result Any.
         try:
             return _json_copy(d)  # type: ignore[no-any-return]
         except (_NotPlain, RecursionError):  # let JSON convert (or refuse) it

@@ -14,7 +14,7 @@ from doraemon_replay.replay.session import rebuild
 from doraemon_replay.sim.build import compile_house
 from doraemon_replay.sim.env import NavEnv
 from doraemon_replay.vlm.backends import make_backend
-from doraemon_replay.vlm.cache import CachedVlm, ResponseCache
+from doraemon_replay.vlm.cache import CachedVlm, CacheMode, ResponseCache
 from doraemon_replay.world.parts import detector_labels
 from recorders.goat_record import GoatRecorder, goat_log_name
 from recorders.goat_runner import run_goat_episode
@@ -24,7 +24,7 @@ from recorders.sim_record import embedder as load_embedder
 
 
 def resim(path: str | Path, out_dir: str | Path, *, overrides: Iterable[str] = (),
-          cache_mode: str = "replay", vlm: str | None = None, vlm_model: str | None = None,
+          cache_mode: CacheMode = "replay", vlm: str | None = None, vlm_model: str | None = None,
           vlm_base_url: str | None = None, force: bool = False) -> tuple[Path, EpisodeResult]:
     path, out_dir = Path(path), Path(out_dir)
     with EpisodeLog(path) as log:
@@ -52,7 +52,7 @@ def resim(path: str | Path, out_dir: str | Path, *, overrides: Iterable[str] = (
     recorder = (GoatRecorder if goat else McapRecorder)(out_dir, config=rb.config, house=env.house,
                             vlm_backend=backend_label, vlm_model=rb.model,
                             embedder=embedder_name, overwrite=force)
-    cached = CachedVlm(backend, ResponseCache(rb.vlm_records), mode=cache_mode,  # type: ignore[arg-type]
+    cached = CachedVlm(backend, ResponseCache(rb.vlm_records), mode=cache_mode,
                        sink=recorder.vlm_sink)
     agent = Agent(rb.config, cached, rb.embedder, model=rb.model, labels=detector_labels(spec))
     try:

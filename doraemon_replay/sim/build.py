@@ -101,9 +101,9 @@ def _finish(spec: HouseSpec, model: mujoco.MjModel, owner_by_geom: np.ndarray,
             obstacles: Obstacles2D) -> CompiledHouse:
     agent_geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "agent_body")
     cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA_NAME)
-    adr = tuple(int(model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)])
-                for n in ("agent_x", "agent_y", "agent_yaw"))
-    return CompiledHouse(spec, model, owner_by_geom, obstacles, agent_geom, cam, adr)  # type: ignore[arg-type]
+    x, y, yaw = (int(model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)])
+                 for n in ("agent_x", "agent_y", "agent_yaw"))
+    return CompiledHouse(spec, model, owner_by_geom, obstacles, agent_geom, cam, (x, y, yaw))
 
 
 def compile_house(spec: HouseSpec, cfg: SimConfig) -> CompiledHouse:
@@ -179,6 +179,7 @@ def load_mjcf(path: Path, targets: Path | None, cfg: SimConfig, *,
         x0, y0, x1, y1 = obstacles.extent()
         bounds = [x0, y0, x1, y1]
     house = spec or HouseSpec(seed=None, rooms=(), walls=(), doors=(), objects=tuple(objects),
+                              # four numbers, by the targets file's documented form
                               bounds=tuple(bounds), source="mjcf",  # type: ignore[arg-type]
                               mjcf_path=str(Path(path).resolve()),
                               extra={"targets": [dict(e) for e in entries]})

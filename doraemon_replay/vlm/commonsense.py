@@ -47,6 +47,7 @@ def room_votes(categories: Iterable[str]) -> Counter[str]:
     for cat in categories:
         rooms = USUAL_ROOMS.get(cat, ())
         for room in rooms:
+            # typeshed types a Counter's counts int; these are fractions (most_common sorts them)
             votes[room] += 1.0 / len(rooms)  # type: ignore[assignment]
     return votes
 

@@ -325,9 +325,10 @@ def _furnish(rooms: tuple[Room, ...], doors: tuple[Door, ...], rng: np.random.Ge
             shade = rng.uniform(0.85, 1.15)
             palette = CATEGORY_PALETTES.get(category, (CATEGORY_COLORS[category],))
             base = palette[int(colours.integers(len(palette)))]
-            color = tuple(round(float(min(1.0, c * shade)), 3) for c in base)
+            red, green, blue = (round(float(min(1.0, c * shade)), 3) for c in base)
+            color = (red, green, blue)
             objects.append(ObjectSpec(next_id, category, room.id, round(cx, 3), round(cy, 3),
-                                      round(yaw, 6), (w, d, h), color,  # type: ignore[arg-type]
+                                      round(yaw, 6), (w, d, h), color,
                                       color_name=colour_name([255.0 * c for c in color])))
             placed.append((box, category))
             next_id += 1
