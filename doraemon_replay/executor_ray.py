@@ -357,7 +357,8 @@ def _replace(obj: Any, swap: dict[str, str]) -> Any:
 
 
 def _restore(obj: Any, back: dict[str, str]) -> Any:
-    """``obj`` with the worker's temp paths inside any string put back to the driver's."""
+    """``obj`` with the worker's temp paths inside any string put back to the driver's
+    (tuples, lists, dicts and dataclasses are rebuilt)."""
     if isinstance(obj, str):
         for new, old in back.items():
             obj = obj.replace(new, old)
@@ -368,4 +369,7 @@ def _restore(obj: Any, back: dict[str, str]) -> Any:
         return [_restore(v, back) for v in obj]
     if isinstance(obj, dict):
         return {k: _restore(v, back) for k, v in obj.items()}
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):  # a record job's summary
+        return dataclasses.replace(obj, **{f.name: _restore(getattr(obj, f.name), back)
+                                           for f in dataclasses.fields(obj) if f.init})
     return obj

@@ -1,4 +1,9 @@
-"""Recording GOAT lifelong episodes to MCAP (what ``doraemon record --task goat`` runs).
+"""The GOAT task kind: lifelong episodes to MCAP (what ``doraemon record --task goat`` runs).
+
+Its episodes are :func:`~doraemon_replay.world.goat.make_goat_episode`'s, run by
+:func:`~recorders.goat_runner.run_goat_episode` and written by :class:`GoatRecorder`;
+the job, the claim and the summary are every task kind's
+(:mod:`recorders.task`, :mod:`recorders.sim_record`).
 
 A GOAT log is an ObjectNav log plus: the subgoal sequence in the metadata
 (``task_kind`` = ``goat``, ``tasks``: each goal with its image goal's
@@ -11,20 +16,22 @@ so they never collide with ObjectNav logs.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from doraemon_replay.agent.core import Agent
 from doraemon_replay.config import Config
 from doraemon_replay.log.records import EpisodeRecord, GoatTask, Metadata, SubgoalRecord
 from doraemon_replay.log.schema import SUBGOAL_IMAGE
+from doraemon_replay.sim.env import NavEnv
 from doraemon_replay.world.episodes import Episode
 from doraemon_replay.world.goals import Goal
 from doraemon_replay.world.goat import GoatEpisode, make_goat_episode
+from doraemon_replay.world.navworld import NavWorld
 from recorders.goat_runner import GoalImage, GoatObserver, GoatResult, SubgoalResult, run_goat_episode
 from recorders.mcap_recorder import McapRecorder, cfg_suffix, episode_record
 from recorders.runner import EpisodeResult
-from recorders.sim_record import EpisodeJob, _env, recorder_and_agent
+from recorders.task import RecordJob, RecordSummary, SubgoalSummary
 
 
 def goat_log_name(goat: GoatEpisode, config: Config | None = None) -> str:
@@ -95,37 +102,31 @@ class GoatRecorder(McapRecorder, GoatObserver):
             found_object=None)
 
 
-@dataclass(frozen=True)
-class GoatJob(EpisodeJob):
-    """A GOAT lifelong episode of ``subgoals`` goals."""
+class Goat:
+    """The :class:`~recorders.task.TaskKind` of GOAT lifelong episodes."""
 
-    subgoals: int = 6
+    name = "goat"
+    recorder = GoatRecorder
 
+    def episode(self, world: NavWorld, job: RecordJob, config: Config) -> GoatEpisode:
+        subgoals = job.subgoals if job.subgoals is not None else config.goat.subgoals
+        return make_goat_episode(world, job.index, subgoals)
 
-def goat_episode_of(job: GoatJob) -> GoatEpisode:
-    config = Config.from_dict(job.config)
-    return make_goat_episode(_env(job.house_seed, config).world, job.index, job.subgoals)
+    def log_name(self, episode: GoatEpisode, config: Config) -> str:
+        return goat_log_name(episode, config)
 
-
-def planned_goat_path(job: GoatJob) -> Path:
-    return Path(job.out_dir) / goat_log_name(goat_episode_of(job), Config.from_dict(job.config))
-
-
-def record_goat_episode(job: GoatJob) -> dict[str, Any]:
-    """Record one GOAT episode; a summary dict. A failure raises its :class:`DoraemonError`
-    (an executor carries it back from a worker with :func:`~doraemon_replay.executor.each`)."""
-    config = Config.from_dict(job.config)
-    env = _env(job.house_seed, config)
-    goat = make_goat_episode(env.world, job.index, job.subgoals)
-    recorder, agent = recorder_and_agent(job, config, env, GoatRecorder)
-    result = run_goat_episode(env, agent, goat, observers=[recorder], keep_records=False)
-    return {"index": job.index, "house_seed": job.house_seed, "path": str(recorder.path),
-            "subgoals": [s.to_dict() for s in result.subgoals], "steps": result.steps,
-            "success_rate": result.success_rate, "spl": result.mean_spl,
-            "stop_reason": result.stop_reason}
+    def run(self, env: NavEnv, agent: Agent, episode: GoatEpisode,
+            recorder: McapRecorder) -> RecordSummary:
+        result = run_goat_episode(env, agent, episode, observers=[recorder], keep_records=False)
+        whole = result.episode_result()
+        return RecordSummary(
+            task_kind=self.name, house_seed=episode.house_seed, index=episode.index,
+            path=str(recorder.path), target=None, success=whole.success, spl=result.mean_spl,
+            steps=result.steps, path_length=result.path_length, stop_reason=result.stop_reason,
+            success_rate=result.success_rate, subgoals=tuple(
+                SubgoalSummary(index=s.index, kind=s.goal.kind, goal=s.goal.text,
+                               success=s.success, spl=s.spl, steps=s.steps, outcome=s.outcome)
+                for s in result.subgoals))
 
 
-def subgoal_line(sub: dict[str, Any]) -> str:
-    spl = "-" if sub["spl"] is None else f"{sub['spl']:.2f}"
-    return (f"  subgoal {sub['index']} {sub['kind']:<8} {sub['goal'][:40]:<40} "
-            f"success={sub['success']!s:<5} spl={spl} steps={sub['steps']:>3} {sub['outcome']}")
+GOAT = Goat()

@@ -1,53 +1,34 @@
 """Recording simulated episodes to MCAP, one job per episode (what ``doraemon record`` runs).
 
-A job is plain data, so it runs the same in this process or in a worker; each
-process keeps its compiled houses, environments and the embedder between
-jobs.
+One lifecycle for every task kind (:data:`TASK_KINDS`): the job claims its
+log, clears what a dead run left, runs the kind's episode with the kind's
+recorder and abandons the writer when anything fails. A job is plain data,
+so it runs the same in this process or in a worker; each process keeps its
+compiled houses, environments and the embedder between jobs.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
 from doraemon_replay.agent.core import Agent
 from doraemon_replay.config import Config, standin_label
 from doraemon_replay.embedders import TextEmbedder, make_embedder
-from doraemon_replay.outputs import Holder, claim, partial_path
+from doraemon_replay.errors import InputError, UsageError
+from doraemon_replay.outputs import Holder, claim, make_folder, partial_path
 from doraemon_replay.sim.env import NavEnv
 from doraemon_replay.sim.houses import open_house
 from doraemon_replay.vlm.backends import make_backend
 from doraemon_replay.vlm.cache import Budget, CachedVlm
-from doraemon_replay.world.episodes import make_episode
 from doraemon_replay.world.parts import detector_labels
-from recorders.mcap_recorder import McapRecorder, log_name
-from recorders.runner import run_episode
+from recorders.goat_record import GOAT
+from recorders.mcap_recorder import McapRecorder
+from recorders.objectnav import OBJECTNAV
+from recorders.task import RecordJob, RecordSummary, Skipped, TaskKind
 
-
-@dataclass(frozen=True)
-class EpisodeJob:
-    """What every recording job names: the episode, where its log goes, the agent's config
-    and the VLM and embedder that serve it."""
-
-    house_seed: int
-    index: int
-    out_dir: str
-    config: dict[str, Any]
-    vlm: str = "standin"
-    vlm_model: str | None = None
-    vlm_base_url: str | None = None
-    cache_mode: str = "record"
-    embedder: str = "minilm"
-    overwrite: bool = False
-
-
-@dataclass(frozen=True)
-class RecordJob(EpisodeJob):
-    """An ObjectNav episode."""
-
-    timing: bool = False
-
+# Every task kind `doraemon record --task` takes, by name.
+TASK_KINDS: dict[str, TaskKind[Any]] = {kind.name: kind for kind in (OBJECTNAV, GOAT)}
 
 _ENVS: dict[tuple[int, str], NavEnv] = {}
 _EMBEDDERS: dict[str, TextEmbedder] = {}
@@ -66,10 +47,25 @@ def embedder(name: str) -> TextEmbedder:
     return _EMBEDDERS[name]
 
 
+def task_kind(job: RecordJob) -> TaskKind[Any]:
+    """The job's task kind (a usage error naming the known ones)."""
+    if job.task not in TASK_KINDS:
+        raise UsageError(f"unknown task kind {job.task!r}; use one of {', '.join(TASK_KINDS)}")
+    return TASK_KINDS[job.task]
+
+
 def planned_path(job: RecordJob) -> Path:
+    """Where the job's log goes."""
+    return _plan(job)[-1]
+
+
+def _plan(job: RecordJob) -> tuple[Config, NavEnv, TaskKind[Any], Any, Path]:
+    """The job's config, environment, task kind, episode and log path."""
     config = Config.from_dict(job.config)
+    kind = task_kind(job)
     env = _env(job.house_seed, config)
-    return Path(job.out_dir) / log_name(make_episode(env.world, job.index), config)
+    episode = kind.episode(env.world, job, config)
+    return config, env, kind, episode, Path(job.out_dir) / kind.log_name(episode, config)
 
 
 def backend_label(config: Config) -> str:
@@ -79,35 +75,51 @@ def backend_label(config: Config) -> str:
     return f"standin:{standin_label(config.vlm)}" if backend == "standin" else backend
 
 
-def record_episode(job: RecordJob) -> dict[str, Any]:
-    """Record one episode; a summary dict (``skipped`` set when the log exists or another
-    live run is recording it). A failure raises its :class:`DoraemonError` (an executor
-    carries it back from a worker with :func:`~doraemon_replay.executor.each`).
+def record_episode(job: RecordJob) -> RecordSummary | Skipped:
+    """Record one episode of the job's task kind; what it came to, or why it was skipped
+    (the log exists, or another live run is recording it). A failure raises its
+    :class:`DoraemonError` (an executor carries it back from a worker with
+    :func:`~doraemon_replay.executor.each`).
 
     The episode is claimed first (an exclusive ``NAME.mcap.claim``), so concurrent
     runs into one folder each record their own episodes; the log is written as
     ``NAME.mcap.partial`` and renamed when finished, so a failed run leaves no
-    ``NAME.mcap`` and a re-run records the episode again.
+    ``NAME.mcap`` and a re-run records the episode again. The same for every task kind.
     """
-    target = planned_path(job)
-    got = claim(target)
+    config, env, kind, episode, target = _plan(job)
+    got = claim(make_folder(target.parent) / target.name)
     if isinstance(got, Holder):
-        return {"index": job.index, "skipped": f"{target}: being recorded by {got.describe()}"}
+        return Skipped(job.index, f"{target}: being recorded by {got.describe()}")
     try:
         if target.exists() and not job.overwrite:
-            return {"index": job.index,
-                    "skipped": f"{target}: it exists (pass --force to overwrite it)"}
+            return Skipped(job.index, f"{target}: it exists (pass --force to overwrite it)")
         # A run that died left this unfinished write; the episode is recorded again from scratch.
         partial_path(target).unlink(missing_ok=True)
-        return _record_claimed(job)
+        recorder: McapRecorder | None = None
+        try:
+            recorder, agent = recorder_and_agent(job, config, env, kind.recorder,
+                                                 timing=job.timing)
+            return kind.run(env, agent, episode, recorder)
+        except BaseException:
+            _abandon(recorder)
+            raise
     finally:
         got.release()
+
+
+def record_new(job: RecordJob) -> RecordSummary:
+    """:func:`record_episode` where a skip is an error (a folder of the caller's own): what
+    the episode came to, or an :class:`InputError` saying why it was not recorded."""
+    res = record_episode(job)
+    if isinstance(res, Skipped):
+        raise InputError(f"not recorded: {res.reason}")
+    return res
 
 
 R = TypeVar("R", bound=McapRecorder)
 
 
-def recorder_and_agent(job: EpisodeJob, config: Config, env: NavEnv, kind: type[R], *,
+def recorder_and_agent(job: RecordJob, config: Config, env: NavEnv, kind: type[R], *,
                        timing: bool = False) -> tuple[R, Agent]:
     """The job's recorder (of ``kind``) and the agent it records, answered by the job's VLM
     through the response cache, whose records reach the log as they are answered."""
@@ -122,22 +134,6 @@ def recorder_and_agent(job: EpisodeJob, config: Config, env: NavEnv, kind: type[
     # Every sim frame carries its perception (what a detector sees); only the stand-in
     # reads it, and it lets a later what-if answer changed requests with the stand-in.
     return recorder, Agent(config, vlm, emb, model=model, labels=detector_labels(env.spec))
-
-
-def _record_claimed(job: RecordJob) -> dict[str, Any]:
-    recorder: McapRecorder | None = None
-    try:
-        config = Config.from_dict(job.config)
-        env = _env(job.house_seed, config)
-        recorder, agent = recorder_and_agent(job, config, env, McapRecorder, timing=job.timing)
-        result = run_episode(env, agent, job.index, observers=[recorder], keep_records=False)
-    except BaseException:
-        _abandon(recorder)
-        raise
-    return {"index": job.index, "house_seed": job.house_seed, "path": str(recorder.path),
-            "target": result.episode.task.category,
-            "success": result.success, "spl": result.spl, "steps": result.steps,
-            "path_length": result.path_length, "stop_reason": result.stop_reason}
 
 
 def _abandon(recorder: McapRecorder | None) -> None:

@@ -95,13 +95,12 @@ GOAT_SMALL = ["sim.width=160", "sim.height=90", "goat.max_steps_per_subgoal=10",
 @pytest.fixture(scope="module")
 def goat_log(tmp_path_factory):
     from doraemon_replay.config import Config, apply_overrides
-    from recorders.goat_record import GoatJob, record_goat_episode
+    from recorders.sim_record import RecordJob, record_new
 
     out = tmp_path_factory.mktemp("goat")
     config = apply_overrides(Config(), GOAT_SMALL)
-    res = record_goat_episode(GoatJob(9, 0, str(out), config.to_dict(), subgoals=4))
-    assert "error" not in res, res
-    return Path(res["path"]), res
+    res = record_new(RecordJob(9, 0, str(out), config.to_dict(), task="goat", subgoals=4))
+    return Path(res.path), res
 
 
 def test_goat_log_names_its_subgoals_everywhere(goat_log):
@@ -129,7 +128,7 @@ def test_goat_log_names_its_subgoals_everywhere(goat_log):
     for s in subs:
         assert all(st["subgoal"] == s["index"] for st in steps[s["start_step"]:s["end_step"]])
         assert s["steps"] <= 10
-    assert subs[-1]["end_step"] == len(steps) == res["steps"] <= 30
+    assert subs[-1]["end_step"] == len(steps) == res.steps <= 30
     for s in subs:
         assert s["spl"] == (0.0 if not s["success"] else pytest.approx(
             s["geodesic_distance"] / max(s["geodesic_distance"], s["path_length"])))
@@ -143,7 +142,7 @@ def test_goat_log_replays_strictly(goat_log):
 
     report = replay_log(goat_log[0])
     assert report.ok, report.first and report.first.describe()
-    assert report.steps == goat_log[1]["steps"]
+    assert report.steps == goat_log[1].steps
 
 
 def test_memory_persists_across_subgoals(goat_log):
@@ -262,7 +261,7 @@ def test_cli_eval_subgoals_what_if_and_sim_goals(goat_log, tmp_path, capsys):
     assert len(rows) == 4 + len(golden)
     assert set(rows["kind"]) == {"category", "language", "image"}
     report = whatif_log(goat_log[0], ["retrieval.top_k=4"], vlm="standin")
-    assert report.steps == goat_log[1]["steps"]
+    assert report.steps == goat_log[1].steps
     assert main(["sim", "--house-seed", "9", "--out", str(tmp_path / "h.png"), "--goals",
                  "--json"]) == 0
     info = json.loads(capsys.readouterr().out)

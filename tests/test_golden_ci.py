@@ -35,15 +35,13 @@ PLUGIN = "doraemon_replay.pytest_plugin"
 def goldens(tmp_path_factory) -> list[Path]:
     """Three short sim goldens recorded with today's code (so they replay exactly)."""
     from doraemon_replay.config import Config, apply_overrides
-    from recorders.sim_record import RecordJob, record_episode
+    from recorders.sim_record import RecordJob, record_new
 
     out = tmp_path_factory.mktemp("recorded")
     config = apply_overrides(Config(), ["sim.width=160", "sim.height=90", "sim.max_steps=6"])
     paths = []
     for house, index in EPISODES:
-        res = record_episode(RecordJob(house, index, str(out), config.to_dict()))
-        assert "error" not in res, res
-        paths.append(Path(res["path"]))
+        paths.append(Path(record_new(RecordJob(house, index, str(out), config.to_dict())).path))
     return paths
 
 

@@ -88,7 +88,7 @@ def _demo(args: argparse.Namespace) -> int:
     from doraemon_replay.sim.houses import open_house
     from doraemon_replay.world.goat import MAX_SUBGOALS
     from doraemon_replay.world.topdown import render_topdown
-    from recorders.sim_record import RecordJob, record_episode
+    from recorders.sim_record import RecordJob, record_new
 
     if args.goat_subgoals > MAX_SUBGOALS:
         raise UsageError(f"--goat-subgoals must be 0 to {MAX_SUBGOALS}, got {args.goat_subgoals}")
@@ -107,13 +107,11 @@ def _demo(args: argparse.Namespace) -> int:
     logs = []
     rows = []
     for index in tqdm(range(args.episodes), desc="[2/6] record", unit="ep"):
-        res = record_episode(RecordJob(args.house_seed, index, str(logs_dir), config.to_dict()))
-        logs.append(Path(res["path"]))
+        res = record_new(RecordJob(args.house_seed, index, str(logs_dir), config.to_dict()))
+        logs.append(Path(res.path))
         rows.append(res)
     for r in rows:
-        spl = "-" if r["spl"] is None else f"{r['spl']:.2f}"
-        print(f"      episode {r['index']}: find {r['target']:<11} success={r['success']!s:<5} "
-              f"spl={spl} steps={r['steps']:>2} ({r['stop_reason']})")
+        print("\n".join("      " + line for line in r.lines()))
     print(f"      vlm = standin:{standin_label(config.vlm)}: the offline stand-in, not a VLM")
     reports = [replay_log(p) for p in tqdm(logs, desc="[3/6] replay", unit="log")]
     for rep in reports:
@@ -156,16 +154,16 @@ def _goat(house_seed: int, subgoals: int, config: Config, out: Path) -> tuple[An
     from doraemon_replay.log.doctor import check
     from doraemon_replay.replay.strict import replay_log
     from evaluators.subgoals import by_subgoal_index, kind_summary, subgoal_table
-    from recorders.goat_record import GoatJob, record_goat_episode, subgoal_line
+    from recorders.sim_record import RecordJob, record_new
 
     print(f"[6/6] GOAT: one lifelong episode of {subgoals} subgoals in house {house_seed} "
           f"(at most {config.goat.max_steps_per_subgoal} steps each, "
           f"{config.goat.max_steps} in all): record, replay, evaluate per subgoal, view")
     goat_dir = out / "goat"
     with tqdm(total=3, desc="[6/6] goat", unit="stage") as bar:
-        res = record_goat_episode(GoatJob(house_seed, 0, str(goat_dir), config.to_dict(),
-                                          subgoals=subgoals))
-        path = Path(res["path"])
+        res = record_new(RecordJob(house_seed, 0, str(goat_dir), config.to_dict(), task="goat",
+                                   subgoals=subgoals))
+        path = Path(res.path)
         bar.update(1)
         report = replay_log(path)
         health = check(path).status
@@ -173,10 +171,7 @@ def _goat(house_seed: int, subgoals: int, config: Config, out: Path) -> tuple[An
         table = subgoal_table([path])
         table.to_parquet(out / "subgoals.parquet", index=False)
         bar.update(1)
-    print(f"      {path.name}: SR {100 * res['success_rate']:.0f}% SPL {100 * res['spl']:.1f}% "
-          f"steps={res['steps']} ({res['stop_reason']})")
-    for sub in res["subgoals"]:
-        print("    " + subgoal_line(sub))
+    print("\n".join("      " + line for line in res.lines()))
     verdict = f"all {report.steps} steps match" if report.ok else "DIVERGED: " + (
         report.first.describe() if report.first else f"doraemon replay {path}")
     print(f"      replay: {verdict}; doctor: {health}")

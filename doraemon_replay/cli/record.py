@@ -11,7 +11,9 @@ Example:
 
 Files are named house<S>_ep<NNN>_seed<episode seed>.mcap, with _cfg<digest>
 before the extension when the config differs from its preset (so the settings
-of a --grid never collide). Each is written as
+of a --grid never collide); GOAT lifelong episodes (--task goat, --subgoals
+goals each) are house<S>_goat<NNN>_seed<seed>.mcap, and every rule below holds
+for both task kinds. Each is written as
 NAME.mcap.partial from the first step and renamed when the episode ends, so a
 failed or killed recorder leaves only the .partial (`doraemon doctor
 FILE.partial --recover OUT` salvages it) and a re-run records that episode
@@ -34,7 +36,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
@@ -49,12 +51,16 @@ from doraemon_replay.cli.common import (
     seed_int,
 )
 from doraemon_replay.cli.printable import shown
-from doraemon_replay.errors import DoraemonError, InputError
+from doraemon_replay.errors import DoraemonError, InputError, UsageError
 from doraemon_replay.executor import each
 from doraemon_replay.outputs import make_folder
+from recorders.task import RecordJob, Skipped
 
 if TYPE_CHECKING:
     from doraemon_replay.config import Config
+
+# The task kinds of recorders.sim_record.TASK_KINDS (named here without importing the sim).
+TASKS = ("objectnav", "goat")
 
 
 def house_seeds(text: str) -> list[int]:
@@ -92,7 +98,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timing", action="store_true",
                    help="also write wall-clock timings to /doraemon/timing (off: byte-identical logs)")
     p.add_argument("--embedder", default="minilm", choices=["minilm", "clip"])
-    p.add_argument("--task", choices=("objectnav", "goat"), default="objectnav",
+    p.add_argument("--task", choices=TASKS, default="objectnav",
                    help="goat: lifelong episodes of --subgoals mixed goals (category, language, "
                         "image), named house<S>_goat<NNN>_...")
     p.add_argument("--subgoals", type=positive_int, default=None, metavar="N",
@@ -106,13 +112,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_debug_flag(p)
 
 
-J = TypeVar("J")
-
-
 def run(args: argparse.Namespace) -> int:
     from doraemon_replay.cli.sweep import settings
-    from recorders.sim_record import RecordJob, planned_path, record_episode
+    from doraemon_replay.world.goat import MAX_SUBGOALS, MIN_SUBGOALS
+    from recorders.sim_record import planned_path, record_episode
 
+    if args.subgoals is not None and args.task != "goat":
+        raise UsageError("--subgoals goes with --task goat")
+    if args.subgoals is not None and not MIN_SUBGOALS <= args.subgoals <= MAX_SUBGOALS:
+        raise UsageError(f"--subgoals must be {MIN_SUBGOALS} to {MAX_SUBGOALS}, "
+                         f"got {args.subgoals}")
     base = list(args.overrides)
     if args.max_steps is not None:
         base.append(f"sim.max_steps={args.max_steps}")
@@ -120,59 +129,50 @@ def run(args: argparse.Namespace) -> int:
     for setting in settings(args.grid):
         args.overrides = base + setting
         configs.append(config_from(args))
+    if args.task == "goat":
+        for config in configs:
+            g = config.goat
+            if g.max_steps_per_subgoal < 1 or g.max_steps < 1:
+                raise UsageError(f"goat.max_steps_per_subgoal and goat.max_steps must be at "
+                                 f"least 1, got {g.max_steps_per_subgoal} and {g.max_steps}")
     out = make_folder(args.out)
     seeds = args.house_seeds if args.house_seeds is not None else [args.house_seed]
-    if args.task == "goat":
-        from doraemon_replay.cli.record_goat import run_goat
-
-        return run_goat(args, configs, seeds, out)
     jobs = planned_jobs(args, configs, seeds, lambda config, seed, index: RecordJob(
-        seed, index, str(out), config.to_dict(), **job_options(args), timing=args.timing),
-        planned_path)
+        seed, index, str(out), config.to_dict(), **job_options(args)), planned_path)
     note = " (stand-in, not a VLM)" if args.vlm == "standin" else ""
-
-    def say(res: dict[str, Any]) -> None:
-        spl = "-" if res["spl"] is None else f"{res['spl']:.2f}"
-        tqdm.write(shown(f"house {res['house_seed']} episode {res['index']:>3} "
-                         f"{res['target']:<11} success={res['success']!s:<5}"
-                         f" spl={spl} steps={res['steps']:>2} {res['stop_reason']:<10}"
-                         f" -> {res['path']}{note}"))
-
-    run_jobs(args, configs, record_episode, jobs, say, what="episodes")
-    return 0
-
-
-def run_jobs(args: argparse.Namespace, configs: list[Config],
-             record: Callable[[J], dict[str, Any]], jobs: list[J],
-             say: Callable[[dict[str, Any]], None], *, what: str) -> None:
-    """Record every job on the executor the flags name, one line per episode through ``say``
-    (or its error, or why it was skipped); raises when any failed, with the worst exit code."""
     failures: list[DoraemonError] = []
     with tqdm(total=len(jobs), desc="record", unit="ep") as bar:
-        ex = executor_from(args, files=_files, requests_per_minute=configs[-1].vlm.requests_per_minute)
-        for i, res in each(ex, record, jobs):
+        ex = executor_from(args, files=_files,
+                           requests_per_minute=configs[-1].vlm.requests_per_minute)
+        for i, res in each(ex, record_episode, jobs):
             bar.update(1)
             if isinstance(res, DoraemonError):
                 failures.append(res)
-                tqdm.write(shown(f"episode {getattr(jobs[i], 'index', i)}: error: {res}"))
-            elif "skipped" in res:
-                tqdm.write(shown(f"skip {res['skipped']}"))
+                tqdm.write(shown(f"episode {jobs[i].index}: error: {res}"))
+            elif isinstance(res, Skipped):
+                tqdm.write(shown(f"skip {res.reason}"))
             else:
-                say(res)
+                for line in res.lines(note):
+                    tqdm.write(shown(line))
     if failures:
         worst = max(f.exit_code for f in failures)
-        raise _Failed(f"{len(failures)} of {len(jobs)} {what} failed; first: {failures[0]}", worst)
+        what = "GOAT episodes" if args.task == "goat" else "episodes"
+        raise _Failed(f"{len(failures)} of {len(jobs)} {what} failed; first: {failures[0]}",
+                      worst)
+    return 0
 
 
 def job_options(args: argparse.Namespace) -> dict[str, Any]:
-    """The recording options every job takes from the command line (VLM, embedder, force)."""
+    """The recording options every job takes from the command line (task kind, VLM, embedder,
+    force, timing)."""
     return {"vlm": args.vlm, "vlm_model": args.vlm_model, "vlm_base_url": args.vlm_base_url,
-            "cache_mode": args.vlm_cache, "embedder": args.embedder, "overwrite": args.force}
-
+            "cache_mode": args.vlm_cache, "embedder": args.embedder, "overwrite": args.force,
+            "timing": args.timing, "task": args.task, "subgoals": args.subgoals}
 
 
 def planned_jobs(args: argparse.Namespace, configs: list[Config], seeds: list[int],
-                 make_job: Callable[[Config, int, int], J], planned: Callable[[J], Path]) -> list[J]:
+                 make_job: Callable[[Config, int, int], RecordJob],
+                 planned: Callable[[RecordJob], Path]) -> list[RecordJob]:
     """A job for every (config, house, episode), less those whose log exists (without
     --force), each named on standard output. An existing log of an interrupted episode does
     not count: it is moved to its interrupted name and the episode recorded again."""

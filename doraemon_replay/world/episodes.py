@@ -7,6 +7,7 @@ so the same inputs give the same episode bit for bit, on every run.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -71,6 +72,21 @@ def make_episode(world: NavWorld, index: int, *, category: str | None = None) ->
             raise HouseError("this house has no reachable ObjectNav target")
     target = choices[int(rng.integers(len(choices)))]
     goals = world.goal_ids(target)
+    start = sample_start(world, rng, lambda x, y: world.distance_to_goal(x, y, target)[0])
+    if start is None:
+        raise HouseError(f"no start pose {MIN_START_DISTANCE}-{MAX_START_DISTANCE} m from a "
+                         f"{target} in house {spec.seed}; try another episode index")
+    pose, dist = start
+    return Episode(house_seed=spec.seed, index=int(index),
+                   seed=episode_seed(spec.seed, int(index)), start=pose,
+                   task=Task(target), goal_ids=tuple(goals), geodesic_distance=dist)
+
+
+def sample_start(world: NavWorld, rng: np.random.Generator,
+                 distance: Callable[[float, float], float]) -> tuple[Pose, float] | None:
+    """A start pose on the house's main floor whose ``distance`` to the goal (geodesic) is
+    :data:`MIN_START_DISTANCE` to :data:`MAX_START_DISTANCE`, and that distance: every task
+    kind's episodes start this way. None when 200 draws of ``rng`` found none."""
     grid = world.grid
     free_j, free_i = np.nonzero(grid.free & (grid.labels == grid.main_label))
     if len(free_j) == 0:
@@ -81,16 +97,12 @@ def make_episode(world: NavWorld, index: int, *, category: str | None = None) ->
         y = round(float(grid.ys[free_j[k]] + rng.uniform(-0.4, 0.4) * grid.res), 4)
         if not grid.is_free(x, y):
             continue
-        dist, _ = world.distance_to_goal(x, y, target)
+        dist = distance(x, y)
         if not (MIN_START_DISTANCE <= dist <= MAX_START_DISTANCE):
             continue
         yaw = float(rng.uniform(-math.pi, math.pi))
-        return Episode(house_seed=spec.seed, index=int(index),
-                       seed=episode_seed(spec.seed, int(index)),
-                       start=Pose(x, y, 0.0, round(yaw, 5)),
-                       task=Task(target), goal_ids=tuple(goals), geodesic_distance=dist)
-    raise HouseError(f"no start pose {MIN_START_DISTANCE}-{MAX_START_DISTANCE} m from a "
-                     f"{target} in house {spec.seed}; try another episode index")
+        return Pose(x, y, 0.0, round(yaw, 5)), dist
+    return None
 
 
 def _has_goal(world: NavWorld, category: str) -> bool:

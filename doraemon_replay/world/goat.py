@@ -9,7 +9,6 @@ measured by the runner, from that pose.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -17,7 +16,12 @@ import numpy as np
 
 from doraemon_replay.errors import HouseError
 from doraemon_replay.types import Pose
-from doraemon_replay.world.episodes import MAX_START_DISTANCE, MIN_START_DISTANCE, Episode
+from doraemon_replay.world.episodes import (
+    MAX_START_DISTANCE,
+    MIN_START_DISTANCE,
+    Episode,
+    sample_start,
+)
 from doraemon_replay.world.goals import GOAL_KINDS, Goal, house_goals
 from doraemon_replay.world.navworld import NavWorld
 
@@ -84,21 +88,11 @@ def make_goat_episode(world: NavWorld, index: int, subgoals: int = 6) -> GoatEpi
         pool = [g for g in by_kind[kind] if not seq or g.object_ids != seq[-1].object_ids]
         pool = pool or by_kind[kind]
         seq.append(pool[int(rng.integers(len(pool)))])
-    grid = world.grid
-    free_j, free_i = np.nonzero(grid.free & (grid.labels == grid.main_label))
-    if len(free_j) == 0:
-        raise HouseError("this house has no navigable floor")
-    for _ in range(200):
-        c = int(rng.integers(len(free_j)))
-        x = round(float(grid.xs[free_i[c]] + rng.uniform(-0.4, 0.4) * grid.res), 4)
-        y = round(float(grid.ys[free_j[c]] + rng.uniform(-0.4, 0.4) * grid.res), 4)
-        if not grid.is_free(x, y):
-            continue
-        dist, _ = world.distance_to_objects(x, y, seq[0].object_ids)
-        if not (MIN_START_DISTANCE <= dist <= MAX_START_DISTANCE):
-            continue
-        yaw = round(float(rng.uniform(-math.pi, math.pi)), 5)
-        return GoatEpisode(spec.seed, int(index), goat_seed(spec.seed, int(index)),
-                           Pose(x, y, 0.0, yaw), tuple(seq), dist)
-    raise HouseError(f"no start pose {MIN_START_DISTANCE}-{MAX_START_DISTANCE} m from the first "
-                     f"GOAT subgoal in house {spec.seed}; try another episode index")
+    start = sample_start(world, rng,
+                         lambda x, y: world.distance_to_objects(x, y, seq[0].object_ids)[0])
+    if start is None:
+        raise HouseError(f"no start pose {MIN_START_DISTANCE}-{MAX_START_DISTANCE} m from the "
+                         f"first GOAT subgoal in house {spec.seed}; try another episode index")
+    pose, dist = start
+    return GoatEpisode(spec.seed, int(index), goat_seed(spec.seed, int(index)), pose, tuple(seq),
+                       dist)
