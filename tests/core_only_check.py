@@ -48,7 +48,8 @@ def main() -> int:
         if failures > before:
             continue
         passed += 1
-        print(f"ok: {path.name}: success={got['success']} spl={got['spl']:.3f} "
+        spl = "-" if got["spl"] is None else f"{got['spl']:.3f}"  # a GOAT log's is per subgoal
+        print(f"ok: {path.name}: success={got['success']} spl={spl} "
               f"path={got['path_length']:.2f} m aori_position={got['aori_position']:.3f}")
     cli = Path(sys.executable).parent / "doraemon"
     res = subprocess.run([str(cli), "eval", *map(str, fixtures), "--json"], capture_output=True,

@@ -58,7 +58,7 @@ def test_summarise_groups_with_intervals_as_eval_prints_them(capsys: pytest.Capt
     rows = dr.evaluate(GOLDEN)
     summary = dr.summarise(rows, by=["vlm_backend"])
     assert list(summary["vlm_backend"]) == ["standin:noisy", "standin:perfect"]
-    assert list(summary["episodes"]) == [1, 3]
+    assert list(summary["episodes"]) == [1, len(GOLDEN) - 1]  # one golden is the noisy one
     assert summary["SR 95% CI"].str.match(r"^\[\d+, \d+\]$").all()
     diffs = dr.differences(rows, by=["vlm_backend"])
     assert diffs and {d["metric"] for d in diffs} >= {"SR (%)", "SPL (%)"}

@@ -311,7 +311,8 @@ def test_the_stand_ins_injected_errors_are_drawn_when_it_injected_any(tmp_path):
     report = page.check(out)
     assert_drawn(report, 2, {"plot-sr-spl", "plot-distributions", "plot-injected"}, len(golden))
     assert [r[0] for r in report["tables"]["summary"]] == ["standin:noisy", "standin:perfect"]
-    assert "standin:noisy (1 episodes)" in text and "standin:perfect (3 episodes)" in text
+    assert "standin:noisy (1 episodes)" in text and \
+        f"standin:perfect ({len(golden) - 1} episodes)" in text
     perfect = tmp_path / "perfect.html"  # the perfect profile injects nothing: no plot
     assert main(["report", str(golden[0]), "--out", str(perfect)]) == 0
     assert 'id="plot-injected"' not in perfect.read_text(encoding="utf-8")
