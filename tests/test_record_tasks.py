@@ -72,11 +72,15 @@ def test_both_task_kinds_print_their_summary_through_one_formatter(tmp_path, cap
     out = tmp_path / "logs"
     assert main(["record", "--max-steps", "2", *SMALL, "--out", str(out)]) == 0
     assert main(["record", "--task", "goat", "--subgoals", "2", "--set", "goat.max_steps=4",
-                 *SMALL, "--out", str(out)]) == 0
+                 "--timing", *SMALL, "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "house 9 episode   0 " in printed and "steps= 2 max_steps" in printed
     assert "house 9 GOAT episode   0: SR " in printed
     assert printed.count("  subgoal ") == 2 and "(stand-in, not a VLM)" in printed
+    # --timing is every kind's option now (a GOAT record ignored it before).
+    [goat] = list(out.glob("house9_goat000_*.mcap"))
+    with EpisodeLog(goat) as opened:
+        assert sum(1 for _ in opened.messages(["/doraemon/timing"])) == 4
 
 
 def test_the_cli_names_every_task_kind_the_recorder_has():
