@@ -10,11 +10,6 @@ import grimp
 
 PACKAGES = ("doraemon_replay", "recorders", "evaluators")
 
-# cli/record <-> cli/record_goat is being removed on another branch (GOAT recording folds
-# into the one `record` verb); the lead deletes this exception after merging it.
-KNOWN = (("doraemon_replay.cli.record", "doraemon_replay.cli.record_goat"),)
-
-
 def cycles(graph: grimp.ImportGraph) -> list[list[str]]:
     """One shortest circle through each direct import that is part of one, deduplicated."""
     found: dict[frozenset[str], list[str]] = {}
@@ -39,10 +34,6 @@ def test_cycles_finds_a_circle_and_only_the_circle() -> None:
 def test_the_packages_have_no_import_cycle() -> None:
     graph = grimp.build_graph(*PACKAGES, cache_dir=None)
     assert "recorders.ros2_import" in graph.modules and "evaluators" in graph.modules
-    for a, b in KNOWN:
-        for importer, imported in ((a, b), (b, a)):
-            if graph.direct_import_exists(importer=importer, imported=imported):
-                graph.remove_import(importer=importer, imported=imported)
     found = cycles(graph)
     assert not found, "import circles (each: importer -> ... -> importer):\n" + "\n".join(
         " -> ".join(c) for c in found)
