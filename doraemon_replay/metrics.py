@@ -18,6 +18,7 @@ import numpy as np
 
 from doraemon_replay import compiled, fixedmath
 from doraemon_replay.config import StuckConfig
+from doraemon_replay.types import Pose
 
 _EPS = 1e-12
 
@@ -198,6 +199,85 @@ def score_window(cfg: StuckConfig, xy: np.ndarray, yaw: np.ndarray,
                         area_points=cfg.area_points, area_cell=cfg.area_cell,
                         rho_threshold=cfg.rho_threshold, rho_path_max=cfg.rho_path_max,
                         rho_points=cfg.rho_points, history=history)
+
+
+@dataclass(frozen=True)
+class StuckState:
+    """What the stuck detector says after one update."""
+
+    eta: float | None
+    rho: float | None  # None for "no window yet" and for an infinite rho
+    rho_infinite: bool
+    area_gain: float | None
+    score: float | None
+    flag: bool
+
+    def to_dict(self) -> dict[str, object]:
+        return {"eta": self.eta, "rho": self.rho, "rho_infinite": self.rho_infinite,
+                "area_gain": self.area_gain, "score": self.score, "flag": self.flag}
+
+
+_NO_WINDOW = StuckState(None, None, False, None, None, False)
+
+
+class StuckDetector:
+    """Nav-Ensurance's stuck detector: the one the agent decides by and the evaluators
+    measure with, so a log's stuck flags and eval's are the same step for step.
+
+    Each update adds a pose (with ``unit = "memory_nodes"``, only a pose whose step added
+    a memory node; other steps repeat the last state, as the authors' code does), scores
+    the window of the last ``window`` poses against the path before it, and flags by
+    ``rule``: ``consecutive`` windows at or above ``score_threshold``, or the mean of the
+    last ``rolling_windows`` scores above it. :meth:`restart` (after an escape, or a pose
+    jump) starts the windows over, so one stuck spell gives one escape.
+    """
+
+    def __init__(self, cfg: StuckConfig) -> None:
+        self.cfg = cfg
+        self.xy: list[tuple[float, float]] = []
+        self.yaw: list[float] = []
+        self.scores: list[float] = []
+        self.run = 0
+        self.last = _NO_WINDOW
+        # The cells of the path before the window, kept as points leave it (O(1) a step,
+        # the keys covered_keys gives the whole earlier path).
+        self.history = CoveredCells(cfg.area_cell)
+        self._history_len = 0
+
+    def restart(self) -> None:
+        """Forget the scores (after an escape) but keep the last pose."""
+        self.scores.clear()
+        self.run = 0
+        self.xy = self.xy[-1:]
+        self.yaw = self.yaw[-1:]
+        self.history = CoveredCells(self.cfg.area_cell)
+        self._history_len = 0
+
+    def update(self, pose: Pose, *, node_added: bool) -> StuckState:
+        """Fold in the pose of one step (``node_added``: the step added a memory node)."""
+        cfg = self.cfg
+        if cfg.unit == "memory_nodes" and not node_added:
+            return self.last  # the code's rule moves on memory nodes, not steps
+        self.xy.append((pose.x, pose.y))
+        self.yaw.append(pose.yaw)
+        if len(self.xy) < cfg.window:
+            self.last = _NO_WINDOW
+            return self.last
+        while self._history_len < len(self.xy) - cfg.window:
+            self.history.add(*self.xy[self._history_len])
+            self._history_len += 1
+        w = score_window(cfg, np.array(self.xy[-cfg.window:]), np.array(self.yaw[-cfg.window:]),
+                         None, history=self.history)
+        self.scores.append(w.score)
+        if cfg.rule == "consecutive":
+            self.run = self.run + 1 if w.score >= cfg.score_threshold else 0
+            flag = self.run >= cfg.consecutive
+        else:
+            recent = self.scores[-cfg.rolling_windows:]
+            flag = len(recent) == cfg.rolling_windows and sum(recent) / len(recent) > cfg.score_threshold
+        inf = math.isinf(w.rho)
+        self.last = StuckState(w.eta, None if inf else w.rho, inf, w.area_gain, w.score, flag)
+        return self.last
 
 
 def stuck_flags_consecutive(scores: Sequence[float | None], threshold: float, k: int) -> list[bool]:

@@ -25,14 +25,12 @@ from doraemon_replay.log.records import Metadata
 from doraemon_replay.metrics import (
     AoriPaper,
     AoriPosition,
-    CoveredCells,
+    StuckDetector,
     discrete_steps,
-    score_window,
     spl,
-    stuck_flags_consecutive,
-    stuck_flags_rolling,
     visible_keys,
 )
+from doraemon_replay.types import Pose
 
 Record = Mapping[str, Any]
 
@@ -269,7 +267,10 @@ class AoriPaperMeasure(Measure):
 
 
 class StuckAnalysis(Measure):
-    """Per-step eta, rho and score over the last ``stuck.window`` poses; stuck spells."""
+    """Per-step eta, rho, score and flag of the agent's own stuck detector
+    (:class:`~doraemon_replay.metrics.StuckDetector`, with the config's unit and rule) fed
+    the logged poses, restarted where the log shows the agent's escape or a pose jump (as
+    the agent restarts it); stuck spells."""
 
     name = "stuck"
 
@@ -277,44 +278,38 @@ class StuckAnalysis(Measure):
         super().reset(episode, context)
         self.xy: list[tuple[float, float]] = []
         self.path: list[tuple[float, float]] = []
-        self.yaw: list[float] = []
         self.scores: list[float | None] = []
         self.eta: list[float | None] = []
         self.rho: list[float | None] = []
+        self.flags: list[bool] = []
         self.escapes: list[bool] = []
-        # the poses before the window, as covered cells kept incrementally (O(window) a step)
-        self.history = CoveredCells(self.config.stuck.area_cell)
-        self._history_len = 0
+        self.detector = StuckDetector(self.config.stuck)
 
     def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
         p = step.pose
         self.xy.append((float(p["x"]), float(p["y"])))
-        self.yaw.append(float(p["yaw"]))
         if not self.path:
             self.path.append(self.xy[-1])
         self.path.append((float(step.pose_after["x"]), float(step.pose_after["y"])))
         action = step.record.get("action") or {}
-        self.escapes.append(action.get("type") == "escape")
-        s = self.config.stuck
-        if len(self.xy) < s.window:
-            self.scores.append(None)
-            self.eta.append(None)
-            self.rho.append(None)
-            return
-        while self._history_len < len(self.xy) - s.window:
-            self.history.add(*self.xy[self._history_len])
-            self._history_len += 1
-        w = score_window(s, np.array(self.xy[-s.window:]), np.array(self.yaw[-s.window:]), None,
-                         history=self.history)
-        self.scores.append(w.score)
-        self.eta.append(w.eta)
-        self.rho.append(None if math.isinf(w.rho) else w.rho)
+        escape = action.get("type") == "escape"
+        self.escapes.append(escape)
+        if "pose_jump" in ((step.record.get("decision") or {}).get("flags") or ()):
+            self.detector.restart()  # the agent restarts it before this step's update
+        node = bool((step.record.get("decision") or {}).get("memory_added")) or any(
+            m.get("kind") == "node" for m in step.memory)
+        state = self.detector.update(Pose(float(p["x"]), float(p["y"]), 0.0, float(p["yaw"])),
+                                     node_added=node)
+        if escape:
+            self.detector.restart()  # the agent escaped: its detector started over
+        self.scores.append(state.score)
+        self.eta.append(state.eta)
+        self.rho.append(state.rho)
+        self.flags.append(state.flag)
 
     def result(self, results: Mapping[str, Any]) -> dict[str, Any]:
         s = self.config.stuck
-        flags = (stuck_flags_consecutive(self.scores, s.score_threshold, s.consecutive)
-                 if s.rule == "consecutive"
-                 else stuck_flags_rolling(self.scores, s.score_threshold, s.rolling_windows))
+        flags = list(self.flags)
         spells = []
         k = 0
         while k < len(flags):

@@ -41,7 +41,7 @@ EXPECTED = ["/camera/rgb", "/camera/rgb/arrows", "/camera/depth", "/camera/segme
             "/map/trajectory/0000", "/map/robot", "/map/robot/heading", "/map/memory/nodes/000",
             "/map/memory/edges/000", "/map/memory/areas", "/map/memory/rooms", "/map/retrieval",
             "/metrics/aori/paper", "/metrics/aori/position", "/metrics/stuck/score",
-            "/metrics/stuck/agent", "/metrics/stuck/threshold", "/metrics/motion/eta",
+            "/metrics/stuck/threshold", "/metrics/motion/eta",
             "/metrics/motion/rho", "/metrics/retrieval/top_score",
             "/metrics/retrieval/failure_threshold", "/metrics/decision/stop_vote",
             "/metrics/decision/precision_mode", "/vlm/exec", "/vlm/stop", "/vlm/caption",

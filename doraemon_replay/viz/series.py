@@ -2,7 +2,8 @@
 
 Both AORIs, the stuck score, eta and rho come from ``evaluators.measures``
 run with the log's own config, step by step, so ``doraemon view`` and
-``doraemon eval`` show the same numbers for any preset. The rest are the
+``doraemon eval`` show the same numbers for any preset; the stuck score is
+the agent's own detector's, so it is also what the agent logged. The rest are the
 logged decisions. One plot per scale (:data:`PLOTS`); every series is sent in
 one ``send_columns`` call at the end.
 """
@@ -51,8 +52,9 @@ PLOTS = (
 SERIES = (
     Series("aori/paper", "AORI paper (visible region)", (230, 120, 20)),
     Series("aori/position", "AORI position (0.6 m disk)", (40, 120, 230)),
-    Series("stuck/score", "stuck score, eval (points)", (200, 30, 30)),
-    Series("stuck/agent", "stuck score, agent as logged (points)", (245, 150, 150)),
+    # One stuck series: eval runs the agent's own detector (metrics.StuckDetector) over the
+    # logged poses, so the agent's logged score is this series wherever the agent ran it.
+    Series("stuck/score", "stuck score, the agent's detector (points)", (200, 30, 30)),
     Series("stuck/threshold", "threshold S_th (points)", (110, 110, 110)),
     Series("motion/eta", "eta, path efficiency (0..1)", (30, 160, 60)),
     Series("motion/rho", "rho, rotation per metre (rad/m)", (150, 60, 200)),
@@ -104,14 +106,12 @@ class SeriesStage:
             m.update(es, self.results)
             measured.update(m.step_values())
         s = b.record
-        stuck = s.get("stuck") or {}
         decision = s.get("decision") or {}
         retrieval = s.get("retrieval") or {}
         row = {
             "aori/paper": measured.get("aori_paper"),
             "aori/position": measured.get("aori_position"),
             "stuck/score": measured.get("stuck_score"),
-            "stuck/agent": stuck.get("score"),
             "stuck/threshold": self.config.stuck.score_threshold,
             "motion/eta": measured.get("eta"),
             "motion/rho": measured.get("rho"),
