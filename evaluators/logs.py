@@ -164,9 +164,14 @@ def evaluate_row(path: str | Path, *,
         plot_meta = PlotInputs(log.meta.house, log.goal_ids, cfg.stuck.score_threshold)
     ended = EpisodeRecord.from_json(episode) if episode is not None else None
     stuck, vlm, ret = res["stuck"], res["vlm"], res["retrieval"]
+    judged = res.get("success_detail") or {}
     row.update({
         "success": res["success"], "spl": res["spl"], "path_length": res["path_length"],
-        "geodesic_distance": ended.geodesic_distance if ended else None, "steps": res["steps"],
+        "geodesic_distance": judged["geodesic_distance"] if judged.get("recomputed")
+        else ended.geodesic_distance if ended else None, "steps": res["steps"],
+        # the recorder's verdict as logged, and whether eval's (recomputed) differs from it
+        "success_logged": ended.success if ended else None,
+        "spl_logged": ended.spl if ended else None, "verdict_differs": judged.get("differs"),
         "discrete_steps": res["discrete_steps"], "aori_paper": res.get("aori_paper"),
         "aori_position": res["aori_position"], "net_displacement": res["net_displacement"],
         "stop_reason": ended.stop_reason if ended else None,
@@ -183,8 +188,13 @@ def evaluate_row(path: str | Path, *,
     if episode is not None and episode.get("task_kind") == "goat":
         # A GOAT episode: SR and SPL averaged over its subgoals (per-subgoal rows: eval
         # --subgoals); AORI over the whole episode.
-        row.update({"task_kind": "goat", "success": episode.get("subgoal_success_rate"),
-                    "spl": episode.get("spl"), "subgoals": episode.get("subgoals")})
+        recomputed = bool(judged.get("recomputed"))
+        row.update({"task_kind": "goat",
+                    "success": judged["success_rate"] if recomputed
+                    else episode.get("subgoal_success_rate"),
+                    "spl": judged["spl"] if recomputed else episode.get("spl"),
+                    "success_logged": episode.get("subgoal_success_rate"),
+                    "subgoals": episode.get("subgoals")})
     return row, res, plot_meta
 
 

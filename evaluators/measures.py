@@ -31,6 +31,7 @@ from doraemon_replay.metrics import (
     visible_keys,
 )
 from doraemon_replay.types import Pose
+from evaluators.success import Leg, differs, judge
 
 Record = Mapping[str, Any]
 
@@ -181,19 +182,71 @@ class DiscreteSteps(Measure):
 
 
 class Success(Measure):
+    """Success judged from the log (:mod:`evaluators.success`): the stop, the final pose,
+    the house spec's goal instances and the stop frame, by the simulator's rule under this
+    config's ``success.*``; a GOAT log succeeds when every subgoal does. A log that lacks
+    what the rule needs (no house spec: a robot's) keeps the recorder's verdict, and one
+    without a goal none. ``success_detail`` holds the per-goal verdicts, the recorder's
+    values and whether they disagree."""
+
     name = "success"
+    # No ``needs``: a stop frame's listed visible objects are enough unless the pixel
+    # threshold differs from the recorder's, and then the segmentation is read where the
+    # evaluation decodes it (eval's full pass does, for the first-visible step).
+
+    def reset(self, episode: Record | None, context: Record) -> None:
+        super().reset(episode, context)
+        self.legs: dict[int, Leg] = {}
+        self.detail: dict[str, Any] = {}
+
+    def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
+        k = int(step.record.get("subgoal") or 0)
+        self.legs.setdefault(k, Leg()).add(step)
 
     def result(self, results: Mapping[str, Any]) -> bool | None:
-        if self.episode is None or self.episode.get("success") is None:
-            return None
-        return bool(self.episode["success"])
+        ep = self.episode
+        goat = ep is not None and ep.get("task_kind") == "goat"
+        verdicts = judge(self.legs, self.context, self.config)
+        logged_success = None if ep is None or ep.get("success") is None else bool(ep["success"])
+        logged_spl = None if ep is None else ep.get("spl")
+        self.detail = {"recomputed": verdicts is not None, "success_logged": logged_success,
+                       "spl_logged": logged_spl, "goals": None, "success_rate": None,
+                       "spl": None, "geodesic_distance": None, "differs": None}
+        if verdicts is None:
+            return logged_success
+        d = self.detail
+        d["goals"] = [v.to_dict() for v in verdicts]
+        success = bool(verdicts) and all(v.success for v in verdicts)
+        if goat:  # GOAT's SR and SPL: the means over the subgoals
+            d["success_rate"] = float(np.mean([v.success for v in verdicts]))
+            d["spl"] = float(np.mean([v.spl or 0.0 for v in verdicts]))
+            d["geodesic_distance"] = verdicts[0].geodesic_distance
+        else:
+            d["spl"], d["geodesic_distance"] = verdicts[0].spl, verdicts[0].geodesic_distance
+        if goat and ep is not None:  # its record holds the rate, not one success
+            d["success_logged"] = ep.get("subgoal_success_rate")
+            d["differs"] = (differs(d["success_rate"], d["success_logged"])
+                            or differs(d["spl"], logged_spl))
+        elif ep is not None:
+            d["differs"] = differs(success, logged_success) or differs(d["spl"], logged_spl)
+        return success
+
+    def extras(self) -> dict[str, Any]:
+        return {"success_detail": self.detail}
 
 
 class Spl(Measure):
+    """SPL from eval's success and the geodesic distance from the start pose (recomputed
+    with the success, or the recorder's where the success is the recorder's)."""
+
     name = "spl"
     depends_on = ("success", "path_length")
 
     def result(self, results: Mapping[str, Any]) -> float | None:
+        detail = results.get("success_detail") or {}
+        if detail.get("recomputed"):
+            spl_: float | None = detail["spl"]
+            return spl_
         if results["success"] is None or self.episode is None:
             return None
         geo = self.episode.get("geodesic_distance")
@@ -498,7 +551,7 @@ def evaluate_episode(steps: Iterable[EvalStep | Record], episode: Record | None,
         for m in instances:
             m.update(es, results)
     for m in instances:
+        # a measure's by-products follow its result, so the measures after it can read them
         results[m.name] = m.result(results)
-    for m in instances:
         results.update(m.extras())
     return results

@@ -1,8 +1,10 @@
 """The per-subgoal table (GOAT) and its summary per goal kind (the paper's Table 1(b) shape).
 
-One row per subgoal of a GOAT log, from its ``/doraemon/subgoal`` records
-(success and SPL as GOAT defines them: an instance goal only at a viewpoint of
-that instance, SPL from the subgoal's start pose), with the retrieval
+One row per subgoal of a GOAT log, from its ``/doraemon/subgoal`` records,
+with success and SPL judged again from the log as GOAT defines them (an
+instance goal only at a viewpoint of that instance, SPL from the subgoal's
+start pose; :mod:`evaluators.success`) beside the recorder's verdict
+(``success_logged``, ``spl_logged``, ``verdict_differs``), with the retrieval
 statistics of the subgoal's own steps; an ObjectNav log gives one
 ``category`` row. ``retrieval_earlier_rate`` is the share of a subgoal's
 retrievals whose best-ranked node was recorded during an earlier subgoal:
@@ -22,12 +24,14 @@ import pandas as pd
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.log.records import EpisodeRecord, SubgoalRecord
 from evaluators.logs import eval_steps, log_config
-from evaluators.measures import RetrievalStats
+from evaluators.measures import RetrievalStats, Success
+from evaluators.success import differs
 
 SUBGOAL_COLUMNS: tuple[str, ...] = (
     "log", "subgoal", "kind", "goal", "success", "spl", "steps", "path_length",
     "geodesic_distance", "retrieval_followed_rate", "retrieval_found_rate",
     "retrieval_earlier_rate", "outcome", "house_seed", "episode", "vlm_backend",
+    "success_logged", "spl_logged", "verdict_differs",
 )
 
 
@@ -78,7 +82,10 @@ def subgoal_rows(path: str | Path) -> list[dict[str, Any]]:
         stats: dict[int, RetrievalStats] = {}
         node_subgoal: dict[str, int] = {}
         earlier: dict[int, list[bool]] = {}
-        for step in eval_steps(log, set()):
+        judged = Success(cfg)
+        judged.reset(log.episode(), log.metadata)
+        for step in eval_steps(log, {"segmentation"}):
+            judged.update(step, {})
             k = int(step.record.get("subgoal", 0)) if goat else 0
             for m in step.memory:
                 if m.get("kind") == "node":
@@ -93,15 +100,23 @@ def subgoal_rows(path: str | Path) -> list[dict[str, Any]]:
             ranked = (step.record.get("retrieval") or {}).get("ranked") or []
             if ranked and not (step.record.get("retrieval") or {}).get("failed"):
                 earlier.setdefault(k, []).append(node_subgoal.get(ranked[0]["id"], k) < k)
+        judged.result({})
+    verdicts = {int(v["index"]): v for v in judged.detail.get("goals") or ()}
     rows = []
     for s in subs:
         k = s.index
         ret = stats[k].result({}) if k in stats else {"found_rate": None, "followed_rate": None}
         hits = earlier.get(k)
+        logged = bool(s.success) if s.success is not None else None
+        v = verdicts.get(k)  # eval's own verdict; None: the log lacks what it needs
+        success, spl, geo = ((v["success"], v["spl"], v["geodesic_distance"]) if v is not None
+                             else (logged, s.spl, s.geodesic_distance))
         rows.append({**common, "subgoal": k, "kind": s.kind, "goal": s.goal,
-                     "success": bool(s.success) if s.success is not None else None,
-                     "spl": s.spl, "steps": s.steps, "path_length": s.path_length,
-                     "geodesic_distance": s.geodesic_distance,
+                     "success": success, "spl": spl, "steps": s.steps,
+                     "path_length": s.path_length, "geodesic_distance": geo,
+                     "success_logged": logged, "spl_logged": s.spl,
+                     "verdict_differs": None if v is None or s.success is None
+                     else differs(success, logged) or differs(spl, s.spl),
                      "retrieval_followed_rate": ret["followed_rate"],
                      "retrieval_found_rate": ret["found_rate"],
                      "retrieval_earlier_rate": float(np.mean(hits)) if hits else None,

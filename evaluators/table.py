@@ -42,11 +42,25 @@ def table_notes(rows: pd.DataFrame) -> list[str]:
     if "oracle" in backends:
         notes.append("vlm = oracle: logs recorded before the stand-in; the oracle answered from "
                      "simulator ground truth; its success rate is not a VLM's.")
+    disagreeing = verdicts_differing(rows)
+    if disagreeing:
+        notes.append(f"warning: {disagreeing} of {len(rows)} episodes: the recorder's logged "
+                     "success/SPL differs from eval's, which judges again from the log "
+                     "(columns success_logged, spl_logged, verdict_differs); the table holds "
+                     "eval's.")
     if "delta_theta_deg" in rows:
         notes.append("discrete steps: delta_theta "
                      + ", ".join(f"{v:g}" for v in sorted(rows["delta_theta_deg"].dropna().unique()))
                      + " deg, 0.25 m per forward step.")
     return notes
+
+
+def verdicts_differing(rows: pd.DataFrame) -> int:
+    """How many rows' recomputed success or SPL differs from the recorder's verdict."""
+    if "verdict_differs" not in rows:
+        return 0
+    # None (nothing to compare) and NaN (a row without the column) are no disagreement
+    return sum(1 for v in rows["verdict_differs"] if v is not None and v == v and bool(v))
 
 
 def summarise(rows: pd.DataFrame, by: Sequence[str]) -> pd.DataFrame:

@@ -29,6 +29,14 @@ GOAT logs: the episode row's success and spl are the means over its subgoals;
 spl, steps, path_length, geodesic_distance, retrieval_followed_rate, ...; an
 ObjectNav log gives one category row) and prints SR and SPL per goal kind (the
 paper's Table 1(b) shape) and the retrieval figures per subgoal index.
+
+Success and SPL are judged again from each log (the stop, the final pose, the
+house spec's goal instances, the geodesic distance from the start pose and the
+stop frame's visible objects), by the simulator's rule; the recorder's verdict
+is kept beside them (success_logged, spl_logged), and verdict_differs marks a
+row where the two disagree, counted in a warning under the summary. A log
+without its house spec (a robot's) keeps the recorder's verdict, and one
+without a goal null.
 """
 
 from __future__ import annotations
@@ -205,8 +213,13 @@ def run(args: argparse.Namespace) -> int:
 def _subgoal_summary(paths: list[str], out: str, say: Any, *, force: bool,
                      inputs: list[str]) -> None:
     from evaluators.subgoals import by_subgoal_index, kind_summary, subgoal_table
+    from evaluators.table import verdicts_differing
 
     table = subgoal_table(paths)
+    disagreeing = verdicts_differing(table)
+    if disagreeing:
+        say(f"warning: {disagreeing} of {len(table)} subgoals: the recorder's logged "
+            "success/SPL differs from eval's (column verdict_differs)")
     with atomic_output(out, force=force, inputs=inputs, flag="--subgoals") as part:
         table.to_parquet(part, index=False)
     fmt = {"float_format": lambda v: f"{v:.1f}", "na_rep": "-", "index": False}

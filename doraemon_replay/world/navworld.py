@@ -7,7 +7,7 @@ come from the simulator, the episode generator and the tests.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -15,6 +15,7 @@ from doraemon_replay.config import Config
 from doraemon_replay.errors import HouseError
 from doraemon_replay.world.geometry import Obstacles2D
 from doraemon_replay.world.navgrid import NavGrid, viewpoint_mask
+from doraemon_replay.world.parts import house_parts
 from doraemon_replay.world.spec import HouseSpec
 
 
@@ -88,13 +89,33 @@ class NavWorld:
                       segmentation: np.ndarray | None) -> tuple[bool, int | None]:
         """The success rule over these objects only (GOAT: an instance goal is one object, so
         another instance of its category is a failure)."""
+        if segmentation is None:
+            return False, None
+        least = self.config.success.min_visible_pixels
+        return self.success_seen(x, y, object_ids, lambda oid: int(
+            np.count_nonzero(segmentation == oid)) >= least)
+
+    def success_seen(self, x: float, y: float, object_ids: Sequence[int],
+                     in_view: Callable[[int], bool]) -> tuple[bool, int | None]:
+        """The success rule with the view check given: the first of ``object_ids`` within
+        ``success.distance`` (geodesic) of ``(x, y)`` that ``in_view`` says the final frame
+        shows. The simulator asks its segmentation (:meth:`success_among`), the evaluators
+        the log's frames, so a recording and its evaluation judge by one rule."""
         cfg = self.config.success
         for oid in object_ids:
             d = self.grid.geodesic(x, y, self.field(oid))
             if d > cfg.distance:
                 continue
-            if segmentation is None:
-                continue
-            if int(np.count_nonzero(segmentation == oid)) >= cfg.min_visible_pixels:
+            if in_view(oid):
                 return True, oid
         return False, None
+
+
+def offline_world(spec: HouseSpec, config: Config) -> NavWorld:
+    """The navigation facts of a generated house from its spec alone (no MuJoCo): the
+    obstacles the simulator builds from the same parts. An MJCF house needs its model."""
+    if spec.source == "mjcf":
+        raise HouseError("an MJCF house's obstacles come from its model (MuJoCo); "
+                         "its spec alone does not give them")
+    obstacles = Obstacles2D.from_parts(house_parts(spec), body_height=config.sim.agent_height)
+    return NavWorld(spec, obstacles, config)
