@@ -367,6 +367,31 @@ def all_keys(cfg: Config | None = None) -> list[str]:
     return keys
 
 
+# The sections that only measure: the success rule, AORI, the stuck scores and the step
+# conversion. `doraemon eval --set` changes them over existing logs (no re-recording); the
+# agent's own keys change what it does, a question for `doraemon whatif`.
+METRIC_SECTIONS: tuple[str, ...] = ("success", "aori", "stuck", "steps")
+
+
+def metric_keys() -> list[str]:
+    """The keys ``doraemon eval --set`` takes (:data:`METRIC_SECTIONS`)."""
+    return [k for k in all_keys() if k.split(".")[0] in METRIC_SECTIONS]
+
+
+def metric_overrides(cfg: Config, overrides: Iterable[str]) -> Config:
+    """:func:`apply_overrides` of metric keys only: ``cfg`` with the measures' settings
+    changed, validated like every ``--set``; any other key is refused by name."""
+    overrides = list(overrides)
+    for item in overrides:
+        key = item.partition("=")[0].strip()
+        if key.split(".")[0] not in METRIC_SECTIONS and key in all_keys(cfg):
+            raise ConfigError(
+                f"--set {key}: eval changes only the metric keys ("
+                + ", ".join(f"{s}.*" for s in METRIC_SECTIONS)
+                + "); a change of what the agent does needs `doraemon whatif --set`")
+    return apply_overrides(cfg, overrides)
+
+
 def get_value(cfg: Config, key: str) -> Any:
     """The value of a dotted key."""
     obj: Any = cfg

@@ -8,14 +8,14 @@ evaluation stays cheap.
 from __future__ import annotations
 
 import functools
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from doraemon_replay.config import Config
+from doraemon_replay.config import Config, get_value, metric_overrides
 from doraemon_replay.log import schema as topics
 from doraemon_replay.log.reader import EpisodeLog, decode_message, image_pixels, intrinsics_from
 from doraemon_replay.log.records import EpisodeRecord
@@ -149,13 +149,17 @@ class PlotInputs:
     stuck_threshold: float
 
 
-def evaluate_row(path: str | Path, *,
-                 paper_aori: bool = True) -> tuple[dict[str, Any], dict[str, Any], PlotInputs]:
-    """(table row, full measure results, the metadata plots need) of one log."""
+def evaluate_row(path: str | Path, *, paper_aori: bool = True,
+                 overrides: Sequence[str] = ()) -> tuple[dict[str, Any], dict[str, Any],
+                                                         PlotInputs]:
+    """(table row, full measure results, the metadata plots need) of one log.
+
+    ``overrides``: metric ``KEY=VALUE`` settings (``eval --set``) over the log's own config;
+    each is a column named by its key, as ``record --grid`` names them."""
     measures = DEFAULT_MEASURES if paper_aori else tuple(
         m for m in DEFAULT_MEASURES if m.name != "aori_paper")
     with EpisodeLog(path) as log, one_blas_thread():
-        cfg = log_config(log)
+        cfg = metric_overrides(log_config(log), overrides) if overrides else log_config(log)
         needs = set().union(*(m.needs for m in measures))
         episode = log.episode()
         res = evaluate_episode(eval_steps(log, needs), episode, cfg, measures,
@@ -184,6 +188,7 @@ def evaluate_row(path: str | Path, *,
         "delta_theta_deg": cfg.steps.delta_theta_deg,
         **{f"vlm_injected_{kind}": vlm["injected"].get(kind, 0) for kind in INJECTED_KINDS},
         **overridden_keys(cfg),
+        **{key: get_value(cfg, key) for key in _set_keys(overrides)},
     })
     if episode is not None and episode.get("task_kind") == "goat":
         # A GOAT episode: SR and SPL averaged over its subgoals (per-subgoal rows: eval
@@ -196,6 +201,10 @@ def evaluate_row(path: str | Path, *,
                     "success_logged": episode.get("subgoal_success_rate"),
                     "subgoals": episode.get("subgoals")})
     return row, res, plot_meta
+
+
+def _set_keys(overrides: Sequence[str]) -> list[str]:
+    return [item.partition("=")[0].strip() for item in overrides]
 
 
 # The stand-in's error kinds (doraemon_replay.vlm.standin); every row has each column.

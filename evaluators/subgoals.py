@@ -13,7 +13,7 @@ memory paying off later in the same house.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from doraemon_replay.config import metric_overrides
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.log.records import EpisodeRecord, SubgoalRecord
 from evaluators.logs import eval_steps, log_config
@@ -64,11 +65,11 @@ class _Outcome:
                    ep.geodesic_distance, ep.stop_reason)
 
 
-def subgoal_rows(path: str | Path) -> list[dict[str, Any]]:
-    """The per-subgoal rows of one log."""
+def subgoal_rows(path: str | Path, overrides: Sequence[str] = ()) -> list[dict[str, Any]]:
+    """The per-subgoal rows of one log (``overrides``: metric settings, as ``eval --set``)."""
     path = Path(path)
     with EpisodeLog(path) as log:
-        cfg = log_config(log)
+        cfg = metric_overrides(log_config(log), overrides)
         seeds = log.seeds
         common = {"log": path.name, "house_seed": seeds.house_seed,
                   "episode": seeds.episode_index, "vlm_backend": log.vlm_backend}
@@ -124,8 +125,8 @@ def subgoal_rows(path: str | Path) -> list[dict[str, Any]]:
     return rows
 
 
-def subgoal_table(paths: Iterable[str | Path]) -> pd.DataFrame:
-    rows = [r for p in paths for r in subgoal_rows(p)]
+def subgoal_table(paths: Iterable[str | Path], overrides: Sequence[str] = ()) -> pd.DataFrame:
+    rows = [r for p in paths for r in subgoal_rows(p, overrides)]
     return pd.DataFrame(rows, columns=list(SUBGOAL_COLUMNS))
 
 

@@ -9,6 +9,7 @@ Example:
     doraemon eval sweep.parquet                      # a table from `doraemon sweep`
     doraemon eval ablation/*.mcap --by vlm_backend,ablation.dorsal_stream --action-changes
     doraemon eval goat/*.mcap --subgoals subgoals.parquet   # GOAT: one row per subgoal
+    doraemon eval logs/*.mcap --set success.distance=1.0 --set aori.grid=0.2  # metric what-if
 
 Columns with stable names: success, spl, path_length, geodesic_distance,
 steps, discrete_steps, aori_paper, aori_position, log, plus source,
@@ -37,6 +38,14 @@ is kept beside them (success_logged, spl_logged), and verdict_differs marks a
 row where the two disagree, counted in a warning under the summary. A log
 without its house spec (a robot's) keeps the recorder's verdict, and one
 without a goal null.
+
+--set KEY=VALUE changes a metric setting over each log's own config, without
+recording again: the success rule (success.distance, success.mode,
+success.viewpoint_radius, success.min_visible_pixels), the AORI grids and
+thresholds (aori.*), the stuck window, rule and threshold (stuck.*) and the
+step conversion (steps.delta_theta_deg, steps.forward_step). It is validated
+like every --set (docs/config-ranges.md); a key that changes the agent is
+refused (that is `doraemon whatif`). Each set key is a column named by it.
 """
 
 from __future__ import annotations
@@ -59,6 +68,7 @@ from doraemon_replay.cli.common import (
     positive_int,
 )
 from doraemon_replay.cli.printable import shown
+from doraemon_replay.config import Config, metric_overrides
 from doraemon_replay.errors import DoraemonError, InputError
 from doraemon_replay.outputs import (
     atomic_output,
@@ -90,6 +100,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "differ from the baseline setting's run of the same episode")
     p.add_argument("--subgoals", default=None, metavar="PARQUET",
                    help="write the per-subgoal table (GOAT) and print the summary per goal kind")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="judge with a metric setting over each log's own config, e.g. --set "
+                        "success.distance=1.0 (repeatable; the keys of success.*, aori.*, "
+                        "stuck.*, steps.*); each is a column named by its key, so --by "
+                        "success.distance works")
     p.add_argument("--workers", type=positive_int, default=1, metavar="K")
     p.add_argument("--force", action="store_true",
                    help="overwrite --out / --csv files and existing figures in --plots")
@@ -97,11 +112,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_debug_flag(p)
 
 
-def _one(job: tuple[str, bool]) -> dict[str, Any]:
+def _one(job: tuple[str, bool, tuple[str, ...]]) -> dict[str, Any]:
     from evaluators.logs import evaluate_row
 
-    path, paper = job
-    row, res, meta = evaluate_row(path, paper_aori=paper)  # a DoraemonError travels back raised
+    path, paper, overrides = job
+    # a DoraemonError travels back raised
+    row, res, meta = evaluate_row(path, paper_aori=paper, overrides=overrides)
     return {"path": path, "row": row, "result": res, "meta": meta}
 
 
@@ -122,6 +138,8 @@ def run(args: argparse.Namespace) -> int:
     for target, flag in ((args.out, "--out"), (args.csv, "--csv"), (args.subgoals, "--subgoals")):
         if target:
             check_output(target, force=args.force, inputs=args.inputs, flag=flag, atomic=True)
+    overrides = tuple(args.overrides)
+    metric_overrides(Config(), overrides)  # a bad --set is refused before any log is read
     say = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
     by = [c.strip() for c in args.by.split(",") if c.strip()]
     tables = [p for p in args.inputs if p.endswith(".parquet")]
@@ -130,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
         _sweep_summary(t, say)
     if not logs:
         return 0
-    jobs = [(p, not args.no_paper_aori) for p in logs]
+    jobs = [(p, not args.no_paper_aori, overrides) for p in logs]
     done: list[dict[str, Any]] = [{}] * len(jobs)
     with tqdm(total=len(jobs), desc="eval", unit="log", disable=len(jobs) < 3,
               file=sys.stderr) as bar:
@@ -170,7 +188,7 @@ def run(args: argparse.Namespace) -> int:
     say(format_summary(summary, differences(rows, by), notes))
     if args.subgoals:
         _subgoal_summary([d["path"] for d in good], args.subgoals, say, force=args.force,
-                         inputs=args.inputs)
+                         inputs=args.inputs, overrides=overrides)
     if args.action_changes:
         from evaluators.changes import action_changes, format_changes
 
@@ -211,11 +229,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _subgoal_summary(paths: list[str], out: str, say: Any, *, force: bool,
-                     inputs: list[str]) -> None:
+                     inputs: list[str], overrides: tuple[str, ...] = ()) -> None:
     from evaluators.subgoals import by_subgoal_index, kind_summary, subgoal_table
     from evaluators.table import verdicts_differing
 
-    table = subgoal_table(paths)
+    table = subgoal_table(paths, overrides)
     disagreeing = verdicts_differing(table)
     if disagreeing:
         say(f"warning: {disagreeing} of {len(table)} subgoals: the recorder's logged "
