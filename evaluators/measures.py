@@ -229,7 +229,9 @@ class Success(Measure):
                             or differs(d["spl"], logged_spl))
         elif ep is not None:
             d["differs"] = differs(success, logged_success) or differs(d["spl"], logged_spl)
-        return success
+        # A log cut before its end (no episode record) has no outcome; its finished goals'
+        # verdicts stay in the detail (a GOAT log's subgoal rows).
+        return success if ep is not None else None
 
     def extras(self) -> dict[str, Any]:
         return {"success_detail": self.detail}
@@ -244,10 +246,12 @@ class Spl(Measure):
 
     def result(self, results: Mapping[str, Any]) -> float | None:
         detail = results.get("success_detail") or {}
+        if results["success"] is None:
+            return None
         if detail.get("recomputed"):
             spl_: float | None = detail["spl"]
             return spl_
-        if results["success"] is None or self.episode is None:
+        if self.episode is None:
             return None
         geo = self.episode.get("geodesic_distance")
         return spl(bool(results["success"]), None if geo is None else float(geo),
