@@ -8,14 +8,14 @@ evaluation stays cheap.
 from __future__ import annotations
 
 import functools
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from doraemon_replay.config import Config
+from doraemon_replay.config import Config, get_value, metric_overrides
 from doraemon_replay.log import schema as topics
 from doraemon_replay.log.reader import EpisodeLog, decode_message, image_pixels, intrinsics_from
 from doraemon_replay.log.records import EpisodeRecord
@@ -149,13 +149,17 @@ class PlotInputs:
     stuck_threshold: float
 
 
-def evaluate_row(path: str | Path, *,
-                 paper_aori: bool = True) -> tuple[dict[str, Any], dict[str, Any], PlotInputs]:
-    """(table row, full measure results, the metadata plots need) of one log."""
+def evaluate_row(path: str | Path, *, paper_aori: bool = True,
+                 overrides: Sequence[str] = ()) -> tuple[dict[str, Any], dict[str, Any],
+                                                         PlotInputs]:
+    """(table row, full measure results, the metadata plots need) of one log.
+
+    ``overrides``: metric ``KEY=VALUE`` settings (``eval --set``) over the log's own config;
+    each is a column named by its key, as ``record --grid`` names them."""
     measures = DEFAULT_MEASURES if paper_aori else tuple(
         m for m in DEFAULT_MEASURES if m.name != "aori_paper")
     with EpisodeLog(path) as log, one_blas_thread():
-        cfg = log_config(log)
+        cfg = metric_overrides(log_config(log), overrides) if overrides else log_config(log)
         needs = set().union(*(m.needs for m in measures))
         episode = log.episode()
         res = evaluate_episode(eval_steps(log, needs), episode, cfg, measures,
@@ -164,9 +168,14 @@ def evaluate_row(path: str | Path, *,
         plot_meta = PlotInputs(log.meta.house, log.goal_ids, cfg.stuck.score_threshold)
     ended = EpisodeRecord.from_json(episode) if episode is not None else None
     stuck, vlm, ret = res["stuck"], res["vlm"], res["retrieval"]
+    judged = res.get("success_detail") or {}
     row.update({
         "success": res["success"], "spl": res["spl"], "path_length": res["path_length"],
-        "geodesic_distance": ended.geodesic_distance if ended else None, "steps": res["steps"],
+        "geodesic_distance": judged["geodesic_distance"] if judged.get("recomputed")
+        else ended.geodesic_distance if ended else None, "steps": res["steps"],
+        # the recorder's verdict as logged, and whether eval's (recomputed) differs from it
+        "success_logged": ended.success if ended else None,
+        "spl_logged": ended.spl if ended else None, "verdict_differs": judged.get("differs"),
         "discrete_steps": res["discrete_steps"], "aori_paper": res.get("aori_paper"),
         "aori_position": res["aori_position"], "net_displacement": res["net_displacement"],
         "stop_reason": ended.stop_reason if ended else None,
@@ -179,13 +188,23 @@ def evaluate_row(path: str | Path, *,
         "delta_theta_deg": cfg.steps.delta_theta_deg,
         **{f"vlm_injected_{kind}": vlm["injected"].get(kind, 0) for kind in INJECTED_KINDS},
         **overridden_keys(cfg),
+        **{key: get_value(cfg, key) for key in _set_keys(overrides)},
     })
     if episode is not None and episode.get("task_kind") == "goat":
         # A GOAT episode: SR and SPL averaged over its subgoals (per-subgoal rows: eval
         # --subgoals); AORI over the whole episode.
-        row.update({"task_kind": "goat", "success": episode.get("subgoal_success_rate"),
-                    "spl": episode.get("spl"), "subgoals": episode.get("subgoals")})
+        recomputed = bool(judged.get("recomputed"))
+        row.update({"task_kind": "goat",
+                    "success": judged["success_rate"] if recomputed
+                    else episode.get("subgoal_success_rate"),
+                    "spl": judged["spl"] if recomputed else episode.get("spl"),
+                    "success_logged": episode.get("subgoal_success_rate"),
+                    "subgoals": episode.get("subgoals")})
     return row, res, plot_meta
+
+
+def _set_keys(overrides: Sequence[str]) -> list[str]:
+    return [item.partition("=")[0].strip() for item in overrides]
 
 
 # The stand-in's error kinds (doraemon_replay.vlm.standin); every row has each column.

@@ -25,14 +25,13 @@ from doraemon_replay.log.records import Metadata
 from doraemon_replay.metrics import (
     AoriPaper,
     AoriPosition,
-    CoveredCells,
+    StuckDetector,
     discrete_steps,
-    score_window,
     spl,
-    stuck_flags_consecutive,
-    stuck_flags_rolling,
     visible_keys,
 )
+from doraemon_replay.types import Pose
+from evaluators.success import Leg, differs, judge
 
 Record = Mapping[str, Any]
 
@@ -183,20 +182,76 @@ class DiscreteSteps(Measure):
 
 
 class Success(Measure):
+    """Success judged from the log (:mod:`evaluators.success`): the stop, the final pose,
+    the house spec's goal instances and the stop frame, by the simulator's rule under this
+    config's ``success.*``; a GOAT log succeeds when every subgoal does. A log that lacks
+    what the rule needs (no house spec: a robot's) keeps the recorder's verdict, and one
+    without a goal none. ``success_detail`` holds the per-goal verdicts, the recorder's
+    values and whether they disagree."""
+
     name = "success"
+    # No ``needs``: a stop frame's listed visible objects are enough unless the pixel
+    # threshold differs from the recorder's, and then the segmentation is read where the
+    # evaluation decodes it (eval's full pass does, for the first-visible step).
+
+    def reset(self, episode: Record | None, context: Record) -> None:
+        super().reset(episode, context)
+        self.legs: dict[int, Leg] = {}
+        self.detail: dict[str, Any] = {}
+
+    def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
+        k = int(step.record.get("subgoal") or 0)
+        self.legs.setdefault(k, Leg()).add(step)
 
     def result(self, results: Mapping[str, Any]) -> bool | None:
-        if self.episode is None or self.episode.get("success") is None:
-            return None
-        return bool(self.episode["success"])
+        ep = self.episode
+        goat = ep is not None and ep.get("task_kind") == "goat"
+        verdicts = judge(self.legs, self.context, self.config)
+        logged_success = None if ep is None or ep.get("success") is None else bool(ep["success"])
+        logged_spl = None if ep is None else ep.get("spl")
+        self.detail = {"recomputed": verdicts is not None, "success_logged": logged_success,
+                       "spl_logged": logged_spl, "goals": None, "success_rate": None,
+                       "spl": None, "geodesic_distance": None, "differs": None}
+        if verdicts is None:
+            return logged_success
+        d = self.detail
+        d["goals"] = [v.to_dict() for v in verdicts]
+        success = bool(verdicts) and all(v.success for v in verdicts)
+        if goat:  # GOAT's SR and SPL: the means over the subgoals
+            d["success_rate"] = float(np.mean([v.success for v in verdicts]))
+            d["spl"] = float(np.mean([v.spl or 0.0 for v in verdicts]))
+            d["geodesic_distance"] = verdicts[0].geodesic_distance
+        else:
+            d["spl"], d["geodesic_distance"] = verdicts[0].spl, verdicts[0].geodesic_distance
+        if goat and ep is not None:  # its record holds the rate, not one success
+            d["success_logged"] = ep.get("subgoal_success_rate")
+            d["differs"] = (differs(d["success_rate"], d["success_logged"])
+                            or differs(d["spl"], logged_spl))
+        elif ep is not None:
+            d["differs"] = differs(success, logged_success) or differs(d["spl"], logged_spl)
+        # A log cut before its end (no episode record) has no outcome; its finished goals'
+        # verdicts stay in the detail (a GOAT log's subgoal rows).
+        return success if ep is not None else None
+
+    def extras(self) -> dict[str, Any]:
+        return {"success_detail": self.detail}
 
 
 class Spl(Measure):
+    """SPL from eval's success and the geodesic distance from the start pose (recomputed
+    with the success, or the recorder's where the success is the recorder's)."""
+
     name = "spl"
     depends_on = ("success", "path_length")
 
     def result(self, results: Mapping[str, Any]) -> float | None:
-        if results["success"] is None or self.episode is None:
+        detail = results.get("success_detail") or {}
+        if results["success"] is None:
+            return None
+        if detail.get("recomputed"):
+            spl_: float | None = detail["spl"]
+            return spl_
+        if self.episode is None:
             return None
         geo = self.episode.get("geodesic_distance")
         return spl(bool(results["success"]), None if geo is None else float(geo),
@@ -269,7 +324,10 @@ class AoriPaperMeasure(Measure):
 
 
 class StuckAnalysis(Measure):
-    """Per-step eta, rho and score over the last ``stuck.window`` poses; stuck spells."""
+    """Per-step eta, rho, score and flag of the agent's own stuck detector
+    (:class:`~doraemon_replay.metrics.StuckDetector`, with the config's unit and rule) fed
+    the logged poses, restarted where the log shows the agent's escape or a pose jump (as
+    the agent restarts it); stuck spells."""
 
     name = "stuck"
 
@@ -277,44 +335,38 @@ class StuckAnalysis(Measure):
         super().reset(episode, context)
         self.xy: list[tuple[float, float]] = []
         self.path: list[tuple[float, float]] = []
-        self.yaw: list[float] = []
         self.scores: list[float | None] = []
         self.eta: list[float | None] = []
         self.rho: list[float | None] = []
+        self.flags: list[bool] = []
         self.escapes: list[bool] = []
-        # the poses before the window, as covered cells kept incrementally (O(window) a step)
-        self.history = CoveredCells(self.config.stuck.area_cell)
-        self._history_len = 0
+        self.detector = StuckDetector(self.config.stuck)
 
     def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
         p = step.pose
         self.xy.append((float(p["x"]), float(p["y"])))
-        self.yaw.append(float(p["yaw"]))
         if not self.path:
             self.path.append(self.xy[-1])
         self.path.append((float(step.pose_after["x"]), float(step.pose_after["y"])))
         action = step.record.get("action") or {}
-        self.escapes.append(action.get("type") == "escape")
-        s = self.config.stuck
-        if len(self.xy) < s.window:
-            self.scores.append(None)
-            self.eta.append(None)
-            self.rho.append(None)
-            return
-        while self._history_len < len(self.xy) - s.window:
-            self.history.add(*self.xy[self._history_len])
-            self._history_len += 1
-        w = score_window(s, np.array(self.xy[-s.window:]), np.array(self.yaw[-s.window:]), None,
-                         history=self.history)
-        self.scores.append(w.score)
-        self.eta.append(w.eta)
-        self.rho.append(None if math.isinf(w.rho) else w.rho)
+        escape = action.get("type") == "escape"
+        self.escapes.append(escape)
+        if "pose_jump" in ((step.record.get("decision") or {}).get("flags") or ()):
+            self.detector.restart()  # the agent restarts it before this step's update
+        node = bool((step.record.get("decision") or {}).get("memory_added")) or any(
+            m.get("kind") == "node" for m in step.memory)
+        state = self.detector.update(Pose(float(p["x"]), float(p["y"]), 0.0, float(p["yaw"])),
+                                     node_added=node)
+        if escape:
+            self.detector.restart()  # the agent escaped: its detector started over
+        self.scores.append(state.score)
+        self.eta.append(state.eta)
+        self.rho.append(state.rho)
+        self.flags.append(state.flag)
 
     def result(self, results: Mapping[str, Any]) -> dict[str, Any]:
         s = self.config.stuck
-        flags = (stuck_flags_consecutive(self.scores, s.score_threshold, s.consecutive)
-                 if s.rule == "consecutive"
-                 else stuck_flags_rolling(self.scores, s.score_threshold, s.rolling_windows))
+        flags = list(self.flags)
         spells = []
         k = 0
         while k < len(flags):
@@ -503,7 +555,7 @@ def evaluate_episode(steps: Iterable[EvalStep | Record], episode: Record | None,
         for m in instances:
             m.update(es, results)
     for m in instances:
+        # a measure's by-products follow its result, so the measures after it can read them
         results[m.name] = m.result(results)
-    for m in instances:
         results.update(m.extras())
     return results
