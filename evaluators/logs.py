@@ -247,10 +247,11 @@ def fill_setting_columns(rows: pd.DataFrame, paths: list[str]) -> pd.DataFrame:
     ``paths[i]``'s row (``doraemon eval`` and :func:`doraemon_replay.api.evaluate`)."""
     from doraemon_replay.config import all_keys, get_value
 
-    if "success" in rows.columns and rows["success"].map(lambda v: isinstance(v, float)).any():
-        # A GOAT row's success is its share of subgoals: beside ObjectNav rows the column is
-        # a float one (True as 1.0), one type as Parquet needs, not a mix of bool and float.
-        rows["success"] = rows["success"].astype(float)
+    for column in ("success", "success_logged"):
+        if column in rows.columns and rows[column].map(lambda v: isinstance(v, float)).any():
+            # A GOAT row's success is its share of subgoals: beside ObjectNav rows the column
+            # is a float one (True as 1.0, None as NaN), one type as Parquet needs.
+            rows[column] = rows[column].astype(float)
     keys = [c for c in rows.columns if "." in c and c in set(all_keys(Config()))]
     missing = [k for k in keys if rows[k].isna().any()]
     if not missing:

@@ -309,7 +309,9 @@ def test_the_stand_ins_injected_errors_are_drawn_when_it_injected_any(tmp_path):
     assert_offline(text)
     assert len(text) < 60_000 * len(golden)  # thumbnails sized for 100 logs under 5 MB
     report = page.check(out)
-    assert_drawn(report, 2, {"plot-sr-spl", "plot-distributions", "plot-injected"}, len(golden))
+    # the goldens hold one GOAT log: its subgoal plot is drawn too
+    assert_drawn(report, 2, {"plot-sr-spl", "plot-distributions", "plot-injected", "plot-goat"},
+                 len(golden))
     assert [r[0] for r in report["tables"]["summary"]] == ["standin:noisy", "standin:perfect"]
     assert "standin:noisy (1 episodes)" in text and \
         f"standin:perfect ({len(golden) - 1} episodes)" in text

@@ -16,17 +16,17 @@ AUTHORS_SMALL = ["sim.width=160", "sim.height=90", "sim.max_steps=40", "stuck.wi
 
 
 def test_agent_and_eval_flag_the_same_steps_under_authors_code(tmp_path):
-    from recorders.sim_record import RecordJob, record_episode
+    from recorders.sim_record import RecordJob, record_new
 
     cfg = apply_overrides(preset("authors_code"), AUTHORS_SMALL)
     assert (cfg.stuck.unit, cfg.stuck.rule) == ("memory_nodes", "rolling_mean")
-    res = record_episode(RecordJob(5, 0, str(tmp_path), cfg.to_dict()))
-    with EpisodeLog(res["path"]) as log:
+    res = record_new(RecordJob(5, 0, str(tmp_path), cfg.to_dict()))
+    with EpisodeLog(res.path) as log:
         steps = list(log.steps())
     escapes = [s["step"] for s in steps if (s.get("action") or {}).get("type") == "escape"]
     assert len(escapes) >= 2  # the restart after an escape is exercised
     logged = [(s.get("stuck") or {}) for s in steps]
-    got = evaluate_log(res["path"], measures=(StuckAnalysis,))["stuck"]
+    got = evaluate_log(res.path, measures=(StuckAnalysis,))["stuck"]
     assert got["flags"] == [bool(s.get("flag")) for s in logged]
     assert got["scores"] == [s.get("score") for s in logged]
     assert got["eta"] == [s.get("eta") for s in logged]

@@ -21,17 +21,16 @@ GOAT_SMALL = [*SMALL, "goat.max_steps_per_subgoal=10", "goat.max_steps=30"]
 
 @pytest.fixture(scope="module")
 def fresh(tmp_path_factory) -> dict[str, Path]:
-    from recorders.goat_record import GoatJob, record_goat_episode
-    from recorders.sim_record import RecordJob, record_episode
+    from recorders.sim_record import RecordJob, record_new
 
     out = tmp_path_factory.mktemp("fresh")
     cfg = apply_overrides(Config(), SMALL)
-    logs = {f"objectnav{i}": Path(record_episode(RecordJob(5, i, str(out), cfg.to_dict()))["path"])
+    logs = {f"objectnav{i}": Path(record_new(RecordJob(5, i, str(out), cfg.to_dict())).path)
             for i in (1, 2)}
     goat = apply_overrides(Config(), GOAT_SMALL)
     # house 5's episode 1: two of its four subgoals succeed (a category and an image goal)
-    logs["goat"] = Path(record_goat_episode(GoatJob(5, 1, str(out), goat.to_dict(),
-                                                    subgoals=4))["path"])
+    logs["goat"] = Path(record_new(RecordJob(5, 1, str(out), goat.to_dict(), task="goat",
+                                             subgoals=4)).path)
     return logs
 
 
