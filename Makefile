@@ -44,6 +44,7 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check doraemon_replay recorders evaluators tests bench fixtures examples docs
 	$(VENV)/bin/lint-imports --no-logo
 	$(VENV)/bin/mypy
+	$(VENV)/bin/mypy doraemon_replay/__init__.py  # the package's .py (the run above reads its stub)
 
 bench: $(STAMP)
 	$(PY) bench/run.py

@@ -96,7 +96,8 @@ def _rho(yaw: np.ndarray, total: float) -> float:
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
+    wrapped: np.ndarray = (a + np.pi) % (2.0 * np.pi) - np.pi
+    return wrapped
 
 
 def covered_keys(xy: np.ndarray, cell: float) -> np.ndarray:
@@ -179,7 +180,12 @@ def stuck_window(
     length = path_length(xy)  # once: eta and rho divide by it
     eta = _eta(xy, length)
     rho = _rho(yaw, length)
-    gain = history.gain(xy) if history is not None else area_gain(xy, history_xy, area_cell)
+    if history is not None:
+        gain = history.gain(xy)
+    elif history_xy is not None:
+        gain = area_gain(xy, history_xy, area_cell)
+    else:
+        raise ValueError("stuck_window needs the earlier path: history_xy or history")
     score = 0.0
     if eta < eta_threshold:
         score += eta_points

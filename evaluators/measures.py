@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections import Counter
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -41,8 +41,8 @@ class EvalStep:
     """One step as the evaluators see it; images are decoded on first use."""
 
     record: Record
-    vlm: list[Record] = field(default_factory=list)
-    memory: list[Record] = field(default_factory=list)
+    vlm: Sequence[Record] = field(default_factory=list)
+    memory: Sequence[Record] = field(default_factory=list)
     _depth: Callable[[], np.ndarray | None] | None = None
     _segmentation: Callable[[], np.ndarray | None] | None = None
     intrinsics: np.ndarray | None = None  # 3x3 K

@@ -85,6 +85,8 @@ def drive(env: NavEnv, agent: Agent, obs: Observation, task: Task,
             decision = agent.step(seen, task)
         except BudgetExhausted:
             return "vlm_budget", obs, None
+        if decision.action is None:  # only a perception-only pass decides no action
+            raise RuntimeError(f"step {decision.step}: the agent decided no action to take")
         obs, _, terminated, truncated, info = env.step(decision.action)
         progress.steps += 1
         progress.leg_steps += 1

@@ -88,7 +88,8 @@ def _demo(args: argparse.Namespace) -> int:
     from doraemon_replay.sim.houses import open_house
     from doraemon_replay.world.goat import MAX_SUBGOALS
     from doraemon_replay.world.topdown import render_topdown
-    from recorders.sim_record import RecordJob, record_new
+    from recorders.sim_record import record_new
+    from recorders.task import RecordJob
 
     if args.goat_subgoals > MAX_SUBGOALS:
         raise UsageError(f"--goat-subgoals must be 0 to {MAX_SUBGOALS}, got {args.goat_subgoals}")
@@ -116,7 +117,7 @@ def _demo(args: argparse.Namespace) -> int:
     reports = [replay_log(p) for p in tqdm(logs, desc="[3/6] replay", unit="log")]
     for rep in reports:
         print(f"      {rep.path.name}: " + ("all " + str(rep.steps) + " steps match" if rep.ok
-                                            else "DIVERGED: " + rep.first.describe()))
+                                            else "DIVERGED: " + (rep.first.describe() if rep.first else "")))
     print("[4/6] what-ifs along the logged trajectories (changed requests answered by the "
           "stand-in): a smaller retrieval TopK, and CoDe-VLM off")
     for p in logs:
@@ -154,7 +155,8 @@ def _goat(house_seed: int, subgoals: int, config: Config, out: Path) -> tuple[An
     from doraemon_replay.log.doctor import check
     from doraemon_replay.replay.strict import replay_log
     from evaluators.subgoals import by_subgoal_index, kind_summary, subgoal_table
-    from recorders.sim_record import RecordJob, record_new
+    from recorders.sim_record import record_new
+    from recorders.task import RecordJob
 
     print(f"[6/6] GOAT: one lifelong episode of {subgoals} subgoals in house {house_seed} "
           f"(at most {config.goat.max_steps_per_subgoal} steps each, "

@@ -130,7 +130,7 @@ def _clean(value: Any) -> Any:
 def run(args: argparse.Namespace) -> int:
     import pandas as pd
 
-    from doraemon_replay.cli.replay import reads_first
+    from doraemon_replay.cli.common import reads_first
     from doraemon_replay.executor import each
     from evaluators.logs import fill_setting_columns
     from evaluators.table import differences, format_summary, summarise, table_notes

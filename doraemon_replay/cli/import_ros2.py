@@ -86,7 +86,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from recorders.ros2_import import ImportOptions, import_bag
+    from recorders.ros2_import import import_bag
+    from recorders.ros2_options import ImportOptions
 
     goal = None
     if args.goal is not None:

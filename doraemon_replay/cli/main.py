@@ -84,7 +84,7 @@ def _main(argv: Sequence[str] | None) -> int:
     debug = bool(getattr(args, "debug", False))
     stdout, stderr = sys.stdout, sys.stderr
     safe = PipeSafe(EscapingStream(stdout))
-    sys.stdout, sys.stderr = safe, EscapingStream(stderr)  # type: ignore[assignment]
+    sys.stdout, sys.stderr = safe, EscapingStream(stderr)
     try:
         return _run(args, debug)
     finally:

@@ -72,7 +72,7 @@ def _one(job: tuple[str, list[str], str | None]) -> dict[str, Any]:
 def run(args: argparse.Namespace) -> int:
     import pandas as pd
 
-    from doraemon_replay.cli.replay import reads_first
+    from doraemon_replay.cli.common import reads_first
     from doraemon_replay.config import Config, apply_overrides
     from doraemon_replay.executor import each
 

@@ -84,16 +84,16 @@ def run(args: argparse.Namespace) -> int:
         for p in logs:
             report = replay_log(p, keep_going=True)
             marks[str(p)] = divergence_marks(report)
+            first = report.first.describe().splitlines()[0] if report.first else ""
             print(shown(p.name) + ": " + ("all steps match" if report.ok else
-                                   f"{len(marks[str(p)])} divergent steps, first "
-                                   f"{report.first.describe().splitlines()[0]}"))
+                                   f"{len(marks[str(p)])} divergent steps, first {first}"))
     if args.overrides:
         from doraemon_replay.replay.whatif import whatif_log
 
         for p in logs:
-            report = whatif_log(p, args.overrides)
-            whatif[str(p)] = report.decisions
-            print("\n".join(report.lines()))
+            changed = whatif_log(p, args.overrides)
+            whatif[str(p)] = changed.decisions
+            print("\n".join(changed.lines()))
     if args.compare:
         marks[str(logs[1])] = _compare_marks(logs[0], logs[1])
     if args.web:

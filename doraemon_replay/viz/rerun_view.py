@@ -128,9 +128,11 @@ def build(logs: Sequence[Path], *, save: Path | None, spawn: bool,
     rr = rerun()
     written = []
     groups = recordings_of(logs, compare=compare)
-    targets = save_targets(save, len(groups)) if save is not None else [None] * len(groups)
+    targets: list[Path | None] = [None] * len(groups)
     if save is not None:  # every name is checked before the first is written
-        check_outputs(targets, force=force, inputs=[*logs, *inputs], flag="--save", atomic=True)
+        named = save_targets(save, len(groups))
+        check_outputs(named, force=force, inputs=[*logs, *inputs], flag="--save", atomic=True)
+        targets = list(named)
     for group, target in zip(groups, targets, strict=True):
         if target is None:
             _record(rr, group, False, spawn=spawn, marks=marks, whatif=whatif, compare=compare,
