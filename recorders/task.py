@@ -82,9 +82,13 @@ class RecordSummary:
             return [f"house {self.house_seed} episode {self.index:>3} {self.target or '-':<11} "
                     f"success={self.success!s:<5} spl={_spl(self.spl)} steps={self.steps:>2} "
                     f"{self.stop_reason:<10} -> {self.path}{note}"]
+        # spl as the ObjectNav line and the subgoal lines write it (a mean SPL of 0.44, not
+        # "44.2%"), so that the head and its rows read alike.
+        won = sum(s.success for s in self.subgoals)
         head = (f"house {self.house_seed} {self.task_kind.upper()} episode {self.index:>3}: "
-                f"SR {100 * self.success_rate:.0f}% SPL {100 * (self.spl or 0.0):.1f}% "
-                f"steps={self.steps} {self.stop_reason} -> {self.path}{note}")
+                f"SR {100 * self.success_rate:.0f}% ({won}/{len(self.subgoals)}) "
+                f"spl={_spl(self.spl)} steps={self.steps:>2} {self.stop_reason:<10} "
+                f"-> {self.path}{note}")
         return [head, *(f"  subgoal {s.index} {s.kind:<8} {s.goal[:40]:<40} "
                         f"success={s.success!s:<5} spl={_spl(s.spl)} steps={s.steps:>3} "
                         f"{s.outcome}" for s in self.subgoals)]

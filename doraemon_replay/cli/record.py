@@ -4,7 +4,7 @@ Example:
 
     doraemon record --house-seed 3 --episodes 5 --vlm standin --out logs/
     doraemon record --house-seed 3 --episodes 20 --workers 2 --out logs/ --set retrieval.top_k=12
-    doraemon record --house-seeds 20-29 --episodes 2 --out ablation/ \
+    doraemon record --house-seeds 20-29 --episodes 2 --out ablation/ \\
         --grid ablation.dorsal_stream=true,false --grid ablation.code_vlm=true,false
     GEMINI_API_KEY=... doraemon record --house-seed 3 --episodes 2 --vlm gemini --out logs/
     doraemon record --task goat --subgoals 6 --house-seed 3 --episodes 2 --out goat/
@@ -34,6 +34,7 @@ table says so.
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -58,6 +59,9 @@ from recorders.task import RecordJob, Skipped
 
 if TYPE_CHECKING:
     from doraemon_replay.config import Config
+
+# NAME.interrupted.mcap, NAME.interrupted-2.mcap, ... (doraemon_replay.log.interrupted).
+INTERRUPTED_GLOB = "*.interrupted*.mcap"
 
 # The task kinds of recorders.sim_record.TASK_KINDS (named here without importing the sim).
 TASKS = ("objectnav", "goat")
@@ -92,7 +96,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="index of the first episode (default 0)")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the logs (created)")
     p.add_argument("--max-steps", type=positive_int, default=None, metavar="N",
-                   help="steps per episode (default: sim.max_steps, 40)")
+                   help="steps per episode (default: sim.max_steps, 40; with --task goat: "
+                        "goat.max_steps, 240)")
     p.add_argument("--workers", type=positive_int, default=1, metavar="K")
     p.add_argument("--force", action="store_true", help="overwrite existing logs")
     p.add_argument("--timing", action="store_true",
@@ -124,7 +129,13 @@ def run(args: argparse.Namespace) -> int:
                          f"got {args.subgoals}")
     base = list(args.overrides)
     if args.max_steps is not None:
-        base.append(f"sim.max_steps={args.max_steps}")
+        # A GOAT episode's steps are goat.max_steps (sim.max_steps bounds an ObjectNav one only).
+        key = "goat.max_steps" if args.task == "goat" else "sim.max_steps"
+        base.append(f"{key}={args.max_steps}")
+    if args.subgoals is not None:
+        # In the config, so the log's config says how many subgoals its episode has and a
+        # different count gets a different name (_cfg<digest>) instead of an existing log's.
+        base.append(f"goat.subgoals={args.subgoals}")
     configs = []
     for setting in settings(args.grid):
         args.overrides = base + setting
@@ -140,34 +151,45 @@ def run(args: argparse.Namespace) -> int:
     jobs = planned_jobs(args, configs, seeds, lambda config, seed, index: RecordJob(
         seed, index, str(out), config.to_dict(), **job_options(args)), planned_path)
     note = " (stand-in, not a VLM)" if args.vlm == "standin" else ""
-    failures: list[DoraemonError] = []
-    with tqdm(total=len(jobs), desc="record", unit="ep") as bar:
-        ex = executor_from(args, files=_files,
-                           requests_per_minute=configs[-1].vlm.requests_per_minute)
-        for i, res in each(ex, record_episode, jobs):
-            bar.update(1)
-            if isinstance(res, DoraemonError):
-                failures.append(res)
-                tqdm.write(shown(f"episode {jobs[i].index}: error: {res}"))
-            elif isinstance(res, Skipped):
-                tqdm.write(shown(f"skip {res.reason}"))
-            else:
-                for line in res.lines(note):
-                    tqdm.write(shown(line))
+    failures: list[tuple[RecordJob, DoraemonError]] = []
+    kept_before = set(out.glob(INTERRUPTED_GLOB))
+    try:
+        with tqdm(total=len(jobs), desc="record", unit="ep") as bar:
+            ex = executor_from(args, files=_files,
+                               requests_per_minute=configs[-1].vlm.requests_per_minute)
+            for i, res in each(ex, record_episode, jobs):
+                bar.update(1)
+                if isinstance(res, DoraemonError):
+                    failures.append((jobs[i], res))
+                    tqdm.write(shown(f"{_episode(jobs[i])}: error: {res}"))
+                elif isinstance(res, Skipped):
+                    tqdm.write(shown(f"skip {res.reason}"))
+                else:
+                    for line in res.lines(note):
+                        tqdm.write(shown(line))
+    except KeyboardInterrupt:
+        # The episode in progress was finished under an interrupted name: say where it is and
+        # what a re-run does, before main's one "interrupted" line.
+        for kept in sorted(set(out.glob(INTERRUPTED_GLOB)) - kept_before):
+            print(shown(f"kept the interrupted episode as {kept} (eval leaves it out unless "
+                        "--include-interrupted); re-run this command to record it again"),
+                  file=sys.stderr)
+        raise
     if failures:
-        worst = max(f.exit_code for f in failures)
+        worst = max(f.exit_code for _, f in failures)
         what = "GOAT episodes" if args.task == "goat" else "episodes"
-        raise _Failed(f"{len(failures)} of {len(jobs)} {what} failed; first: {failures[0]}",
-                      worst)
+        job, first = failures[0]
+        raise _Failed(f"{len(failures)} of {len(jobs)} {what} failed; first, "
+                      f"{_episode(job)}: {first}", worst)
     return 0
 
 
 def job_options(args: argparse.Namespace) -> dict[str, Any]:
     """The recording options every job takes from the command line (task kind, VLM, embedder,
-    force, timing)."""
+    force, timing); --subgoals and --max-steps reach the job through its config."""
     return {"vlm": args.vlm, "vlm_model": args.vlm_model, "vlm_base_url": args.vlm_base_url,
             "cache_mode": args.vlm_cache, "embedder": args.embedder, "overwrite": args.force,
-            "timing": args.timing, "task": args.task, "subgoals": args.subgoals}
+            "timing": args.timing, "task": args.task}
 
 
 def planned_jobs(args: argparse.Namespace, configs: list[Config], seeds: list[int],
@@ -195,6 +217,11 @@ def planned_jobs(args: argparse.Namespace, configs: list[Config], seeds: list[in
                                 "recording it again"))
                 jobs.append(job)
     return jobs
+
+
+def _episode(job: RecordJob) -> str:
+    """How the CLI names a job in its lines: which house, which episode."""
+    return f"house {job.house_seed} episode {job.index}"
 
 
 def _files(job: Any) -> Any:
