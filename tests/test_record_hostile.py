@@ -102,3 +102,14 @@ def test_an_interrupted_goat_record_says_where_the_episode_was_kept(tmp_path, mo
     assert f"kept the interrupted episode as {kept}" in err
     assert "re-run this command to record it again" in err
     assert err.rstrip().endswith("doraemon record: interrupted")
+
+
+def test_an_episode_index_beyond_int64_is_refused_before_recording(tmp_path, capsys):
+    """--first-episode 2**63-1 --episodes 2 recorded index 2**63, a log that doctor calls
+    damaged and eval and replay cannot read."""
+    out = tmp_path / "x"
+    assert main(["record", "--house-seed", "9", "--first-episode", str(2**63 - 1), "--episodes",
+                 "2", "--max-steps", "1", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"reaches episode index {2**63}" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()

@@ -127,6 +127,11 @@ def run(args: argparse.Namespace) -> int:
     if args.subgoals is not None and not MIN_SUBGOALS <= args.subgoals <= MAX_SUBGOALS:
         raise UsageError(f"--subgoals must be {MIN_SUBGOALS} to {MAX_SUBGOALS}, "
                          f"got {args.subgoals}")
+    last = args.first_episode + args.episodes - 1
+    if last >= 2**63:
+        raise UsageError(f"--first-episode {args.first_episode} with --episodes {args.episodes} "
+                         f"reaches episode index {last}; the last index must be below 2**63 "
+                         "(logs hold int64): lower either")
     base = list(args.overrides)
     if args.max_steps is not None:
         # A GOAT episode's steps are goat.max_steps (sim.max_steps bounds an ObjectNav one only).
