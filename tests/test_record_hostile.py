@@ -113,3 +113,15 @@ def test_an_episode_index_beyond_int64_is_refused_before_recording(tmp_path, cap
     err = capsys.readouterr().err
     assert f"reaches episode index {2**63}" in err and len(err.strip().splitlines()) == 1
     assert not out.exists()
+
+
+@pytest.mark.parametrize("flag", ["--set", "--grid"])
+def test_a_goat_setting_without_task_goat_is_a_usage_error(tmp_path, capsys, flag):
+    """--grid goat.subgoals=1,2 without --task goat recorded the same ObjectNav episode twice,
+    under two _cfg<digest> names; --set goat.* renamed it."""
+    out = tmp_path / "x"
+    value = "goat.subgoals=1,2" if flag == "--grid" else "goat.subgoals=2"
+    assert main(["record", *SMALL, "--max-steps", "1", flag, value, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"{flag} goat.subgoals is a GOAT setting" in err and "--task goat" in err
+    assert not out.exists()

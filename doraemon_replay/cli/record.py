@@ -124,6 +124,14 @@ def run(args: argparse.Namespace) -> int:
 
     if args.subgoals is not None and args.task != "goat":
         raise UsageError("--subgoals goes with --task goat")
+    if args.task != "goat":
+        for flag, item in [("--set", o) for o in args.overrides] + [("--grid", g) for g in args.grid]:
+            key = item.partition("=")[0].strip()
+            if key.startswith("goat."):
+                # It would change only the log's name: the same ObjectNav episode again under
+                # another _cfg<digest> (twice over for a --grid of it).
+                raise UsageError(f"{flag} {key} is a GOAT setting and changes nothing in an "
+                                 "ObjectNav episode: add --task goat or drop it")
     if args.subgoals is not None and not MIN_SUBGOALS <= args.subgoals <= MAX_SUBGOALS:
         raise UsageError(f"--subgoals must be {MIN_SUBGOALS} to {MAX_SUBGOALS}, "
                          f"got {args.subgoals}")
