@@ -125,3 +125,20 @@ def test_a_goat_setting_without_task_goat_is_a_usage_error(tmp_path, capsys, fla
     err = capsys.readouterr().err
     assert f"{flag} goat.subgoals is a GOAT setting" in err and "--task goat" in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("argv, said", [
+    (["--task", "goat", "--subgoals", "4", "--grid", "goat.subgoals=2,3"],
+     "--subgoals and --grid goat.subgoals set the same value"),
+    (["--task", "goat", "--subgoals", "4", "--set", "goat.subgoals=2"],
+     "--subgoals and --set goat.subgoals set the same value"),
+    (["--max-steps", "3", "--grid", "sim.max_steps=5,6"],
+     "--max-steps and --grid sim.max_steps set the same value"),
+])
+def test_a_flag_and_a_setting_of_the_same_key_is_a_usage_error(tmp_path, capsys, argv, said):
+    """--subgoals 4 --grid goat.subgoals=2,3 recorded 2 and 3 subgoals (the flag dropped without
+    a word); --subgoals 4 --set goat.subgoals=2 dropped the --set."""
+    out = tmp_path / "x"
+    assert main(["record", *SMALL, *argv, "--out", str(out)]) == 2
+    assert said in capsys.readouterr().err
+    assert not out.exists()

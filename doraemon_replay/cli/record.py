@@ -124,14 +124,20 @@ def run(args: argparse.Namespace) -> int:
 
     if args.subgoals is not None and args.task != "goat":
         raise UsageError("--subgoals goes with --task goat")
-    if args.task != "goat":
-        for flag, item in [("--set", o) for o in args.overrides] + [("--grid", g) for g in args.grid]:
-            key = item.partition("=")[0].strip()
-            if key.startswith("goat."):
-                # It would change only the log's name: the same ObjectNav episode again under
-                # another _cfg<digest> (twice over for a --grid of it).
-                raise UsageError(f"{flag} {key} is a GOAT setting and changes nothing in an "
-                                 "ObjectNav episode: add --task goat or drop it")
+    steps_key = "goat.max_steps" if args.task == "goat" else "sim.max_steps"
+    shorthands = {"--subgoals": (args.subgoals, "goat.subgoals"),
+                  "--max-steps": (args.max_steps, steps_key)}
+    for flag, item in [("--set", o) for o in args.overrides] + [("--grid", g) for g in args.grid]:
+        key = item.partition("=")[0].strip()
+        if args.task != "goat" and key.startswith("goat."):
+            # It would change only the log's name: the same ObjectNav episode again under
+            # another _cfg<digest> (twice over for a --grid of it).
+            raise UsageError(f"{flag} {key} is a GOAT setting and changes nothing in an "
+                             "ObjectNav episode: add --task goat or drop it")
+        for short, (value, same) in shorthands.items():
+            if value is not None and key == same:
+                # One of the two would be dropped without a word (a --grid wins, a --set loses).
+                raise UsageError(f"{short} and {flag} {key} set the same value: give one")
     if args.subgoals is not None and not MIN_SUBGOALS <= args.subgoals <= MAX_SUBGOALS:
         raise UsageError(f"--subgoals must be {MIN_SUBGOALS} to {MAX_SUBGOALS}, "
                          f"got {args.subgoals}")
@@ -143,8 +149,7 @@ def run(args: argparse.Namespace) -> int:
     base = list(args.overrides)
     if args.max_steps is not None:
         # A GOAT episode's steps are goat.max_steps (sim.max_steps bounds an ObjectNav one only).
-        key = "goat.max_steps" if args.task == "goat" else "sim.max_steps"
-        base.append(f"{key}={args.max_steps}")
+        base.append(f"{steps_key}={args.max_steps}")
     if args.subgoals is not None:
         # In the config, so the log's config says how many subgoals its episode has and a
         # different count gets a different name (_cfg<digest>) instead of an existing log's.
