@@ -41,6 +41,7 @@ from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
+from doraemon_replay import interrupts
 from doraemon_replay.cli.common import (
     add_config_flags,
     add_debug_flag,
@@ -185,9 +186,12 @@ def run(args: argparse.Namespace) -> int:
                 else:
                     for line in res.lines(note):
                         tqdm.write(shown(line))
-    except KeyboardInterrupt:
+    except BaseException as exc:
         # The episode in progress was finished under an interrupted name: say where it is and
-        # what a re-run does, before main's one "interrupted" line.
+        # what a re-run does, before main's one "interrupted" line (a Ctrl-C that ctypes
+        # wrapped included).
+        if not interrupts.is_interrupt(exc):
+            raise
         for kept in sorted(set(out.glob(INTERRUPTED_GLOB)) - kept_before):
             print(shown(f"kept the interrupted episode as {kept} (eval leaves it out unless "
                         "--include-interrupted); re-run this command to record it again"),
