@@ -4,7 +4,7 @@ Example:
 
     doraemon record --house-seed 3 --episodes 5 --vlm standin --out logs/
     doraemon record --house-seed 3 --episodes 20 --workers 2 --out logs/ --set retrieval.top_k=12
-    doraemon record --house-seeds 20-29 --episodes 2 --out ablation/ \
+    doraemon record --house-seeds 20-29 --episodes 2 --out ablation/ \\
         --grid ablation.dorsal_stream=true,false --grid ablation.code_vlm=true,false
     GEMINI_API_KEY=... doraemon record --house-seed 3 --episodes 2 --vlm gemini --out logs/
     doraemon record --task goat --subgoals 6 --house-seed 3 --episodes 2 --out goat/
@@ -34,12 +34,14 @@ table says so.
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
+from doraemon_replay import interrupts
 from doraemon_replay.cli.common import (
     add_config_flags,
     add_debug_flag,
@@ -58,6 +60,9 @@ from recorders.task import RecordJob, Skipped
 
 if TYPE_CHECKING:
     from doraemon_replay.config import Config
+
+# NAME.interrupted.mcap, NAME.interrupted-2.mcap, ... (doraemon_replay.log.interrupted).
+INTERRUPTED_GLOB = "*.interrupted*.mcap"
 
 # The task kinds of recorders.sim_record.TASK_KINDS (named here without importing the sim).
 TASKS = ("objectnav", "goat")
@@ -92,7 +97,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="index of the first episode (default 0)")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the logs (created)")
     p.add_argument("--max-steps", type=positive_int, default=None, metavar="N",
-                   help="steps per episode (default: sim.max_steps, 40)")
+                   help="steps per episode (default: sim.max_steps, 40; with --task goat: "
+                        "goat.max_steps, 240)")
     p.add_argument("--workers", type=positive_int, default=1, metavar="K")
     p.add_argument("--force", action="store_true", help="overwrite existing logs")
     p.add_argument("--timing", action="store_true",
@@ -119,12 +125,36 @@ def run(args: argparse.Namespace) -> int:
 
     if args.subgoals is not None and args.task != "goat":
         raise UsageError("--subgoals goes with --task goat")
+    steps_key = "goat.max_steps" if args.task == "goat" else "sim.max_steps"
+    shorthands = {"--subgoals": (args.subgoals, "goat.subgoals"),
+                  "--max-steps": (args.max_steps, steps_key)}
+    for flag, item in [("--set", o) for o in args.overrides] + [("--grid", g) for g in args.grid]:
+        key = item.partition("=")[0].strip()
+        if args.task != "goat" and key.startswith("goat."):
+            # It would change only the log's name: the same ObjectNav episode again under
+            # another _cfg<digest> (twice over for a --grid of it).
+            raise UsageError(f"{flag} {key} is a GOAT setting and changes nothing in an "
+                             "ObjectNav episode: add --task goat or drop it")
+        for short, (value, same) in shorthands.items():
+            if value is not None and key == same:
+                # One of the two would be dropped without a word (a --grid wins, a --set loses).
+                raise UsageError(f"{short} and {flag} {key} set the same value: give one")
     if args.subgoals is not None and not MIN_SUBGOALS <= args.subgoals <= MAX_SUBGOALS:
         raise UsageError(f"--subgoals must be {MIN_SUBGOALS} to {MAX_SUBGOALS}, "
                          f"got {args.subgoals}")
+    last = args.first_episode + args.episodes - 1
+    if last >= 2**63:
+        raise UsageError(f"--first-episode {args.first_episode} with --episodes {args.episodes} "
+                         f"reaches episode index {last}; the last index must be below 2**63 "
+                         "(logs hold int64): lower either")
     base = list(args.overrides)
     if args.max_steps is not None:
-        base.append(f"sim.max_steps={args.max_steps}")
+        # A GOAT episode's steps are goat.max_steps (sim.max_steps bounds an ObjectNav one only).
+        base.append(f"{steps_key}={args.max_steps}")
+    if args.subgoals is not None:
+        # In the config, so the log's config says how many subgoals its episode has and a
+        # different count gets a different name (_cfg<digest>) instead of an existing log's.
+        base.append(f"goat.subgoals={args.subgoals}")
     configs = []
     for setting in settings(args.grid):
         args.overrides = base + setting
@@ -140,34 +170,48 @@ def run(args: argparse.Namespace) -> int:
     jobs = planned_jobs(args, configs, seeds, lambda config, seed, index: RecordJob(
         seed, index, str(out), config.to_dict(), **job_options(args)), planned_path)
     note = " (stand-in, not a VLM)" if args.vlm == "standin" else ""
-    failures: list[DoraemonError] = []
-    with tqdm(total=len(jobs), desc="record", unit="ep") as bar:
-        ex = executor_from(args, files=_files,
-                           requests_per_minute=configs[-1].vlm.requests_per_minute)
-        for i, res in each(ex, record_episode, jobs):
-            bar.update(1)
-            if isinstance(res, DoraemonError):
-                failures.append(res)
-                tqdm.write(shown(f"episode {jobs[i].index}: error: {res}"))
-            elif isinstance(res, Skipped):
-                tqdm.write(shown(f"skip {res.reason}"))
-            else:
-                for line in res.lines(note):
-                    tqdm.write(shown(line))
+    failures: list[tuple[RecordJob, DoraemonError]] = []
+    kept_before = set(out.glob(INTERRUPTED_GLOB))
+    try:
+        with tqdm(total=len(jobs), desc="record", unit="ep") as bar:
+            ex = executor_from(args, files=_files,
+                               requests_per_minute=configs[-1].vlm.requests_per_minute)
+            for i, res in each(ex, record_episode, jobs):
+                bar.update(1)
+                if isinstance(res, DoraemonError):
+                    failures.append((jobs[i], res))
+                    tqdm.write(shown(f"{_episode(jobs[i])}: error: {res}"))
+                elif isinstance(res, Skipped):
+                    tqdm.write(shown(f"skip {res.reason}"))
+                else:
+                    for line in res.lines(note):
+                        tqdm.write(shown(line))
+    except BaseException as exc:
+        # The episode in progress was finished under an interrupted name: say where it is and
+        # what a re-run does, before main's one "interrupted" line (a Ctrl-C that ctypes
+        # wrapped included).
+        if not interrupts.is_interrupt(exc):
+            raise
+        for kept in sorted(set(out.glob(INTERRUPTED_GLOB)) - kept_before):
+            print(shown(f"kept the interrupted episode as {kept} (eval leaves it out unless "
+                        "--include-interrupted); re-run this command to record it again"),
+                  file=sys.stderr)
+        raise
     if failures:
-        worst = max(f.exit_code for f in failures)
+        worst = max(f.exit_code for _, f in failures)
         what = "GOAT episodes" if args.task == "goat" else "episodes"
-        raise _Failed(f"{len(failures)} of {len(jobs)} {what} failed; first: {failures[0]}",
-                      worst)
+        job, first = failures[0]
+        raise _Failed(f"{len(failures)} of {len(jobs)} {what} failed; first, "
+                      f"{_episode(job)}: {first}", worst)
     return 0
 
 
 def job_options(args: argparse.Namespace) -> dict[str, Any]:
     """The recording options every job takes from the command line (task kind, VLM, embedder,
-    force, timing)."""
+    force, timing); --subgoals and --max-steps reach the job through its config."""
     return {"vlm": args.vlm, "vlm_model": args.vlm_model, "vlm_base_url": args.vlm_base_url,
             "cache_mode": args.vlm_cache, "embedder": args.embedder, "overwrite": args.force,
-            "timing": args.timing, "task": args.task, "subgoals": args.subgoals}
+            "timing": args.timing, "task": args.task}
 
 
 def planned_jobs(args: argparse.Namespace, configs: list[Config], seeds: list[int],
@@ -195,6 +239,11 @@ def planned_jobs(args: argparse.Namespace, configs: list[Config], seeds: list[in
                                 "recording it again"))
                 jobs.append(job)
     return jobs
+
+
+def _episode(job: RecordJob) -> str:
+    """How the CLI names a job in its lines: which house, which episode."""
+    return f"house {job.house_seed} episode {job.index}"
 
 
 def _files(job: Any) -> Any:
