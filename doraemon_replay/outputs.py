@@ -58,6 +58,8 @@ def output_error(path: str | Path, exc: OSError) -> InputError:
     """One line for an OS error while writing ``path`` (full disk, permissions, ...)."""
     hint = _HINTS.get(exc.errno or 0, "choose another location")
     reason = exc.strerror or type(exc).__name__
+    if hint.lower().startswith(reason.lower()):  # the hint already says it: say it once
+        return InputError(f"cannot write {path}: {hint}")
     return InputError(f"cannot write {path}: {reason}; {hint}")
 
 

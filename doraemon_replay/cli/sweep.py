@@ -2,7 +2,7 @@
 
 Example:
 
-    doraemon sweep logs/*.mcap --grid retrieval.top_k=4,8,12 --grid stuck.window=5,10 \
+    doraemon sweep logs/*.mcap --grid retrieval.top_k=4,8,12 --grid stuck.window=5,10 \\
         --out sweep.parquet
 
 One row per log and setting (the columns of a what-if report: retrieval top-1
