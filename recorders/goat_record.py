@@ -10,7 +10,6 @@ so they never collide with ObjectNav logs.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -88,8 +87,8 @@ class GoatRecorder(McapRecorder, GoatObserver):
     def episode_record(self, result: EpisodeResult) -> EpisodeRecord:
         goat = self.result
         subs = goat.subgoals if goat else []
-        return dataclasses.replace(
-            episode_record(result), success=None, spl=goat.mean_spl if goat else None,
+        return episode_record(result).replace(
+            success=None, spl=goat.mean_spl if goat else None,
             subgoal_success_rate=goat.success_rate if goat else None, subgoals=len(subs),
             subgoals_succeeded=sum(s.success for s in subs), target=None, task_kind="goat",
             found_object=None)

@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from doraemon_replay import fixedmath
-from doraemon_replay.log.rules import MAX_COORD, MAX_NUMBER
+from doraemon_replay.log.records import MAX_COORD, MAX_NUMBER
 from doraemon_replay.types import CameraIntrinsics, Pose
 from recorders.ros2_bag import Bag
 from recorders.ros2_poses import (

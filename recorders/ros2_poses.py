@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from doraemon_replay.errors import InputError
-from doraemon_replay.log.rules import MAX_COORD, MAX_INT
+from doraemon_replay.log.records import MAX_COORD, MAX_INT
 from doraemon_replay.types import Pose
 from recorders.ros2_tf import Edge, TfBuffer, edges, planar, yaw_of
 

@@ -60,13 +60,10 @@ def test_the_log_format_page_lists_every_topic_and_record_field() -> None:
     page = _hook().log_format_page()
     for topic in [*PROTOBUF_TOPICS, *RECORD_TYPES]:
         assert f"| `{topic}` |" in page, topic
-    import dataclasses
-
     from doraemon_replay.log.records import Metadata
 
-    for f in dataclasses.fields(Metadata):
-        if "rule" in f.metadata:
-            assert f"| `{f.name}` |" in page, f.name
+    for name in Metadata.SHAPES:
+        assert f"| `{name}` |" in page, name
     for kind in RECORD_TYPES.values():
         assert f"## {kind.__name__}" in page
         for field in kind.json_schema().get("properties", {}):

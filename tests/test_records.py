@@ -4,13 +4,13 @@ older logs read through the same records, and a log from the live API replays st
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import subprocess
 import sys
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 import pytest
 from mcap.reader import make_reader
@@ -20,15 +20,22 @@ from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.log.records import (
     JSON_SCHEMAS,
     RECORD_TYPES,
+    DecisionRecord,
     EmbeddingRecord,
     EpisodeRecord,
     GoatTask,
+    Injected,
     MemoryRecord,
     Metadata,
+    Node,
+    PoseRecord,
     Record,
     SubgoalRecord,
     TimingRecord,
+    TokenCounts,
+    Tree,
     VlmRecord,
+    decode,
     schema_bytes,
     step_record,
 )
@@ -75,22 +82,23 @@ def samples() -> list[Record]:
         step_record(step=0, t_ns=0, pose=Pose(0.0, 0.0), subgoal=1),
         step_record(step=5, t_ns=10, pose=Pose(0.0, 0.0), stamp_ns=1_700_000_000_000_000_000),
         VlmRecord(role="exec", model="m", key="k", prompt="p", answer="a", source="standin",
-                  tokens={"input": 3, "output": 4}, step=2, ordinal=1, images=["00ff"],
+                  tokens=TokenCounts(input=3, output=4), step=2, ordinal=1, images=["00ff"],
                   generation={"temperature": 0.0}, latency_ms=None, origin="standin",
-                  injected=[{"kind": "drop", "detail": "x"}]),
+                  injected=[Injected(kind="drop", detail="x")]),
         VlmRecord(role="caption", model="m", key="k", prompt="p", answer="a", source="live",
-                  tokens={"input": 0, "output": 0}),
-        MemoryRecord(kind="node", step=4, node=NODE),
-        MemoryRecord(kind="rebuild", step=4, tree=TREE),
+                  tokens=TokenCounts(input=0, output=0)),
+        MemoryRecord(kind="node", step=4, node=msgspec.convert(NODE, Node)),
+        MemoryRecord(kind="rebuild", step=4, tree=msgspec.convert(TREE, Tree)),
         EmbeddingRecord.of(-1, np.array([0.1, 0.2, 0.3], np.float32), "chair"),
         EpisodeRecord(steps=10, stop_reason="agent_stop", path_length=3.5, success=True,
-                      spl=0.5, geodesic_distance=2.0, target="chair", final_pose=POSE,
+                      spl=0.5, geodesic_distance=2.0, target="chair",
+                      final_pose=PoseRecord(**POSE),
                       found_object=7, interrupted=False, house_seed=3, episode=1),
         EpisodeRecord(steps=10, stop_reason="completed", path_length=3.5, task_kind="goat",
                       subgoals=2, subgoals_succeeded=1, subgoal_success_rate=0.5, spl=0.25),
         SubgoalRecord(index=0, kind="image", goal="the red chair", start_step=0, end_step=4,
                       outcome="agent_stop", category="chair", object_ids=[7], steps=4,
-                      start_pose=POSE, geodesic_distance=1.5, path_length=2.0, success=True,
+                      start_pose=PoseRecord(**POSE), geodesic_distance=1.5, path_length=2.0, success=True,
                       spl=0.75, found_object=7),
         TimingRecord(step=3),
     ]
@@ -182,16 +190,23 @@ def test_older_logs_read_through_the_records_unchanged(path: Path) -> None:
         assert log.task is not None and log.seeds.house_seed is not None
         assert Metadata.from_mcap(log.raw_metadata).to_json() == log.meta.to_json()
         counts: dict[str, int] = {}
-        for m in log.messages(list(RECORD_TYPES)):
-            kind = RECORD_TYPES[m.topic]
-            out = kind.from_json(m.data).to_json()
+        with path.open("rb") as fh:
+            raw = [(ch.topic, bytes(msg.data)) for _, ch, msg in make_reader(fh).iter_messages()
+                   if ch.topic in RECORD_TYPES]
+        for topic, data in raw:
+            kind = RECORD_TYPES[topic]
+            written = json.loads(data)
+            rec = decode(topic, data)
+            assert isinstance(rec, kind)
+            out = rec.to_json()
             # Nothing read is lost or changed; a field an older shape lacks takes its default.
-            assert {k: out.get(k) for k in m.data} == m.data, m.topic
-            defaults = {f.name: f.default if f.default is not dataclasses.MISSING
-                        else f.default_factory()  # type: ignore[misc]
-                        for f in dataclasses.fields(kind) if f.name in set(out) - set(m.data)}
-            assert {k: out[k] for k in defaults} == defaults, m.topic
-            counts[m.topic] = counts.get(m.topic, 0) + 1
+            assert {k: out.get(k) for k in written} == written, topic
+            fields = {f.name: f for f in msgspec.structs.fields(kind)}
+            defaults = {name: fields[name].default if fields[name].default is not
+                        msgspec.NODEFAULT else fields[name].default_factory()
+                        for name in set(out) - set(written)}
+            assert {k: out[k] for k in defaults} == defaults, topic
+            counts[topic] = counts.get(topic, 0) + 1
         assert counts[STEP] > 0 and log.episode_record() is not None
 
 
@@ -295,10 +310,14 @@ def test_every_producer_writes_the_step_record_through_one_builder() -> None:
 def test_a_step_record_keeps_the_decision_replay_compares() -> None:
     d = _decision()
     rec = step_record(step=d.step, t_ns=d.t_ns, pose=Pose.from_dict(d.pose), decision=d)
-    assert rec.decision == d.as_logged()
-    assert rec.stuck is not None and rec.stuck["escape"] == "turn_around"
-    assert rec.precision_mode is False and rec.action == d.as_logged()["action"]
-    assert dataclasses.replace(rec, subgoal=None).to_json().get("subgoal", "absent") == "absent"
+    assert rec.decision == msgspec.convert(d.as_logged(), DecisionRecord)
+    assert rec.decision is not None and rec.decision.to_json()["vlm"] == ["abc"]
+    assert rec.stuck is not None and rec.stuck.escape == "turn_around"
+    assert rec.precision_mode is False and rec.action == rec.decision.action
+    assert rec.action is not None and rec.action.to_json() == d.as_logged()["action"]
+    assert rec.replace(subgoal=None).to_json().get("subgoal", "absent") == "absent"
+    # The decision's own stuck signals hold no escape (the step's copy does): none is written.
+    assert "escape" not in rec.decision.to_json()["stuck"] and "escape" in rec.to_json()["stuck"]
 
 
 def test_record_goat_from_the_cli_writes_a_log_that_replays(tmp_path: Path) -> None:

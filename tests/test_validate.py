@@ -45,7 +45,7 @@ CASES = {
     "nan_pose": (topics.STEP, 1, _set(("pose", "x"), math.nan), "pose.x", "step 1"),
     "inf_pose": (topics.STEP, 1, _set(("pose", "yaw"), -math.inf), "pose.yaw", "step 1"),
     "null_pose": (topics.STEP, 2, _set(("pose",), None), "pose", "step 2"),
-    "array_step": (topics.STEP, 1, lambda r: [r], "expected an object", topics.STEP),
+    "array_step": (topics.STEP, 1, lambda r: [r], "expected `object`", topics.STEP),
     "huge_step": (topics.STEP, 1, _set(("step",), 2**70), "step", topics.STEP),
     "bad_base64": (topics.EMBEDDING, 0, _set(("data_b64",), "!!not base64!!"), "data_b64",
                    topics.EMBEDDING),

@@ -1,9 +1,11 @@
-"""The record checks' fast path: ``Rule.ok`` never accepts what ``Rule.check`` rejects, and
-accepts every record of the golden logs (so their reading never takes the slow path)."""
+"""The records' typed decoder: it accepts every record of the golden logs, and refuses a
+number that is not finite, or past 64 bits, or past the bounds, wherever a record holds it
+(typed fields and free-form ones alike), always as a BadRecord (never another error)."""
 
 from __future__ import annotations
 
 import copy
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -11,32 +13,26 @@ from typing import Any
 import numpy as np
 import pytest
 
-from doraemon_replay.log import rules as r
 from doraemon_replay.log.reader import EpisodeLog, chunk_messages
-from doraemon_replay.log.records import RECORD_TYPES
+from doraemon_replay.log.records import RECORD_TYPES, decode
+from doraemon_replay.log.validate import BadRecord, decode_record
 from doraemon_replay.quantize import depth_to_mm
 
 GOLDEN = sorted(Path(__file__).resolve().parent.parent.glob("fixtures/golden*/*.mcap"))
-ODD_VALUES: list[Any] = [None, True, False, 0, -1, 2**70, -(2**70), 1e300, -1e300, math.nan,
-                         math.inf, -math.inf, 0.5, "", "x", [], [1.0], {}, {"a": 1}, 10**9 + 1,
-                         "move", "node", [0.0, 0.0], [math.nan, 0.0]]
+NOT_FINITE: list[Any] = [math.nan, math.inf, -math.inf, 2**70, -(2**70), 1e300, -1e300]
+ODD_VALUES: list[Any] = [None, True, False, 0, -1, 0.5, "", "x", [], [1.0], {}, {"a": 1},
+                         10**9 + 1, "move", "node", [0.0, 0.0], [math.nan, 0.0]]
 
 
-def _records() -> list[tuple[str, Any]]:
+def _records() -> list[tuple[str, bytes]]:
+    from mcap.reader import make_reader
+
     out = []
     for path in GOLDEN[:3]:
-        with EpisodeLog(path) as log:
-            out += [(m.topic, m.data) for m in log.messages() if isinstance(m.data, dict)
-                    and m.topic in RECORD_TYPES]
+        with path.open("rb") as fh:
+            out += [(ch.topic, bytes(msg.data)) for _, ch, msg in make_reader(fh).iter_messages()
+                    if ch.topic in RECORD_TYPES]
     return out
-
-
-def _checked(rule: r.Rule, value: Any) -> bool:
-    try:
-        rule.check(value, "")
-    except r.Bad:
-        return False
-    return True
 
 
 def _paths(v: Any, prefix: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
@@ -61,37 +57,48 @@ def _replace(v: Any, path: tuple[Any, ...], value: Any) -> Any:
     return out
 
 
-def test_the_fast_path_accepts_every_golden_record() -> None:
+def test_the_decoder_accepts_every_golden_record() -> None:
     records = _records()
     assert records
     for topic, data in records:
-        rule = RECORD_TYPES[topic].rule()
-        assert rule.ok(data), (topic, RECORD_TYPES[topic].problem(data))
+        assert isinstance(decode(topic, data), RECORD_TYPES[topic])
 
 
-def test_the_fast_path_never_accepts_a_record_the_check_rejects() -> None:
+def test_a_number_that_is_not_finite_is_refused_wherever_it_is() -> None:
     rng = np.random.default_rng(15)
     records = _records()
-    tried = rejected = 0
+    tried = accepted = 0
     for topic, data in records[:: max(1, len(records) // 60)]:
-        rule = RECORD_TYPES[topic].rule()
-        paths = _paths(data)
+        value = json.loads(data)
+        paths = _paths(value)
         for j in rng.choice(len(paths), size=min(len(paths), 25), replace=False):
             path = paths[int(j)]
-            for value in ODD_VALUES:
-                bad = _replace(data, path, value)
-                ok, checked = rule.ok(bad), _checked(rule, bad)
-                assert not ok or checked, (topic, path, value)
+            for bad in NOT_FINITE:
+                text = json.dumps(_replace(value, path, bad)).encode()
+                with pytest.raises(BadRecord):
+                    decode_record(Path("x.mcap"), topic, text, 0)
                 tried += 1
-                rejected += not checked
-            if path:  # a key or an item dropped
-                parent = copy.deepcopy(data)
-                at = parent
-                for key in path[:-1]:
-                    at = at[key]
-                del at[path[-1]]
-                assert not rule.ok(parent) or _checked(rule, parent), (topic, path, "dropped")
-    assert tried > 1000 and rejected > 100  # the mutations did reach the rules
+            for odd in ODD_VALUES:  # a value of another shape: a record or a BadRecord
+                text = json.dumps(_replace(value, path, odd)).encode()
+                try:
+                    decode_record(Path("x.mcap"), topic, text, 0)
+                    accepted += 1
+                except BadRecord:
+                    pass
+    assert tried > 1000 and accepted > 100  # the mutations did reach the fields
+
+
+def test_a_key_no_field_names_is_kept_at_the_top_and_checked_everywhere() -> None:
+    topic, data = next((t, d) for t, d in _records() if t == "/doraemon/step")
+    value = json.loads(data)
+    rec = decode(topic, json.dumps({**value, "note": {"a": [1, 2.5]}}).encode())
+    assert rec.extra == {"note": {"a": [1, 2.5]}} and rec.to_json()["note"] == {"a": [1, 2.5]}
+    for bad in ({**value, "note": {"a": [1, 2**70]}}, {**value, "note": math.nan}):
+        with pytest.raises(BadRecord, match="note"):
+            decode_record(Path("x.mcap"), topic, json.dumps(bad).encode(), 0)
+    # A nested shape drops a key it does not know (its value still finite).
+    nested = _replace(value, ("pose",), {**value["pose"], "roll": 0.5})
+    assert decode(topic, json.dumps(nested).encode()).pose.x == value["pose"]["x"]
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64, np.int32])
@@ -129,24 +136,6 @@ def test_chunk_messages_match_the_mcap_library() -> None:
             assert chunk_messages(chunk, None) == theirs
             some = {theirs[0].channel_id} if theirs else set()
             assert chunk_messages(chunk, some) == [m for m in theirs if m.channel_id in some]
-
-
-def test_the_fast_path_checks_each_key_beside_the_named_ones() -> None:
-    inner = r.Obj({"d": r.Integer(0, 9)}, {"e": r.Nullable(r.STRING)})
-    rule = r.Obj({"a": r.Integer(0, 9)}, {"b": r.Number(-1.0, 1.0), "c": r.Nullable(inner),
-                                         "f": r.Array(inner)})
-    values: list[Any] = [
-        {"a": 1}, {"a": 1, "b": 0.5}, {"a": 1, "b": 2.0}, {"a": 1, "zz": math.nan},
-        {"a": 1, "b": 0.5, "zz": math.inf}, {"a": 1, "b": 0.5, "zz": [1.0, {"y": math.nan}]},
-        {"a": 1, "b": 0.5, "zz": "fine"}, {"b": 0.5}, {"a": 1, "c": None},
-        {"a": 1, "c": {"d": 1}}, {"a": 1, "c": {"d": 1, "x": -math.inf}},
-        {"a": 1, "c": {"d": 1, "e": 3}}, {"a": 1, "c": {"e": "x"}},
-        {"a": 1, "f": [{"d": 1}, {"d": 2, "e": None}]}, {"a": 1, "f": [{"d": 1}, {"d": 10}]},
-        {"a": 1, "f": [{"d": 1, "q": 2**70}]}, {"a": True}, [], None,
-    ]
-    for value in values:
-        assert rule.ok(value) == _checked(rule, value), value
-    assert sum(map(rule.ok, values)) >= 5  # some pass, so the check is not a refusal
 
 
 def test_logs_of_one_recording_share_their_checked_config_but_each_is_checked(tmp_path):

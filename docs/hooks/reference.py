@@ -100,6 +100,8 @@ def config_page() -> str:
 def _type_of(schema: dict[str, Any]) -> str:
     if "anyOf" in schema:
         return " or ".join(_type_of(s) for s in schema["anyOf"])
+    if "$ref" in schema:
+        return f"object {schema['$ref'].rsplit('/', 1)[1]}"
     if "enum" in schema:
         return "one of " + ", ".join(json.dumps(v) for v in schema["enum"])
     kind = str(schema.get("type", "any"))
@@ -116,9 +118,9 @@ def log_format_page() -> str:
     lines = ["# Log format reference", "",
              f"Schema version {schema.SCHEMA_VERSION}: every topic of a log and every JSON "
              "record with its fields, generated at each `make docs` from "
-             "`doraemon_replay/log/schema.py` and the record dataclasses of "
+             "`doraemon_replay/log/schema.py` and the record types (msgspec Structs) of "
              "`doraemon_replay/log/records.py`, whose JSON Schemas a new log carries in its "
-             "MCAP Schema records (the reader validates against the same rules). The "
+             "MCAP Schema records (the reader decodes each record into the same types). The "
              f"metadata record `{schema.METADATA_NAME}` comes first. The conventions (frames, "
              "time, encodings) are in [the log format guide](../log-format.md).", "",
              "## Topics", "", "| topic | schema | encoding |", "|---|---|---|"]
@@ -146,20 +148,21 @@ def log_format_page() -> str:
 
 
 def _metadata_section(name: str) -> list[str]:
-    import dataclasses
+    import msgspec
 
     from doraemon_replay.log.records import Metadata
 
     lines = [f"## Metadata `{name}`", "", " ".join((Metadata.__doc__ or "").split()) + " Its keys:", "",
              "| key | type | required | encoding | description |", "|---|---|---|---|---|"]
-    for f in dataclasses.fields(Metadata):
-        if "rule" not in f.metadata:
+    for f in msgspec.structs.fields(Metadata):
+        if f.name == "extra":
             continue
-        required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
-        typ = _type_of(f.metadata["rule"].schema()).replace("|", "\\|")
+        required = f.required
+        shape = Metadata.SHAPES.get(f.name)
+        typ = "string" if shape is None else _type_of(msgspec.json.schema(shape)).replace(
+            "|", "\\|")
         encoding = "JSON text" if f.name in Metadata.JSON_FIELDS else "string"
-        lines.append(f"| `{f.name}` | {typ} | {'yes' if required else ''} | {encoding} | "
-                     f"{f.metadata.get('doc') or ''} |")
+        lines.append(f"| `{f.name}` | {typ} | {'yes' if required else ''} | {encoding} | |")
     return [*lines, ""]
 
 

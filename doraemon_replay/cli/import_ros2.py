@@ -43,7 +43,7 @@ import math
 
 from doraemon_replay.cli.common import add_debug_flag, finite_float, float_in
 from doraemon_replay.errors import InputError, UsageError
-from doraemon_replay.log.rules import MAX_COORD
+from doraemon_replay.log.records import MAX_COORD
 from doraemon_replay.outputs import check_output
 from recorders.ros2_bag import DISTROS
 

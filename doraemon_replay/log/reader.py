@@ -11,7 +11,6 @@ other tools' MCAP files (ROS 2 bags) become :class:`NotOurLog`.
 from __future__ import annotations
 
 import io
-import json
 import os
 import struct
 import threading
@@ -37,7 +36,6 @@ from doraemon_replay.errors import InputError
 from doraemon_replay.inputs import open_input
 from doraemon_replay.log import foxglove as fx
 from doraemon_replay.log.errors import DamagedLog, LogError, NewerSchema, NotOurLog, UnknownSchema
-from doraemon_replay.log.json_decode import loads as json_loads
 from doraemon_replay.log.records import (
     EpisodeRecord,
     GoatTask,
@@ -58,7 +56,8 @@ from doraemon_replay.log.schema import (
     version_problem,
 )
 from doraemon_replay.log.summary import read_open
-from doraemon_replay.log.validate import BadRecord, check_metadata, check_record
+from doraemon_replay.log.validate import RECORDS, BadRecord, check_metadata, decode_record
+from doraemon_replay.log.validate import loads as json_loads
 from doraemon_replay.quantize import mm_to_depth
 from doraemon_replay.types import CameraIntrinsics, Observation, Pose, Task
 
@@ -116,12 +115,26 @@ class DamagedChunk:
     end_ns: int
 
 
-@dataclass
 class Message:
-    topic: str
-    log_time: int
-    schema: str
-    data: Any  # a dict for JSON channels, a protobuf message otherwise (undecoded: a memoryview)
+    """One message as read: ``record`` the typed record of a JSON record topic (None for
+    any other); ``data`` a dict for JSON channels (a record's, made from it when first
+    asked for), a protobuf message otherwise (undecoded: a memoryview)."""
+
+    __slots__ = ("_data", "log_time", "record", "schema", "topic")
+
+    def __init__(self, topic: str, log_time: int, schema: str, data: Any,
+                 record: Record | None = None) -> None:
+        self.topic, self.log_time, self.schema = topic, log_time, schema
+        self._data, self.record = data, record
+
+    @property
+    def data(self) -> Any:
+        if self._data is None and self.record is not None:
+            self._data = self.record.to_json()
+        return self._data
+
+    def __repr__(self) -> str:
+        return f"Message({self.topic!r}, {self.log_time}, {self.schema!r})"
 
 
 def open_log_file(path: Path) -> BinaryIO:
@@ -324,9 +337,11 @@ class EpisodeLog:
                 if channel.topic in raw and channel.message_encoding != "json":
                     data = msg.data
                 elif channel.message_encoding == "json":
+                    if self.validate and channel.topic in RECORDS:
+                        yield Message(channel.topic, msg.log_time, name, None, decode_record(
+                            self.path, channel.topic, msg.data, msg.log_time))
+                        continue
                     data = json_record(self.path, channel.topic, msg.data, msg.log_time)
-                    if self.validate:
-                        check_record(self.path, channel.topic, data, msg.log_time)
                 else:
                     data = _proto(name, msg.data)
                 yield Message(channel.topic, msg.log_time, name, data)
@@ -400,12 +415,15 @@ class EpisodeLog:
     def records(self, kind: type[R]) -> Iterator[R]:
         """The records of one type (``log.records(StepRecord)``), in file order."""
         for m in self.messages([kind.TOPIC]):
-            yield kind.from_json(m.data)
+            rec = m.record
+            yield rec if isinstance(rec, kind) else kind.from_json(m.data)
 
     def episode_record(self) -> EpisodeRecord | None:
         """The ``/doraemon/episode`` record (None in a log cut before its end)."""
-        data = self.episode()
-        return EpisodeRecord.from_json(data) if data is not None else None
+        last = None
+        for rec in self.records(EpisodeRecord):
+            last = rec
+        return last
 
     def subgoal_records(self) -> list[SubgoalRecord]:
         """A GOAT log's subgoal records by index (a crashed log lacks its last ones)."""
@@ -619,13 +637,8 @@ def _uncompressed(chunk: Chunk) -> memoryview:
 
 
 def json_record(path: Path, topic: str, data: bytes | memoryview, log_time: int) -> Any:
-    """A JSON message decoded; text that is not JSON is a :class:`BadRecord`."""
-    try:
-        return json_loads(data)
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        raise BadRecord(f"{path}: bad record on {topic} at t={log_time} ns: not JSON "
-                        f"({type(exc).__name__}); the log is damaged or was edited: "
-                        "'doraemon doctor' lists every bad record") from None
+    """A JSON message decoded, unchecked; text that is not JSON is a :class:`BadRecord`."""
+    return json_loads(path, topic, data, log_time)
 
 
 DAMAGED = "; the log is damaged or was edited: 'doraemon doctor' lists every bad record"

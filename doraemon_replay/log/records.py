@@ -1,35 +1,45 @@
-"""The records of an episode log, one dataclass each: what they hold, their JSON, their schema.
+"""The records of an episode log, one msgspec ``Struct`` each: their fields, checks and schema.
 
-Every JSON record a log holds (``docs/log-format.md``) and its
-``doraemon.episode`` metadata is a dataclass here. Each field names its
-:mod:`~doraemon_replay.log.rules` rule, and both the reader's validation and the
-JSON Schema a new log carries in its MCAP Schema records are generated from
-those fields, so the dataclass, the check and the schema can never disagree.
+Every JSON record a log holds (``docs/log-format.md``), each shape nested in one
+(the action, a candidate, the stuck signals, the retrieval, a memory node, the
+hierarchy, the decision) and the ``doraemon.episode`` metadata is a typed
+``Struct`` here, and that class is the one definition of it:
+
+- the reader decodes a record straight into its type (:func:`decode`): msgspec
+  checks the types, the ranges (``Meta(ge=..., le=...)`` on every number, so a
+  NaN or an infinity never passes) and the cross-field rules (``__post_init__``),
+  and names the field that breaks one (``$.pose.x``);
+- the JSON Schema a new log carries in its MCAP Schema records is generated from
+  the same classes (:meth:`Record.json_schema`).
+
+Adding a field is one line in one class: ``spl: Ratio | None = None``.
 
 ``to_json`` gives the record as written (our writer sorts the keys);
-``from_json`` reads it back, tolerating older shapes: a field a 1.0 or 1.1 log
-lacks takes its default, and keys this version does not know are kept in
-``extra`` and written back unchanged. Fields marked ``omit_none`` are left out
-when None (``subgoal`` of an ObjectNav step, the GOAT fields of an episode).
+``from_json`` reads a decoded dict, tolerating older shapes: a field a 1.0 or 1.1
+log lacks takes its default, and keys this version does not know are kept in
+``extra`` and written back unchanged (nested shapes drop a key they do not know).
+Fields named in ``OMIT_NONE`` are left out when None (``subgoal`` of an ObjectNav
+step, the GOAT fields of an episode); an ``UNSET`` field is left out until set (a
+key older writers wrote only sometimes, as the decision's ``precision_event``).
 
 The decision is written here too (:func:`write_decision`), so every producer
 (the sim recorder, the live API, the agent pass) writes it the same way.
 """
 
-# ruff: noqa: RUF009 - spec() and _extra() return dataclasses.field(...) with the rule attached
-
 from __future__ import annotations
 
 import base64
-import dataclasses
+import binascii
 import json
+import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, ClassVar, Protocol, Self
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, Protocol, Self, TypeVar
 
+import msgspec
 import numpy as np
+from msgspec import UNSET, Meta, Struct, UnsetType
 
-from doraemon_replay.log import rules as r
 from doraemon_replay.log.schema import (
     EMBEDDING,
     EPISODE,
@@ -50,129 +60,354 @@ if TYPE_CHECKING:
 
 JSON = dict[str, Any]
 
+MAX_INT = 2**63 - 1  # MCAP times and our seeds are 64-bit
+MAX_STEP = 10**9
+MAX_COORD = 1e6  # metres; anything further is not a house or a robot's run
+MAX_NUMBER = 1e15  # scores, tokens, latencies: finite and below this
+MAX_EMBEDDING_DIM = 1 << 16
 
-def spec(rule: r.Rule, default: Any = dataclasses.MISSING, *, doc: str | None = None,
-         omit_none: bool = False, factory: Any = dataclasses.MISSING) -> Any:
-    """A record field: its rule, its default (none: required), its schema description."""
-    meta = {"rule": rule, "doc": doc, "omit_none": omit_none}
-    if factory is not dataclasses.MISSING:
-        return field(default_factory=factory, metadata=meta)
-    return field(default=default, metadata=meta)
-
-
-def _extra() -> Any:
-    return field(default_factory=dict, metadata={"extra": True}, compare=True)
-
-
-# Per class, computed once: a recorder converts a few records every step.
-_FIELDS: dict[type[Any], tuple[dataclasses.Field[Any], ...]] = {}
-_NAMES: dict[type[Any], tuple[frozenset[str], tuple[str, ...]]] = {}
-
-
-def _record_fields(cls: type[Any]) -> tuple[dataclasses.Field[Any], ...]:
-    fs = _FIELDS.get(cls)
-    if fs is None:
-        fs = _FIELDS[cls] = tuple(f for f in dataclasses.fields(cls) if not f.metadata.get("extra"))
-    return fs
-
-
-def _field_names(cls: type[Any]) -> tuple[frozenset[str], tuple[str, ...]]:
-    """The record's field names and, in order, those that are required."""
-    names = _NAMES.get(cls)
-    if names is None:
-        fs = _record_fields(cls)
-        names = _NAMES[cls] = (frozenset(f.name for f in fs),
-                               tuple(f.name for f in fs if _required(f)))
-    return names
+# -- the value types: every number bounded (so finite) -----------------------------------------
+StepNo = Annotated[int, Meta(ge=0, le=MAX_STEP)]
+TimeNs = Annotated[int, Meta(ge=0, le=MAX_INT)]
+Int64 = Annotated[int, Meta(ge=-MAX_INT, le=MAX_INT)]
+Seed = Annotated[int, Meta(ge=0, le=MAX_INT)]
+NodeId = Annotated[int, Meta(ge=0, le=10**9)]
+ObjectId = Annotated[int, Meta(ge=0, le=2**31)]
+CandidateId = Annotated[int, Meta(ge=0, le=10**6)]
+Chosen = Annotated[int, Meta(ge=-1, le=10**6)]
+Vote = Annotated[int, Meta(ge=0, le=1)]
+Level = Annotated[int, Meta(ge=0, le=3)]
+Tokens = Annotated[int, Meta(ge=0, le=10**12)]
+Coord = Annotated[float, Meta(ge=-MAX_COORD, le=MAX_COORD)]
+Angle = Annotated[float, Meta(ge=-1e3, le=1e3)]  # radians; unwrapped yaw never grows to 1e3
+Radius = Annotated[float, Meta(ge=-1e3, le=1e3)]
+Unit = Annotated[float, Meta(ge=-MAX_NUMBER, le=MAX_NUMBER)]
+Distance = Annotated[float, Meta(ge=0, le=MAX_COORD * 100)]
+Ratio = Annotated[float, Meta(ge=0, le=1)]
+Pixel = Annotated[float, Meta(ge=-1e7, le=1e7)]
+Point = Annotated[list[Coord], Meta(min_length=2, max_length=2)]
+Role = Literal["decompose", "exec", "stop", "caption"]
+GoalKind = Literal["category", "language", "image"]
 
 
-def _required(f: dataclasses.Field[Any]) -> bool:
-    return f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+# -- finiteness of the free-form parts ---------------------------------------------------------
+def finite_problem(v: Any, where: str) -> str | None:
+    """Where a number in the free-form value ``v`` is not finite or past 64 bits (None: none).
+
+    The typed fields bound their numbers themselves; this covers what has no type of its
+    own (the decision's graph, a VLM request's generation settings, keys kept in ``extra``).
+    """
+    t = type(v)
+    if t is float:
+        if not -MAX_NUMBER <= v <= MAX_NUMBER:  # NaN compares false
+            return f"{where}: {v!r} is not a finite number" if not math.isfinite(v) else \
+                f"{where}: a huge number"
+        return None
+    if t is int:
+        return None if -MAX_INT <= v <= MAX_INT else f"{where}: an integer beyond 64 bits"
+    if t is dict:
+        for key, value in v.items():
+            found = finite_problem(value, f"{where}.{key}")
+            if found:
+                return found
+    elif t is list:
+        for i, x in enumerate(v):
+            found = finite_problem(x, f"{where}[{i}]")
+            if found:
+                return found
+    return None
 
 
-@dataclass
-class Record:
-    """Base of the JSON records: generated rule and schema, ``to_json`` / ``from_json``."""
+def _finite(**values: Any) -> None:
+    """Raise ValueError naming the first free-form value with a number that is not finite."""
+    for name, value in values.items():
+        if value is not None and type(value) is not str:
+            found = finite_problem(value, name)
+            if found:
+                raise ValueError(found)
+
+
+class Shape(Struct, kw_only=True):
+    """A shape nested in a record (decoded with it; a key it does not know is dropped)."""
+
+    def to_json(self) -> JSON:
+        out: JSON = msgspec.to_builtins(self)
+        return out
+
+
+# -- the nested shapes --------------------------------------------------------------------------
+class PoseRecord(Shape):
+    """A pose as logged: metres, radians (counter-clockwise)."""
+
+    x: Coord
+    y: Coord
+    z: Coord
+    yaw: Angle
+
+    @classmethod
+    def of(cls, pose: Pose) -> PoseRecord:
+        return cls(x=pose.x, y=pose.y, z=pose.z, yaw=pose.yaw)
+
+    def pose(self) -> Pose:
+        return Pose(float(self.x), float(self.y), float(self.z), float(self.yaw))
+
+
+class ActionRecord(Shape):
+    type: Literal["move", "turn_around", "stop", "escape"]
+    r: Radius = 0.0
+    theta: Angle = 0.0
+
+
+class Candidate(Shape):
+    id: CandidateId
+    kind: str
+    r: Radius = 0.0
+    theta: Angle = 0.0
+    r_free: Annotated[float, Meta(ge=-1e3, le=1e6)] = 0.0
+    endpoint_xy: Point | None = None
+    endpoint_px: Annotated[list[Pixel], Meta(min_length=2, max_length=2)] | None = None
+    explored: bool | None = None
+
+
+class Ranked(Shape):
+    """One memory node the retrieval ranked, with its score's terms."""
+
+    id: str
+    score: Unit
+    sem: Unit = 0.0
+    spa: Unit = 0.0
+    key: Unit = 0.0
+    time: Unit = 0.0
+    level: Level = 0
+
+
+class Retrieval(Shape):
+    best: Unit | None = None
+    ranked: list[Ranked] | None = None
+    expanded: list[list[Ranked]] | None = None
+    failed: bool | None = None
+
+
+class Stuck(Shape):
+    """The stuck signals (the step record's copy adds the escape taken)."""
+
+    eta: Unit | None = None
+    rho: Unit | None = None
+    score: Unit | None = None
+    area_gain: Unit | None = None
+    flag: bool | None = None
+    rho_infinite: bool | None = None
+    escape: str | UnsetType | None = UNSET
+
+
+class Escape(Shape):
+    kind: str
+    action: Any = None
+
+    def __post_init__(self) -> None:
+        _finite(action=self.action)
+
+
+class Fallback(Shape):
+    reason: str
+    chosen: Int64 | None = None
+
+
+class Precision(Shape):
+    active: bool
+    trigger: str | None = None
+    step: StepNo | UnsetType | None = UNSET
+    off_step: StepNo | UnsetType | None = UNSET
+    off_reason: str | UnsetType | None = UNSET
+
+
+class Node(Shape):
+    """A memory node (its embedding is on ``/doraemon/embedding``)."""
+
+    id: NodeId
+    x: Coord
+    y: Coord
+    neighbors: list[NodeId] = []
+    step: StepNo | None = None
+    yaw: Angle = 0.0
+    caption: str | None = None
+    embedded_text: str | None = None
+    keywords: list[str] | None = None
+    target_likelihood: Unit | None = None
+    t_s: Unit | None = None
+
+
+class TreeNode(Shape):
+    id: str
+    hull: list[Point] | None = None
+    x: Coord = 0.0
+    y: Coord = 0.0
+    level: Level = 0
+    children: list[str] | None = None
+    label: str | None = None
+    keywords: list[str] | None = None
+    step: StepNo | None = None
+    t_s: Unit | None = None
+
+
+class Tree(Shape):
+    """The memory hierarchy after a rebuild."""
+
+    nodes: list[TreeNode]
+    root: str | None = None
+    built_at_step: StepNo | None = None
+    n_observations: Int64 | None = None
+
+
+class Query(Shape):
+    """The retrieval query (its embedding is on ``/doraemon/embedding``, node -1)."""
+
+    text: str
+
+
+class DecisionRecord(Shape):
+    """The agent's full decision as a step record holds it (replay compares it)."""
+
+    step: StepNo | None = None
+    t_ns: TimeNs | None = None
+    pose: PoseRecord | None = None
+    action: ActionRecord | None = None
+    candidates: list[Candidate] | None = None
+    chosen: Chosen | None = None
+    escape: Escape | None = None
+    fallback: Fallback | None = None
+    flags: list[str] | None = None
+    graph: JSON | None = None
+    memory_added: Node | None = None
+    precision: Precision | None = None
+    query: Query | None = None
+    retrieval: Retrieval | None = None
+    stop_reason: str | None = None
+    stop_vote: Vote | None = None
+    stop_votes: list[Vote] | None = None
+    stuck: Stuck | None = None
+    vlm: list[str] | None = None
+    rebuild: JSON | UnsetType | None = UNSET
+    precision_event: Literal["on", "off"] | UnsetType | None = UNSET
+
+    def __post_init__(self) -> None:
+        _finite(graph=self.graph, rebuild=self.rebuild if self.rebuild is not UNSET else None)
+
+
+class TokenCounts(Shape):
+    input: Tokens
+    output: Tokens
+
+
+class Injected(Shape):
+    """An error the stand-in's error model injected into an answer."""
+
+    kind: str
+    detail: str = ""
+
+
+# -- the records ---------------------------------------------------------------------------------
+R = TypeVar("R", bound="Record")
+
+
+class Record(Struct, kw_only=True, forbid_unknown_fields=True):
+    """Base of the JSON records: ``to_json`` / ``from_json``, the schema, the check.
+
+    ``forbid_unknown_fields``: a record with a key this version does not know takes the
+    slow path of :func:`decode`, which keeps that key in ``extra``.
+    """
 
     TOPIC: ClassVar[str] = ""
     TITLE: ClassVar[str] = ""
     DESCRIPTION: ClassVar[str] = ""
+    OMIT_NONE: ClassVar[frozenset[str]] = frozenset()
+    SCHEMA_RULES: ClassVar[JSON] = {}  # what the schema adds to the fields' (a tagged rule)
 
-    @classmethod
-    def rule(cls) -> r.Rule:
-        """The rule every record of this type obeys (generated from the fields)."""
-        return _rule_of(cls)
+    extra: JSON = {}
 
     @classmethod
     def json_schema(cls) -> JSON:
-        """The JSON Schema of this record, as a new log carries it."""
-        out = cls.rule().schema()
-        out.update({"title": cls.TITLE, "description": cls.DESCRIPTION})
-        return out
+        """The JSON Schema of this record, as a new log carries it (generated by msgspec)."""
+        return _schema_of(cls, cls.TITLE, cls.DESCRIPTION)
 
     @classmethod
-    def problem(cls, data: Any) -> str | None:
-        """What is wrong with ``data`` as this record (None when it is fine)."""
-        rule = cls.rule()
+    def problem(cls, data: Any, where: str = "$") -> str | None:
+        """What is wrong with ``data`` (decoded JSON) as this record (None when it is fine);
+        the field is named from ``where`` (``$.pose.x``)."""
         try:
-            if rule.ok(data):  # the fast path; the raising check words what is wrong
-                return None
+            cls.from_json(data)
+        except msgspec.ValidationError as exc:
+            return worded(exc, where)
         except RecursionError:
-            pass
-        try:
-            rule.check(data, "")
-        except r.Bad as exc:
-            return str(exc)
+            return f"{where}: nested too deep"
         return None
 
     def to_json(self) -> JSON:
-        out: JSON = {}
-        for f in _record_fields(type(self)):
-            value = getattr(self, f.name)
-            if value is None and f.metadata.get("omit_none"):
-                continue
-            out[f.name] = value
-        out.update(getattr(self, "extra", {}))
+        out: JSON = msgspec.to_builtins(self)
+        extra = out.pop("extra")
+        for name in self.OMIT_NONE:
+            if out.get(name, 0) is None:
+                del out[name]
+        out.update(extra)
         return out
 
     @classmethod
-    def from_json(cls, data: Mapping[str, Any]) -> Self:
-        known, required = _field_names(cls)
-        missing = [name for name in required if name not in data]
-        if missing:
-            raise ValueError(f"a {cls.TITLE} record lacks {', '.join(missing)}")
-        kwargs: JSON = {k: v for k, v in data.items() if k in known}
+    def from_json(cls, data: Any) -> Self:
+        """The record of decoded JSON ``data``, checked (``msgspec.ValidationError``); keys
+        this version does not know are kept in ``extra`` (their numbers finite)."""
+        if not isinstance(data, dict):
+            return msgspec.convert(data, cls)  # its own error: "Expected `object`, got ..."
+        known = _FIELDS_OF.get(cls)
+        if known is None:
+            known = _FIELDS_OF[cls] = frozenset(msgspec.structs.fields(cls)[i].encode_name
+                                                for i in range(len(cls.__struct_fields__))
+                                                ) - {"extra"}
+        if data.keys() <= known:
+            return msgspec.convert(data, cls)
         extra = {k: v for k, v in data.items() if k not in known}
-        if extra:
-            kwargs["extra"] = extra
-        return cls(**kwargs)
+        found = finite_problem(extra, "")
+        if found:
+            raise msgspec.ValidationError(f"{found.lstrip('.')}")
+        rec = msgspec.convert({k: v for k, v in data.items() if k in known}, cls)
+        rec.extra = extra
+        return rec
+
+    def replace(self, **changes: Any) -> Self:
+        """A copy with these fields changed."""
+        return msgspec.structs.replace(self, **changes)
 
 
-_RULES: dict[type[Record], r.Rule] = {}
+_FIELDS_OF: dict[type[Any], frozenset[str]] = {}
 
 
-def _rule_of(cls: type[Record]) -> r.Rule:
-    if cls not in _RULES:
-        _RULES[cls] = _build_rule(cls)
-    return _RULES[cls]
+def worded(exc: msgspec.ValidationError, prefix: str = "$") -> str:
+    """msgspec's ``Expected `int`, got `str` - at `$.step``` as ``$.step: expected `int`, got
+    `str``` (the field first, as every message of ours words it); ``prefix`` replaces ``$``."""
+    text = str(exc)
+    what, sep, at = text.rpartition(" - at `")
+    if not sep:
+        text = f"{text[:1].lower()}{text[1:]}"
+        return f"{prefix}: {text}" if prefix != "$" else text
+    path = at.rstrip("`")
+    return f"{prefix}{path[1:]}: {what[:1].lower()}{what[1:]}"
 
 
-def _build_rule(cls: type[Record]) -> r.Rule:
-    required: dict[str, r.Rule] = {}
-    optional: dict[str, r.Rule] = {}
-    docs: dict[str, str] = {}
-    for f in _record_fields(cls):
-        (required if _required(f) else optional)[f.name] = f.metadata["rule"]
-        if f.metadata.get("doc"):
-            docs[f.name] = f.metadata["doc"]
-    return r.Obj(required, optional, descriptions=docs)
+def _schema_of(cls: type[Any], title: str, description: str) -> JSON:
+    """``cls``'s JSON Schema, its own object at the top (the nested shapes under ``$defs``),
+    ``extra`` left out (keys beyond the fields are allowed: older and newer logs)."""
+    (ref,), defs = msgspec.json.schema_components([cls], ref_template="#/$defs/{name}")
+    name = ref["$ref"].rsplit("/", 1)[1]
+    out: JSON = dict(defs.pop(name))
+    out["properties"] = {k: v for k, v in out["properties"].items() if k != "extra"}
+    out.pop("additionalProperties", None)
+    out["title"], out["description"] = title, description
+    out.update(getattr(cls, "SCHEMA_RULES", {}))
+    if defs:
+        out["$defs"] = defs
+    return out
 
 
 # -- the per-step records ---------------------------------------------------------------------
-NULLABLE_POSE = r.Nullable(r.POSE)
-
-
-@dataclass
 class StepRecord(Record):
     """``/doraemon/step``: one agent step."""
 
@@ -181,31 +416,39 @@ class StepRecord(Record):
     DESCRIPTION: ClassVar[str] = (
         "One agent step: the pose the observation was taken from, the decision, and what the "
         "world did with it. Metres, radians (counter-clockwise), sim-time nanoseconds.")
+    OMIT_NONE: ClassVar[frozenset[str]] = frozenset({"subgoal", "stamp_ns"})
 
-    step: int = spec(r.STEP_NO)
-    t_ns: int = spec(r.TIME_NS)
-    pose: dict[str, float] = spec(r.POSE)
-    pose_after: dict[str, float] | None = spec(NULLABLE_POSE, None)
-    moved: float | None = spec(r.Nullable(r.Number(0, r.MAX_COORD)), None)
-    collided: bool | None = spec(r.Nullable(r.BOOLEAN), None)
-    action: JSON | None = spec(r.Nullable(r.ACTION), None)
-    candidates: list[JSON] | None = spec(r.Nullable(r.Array(r.CANDIDATE)), None)
-    chosen: int | None = spec(r.Nullable(r.Integer(-1, 10**6)), None)
-    stop_votes: list[int] | None = spec(r.Nullable(r.Array(r.Integer(0, 1))), None)
-    precision_mode: bool | None = spec(r.Nullable(r.BOOLEAN), None)
-    stuck: JSON | None = spec(r.Nullable(r.STUCK), None)
-    retrieval: JSON | None = spec(r.Nullable(r.RETRIEVAL), None)
-    camera_pose: list[float] | None = spec(
-        r.Nullable(r.Array(r.COORD, length=16)), None,
-        doc="4x4 world-from-camera, row-major, OpenCV axes (x right, y down, z forward)")
-    visible_objects: list[int] | None = spec(r.Nullable(r.Array(r.Integer(0, 2**31))), None)
-    decision: JSON | None = spec(r.Nullable(r.DECISION), None,
-                                 doc="the agent's full Decision (replay compares it)")
-    subgoal: int | None = spec(r.Integer(-1, r.MAX_STEP), None, omit_none=True,
-                               doc="GOAT: the subgoal this step belongs to")
-    stamp_ns: int | None = spec(r.Integer(-r.MAX_INT, r.MAX_INT), None, omit_none=True,
-                                doc="ROS 2 import: the bag's own stamp of this step")
-    extra: JSON = _extra()
+    step: StepNo
+    t_ns: TimeNs
+    pose: PoseRecord
+    pose_after: PoseRecord | None = None
+    moved: Annotated[float, Meta(ge=0, le=MAX_COORD)] | None = None
+    collided: bool | None = None
+    action: ActionRecord | None = None
+    candidates: list[Candidate] | None = None
+    chosen: Chosen | None = None
+    stop_votes: list[Vote] | None = None
+    precision_mode: bool | None = None
+    stuck: Stuck | None = None
+    retrieval: Retrieval | None = None
+    camera_pose: Annotated[list[Coord], Meta(
+        min_length=16, max_length=16,
+        description="4x4 world-from-camera, row-major, OpenCV axes (x right, y down, "
+                    "z forward)")] | None = None
+    visible_objects: list[ObjectId] | None = None
+    decision: Annotated[DecisionRecord, Meta(
+        description="the agent's full Decision (replay compares it)")] | None = None
+    subgoal: Annotated[int, Meta(ge=-1, le=MAX_STEP,
+                                 description="GOAT: the subgoal this step belongs to")
+                       ] | None = None
+    stamp_ns: Annotated[Int64, Meta(
+        description="ROS 2 import: the bag's own stamp of this step")] | None = None
+
+    def camera_matrix(self) -> np.ndarray:
+        """The 4x4 world-from-camera transform (identity when the step has none)."""
+        if not self.camera_pose:
+            return np.eye(4)
+        return np.array(self.camera_pose, dtype=np.float64).reshape(4, 4)
 
 
 def step_record(*, step: int, t_ns: int, pose: Pose, decision: Decision | None = None,
@@ -215,25 +458,24 @@ def step_record(*, step: int, t_ns: int, pose: Pose, decision: Decision | None =
                 stamp_ns: int | None = None) -> StepRecord:
     """The step record every producer writes: the step's pose and outcome, and the decision's
     summary fields beside the decision itself (as replay compares it)."""
-    d = decision.as_logged() if decision is not None else None
+    d = msgspec.convert(decision.as_logged(), DecisionRecord) if decision is not None else None
     stuck = None
-    if d is not None and d.get("stuck"):
-        stuck = dict(d["stuck"])
-        stuck["escape"] = d["escape"]["kind"] if d.get("escape") else None
+    if d is not None and d.stuck is not None:
+        stuck = msgspec.structs.replace(d.stuck, escape=d.escape.kind if d.escape else None)
     return StepRecord(
-        step=step, t_ns=t_ns, pose=pose.to_dict(),
-        pose_after=pose_after.to_dict() if pose_after is not None else None,
-        moved=moved, collided=collided, action=d["action"] if d else None,
-        candidates=d["candidates"] if d else None, chosen=d["chosen"] if d else None,
-        stop_votes=d["stop_votes"] if d else None,
-        precision_mode=bool(d["precision"]["active"]) if d else None, stuck=stuck,
-        retrieval=d["retrieval"] if d else None,
+        step=step, t_ns=t_ns, pose=PoseRecord.of(pose),
+        pose_after=PoseRecord.of(pose_after) if pose_after is not None else None,
+        moved=moved, collided=collided, action=d.action if d else None,
+        candidates=d.candidates if d else None, chosen=d.chosen if d else None,
+        stop_votes=d.stop_votes if d else None,
+        precision_mode=bool(d.precision.active) if d and d.precision else
+        (False if d else None), stuck=stuck,
+        retrieval=d.retrieval if d else None,
         camera_pose=[float(v) for v in t_world_camera.reshape(-1)]
         if t_world_camera is not None else None,
         visible_objects=visible_objects, decision=d, subgoal=subgoal, stamp_ns=stamp_ns)
 
 
-@dataclass
 class VlmRecord(Record):
     """``/doraemon/vlm``: one VLM request as it was answered (the replay cache)."""
 
@@ -242,32 +484,28 @@ class VlmRecord(Record):
     DESCRIPTION: ClassVar[str] = ("One VLM request as it was answered; this stream is the "
                                   "replay cache.")
 
-    role: str = spec(r.OneOf("decompose", "exec", "stop", "caption"))
-    model: str = spec(r.STRING)
-    key: str = spec(r.STRING)
-    prompt: str = spec(r.STRING)
-    answer: str = spec(r.STRING)
-    source: str = spec(r.OneOf("live", "cache", "standin", "oracle"))
-    tokens: dict[str, int] = spec(r.Obj({"input": r.Integer(0, 10**12),
-                                         "output": r.Integer(0, 10**12)}))
-    step: int | None = spec(r.Nullable(r.STEP_NO), None)
-    ordinal: int = spec(r.Integer(0, r.MAX_STEP), 0)
-    images: list[str] | None = spec(r.Nullable(r.Array(r.STRING)), None,
-                                    doc="SHA-256 of each image's decoded pixels")
-    generation: JSON | None = spec(r.Nullable(r.Obj()), None)
-    latency_ms: float | None = spec(r.Nullable(r.Number(0, r.MAX_NUMBER)), None)
-    origin: str | None = spec(r.Nullable(r.STRING), None, doc="who first answered it")
-    injected: list[dict[str, str]] = spec(
-        r.Array(r.Obj({"kind": r.STRING}, {"detail": r.STRING})), factory=list,
-        doc="errors the stand-in's error model injected into this answer (kind, detail)")
-    extra: JSON = _extra()
+    role: Role
+    model: str
+    key: str
+    prompt: str
+    answer: str
+    source: Literal["live", "cache", "standin", "oracle"]
+    tokens: TokenCounts
+    step: StepNo | None = None
+    ordinal: Annotated[int, Meta(ge=0, le=MAX_STEP)] = 0
+    images: Annotated[list[str], Meta(description="SHA-256 of each image's decoded pixels")
+                      ] | None = None
+    generation: JSON | None = None
+    latency_ms: Annotated[float, Meta(ge=0, le=MAX_NUMBER)] | None = None
+    origin: Annotated[str, Meta(description="who first answered it")] | None = None
+    injected: Annotated[list[Injected], Meta(
+        description="errors the stand-in's error model injected into this answer (kind, "
+                    "detail)")] = []
+
+    def __post_init__(self) -> None:
+        _finite(generation=self.generation)
 
 
-_MEMORY_BASE = r.Obj({"kind": r.OneOf("node", "rebuild"), "step": r.STEP_NO},
-                     {"node": r.NODE, "tree": r.TREE})
-
-
-@dataclass
 class MemoryRecord(Record):
     """``/doraemon/memory``: a node added (``kind`` node) or a hierarchy rebuild (rebuild)."""
 
@@ -275,36 +513,44 @@ class MemoryRecord(Record):
     TITLE: ClassVar[str] = "doraemon.Memory"
     DESCRIPTION: ClassVar[str] = ("A memory node added (kind=node) or a hierarchy rebuild "
                                   "(kind=rebuild)")
+    OMIT_NONE: ClassVar[frozenset[str]] = frozenset({"node", "tree"})
+    SCHEMA_RULES: ClassVar[JSON] = {"allOf": [
+        {"if": {"properties": {"kind": {"const": kind}}}, "then": {"required": [key]}}
+        for kind, key in (("node", "node"), ("rebuild", "tree"))]}
 
-    kind: str = spec(r.OneOf("node", "rebuild"))
-    step: int = spec(r.STEP_NO)
-    node: JSON | None = spec(r.NODE, None, omit_none=True)
-    tree: JSON | None = spec(r.TREE, None, omit_none=True)
-    extra: JSON = _extra()
+    kind: Literal["node", "rebuild"]
+    step: StepNo
+    node: Node | None = None
+    tree: Tree | None = None
 
-    @classmethod
-    def rule(cls) -> r.Rule:
-        return _MEMORY_RULE
-
-
-_MEMORY_RULE = r.Tagged(_MEMORY_BASE, "kind", {"node": r.Obj({"node": r.NODE}),
-                                               "rebuild": r.Obj({"tree": r.TREE})})
+    def __post_init__(self) -> None:
+        if self.kind == "node" and self.node is None:
+            raise ValueError("node: missing (a memory record of kind node holds its node)")
+        if self.kind == "rebuild" and self.tree is None:
+            raise ValueError("tree: missing (a memory record of kind rebuild holds its tree)")
 
 
-@dataclass
 class EmbeddingRecord(Record):
     """``/doraemon/embedding``: a node's embedding (node -1: the retrieval query), exact."""
 
     TOPIC: ClassVar[str] = EMBEDDING
     TITLE: ClassVar[str] = "doraemon.Embedding"
     DESCRIPTION: ClassVar[str] = "A node's embedding, exact: little-endian float32, base64"
+    OMIT_NONE: ClassVar[frozenset[str]] = frozenset({"text"})
 
-    node: int = spec(r.Integer(-1, 10**9))
-    dim: int = spec(r.Integer(1, r.MAX_EMBEDDING_DIM))
-    dtype: str = spec(r.OneOf("float32"))
-    data_b64: str = spec(r.Base64())
-    text: str | None = spec(r.STRING, None, omit_none=True, doc="exactly what was embedded")
-    extra: JSON = _extra()
+    node: Annotated[int, Meta(ge=-1, le=10**9)]
+    dim: Annotated[int, Meta(ge=1, le=MAX_EMBEDDING_DIM)]
+    dtype: Literal["float32"]
+    data_b64: str
+    text: Annotated[str, Meta(description="exactly what was embedded")] | None = None
+
+    def __post_init__(self) -> None:
+        try:
+            size = len(base64.b64decode(self.data_b64, validate=True))
+        except (binascii.Error, ValueError):
+            raise ValueError("data_b64: not valid base64") from None
+        if size != 4 * self.dim:
+            raise ValueError(f"data_b64: {size} bytes do not hold dim={self.dim} float32 values")
 
     @classmethod
     def of(cls, node: int, vector: np.ndarray, text: str) -> EmbeddingRecord:
@@ -316,46 +562,35 @@ class EmbeddingRecord(Record):
     def vector(self) -> np.ndarray:
         return np.frombuffer(base64.b64decode(self.data_b64), dtype="<f4").astype(np.float32)
 
-    @classmethod
-    def problem(cls, data: Any) -> str | None:
-        what = super().problem(data)
-        if what is None:
-            size = len(base64.b64decode(data["data_b64"]))
-            if size != 4 * data["dim"]:
-                return f"data_b64: {size} bytes do not hold dim={data['dim']} float32 values"
-        return what
 
-
-@dataclass
 class EpisodeRecord(Record):
     """``/doraemon/episode``: once, at the end of the episode."""
 
     TOPIC: ClassVar[str] = EPISODE
     TITLE: ClassVar[str] = "doraemon.Episode"
     DESCRIPTION: ClassVar[str] = "Once, at the end of the episode."
+    OMIT_NONE: ClassVar[frozenset[str]] = frozenset({
+        "house_seed", "episode", "task_kind", "subgoals", "subgoals_succeeded",
+        "subgoal_success_rate"})
 
-    steps: int = spec(r.Integer(0, r.MAX_STEP))
-    stop_reason: str = spec(r.STRING)
-    path_length: float = spec(r.Number(0, r.MAX_COORD * 100))
-    success: bool | None = spec(r.Nullable(r.BOOLEAN), None)
-    spl: float | None = spec(r.Nullable(r.Number(0, 1)), None)
-    geodesic_distance: float | None = spec(r.Nullable(r.Number(0, r.MAX_COORD * 100)), None)
-    target: str | None = spec(r.Nullable(r.STRING), None)
-    final_pose: dict[str, float] | None = spec(NULLABLE_POSE, None)
-    found_object: int | None = spec(r.Nullable(r.Integer(0, 2**31)), None)
-    interrupted: bool | None = spec(r.Nullable(r.BOOLEAN), None)
-    house_seed: int | None = spec(r.Nullable(r.Integer(0, r.MAX_INT)), None, omit_none=True)
-    episode: int | None = spec(r.Nullable(r.Integer(0, r.MAX_INT)), None, omit_none=True)
-    task_kind: str | None = spec(r.Nullable(r.STRING), None, omit_none=True)
-    subgoals: int | None = spec(r.Nullable(r.Integer(0, r.MAX_STEP)), None, omit_none=True)
-    subgoals_succeeded: int | None = spec(r.Nullable(r.Integer(0, r.MAX_STEP)), None,
-                                          omit_none=True)
-    subgoal_success_rate: float | None = spec(r.Nullable(r.Number(0, 1)), None,
-                                              omit_none=True)
-    extra: JSON = _extra()
+    steps: Annotated[int, Meta(ge=0, le=MAX_STEP)]
+    stop_reason: str
+    path_length: Distance
+    success: bool | None = None
+    spl: Ratio | None = None
+    geodesic_distance: Distance | None = None
+    target: str | None = None
+    final_pose: PoseRecord | None = None
+    found_object: ObjectId | None = None
+    interrupted: bool | None = None
+    house_seed: Seed | None = None
+    episode: Seed | None = None
+    task_kind: str | None = None
+    subgoals: StepNo | None = None
+    subgoals_succeeded: StepNo | None = None
+    subgoal_success_rate: Ratio | None = None
 
 
-@dataclass
 class SubgoalRecord(Record):
     """``/doraemon/subgoal``: GOAT, one subgoal of a lifelong episode, when it ends."""
 
@@ -365,45 +600,60 @@ class SubgoalRecord(Record):
         "GOAT: one subgoal of a lifelong episode, written when it ends. start_step..end_step "
         "are its steps (end exclusive); geodesic_distance is from its start pose.")
 
-    index: int = spec(r.Integer(0, r.MAX_STEP))
-    kind: str = spec(r.OneOf("category", "language", "image"))
-    goal: str = spec(r.STRING)
-    start_step: int = spec(r.STEP_NO)
-    end_step: int = spec(r.STEP_NO)
-    outcome: str = spec(r.STRING)
-    category: str = spec(r.STRING, "")
-    object_ids: list[int] = spec(r.Array(r.Integer(0, 2**31)), factory=list)
-    steps: int | None = spec(r.Nullable(r.STEP_NO), None)
-    start_pose: dict[str, float] | None = spec(NULLABLE_POSE, None)
-    geodesic_distance: float | None = spec(r.Nullable(r.Number(0, r.MAX_COORD * 100)), None)
-    path_length: float = spec(r.Number(0, r.MAX_COORD * 100), 0.0)
-    success: bool | None = spec(r.Nullable(r.BOOLEAN), None)
-    spl: float | None = spec(r.Nullable(r.Number(0, 1)), None)
-    found_object: int | None = spec(r.Nullable(r.Integer(0, 2**31)), None)
-    extra: JSON = _extra()
+    index: StepNo
+    kind: GoalKind
+    goal: str
+    start_step: StepNo
+    end_step: StepNo
+    outcome: str
+    category: str = ""
+    object_ids: list[ObjectId] = []
+    steps: StepNo | None = None
+    start_pose: PoseRecord | None = None
+    geodesic_distance: Distance | None = None
+    path_length: Distance = 0.0
+    success: bool | None = None
+    spl: Ratio | None = None
+    found_object: ObjectId | None = None
 
 
-@dataclass
 class TimingRecord(Record):
     """``/doraemon/timing``: optional wall-clock timings (``--timing``); replay ignores them."""
 
     TOPIC: ClassVar[str] = TIMING
     TITLE: ClassVar[str] = "doraemon.Timing"
     DESCRIPTION: ClassVar[str] = "Optional wall-clock timings (--timing); replay ignores them"
+    OMIT_NONE: ClassVar[frozenset[str]] = frozenset({"step"})
 
-    step: int | None = spec(r.ANY, None, omit_none=True)
-    extra: JSON = _extra()
+    step: StepNo | None = None
 
 
 RECORD_TYPES: dict[str, type[Record]] = {
     t.TOPIC: t for t in (StepRecord, VlmRecord, MemoryRecord, EmbeddingRecord, EpisodeRecord,
                          SubgoalRecord, TimingRecord)}
 JSON_SCHEMAS: dict[str, JSON] = {topic: t.json_schema() for topic, t in RECORD_TYPES.items()}
+DECODERS: dict[str, msgspec.json.Decoder[Any]] = {
+    topic: msgspec.json.Decoder(t) for topic, t in RECORD_TYPES.items()}
 
 
 def schema_bytes(topic: str) -> bytes:
     """The JSON Schema text of ``topic`` as a new log's MCAP Schema record holds it."""
     return json.dumps(JSON_SCHEMAS[topic], sort_keys=True).encode()
+
+
+def decode(topic: str, data: bytes | memoryview) -> Record:
+    """The record of ``topic`` in the JSON text ``data``, checked: msgspec's typed decoder,
+    in C. A record with keys this version does not know is decoded again to keep them in
+    ``extra``. Raises ``msgspec.ValidationError`` (a broken rule, naming its field) or
+    ``msgspec.DecodeError`` (text that is not strict JSON: a NaN, a cut record)."""
+    try:
+        decoded: Record = DECODERS[topic].decode(data)
+        return decoded
+    except msgspec.ValidationError as exc:
+        if not str(exc).startswith("Object contains unknown field") or " - at `" in str(exc):
+            raise
+    rec: Record = RECORD_TYPES[topic].from_json(msgspec.json.decode(data))
+    return rec
 
 
 # -- writing a decision -----------------------------------------------------------------------
@@ -425,13 +675,14 @@ def decision_records(decision: Decision) -> list[Record]:
                                       str(d.query["text"])))
     if d.memory_added:
         node = d.memory_added
-        out.append(MemoryRecord(kind="node", step=d.step, node={
-            k: v for k, v in node.items() if k != "embedding"}))
+        out.append(MemoryRecord(kind="node", step=d.step, node=msgspec.convert(
+            {k: v for k, v in node.items() if k != "embedding"}, Node)))
         out.append(EmbeddingRecord.of(int(node["id"]),
                                       np.asarray(node["embedding"], dtype=np.float32),
                                       str(node.get("embedded_text", node.get("caption", "")))))
     if d.rebuild:
-        out.append(MemoryRecord(kind="rebuild", step=d.step, tree=d.rebuild))
+        out.append(MemoryRecord(kind="rebuild", step=d.step,
+                                tree=msgspec.convert(d.rebuild, Tree)))
     return out
 
 
@@ -449,21 +700,51 @@ def write_decision(writer: JsonSink, t_ns: int, decision: Decision, *,
 
 
 # -- the metadata -----------------------------------------------------------------------------
-_SEEDS = r.Obj(optional={"house_seed": r.Nullable(r.Integer(0, r.MAX_INT)),
-                         "episode_index": r.Integer(0, r.MAX_INT),
-                         "episode_seed": r.Integer(0, r.MAX_INT)})
-_EPISODE_SPEC = r.Obj(optional={"goal_ids": r.Array(r.Integer(0, 2**31)),
-                                "geodesic_distance": r.Nullable(r.Number(0, 1e8)),
-                                "start": r.Nullable(r.POSE)})
-_TASK = r.Obj(optional={"category": r.Nullable(r.STRING), "instruction": r.Nullable(r.STRING)})
-_VLM_META = r.Obj(optional={"backend": r.Nullable(r.STRING), "model": r.Nullable(r.STRING)})
-_CAMERA = r.Obj(optional={"width": r.Integer(1, 1 << 15), "height": r.Integer(1, 1 << 15)}
-                | {k: r.Number(-1e7, 1e7) for k in ("fx", "fy", "cx", "cy")})
-_ABLATION = r.Obj(optional={k: r.BOOLEAN for k in (
-    "dorsal_stream", "ventral_stream", "code_vlm", "nav_ensurance")})
+class SeedsSpec(Shape):
+    house_seed: Seed | None = None
+    episode_index: Seed = 0
+    episode_seed: Seed = 0
 
 
-@dataclass
+class EpisodeSpec(Shape):
+    """What the readers rely on in the metadata's sim episode (it holds more: the world's
+    :class:`~doraemon_replay.world.episodes.Episode`)."""
+
+    goal_ids: list[ObjectId] = []
+    geodesic_distance: Annotated[float, Meta(ge=0, le=1e8)] | None = None
+    start: PoseRecord | None = None
+
+
+class TaskSpec(Shape):
+    category: str | None = None
+    instruction: str | None = None
+
+
+class VlmSpec(Shape):
+    backend: str | None = None
+    model: str | None = None
+
+
+class CameraSpec(Shape):
+    width: Annotated[int, Meta(ge=1, le=1 << 15)] = 1
+    height: Annotated[int, Meta(ge=1, le=1 << 15)] = 1
+    fx: Pixel = 0.0
+    fy: Pixel = 0.0
+    cx: Pixel = 0.0
+    cy: Pixel = 0.0
+
+
+class AblationSpec(Shape):
+    dorsal_stream: bool = True
+    ventral_stream: bool = True
+    code_vlm: bool = True
+    nav_ensurance: bool = True
+
+
+class FreeForm(Shape):
+    """A metadata object of its producer's own shape (config, house, robot, provenance)."""
+
+
 class GoatTask(Record):
     """One entry of a GOAT log's metadata ``tasks``: the subgoal's goal (the world's
     :class:`~doraemon_replay.world.goals.Goal` fields: kind, category, text, object_ids, view),
@@ -476,40 +757,44 @@ class GoatTask(Record):
     DESCRIPTION: ClassVar[str] = (
         "GOAT: one subgoal of the metadata's tasks: the goal, what the agent is told, an image "
         "goal's perception")
+    OMIT_NONE: ClassVar[frozenset[str]] = frozenset({"index"})
 
-    kind: str = spec(r.OneOf("category", "language", "image"))
-    index: int | None = spec(r.Integer(0, r.MAX_STEP), None, omit_none=True)
-    category: str = spec(r.STRING, "")
-    text: str = spec(r.STRING, "", doc="the goal as a person reads it")
-    object_ids: list[int] = spec(r.Array(r.Integer(0, 2**31)), factory=list,
-                                 doc="every reachable instance (category), the one instance")
-    view: dict[str, float] | None = spec(NULLABLE_POSE, None, doc="an image goal's camera pose")
-    task: JSON | None = spec(r.Nullable(_TASK), None, doc="what the agent is told")
-    goal_perception: JSON | None = spec(r.Nullable(r.Obj()), None,
-                                        doc="what a detector sees in the goal image")
-    extra: JSON = _extra()
+    kind: GoalKind
+    index: StepNo | None = None
+    category: str = ""
+    text: Annotated[str, Meta(description="the goal as a person reads it")] = ""
+    object_ids: Annotated[list[ObjectId], Meta(
+        description="every reachable instance (category), the one instance")] = []
+    view: Annotated[PoseRecord, Meta(description="an image goal's camera pose")] | None = None
+    task: Annotated[TaskSpec, Meta(description="what the agent is told")] | None = None
+    goal_perception: Annotated[JSON, Meta(description="what a detector sees in the goal image")
+                               ] | None = None
+
+    def __post_init__(self) -> None:
+        _finite(goal_perception=self.goal_perception)
 
     @classmethod
     def of(cls, index: int, goal: Goal, *, perception: JSON | None = None) -> GoatTask:
         """The entry of subgoal ``index``: ``goal`` and the task it gives the agent."""
         g = goal.to_dict()
-        return cls(kind=g["kind"], index=index, category=g["category"], text=g["text"],
-                   object_ids=g["object_ids"], view=g["view"], task=goal.task().to_dict(),
-                   goal_perception=perception)
+        return msgspec.convert({"kind": g["kind"], "index": index, "category": g["category"],
+                                "text": g["text"], "object_ids": g["object_ids"],
+                                "view": g["view"], "task": goal.task().to_dict(),
+                                "goal_perception": perception}, cls)
 
     def goal(self) -> Goal:
         """The world's goal this entry holds."""
         from doraemon_replay.world.goals import Goal
 
         return Goal.from_dict({"kind": self.kind, "category": self.category, "text": self.text,
-                               "object_ids": self.object_ids, "view": self.view})
+                               "object_ids": self.object_ids,
+                               "view": self.view.to_json() if self.view else None})
 
     def agent_task(self) -> Task:
         """What the agent is told (an entry without ``task``: the goal's category)."""
-        told = self.task or {}
-        instruction = told.get("instruction")
-        return Task(str(told.get("category", self.category)),
-                    str(instruction) if instruction is not None else None)
+        told = self.task or TaskSpec()
+        return Task(str(told.category if told.category is not None else self.category),
+                    str(told.instruction) if told.instruction is not None else None)
 
     @property
     def instruction(self) -> str | None:
@@ -543,35 +828,41 @@ def _remember(cache: dict[Any, Any], key: Any, value: Any) -> None:
     cache[key] = value
 
 
-@dataclass
-class Metadata:
+class Metadata(Struct, kw_only=True):
     """The ``doraemon.episode`` metadata record. MCAP metadata values are strings: the fields
-    with a rule hold JSON text in the file (:meth:`to_mcap`, :meth:`from_mcap`)."""
+    named in ``JSON_FIELDS`` hold JSON text in the file (:meth:`to_mcap`, :meth:`from_mcap`),
+    each checked against its shape in ``SHAPES`` (:meth:`checked`)."""
 
-    schema_version: str = spec(r.STRING)
-    toolkit_version: str = spec(r.STRING)
-    source: str = spec(r.OneOf("sim", "robot", "ros2"), "sim")
-    config: JSON | None = spec(r.Obj(), None)
-    config_hash: str | None = spec(r.STRING, None)
-    preset: str | None = spec(r.STRING, None)
-    house: JSON | None = spec(r.Nullable(r.Obj()), None)
-    episode: JSON | None = spec(r.Nullable(_EPISODE_SPEC), None)
-    task: JSON | None = spec(r.Nullable(_TASK), None)
-    seeds: JSON | None = spec(r.Nullable(_SEEDS), None)
-    vlm: JSON | None = spec(r.Nullable(_VLM_META), None)
-    embedder: str | None = spec(r.STRING, None)
-    camera: JSON | None = spec(r.Nullable(_CAMERA), None)
-    ablation: JSON | None = spec(r.Nullable(_ABLATION), None)
-    robot: JSON | None = spec(r.Nullable(r.Obj()), None)
-    provenance: JSON | None = spec(r.Nullable(r.Obj()), None)
-    task_kind: str | None = spec(r.STRING, None)
-    tasks: list[JSON] | None = spec(r.Nullable(r.Array(GoatTask.rule())), None,
-                                    doc="GOAT: the subgoal sequence (GoatTask entries)")
-    extra: dict[str, Any] = _extra()  # plain-string keys: recovered*, agent_pass*, ...
+    schema_version: str
+    toolkit_version: str
+    source: str = "sim"  # sim, robot or ros2
+    config: JSON | None = None
+    config_hash: str | None = None
+    preset: str | None = None
+    house: JSON | None = None
+    episode: JSON | None = None
+    task: JSON | None = None
+    seeds: JSON | None = None
+    vlm: JSON | None = None
+    embedder: str | None = None
+    camera: JSON | None = None
+    ablation: JSON | None = None
+    robot: JSON | None = None
+    provenance: JSON | None = None
+    task_kind: str | None = None
+    tasks: list[JSON] | None = None  # GOAT: the subgoal sequence (GoatTask entries)
+    extra: dict[str, Any] = {}  # plain-string keys: recovered*, agent_pass*, ...
 
     JSON_FIELDS: ClassVar[tuple[str, ...]] = (
         "config", "house", "episode", "task", "seeds", "vlm", "camera", "robot", "provenance",
         "ablation", "tasks")
+    # The shape each JSON field is checked against (the metadata keeps the decoded value: a
+    # sim episode, a config, a house hold more than their shape names).
+    SHAPES: ClassVar[dict[str, Any]] = {
+        "config": FreeForm, "house": FreeForm | None, "episode": EpisodeSpec | None,
+        "task": TaskSpec | None, "seeds": SeedsSpec | None, "vlm": VlmSpec | None,
+        "camera": CameraSpec | None, "ablation": AblationSpec | None, "robot": FreeForm | None,
+        "provenance": FreeForm | None, "tasks": list[FreeForm] | None}
 
     # -- building ---------------------------------------------------------------------------
     @classmethod
@@ -587,7 +878,7 @@ class Metadata:
     def to_mcap(self) -> dict[str, str]:
         """The MCAP metadata: one JSON encoding (sorted keys, compact); None fields left out."""
         out: dict[str, str] = {}
-        for f in _record_fields(Metadata):
+        for f in _META_FIELDS:
             value = getattr(self, f.name)
             if value is None:
                 continue
@@ -616,7 +907,7 @@ class Metadata:
 
     def to_json(self) -> JSON:
         """The metadata decoded: JSON fields as values, None fields left out."""
-        out = {f.name: getattr(self, f.name) for f in _record_fields(Metadata)
+        out = {f.name: getattr(self, f.name) for f in _META_FIELDS
                if getattr(self, f.name) is not None}
         return {**out, **self.extra}
 
@@ -625,7 +916,7 @@ class Metadata:
         """Tolerant: a field of the wrong shape (an unvalidated, edited log) reads as absent."""
         kwargs: JSON = {}
         extra: JSON = {}
-        for f in _record_fields(Metadata):
+        for f in _META_FIELDS:
             if f.name not in data:
                 continue
             value = data[f.name]
@@ -634,7 +925,7 @@ class Metadata:
                 kwargs[f.name] = value if isinstance(value, want) else None
             else:
                 kwargs[f.name] = value if isinstance(value, str) else str(value)
-        known = {f.name for f in _record_fields(Metadata)}
+        known = {f.name for f in _META_FIELDS}
         extra = {k: v for k, v in data.items() if k not in known}
         kwargs.setdefault("schema_version", "0")
         kwargs.setdefault("toolkit_version", "?")
@@ -658,24 +949,18 @@ class Metadata:
         """
         out = []
         config = None
-        for f in _record_fields(Metadata):
+        for f in _META_FIELDS:
             if f.name not in decoded or f.name not in Metadata.JSON_FIELDS:
                 continue
             text = texts.get(f.name) if texts is not None else None
             if text is not None and (f.name, text) in _PASSED:
                 continue
-            rule, value = f.metadata["rule"], decoded[f.name]
-            try:
-                if rule.ok(value):  # the fast path; the raising check words what is wrong
-                    if text is not None:
-                        _remember(_PASSED, (f.name, text), True)
-                    continue
-            except RecursionError:
-                pass
-            try:
-                rule.check(value, f.name)
-            except r.Bad as exc:
-                out.append(f"metadata {exc}")
+            found = _field_problem(f.name, decoded[f.name])
+            if found is None:
+                if text is not None:
+                    _remember(_PASSED, (f.name, text), True)
+            else:
+                out.append(f"metadata {found}")
         if isinstance(decoded.get("config"), dict):
             from doraemon_replay.config import Config
             from doraemon_replay.errors import DoraemonError
@@ -791,11 +1076,32 @@ class Metadata:
 
     def with_(self, **changes: Any) -> Metadata:
         """A copy with these fields (or ``extra`` keys) changed."""
-        known = {f.name for f in _record_fields(Metadata)}
+        known = {f.name for f in _META_FIELDS}
         extra = {**self.extra, **{k: v for k, v in changes.items() if k not in known}}
-        return dataclasses.replace(self, **{k: v for k, v in changes.items() if k in known},
-                                   extra=extra)
+        return msgspec.structs.replace(
+            self, **{k: v for k, v in changes.items() if k in known}, extra=extra)
 
 
 def _int_or_none(value: Any) -> int | None:
     return int(value) if isinstance(value, int) and not isinstance(value, bool) else None
+
+
+_META_FIELDS = tuple(f for f in msgspec.structs.fields(Metadata) if f.name != "extra")
+
+
+def _field_problem(name: str, value: Any) -> str | None:
+    """What is wrong with the metadata's decoded JSON field ``name`` (None when fine): every
+    number finite, and the value of its shape (``Metadata.SHAPES``)."""
+    found = finite_problem(value, name)
+    if found:
+        return found
+    try:
+        msgspec.convert(value, Metadata.SHAPES[name])
+    except msgspec.ValidationError as exc:
+        return worded(exc, name)
+    if name == "tasks" and value is not None:
+        for i, entry in enumerate(value):
+            found = GoatTask.problem(entry, f"{name}[{i}]")
+            if found:
+                return found
+    return None

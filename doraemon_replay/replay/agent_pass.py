@@ -8,7 +8,6 @@ detector run along the recorded path; nothing is driven.
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -76,8 +75,8 @@ def agent_pass(path: str | Path, out: str | Path, *, task: str | None, vlm: str 
                 write_decision(writer, obs.t_ns, d)
                 rec = StepRecord.from_json(step)
                 mine = step_record(step=rec.step, t_ns=rec.t_ns, pose=obs.pose, decision=d)
-                writer.record(obs.t_ns, dataclasses.replace(
-                    rec, stuck=mine.stuck, retrieval=mine.retrieval, decision=mine.decision))
+                writer.record(obs.t_ns, rec.replace(
+                    stuck=mine.stuck, retrieval=mine.retrieval, decision=mine.decision))
                 path_length += rec.moved or 0.0
                 writer.end_step()
                 steps += 1
@@ -87,7 +86,7 @@ def agent_pass(path: str | Path, out: str | Path, *, task: str | None, vlm: str 
             # A robot log cut before its end has no episode record: its steps stand for it.
             episode = log.episode_record() or EpisodeRecord(
                 steps=steps, stop_reason="unknown", path_length=path_length)
-            writer.record(t_now[0], dataclasses.replace(episode, target=category))
+            writer.record(t_now[0], episode.replace(target=category))
         except BaseException:
             writer.abandon()
             writer.partial.unlink(missing_ok=True)
