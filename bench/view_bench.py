@@ -29,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from doraemon_replay.log import schema as topics
 from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.log.records import RECORD_TYPES
 from doraemon_replay.log.writer import LogWriter
 from doraemon_replay.types import CameraIntrinsics, Observation, Pose
 
@@ -62,6 +63,11 @@ def floor_depth(k: CameraIntrinsics, t_wc: np.ndarray) -> np.ndarray:
 
 def _key(*parts: Any) -> str:
     return hashlib.sha256(repr(parts).encode()).hexdigest()
+
+
+def _put(w: LogWriter, topic: str, t_ns: int, data: dict[str, Any]) -> None:
+    """Write ``data`` as the typed record of ``topic`` (checked as a reader checks it)."""
+    w.record(t_ns, RECORD_TYPES[topic].from_json(data))
 
 
 def synthetic_log(path: Path, steps: int, *, seed: int = 0) -> Path:
@@ -100,11 +106,11 @@ def synthetic_log(path: Path, steps: int, *, seed: int = 0) -> Path:
                         "neighbors": [len(nodes) - 1] if nodes else [], "step": step,
                         "t_s": t_ns / 1e9, "target_likelihood": 0.5, "x": x, "y": y, "yaw": yaw}
                 nodes.append(node)
-                w.json(topics.MEMORY, t_ns, {"kind": "node", "node": node, "step": step})
-                w.json(topics.VLM, t_ns, _vlm("caption", step, "Describe the image.",
+                _put(w, topics.MEMORY, t_ns, {"kind": "node", "node": node, "step": step})
+                _put(w, topics.VLM, t_ns, _vlm("caption", step, "Describe the image.",
                                               node["caption"]))
             if step % 5 == 0:
-                w.json(topics.MEMORY, t_ns, {"kind": "rebuild", "step": step,
+                _put(w, topics.MEMORY, t_ns, {"kind": "rebuild", "step": step,
                                              "tree": _tree(rooms, nodes, step)})
             cands = [{"endpoint_px": None, "endpoint_xy": [x, y], "explored": False, "id": 0,
                       "kind": "turn_around", "r": 0.0, "r_free": 0.0, "theta": math.pi}]
@@ -113,9 +119,9 @@ def synthetic_log(path: Path, steps: int, *, seed: int = 0) -> Path:
                               "endpoint_xy": [x + math.cos(yaw + th), y + math.sin(yaw + th)],
                               "explored": False, "id": i, "kind": "arrow", "r": 1.0,
                               "r_free": 1.5, "theta": th})
-            w.json(topics.VLM, t_ns, _vlm("exec", step, "Pick an arrow. " * 40,
+            _put(w, topics.VLM, t_ns, _vlm("exec", step, "Pick an arrow. " * 40,
                                           "Stage 5: go on.\n{\"action\": 2}"))
-            w.json(topics.VLM, t_ns, _vlm("stop", step, "Is the target here?",
+            _put(w, topics.VLM, t_ns, _vlm("stop", step, "Is the target here?",
                                           "Not in view.\n{\"done\": 0}"))
             near = nodes[-8:]
             ranked = [{"id": f"L3:{n['id']}", "key": 0.0, "level": 3, "score": 0.5, "sem": 0.5,
@@ -125,7 +131,7 @@ def synthetic_log(path: Path, steps: int, *, seed: int = 0) -> Path:
                         "flags": [], "graph": None, "precision": {"active": False,
                                                                   "trigger": None},
                         "stop_reason": None, "stop_vote": 0}
-            w.json(topics.STEP, t_ns, {
+            _put(w, topics.STEP, t_ns, {
                 "step": step, "t_ns": t_ns, "pose": pose.to_dict(), "pose_after": after.to_dict(),
                 "moved": r, "action": action, "candidates": cands, "chosen": 2,
                 "collided": False, "camera_pose": t_wc.reshape(-1).tolist(),
@@ -135,7 +141,7 @@ def synthetic_log(path: Path, steps: int, *, seed: int = 0) -> Path:
                           "rho_infinite": False, "score": None}})
             w.end_step()
             x, y, yaw = nx, ny, heading
-        w.json(topics.EPISODE, steps * 2_000_000_000, {
+        _put(w, topics.EPISODE, steps * 2_000_000_000, {
             "episode": 0, "final_pose": {"x": x, "y": y, "yaw": yaw, "z": 0.0},
             "found_object": None, "geodesic_distance": None, "house_seed": None,
             "interrupted": False, "path_length": 0.5 * steps, "spl": None, "steps": steps,

@@ -16,7 +16,6 @@ from typing import Any
 
 from doraemon_replay.config import PRESETS, Config, all_keys, get_value, preset
 from doraemon_replay.log.reader import EpisodeLog
-from doraemon_replay.log.schema import VLM
 
 
 @dataclass(frozen=True)
@@ -31,9 +30,9 @@ class Run:
 def read_run(path: str | Path) -> Run:
     with EpisodeLog(path) as log:
         cfg, seeds = log.config, log.seeds
-        actions = tuple(json.dumps(s.get("action"), sort_keys=True) for s in log.steps())
-        prompts = tuple(str(m.data.get("prompt")) for m in log.messages([VLM])
-                        if isinstance(m.data, dict) and m.data.get("role") == "exec")
+        actions = tuple(json.dumps(s.action.to_json() if s.action else None, sort_keys=True)
+                        for s in log.steps())
+        prompts = tuple(r.prompt for r in log.vlm_records() if r.role == "exec")
     return Run(Path(path), (seeds.house_seed, seeds.episode_index), cfg, actions, prompts)
 
 

@@ -17,8 +17,9 @@ import numpy as np
 
 from doraemon_replay.config import Config
 from doraemon_replay.log import schema as topics
+from doraemon_replay.log.bundles import step_bundles
 from doraemon_replay.log.reader import EpisodeLog, decode_message, image_pixels, intrinsics_from
-from doraemon_replay.log.records import EpisodeRecord
+from doraemon_replay.log.records import MemoryRecord, StepRecord, VlmRecord
 from doraemon_replay.quantize import mm_to_depth
 from doraemon_replay.thread_limits import one_blas_thread
 from evaluators.measures import DEFAULT_MEASURES, EvalStep, Measure, evaluate_episode
@@ -48,22 +49,12 @@ def eval_steps(log: EpisodeLog, needs: set[str]) -> Iterator[EvalStep]:
     if "segmentation" in needs:
         wanted.append(topics.SEGMENTATION)
 
-    def bundles() -> Iterator[tuple[Any, list[Any], list[Any], dict[str, Any]]]:
-        vlm: list[Any] = []
-        memory: list[Any] = []
-        images: dict[str, Any] = {}
+    def bundles() -> Iterator[tuple[StepRecord, list[VlmRecord], list[MemoryRecord],
+                                    dict[str, Any]]]:
         # Segmentation is decoded only if a measure asks for it (a step that lists its
         # visible objects needs no image): its message stays bytes until then.
-        for m in log.messages(wanted, undecoded=(topics.SEGMENTATION, topics.CALIBRATION)):
-            if m.topic == topics.VLM:
-                vlm.append(m.data)
-            elif m.topic == topics.MEMORY:
-                memory.append(m.data)
-            elif m.topic != topics.STEP:
-                images[m.topic] = m
-            else:
-                yield m.data, vlm, memory, images
-                vlm, memory, images = [], [], {}
+        for b in step_bundles(log, wanted, undecoded=(topics.SEGMENTATION, topics.CALIBRATION)):
+            yield b.step, b.vlm, b.memory, b.messages
 
     # A camera's calibration message is the same bytes step after step: it is parsed once
     # and its matrix reused while the bytes repeat.
@@ -77,7 +68,8 @@ def eval_steps(log: EpisodeLog, needs: set[str]) -> Iterator[EvalStep]:
         shared: np.ndarray = last_cal[1]
         return shared
 
-    def build(bundle: tuple[Any, list[Any], list[Any], dict[str, Any]]) -> EvalStep:
+    def build(bundle: tuple[StepRecord, list[VlmRecord], list[MemoryRecord], dict[str, Any]]
+              ) -> EvalStep:
         record, vlm, memory, images = bundle
         depth_msg, seg_msg = (images[t].data if t in images else None
                               for t in (topics.DEPTH, topics.SEGMENTATION))
@@ -162,7 +154,7 @@ def evaluate_row(path: str | Path, *,
                                context=log.metadata)
         row = metadata_columns(log)
         plot_meta = PlotInputs(log.meta.house, log.goal_ids, cfg.stuck.score_threshold)
-    ended = EpisodeRecord.from_json(episode) if episode is not None else None
+    ended = episode
     stuck, vlm, ret = res["stuck"], res["vlm"], res["retrieval"]
     row.update({
         "success": res["success"], "spl": res["spl"], "path_length": res["path_length"],
@@ -180,11 +172,11 @@ def evaluate_row(path: str | Path, *,
         **{f"vlm_injected_{kind}": vlm["injected"].get(kind, 0) for kind in INJECTED_KINDS},
         **overridden_keys(cfg),
     })
-    if episode is not None and episode.get("task_kind") == "goat":
+    if episode is not None and episode.task_kind == "goat":
         # A GOAT episode: SR and SPL averaged over its subgoals (per-subgoal rows: eval
         # --subgoals); AORI over the whole episode.
-        row.update({"task_kind": "goat", "success": episode.get("subgoal_success_rate"),
-                    "spl": episode.get("spl"), "subgoals": episode.get("subgoals")})
+        row.update({"task_kind": "goat", "success": episode.subgoal_success_rate,
+                    "spl": episode.spl, "subgoals": episode.subgoals})
     return row, res, plot_meta
 
 

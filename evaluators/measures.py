@@ -21,7 +21,14 @@ from typing import Any, ClassVar
 import numpy as np
 
 from doraemon_replay.config import Config
-from doraemon_replay.log.records import Metadata
+from doraemon_replay.log.records import (
+    EpisodeRecord,
+    MemoryRecord,
+    Metadata,
+    PoseRecord,
+    StepRecord,
+    VlmRecord,
+)
 from doraemon_replay.metrics import (
     AoriPaper,
     AoriPosition,
@@ -41,9 +48,9 @@ Record = Mapping[str, Any]
 class EvalStep:
     """One step as the evaluators see it; images are decoded on first use."""
 
-    record: Record
-    vlm: list[Record] = field(default_factory=list)
-    memory: list[Record] = field(default_factory=list)
+    record: StepRecord
+    vlm: list[VlmRecord] = field(default_factory=list)
+    memory: list[MemoryRecord] = field(default_factory=list)
     _depth: Callable[[], np.ndarray | None] | None = None
     _segmentation: Callable[[], np.ndarray | None] | None = None
     intrinsics: np.ndarray | None = None  # 3x3 K
@@ -62,20 +69,19 @@ class EvalStep:
         return self._segmentation() if self._segmentation else None
 
     @property
-    def pose(self) -> Record:
-        pose: Record = self.record["pose"]
-        return pose
+    def pose(self) -> PoseRecord:
+        return self.record.pose
 
     @property
-    def pose_after(self) -> Record:
-        pose: Record = self.record.get("pose_after") or self.record["pose"]
-        return pose
+    def pose_after(self) -> PoseRecord:
+        return self.record.pose_after or self.record.pose
 
 
-def as_steps(records: Iterable[Record]) -> Iterable[EvalStep]:
-    """Plain step records (no images) as evaluation steps."""
+def as_steps(records: Iterable[StepRecord | Record]) -> Iterable[EvalStep]:
+    """Plain step records (no images) as evaluation steps; a decoded dict is read (and
+    checked) as a step record."""
     for r in records:
-        yield EvalStep(r)
+        yield EvalStep(r if isinstance(r, StepRecord) else StepRecord.from_json(r))
 
 
 class Measure(ABC):
@@ -86,7 +92,7 @@ class Measure(ABC):
     def __init__(self, config: Config) -> None:
         self.config = config
 
-    def reset(self, episode: Record | None, context: Record) -> None:
+    def reset(self, episode: EpisodeRecord | None, context: Record) -> None:
         """``episode`` is the /doraemon/episode record; ``context`` the log's metadata."""
         self.episode = episode
         self.context = context
@@ -114,12 +120,12 @@ class Measure(ABC):
 class PathLength(Measure):
     name = "path_length"
 
-    def reset(self, episode: Record | None, context: Record) -> None:
+    def reset(self, episode: EpisodeRecord | None, context: Record) -> None:
         super().reset(episode, context)
         self.total = 0.0
 
     def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
-        self.total += float(step.record.get("moved") or 0.0)
+        self.total += float(step.record.moved or 0.0)
 
     def result(self, results: Mapping[str, Any]) -> float:
         return self.total
@@ -128,7 +134,7 @@ class PathLength(Measure):
 class Steps(Measure):
     name = "steps"
 
-    def reset(self, episode: Record | None, context: Record) -> None:
+    def reset(self, episode: EpisodeRecord | None, context: Record) -> None:
         super().reset(episode, context)
         self.count = 0
 
@@ -142,10 +148,10 @@ class Steps(Measure):
 class NetDisplacement(Measure):
     name = "net_displacement"
 
-    def reset(self, episode: Record | None, context: Record) -> None:
+    def reset(self, episode: EpisodeRecord | None, context: Record) -> None:
         super().reset(episode, context)
-        self.first: Record | None = None
-        self.last: Record | None = None
+        self.first: PoseRecord | None = None
+        self.last: PoseRecord | None = None
 
     def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
         self.first = self.first or step.pose
@@ -154,8 +160,8 @@ class NetDisplacement(Measure):
     def result(self, results: Mapping[str, Any]) -> float | None:
         if self.first is None or self.last is None:
             return None
-        return math.hypot(float(self.last["x"]) - float(self.first["x"]),
-                          float(self.last["y"]) - float(self.first["y"]))
+        return math.hypot(float(self.last.x) - float(self.first.x),
+                          float(self.last.y) - float(self.first.y))
 
 
 class DiscreteSteps(Measure):
@@ -163,18 +169,17 @@ class DiscreteSteps(Measure):
 
     name = "discrete_steps"
 
-    def reset(self, episode: Record | None, context: Record) -> None:
+    def reset(self, episode: EpisodeRecord | None, context: Record) -> None:
         super().reset(episode, context)
         self.count = 0
         self.seen = False
 
     def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
-        action = step.record.get("action")
+        action = step.record.action
         if action is None:
             return
         self.seen = True
-        self.count += discrete_steps(str(action["type"]), float(action["r"]),
-                                     float(action["theta"]),
+        self.count += discrete_steps(str(action.type), float(action.r), float(action.theta),
                                      forward_step=self.config.steps.forward_step,
                                      delta_theta_deg=self.config.steps.delta_theta_deg)
 
@@ -186,9 +191,9 @@ class Success(Measure):
     name = "success"
 
     def result(self, results: Mapping[str, Any]) -> bool | None:
-        if self.episode is None or self.episode.get("success") is None:
+        if self.episode is None or self.episode.success is None:
             return None
-        return bool(self.episode["success"])
+        return bool(self.episode.success)
 
 
 class Spl(Measure):
@@ -198,7 +203,7 @@ class Spl(Measure):
     def result(self, results: Mapping[str, Any]) -> float | None:
         if results["success"] is None or self.episode is None:
             return None
-        geo = self.episode.get("geodesic_distance")
+        geo = self.episode.geodesic_distance
         return spl(bool(results["success"]), None if geo is None else float(geo),
                    float(results["path_length"]))
 
@@ -208,7 +213,7 @@ class AoriPositionMeasure(Measure):
 
     name = "aori_position"
 
-    def reset(self, episode: Record | None, context: Record) -> None:
+    def reset(self, episode: EpisodeRecord | None, context: Record) -> None:
         super().reset(episode, context)
         a = self.config.aori
         self.acc = AoriPosition(grid=a.position_grid, radius=a.position_radius, w_c=a.w_c,
@@ -217,7 +222,7 @@ class AoriPositionMeasure(Measure):
 
     def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
         p = step.pose_after
-        self.series.append(self.acc.update(float(p["x"]), float(p["y"])))
+        self.series.append(self.acc.update(float(p.x), float(p.y)))
 
     def result(self, results: Mapping[str, Any]) -> float | None:
         return self.series[-1] if self.series else None
@@ -235,7 +240,7 @@ class AoriPaperMeasure(Measure):
     name = "aori_paper"
     needs = frozenset({"depth"})
 
-    def reset(self, episode: Record | None, context: Record) -> None:
+    def reset(self, episode: EpisodeRecord | None, context: Record) -> None:
         super().reset(episode, context)
         a = self.config.aori
         self.acc = AoriPaper(grid=a.grid, explore_threshold=a.explore_threshold,
@@ -248,7 +253,7 @@ class AoriPaperMeasure(Measure):
     def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
         self.current = None
         depth = step.depth_mm()  # only the sampled pixels are converted to metres
-        cam = step.record.get("camera_pose")
+        cam = step.record.camera_pose
         if depth is None or cam is None or step.intrinsics is None:
             self.missing = True
             return
@@ -273,7 +278,7 @@ class StuckAnalysis(Measure):
 
     name = "stuck"
 
-    def reset(self, episode: Record | None, context: Record) -> None:
+    def reset(self, episode: EpisodeRecord | None, context: Record) -> None:
         super().reset(episode, context)
         self.xy: list[tuple[float, float]] = []
         self.path: list[tuple[float, float]] = []
@@ -288,13 +293,14 @@ class StuckAnalysis(Measure):
 
     def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
         p = step.pose
-        self.xy.append((float(p["x"]), float(p["y"])))
-        self.yaw.append(float(p["yaw"]))
+        self.xy.append((float(p.x), float(p.y)))
+        self.yaw.append(float(p.yaw))
         if not self.path:
             self.path.append(self.xy[-1])
-        self.path.append((float(step.pose_after["x"]), float(step.pose_after["y"])))
-        action = step.record.get("action") or {}
-        self.escapes.append(action.get("type") == "escape")
+        after = step.pose_after
+        self.path.append((float(after.x), float(after.y)))
+        action = step.record.action
+        self.escapes.append(action is not None and action.type == "escape")
         s = self.config.stuck
         if len(self.xy) < s.window:
             self.scores.append(None)
@@ -345,7 +351,7 @@ class StuckAnalysis(Measure):
 class VlmAccounting(Measure):
     name = "vlm"
 
-    def reset(self, episode: Record | None, context: Record) -> None:
+    def reset(self, episode: EpisodeRecord | None, context: Record) -> None:
         super().reset(episode, context)
         self.calls: Counter[str] = Counter()
         self.sources: Counter[str] = Counter()
@@ -355,15 +361,14 @@ class VlmAccounting(Measure):
 
     def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
         for r in step.vlm:
-            self.calls[str(r["role"])] += 1
-            self.sources[str(r["source"])] += 1
-            for e in r.get("injected") or ():
-                self.injected[str(e.get("kind") if isinstance(e, Mapping) else e)] += 1
-            tokens = r.get("tokens") or {}
-            self.tokens_in += int(tokens.get("input", 0))
-            self.tokens_out += int(tokens.get("output", 0))
-            if r.get("latency_ms") is not None:
-                self.latency.append(float(r["latency_ms"]))
+            self.calls[str(r.role)] += 1
+            self.sources[str(r.source)] += 1
+            for e in r.injected:
+                self.injected[str(e.kind)] += 1
+            self.tokens_in += int(r.tokens.input)
+            self.tokens_out += int(r.tokens.output)
+            if r.latency_ms is not None:
+                self.latency.append(float(r.latency_ms))
 
     def result(self, results: Mapping[str, Any]) -> dict[str, Any]:
         v = self.config.vlm
@@ -382,37 +387,37 @@ class RetrievalStats(Measure):
 
     name = "retrieval"
 
-    def reset(self, episode: Record | None, context: Record) -> None:
+    def reset(self, episode: EpisodeRecord | None, context: Record) -> None:
         super().reset(episode, context)
         self.nodes: dict[str, tuple[float, float]] = {}
         self.asked = self.found = self.followed = self.followable = 0
 
     def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
         for m in step.memory:
-            if m.get("kind") == "node":
-                n = m["node"]
-                self.nodes[f"L3:{n['id']}"] = (float(n["x"]), float(n["y"]))
-        r = step.record.get("retrieval")
-        if not r:
+            if m.kind == "node" and m.node is not None:
+                n = m.node
+                self.nodes[f"L3:{n.id}"] = (float(n.x), float(n.y))
+        r = step.record.retrieval
+        if r is None:
             return
         self.asked += 1
-        if r.get("failed") or not r.get("ranked"):
+        if r.failed or not r.ranked:
             return
         self.found += 1
-        chosen = step.record.get("chosen")
-        cands = {c["id"]: c for c in step.record.get("candidates") or []}
+        chosen = step.record.chosen
+        cands = {c.id: c for c in step.record.candidates or []}
         pose = step.pose
-        if chosen not in cands or cands[chosen].get("kind") != "arrow":
+        if chosen not in cands or cands[chosen].kind != "arrow":
             return
         # The best-ranked node not underfoot: a node the agent stands on gives no direction.
-        top = next((xy for s in r["ranked"] if (xy := self.nodes.get(s["id"])) is not None
-                    and math.hypot(xy[0] - float(pose["x"]), xy[1] - float(pose["y"])) >= 0.5),
+        top = next((xy for s in r.ranked if (xy := self.nodes.get(s.id)) is not None
+                    and math.hypot(xy[0] - float(pose.x), xy[1] - float(pose.y)) >= 0.5),
                    None)
         if top is None:
             return
         self.followable += 1
-        to_node = math.atan2(top[1] - float(pose["y"]), top[0] - float(pose["x"]))
-        heading = float(pose["yaw"]) + float(cands[chosen]["theta"])
+        to_node = math.atan2(top[1] - float(pose.y), top[0] - float(pose.x))
+        heading = float(pose.yaw) + float(cands[chosen].theta)
         diff = abs((heading - to_node + math.pi) % (2 * math.pi) - math.pi)
         self.followed += diff <= math.radians(45)
 
@@ -429,7 +434,7 @@ class FirstTargetVisible(Measure):
     name = "first_target_visible_step"
     needs = frozenset({"segmentation"})
 
-    def reset(self, episode: Record | None, context: Record) -> None:
+    def reset(self, episode: EpisodeRecord | None, context: Record) -> None:
         super().reset(episode, context)
         self.goals = set(Metadata.from_json(context).goal_ids()) \
             if isinstance(context, Mapping) else set()
@@ -439,10 +444,10 @@ class FirstTargetVisible(Measure):
     def update(self, step: EvalStep, results: Mapping[str, Any]) -> None:
         if self.first is not None or not self.goals:
             return
-        listed = step.record.get("visible_objects")
+        listed = step.record.visible_objects
         if listed is not None:  # the recorder listed them: no image to decode
             if self.goals & set(listed):
-                self.first = int(step.record["step"])
+                self.first = int(step.record.step)
             return
         seg = step.segmentation()
         if seg is None:
@@ -451,7 +456,7 @@ class FirstTargetVisible(Measure):
         ids, counts = np.unique(seg, return_counts=True)
         least = self.config.success.min_visible_pixels  # the success check's visibility rule
         if any(int(i) in self.goals and int(c) >= least for i, c in zip(ids, counts, strict=True)):
-            self.first = int(step.record["step"])
+            self.first = int(step.record.step)
 
     def result(self, results: Mapping[str, Any]) -> int | None:
         return self.first if self.available else None
@@ -488,7 +493,7 @@ def ordered(measures: Iterable[type[Measure]]) -> list[type[Measure]]:
     return done
 
 
-def evaluate_episode(steps: Iterable[EvalStep | Record], episode: Record | None,
+def evaluate_episode(steps: Iterable[EvalStep | StepRecord], episode: EpisodeRecord | None,
                      config: Config | None = None,
                      measures: Iterable[type[Measure]] = LIGHT_MEASURES,
                      context: Record | None = None) -> dict[str, Any]:

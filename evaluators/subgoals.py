@@ -79,10 +79,10 @@ def subgoal_rows(path: str | Path) -> list[dict[str, Any]]:
         node_subgoal: dict[str, int] = {}
         earlier: dict[int, list[bool]] = {}
         for step in eval_steps(log, set()):
-            k = int(step.record.get("subgoal", 0)) if goat else 0
+            k = int(step.record.subgoal or 0) if goat else 0
             for m in step.memory:
-                if m.get("kind") == "node":
-                    node_subgoal[f"L3:{m['node']['id']}"] = k
+                if m.kind == "node" and m.node is not None:
+                    node_subgoal[f"L3:{m.node.id}"] = k
             if k not in stats:
                 stats[k] = RetrievalStats(cfg)
                 stats[k].reset(None, log.metadata)
@@ -90,9 +90,10 @@ def subgoal_rows(path: str | Path) -> list[dict[str, Any]]:
                 for prev in stats.values():
                     stats[k].nodes.update(prev.nodes)
             stats[k].update(step, {})
-            ranked = (step.record.get("retrieval") or {}).get("ranked") or []
-            if ranked and not (step.record.get("retrieval") or {}).get("failed"):
-                earlier.setdefault(k, []).append(node_subgoal.get(ranked[0]["id"], k) < k)
+            retrieval = step.record.retrieval
+            ranked = (retrieval.ranked or []) if retrieval is not None else []
+            if ranked and retrieval is not None and not retrieval.failed:
+                earlier.setdefault(k, []).append(node_subgoal.get(ranked[0].id, k) < k)
     rows = []
     for s in subs:
         k = s.index

@@ -26,7 +26,7 @@ from doraemon_replay.vlm.perception import perceive
 from doraemon_replay.world.goals import Goal
 from doraemon_replay.world.goat import GoatEpisode
 from doraemon_replay.world.parts import detector_labels
-from recorders.runner import EpisodeObserver, EpisodeResult, Progress, StepRecord, drive
+from recorders.runner import EpisodeObserver, EpisodeResult, Progress, StepResult, drive
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,7 @@ class GoatResult:
     path_length: float
     stop_reason: str
     final_pose: dict[str, float]
-    records: list[StepRecord] = field(default_factory=list)
+    records: list[StepResult] = field(default_factory=list)
 
     @property
     def success_rate(self) -> float:

@@ -125,8 +125,8 @@ def first_divergent_step(old: Path, new: Path) -> tuple[int | None, str]:
     from doraemon_replay.replay.compare import first_difference
 
     with EpisodeLog(old) as a, EpisodeLog(new) as b:
-        before = [s.get("decision") for s in a.steps()]
-        after = [s.get("decision") for s in b.steps()]
+        before = [s.decision.to_json() if s.decision else None for s in a.steps()]
+        after = [s.decision.to_json() if s.decision else None for s in b.steps()]
     for i, (x, y) in enumerate(zip(before, after, strict=False)):
         diff = first_difference(x, y)
         if diff is not None:

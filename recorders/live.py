@@ -39,8 +39,10 @@ from doraemon_replay.log.records import (
     EpisodeRecord,
     GoatTask,
     Metadata,
+    PoseRecord,
     StepRecord,
     SubgoalRecord,
+    TaskSpec,
     VlmRecord,
     step_record,
     write_decision,
@@ -72,7 +74,7 @@ class LiveRecorder:
         if self.subgoals:
             meta = meta.with_(task_kind="goat", tasks=[GoatTask(
                 kind=g["kind"], index=k, category=g.get("category", ""), text=g["text"],
-                task=Task(g.get("category", ""), g["text"]).to_dict()).to_json()
+                task=TaskSpec(**Task(g.get("category", ""), g["text"]).to_dict())).to_json()
                 for k, g in enumerate(self.subgoals)])
         self._subgoal: dict[str, Any] | None = None
         self._closing: dict[str, Any] | None = None  # ended, waiting for its last step's move
@@ -169,7 +171,7 @@ class LiveRecorder:
         dist = moved
         if dist is None and after is not None:
             dist = math.hypot(after.x - self._last_pose.x, after.y - self._last_pose.y)
-        step.pose_after = after.to_dict() if after is not None else None
+        step.pose_after = PoseRecord.of(after) if after is not None else None
         step.moved = float(dist) if dist is not None else None
         self._path += float(dist or 0.0)
         self._writer.record(step.t_ns, step)
@@ -195,7 +197,7 @@ class LiveRecorder:
         self._writer.record(self._t, EpisodeRecord(
             success=success, spl=None, path_length=self._path, geodesic_distance=None,
             steps=self._steps, stop_reason=stop_reason, target=self.task,
-            final_pose=last.to_dict() if last else None, found_object=None,
+            final_pose=PoseRecord.of(last) if last else None, found_object=None,
             interrupted=stop_reason == "interrupted"))
         self._writer.close()
 

@@ -15,6 +15,7 @@ from doraemon_replay.log.interrupted import free_name
 from doraemon_replay.log.records import (
     EpisodeRecord,
     Metadata,
+    PoseRecord,
     StepRecord,
     TimingRecord,
     VlmRecord,
@@ -26,7 +27,7 @@ from doraemon_replay.sim.build import CompiledHouse
 from doraemon_replay.types import CameraIntrinsics, Observation
 from doraemon_replay.world.episodes import Episode
 from recorders.runner import EpisodeObserver, EpisodeResult
-from recorders.runner import StepRecord as RunStep
+from recorders.runner import StepResult as RunStep
 
 
 def episode_metadata(*, config: Config, house: CompiledHouse, episode: Episode, vlm_backend: str,
@@ -95,7 +96,7 @@ def episode_record(result: EpisodeResult) -> EpisodeRecord:
     return EpisodeRecord(
         success=result.success, spl=result.spl, path_length=result.path_length,
         geodesic_distance=ep.geodesic_distance, steps=result.steps,
-        stop_reason=result.stop_reason, target=ep.task.category, final_pose=result.final_pose,
+        stop_reason=result.stop_reason, target=ep.task.category, final_pose=PoseRecord(**result.final_pose),
         found_object=result.found_object, house_seed=ep.house_seed, episode=ep.index,
         interrupted=result.stop_reason == "interrupted")
 

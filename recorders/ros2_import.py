@@ -37,7 +37,7 @@ from typing import Any
 
 from doraemon_replay.config import Config
 from doraemon_replay.errors import InputError
-from doraemon_replay.log.records import EpisodeRecord, Metadata, Record, step_record
+from doraemon_replay.log.records import EpisodeRecord, Metadata, PoseRecord, Record, step_record
 from doraemon_replay.log.writer import LogWriter
 from doraemon_replay.metrics import spl
 from doraemon_replay.types import Pose, wrap_angle
@@ -456,6 +456,6 @@ def _write_steps(w: LogWriter, steps: list[tuple[int, Pose]], track: Track, came
         w.record(steps[-1][0] - t0, _checked(EpisodeRecord(
             success=success, spl=spl(bool(success), geo, total) if success is not None
             else None, path_length=total, geodesic_distance=geo, steps=len(steps),
-            stop_reason="end_of_bag", target=opt.task, final_pose=final.to_dict(),
+            stop_reason="end_of_bag", target=opt.task, final_pose=PoseRecord.of(final),
             found_object=None, interrupted=False), f"{track.topic} over the whole bag"))
     return total

@@ -22,7 +22,10 @@ from doraemon_replay.world.episodes import Episode
 
 
 @dataclass
-class StepRecord:
+class StepResult:
+    """One simulated step as the runner took it (the observation, the decision, what the world
+    did); the log's record of it is :class:`doraemon_replay.log.records.StepRecord`."""
+
     observation: Observation
     decision: Decision
     info: dict[str, Any]
@@ -38,7 +41,7 @@ class EpisodeResult:
     stop_reason: str
     final_pose: dict[str, float]
     found_object: int | None
-    records: list[StepRecord] = field(default_factory=list)
+    records: list[StepResult] = field(default_factory=list)
 
 
 class EpisodeObserver:
@@ -50,7 +53,7 @@ class EpisodeObserver:
     def on_observation(self, obs: Observation) -> None:
         """A frame, before the agent decides on it."""
 
-    def on_step(self, record: StepRecord) -> None:
+    def on_step(self, record: StepResult) -> None:
         """The decision and what the world did with it."""
 
     def on_end(self, result: EpisodeResult) -> None:
@@ -66,7 +69,7 @@ class Progress:
     path: float = 0.0
     leg_steps: int = 0
     leg_path: float = 0.0
-    records: list[StepRecord] = field(default_factory=list)
+    records: list[StepResult] = field(default_factory=list)
 
     def new_leg(self) -> None:
         self.leg_steps, self.leg_path = 0, 0.0
@@ -90,7 +93,7 @@ def drive(env: NavEnv, agent: Agent, obs: Observation, task: Task,
         progress.leg_steps += 1
         progress.path += info["moved"]
         progress.leg_path += info["moved"]
-        record = StepRecord(seen, decision, info)
+        record = StepResult(seen, decision, info)
         for observer in observers:
             observer.on_step(record)
         if keep_records:

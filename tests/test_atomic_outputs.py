@@ -95,7 +95,7 @@ def test_an_interrupted_episode_is_renamed_and_marked(tmp_path, monkeypatch):
     [log] = list(out.glob("*.mcap"))
     assert list(out.glob("*.partial")) == [] and list(out.glob("*.claim")) == []
     with EpisodeLog(log) as opened:
-        assert opened.episode()["interrupted"] is True
+        assert opened.episode().interrupted is True
 
 
 def _sleeper() -> subprocess.Popen:

@@ -34,5 +34,5 @@ def test_budget_spent_mid_episode_ends_it_with_a_reason(tmp_path, monkeypatch):
     from doraemon_replay.log.reader import EpisodeLog
 
     with EpisodeLog(recorder.path or next(tmp_path.glob("*.mcap"))) as log:
-        assert log.episode()["stop_reason"] == "vlm_budget"
+        assert log.episode().stop_reason == "vlm_budget"
         assert sum(1 for _ in log.vlm_records()) == 7

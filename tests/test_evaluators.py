@@ -17,6 +17,7 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from doraemon_replay.config import Config, apply_overrides
+from doraemon_replay.log.records import EpisodeRecord, StepRecord
 from doraemon_replay.types import CameraIntrinsics
 from evaluators.logs import episode_row, evaluate_log
 from evaluators.measures import (
@@ -37,21 +38,27 @@ GOLDEN = sorted((ROOT / "fixtures" / "golden").glob("*.mcap"))
 
 
 def step(i, x=0.0, y=0.0, yaw=0.0, moved=0.0, action=("move", 0.0, 0.0), **extra):
-    return {"step": i, "pose": {"x": x, "y": y, "z": 0.0, "yaw": yaw},
-            "pose_after": {"x": x, "y": y, "z": 0.0, "yaw": yaw}, "moved": moved,
-            "action": {"type": action[0], "r": action[1], "theta": action[2]}, **extra}
+    return StepRecord.from_json({
+        "step": i, "t_ns": i, "pose": {"x": x, "y": y, "z": 0.0, "yaw": yaw},
+        "pose_after": {"x": x, "y": y, "z": 0.0, "yaw": yaw}, "moved": moved,
+        "action": {"type": action[0], "r": action[1], "theta": action[2]}, **extra})
+
+
+def ended(success, geo):
+    return EpisodeRecord(steps=1, stop_reason="agent_stop", path_length=0.0, success=success,
+                         geodesic_distance=geo)
 
 
 def test_spl_as_habitat_defines_it():
     ms = (PathLength, Success, Spl)
-    fail = evaluate_episode([step(0, moved=3.0)], {"success": False, "geodesic_distance": 3.0},
+    fail = evaluate_episode([step(0, moved=3.0)], ended(False, 3.0),
                             measures=ms)
     assert fail["spl"] == 0.0
-    best = evaluate_episode([step(0, moved=3.0)], {"success": True, "geodesic_distance": 3.0},
+    best = evaluate_episode([step(0, moved=3.0)], ended(True, 3.0),
                             measures=ms)
     assert best["spl"] == 1.0
     longer = evaluate_episode([step(0, moved=2.0), step(1, moved=4.0)],
-                              {"success": True, "geodesic_distance": 3.0}, measures=ms)
+                              ended(True, 3.0), measures=ms)
     assert longer["spl"] == pytest.approx(0.5)
     robot = evaluate_episode([step(0, moved=2.0)], None, measures=ms)
     assert robot["spl"] is None and robot["success"] is None
@@ -109,7 +116,7 @@ def test_invariants_on_random_paths(path, success, geo):
         moved = math.hypot(x - prev[0], y - prev[1])
         steps.append(step(i, x, y, yaw, moved=moved))
         prev = (x, y)
-    res = evaluate_episode(steps, {"success": success, "geodesic_distance": geo},
+    res = evaluate_episode(steps, ended(success, geo),
                            measures=(PathLength, Success, Spl, AoriPositionMeasure, StuckAnalysis))
     assert 0.0 <= res["spl"] <= float(success)
     assert 0.0 <= res["aori_position"] <= 1.0
@@ -228,7 +235,7 @@ def test_segmentation_stays_bytes_until_a_measure_asks_and_then_decodes_as_befor
     from_images.reset(None, meta)
     for es in steps:
         listed.update(es, {})
-        bare = {k: v for k, v in es.record.items() if k != "visible_objects"}
+        bare = es.record.replace(visible_objects=None)
         from_images.update(EvalStep(bare, _segmentation=es.segmentation), {})
     assert listed.result({}) is not None
     assert from_images.result({}) == listed.result({})

@@ -118,9 +118,9 @@ def test_goat_log_names_its_subgoals_everywhere(goat_log):
         kinds = [t["kind"] for t in tasks]
         assert len(tasks) == 4 and set(kinds[:3]) == {"category", "language", "image"}
         subs = [s.to_json() for s in subgoal_records(log)]
-        steps = list(log.steps())
+        steps = [s.to_json() for s in log.steps()]
         images = list(log.messages([topics.SUBGOAL_IMAGE]))
-        episode = log.episode()
+        episode = log.episode().to_json()  # type: ignore[union-attr]
     assert [s["index"] for s in subs] == [0, 1, 2, 3]
     assert [s["kind"] for s in subs] == kinds
     assert len(images) == kinds.count("image")
@@ -155,7 +155,7 @@ def test_memory_persists_across_subgoals(goat_log):
         subs = [s.to_json() for s in subgoal_records(log)]
         nodes = {f"L3:{m.data['node']['id']}": m.data["step"] for m in log.messages([topics.MEMORY])
                  if m.data.get("kind") == "node"}
-        steps = list(log.steps())
+        steps = [s.to_json() for s in log.steps()]
     later = [s for s in subs[1:] if s["steps"]]
     assert later
     earlier_hits = 0
@@ -237,7 +237,7 @@ def test_live_recorder_takes_a_subgoal_sequence(tmp_path):
     with EpisodeLog(path) as log:
         assert is_goat(log)
         subs = [s.to_json() for s in subgoal_records(log)]
-        steps = list(log.steps())
+        steps = [s.to_json() for s in log.steps()]
     assert [s["steps"] for s in subs] == [3, 2]
     assert [st["subgoal"] for st in steps] == [0, 0, 0, 1, 1]
     # Each subgoal's path holds its own moves: 0->1->2->3 for the first, 3->4 for the second.

@@ -47,9 +47,9 @@ def test_the_interrupted_episode_is_kept_by_name_and_recorded_again(stopped):
     assert kept.read_bytes() == first  # kept as it was
     done = out / kept.name.replace(".interrupted.mcap", ".mcap")
     with EpisodeLog(done) as log:
-        assert log.episode()["interrupted"] is False and log.episode()["steps"] >= 1
+        assert log.episode().interrupted is False and log.episode().steps >= 1
     with EpisodeLog(kept) as log:
-        assert log.episode()["interrupted"] is True
+        assert log.episode().interrupted is True
 
 
 def test_doctor_reports_it_as_interrupted(stopped, capsys):
@@ -84,7 +84,7 @@ def test_an_old_interrupted_log_under_the_final_name_is_moved_aside_and_recorded
     assert "is an interrupted episode: kept as" in said and "skip" not in said
     assert (out / kept.name).read_bytes() == first
     with EpisodeLog(final) as log:
-        assert log.episode()["interrupted"] is False
+        assert log.episode().interrupted is False
     # A second interruption never replaces the first kept copy.
     final.rename(final.with_name("done.mcap.bak"))
     shutil.copy(kept, final)

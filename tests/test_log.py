@@ -77,19 +77,22 @@ def test_round_trip_every_field(recorded):
         assert np.array_equal(obs.segmentation, seen.segmentation)
         assert np.array_equal(obs.t_world_camera, seen.t_world_camera)
         assert obs.pose == seen.pose and obs.t_ns == seen.t_ns
-        assert step["action"] == rec.decision.action.to_dict()
-        assert step["decision"]["candidates"] == rec.decision.candidates
-        assert step["moved"] == rec.info["moved"]
-        assert step["decision"]["stuck"] == rec.decision.stuck
-    assert [v["key"] for v in vlm] == [v["key"] for r in result.records for v in r.decision.vlm]
-    assert vlm == [v for r in result.records for v in r.decision.vlm]
+        assert step.action is not None and step.action.to_json() == rec.decision.action.to_dict()
+        assert step.decision is not None
+        logged = step.decision.to_json()
+        assert logged["candidates"] == rec.decision.candidates
+        assert step.moved == rec.info["moved"]
+        assert logged["stuck"] == rec.decision.stuck
+    assert [v.key for v in vlm] == [v["key"] for r in result.records for v in r.decision.vlm]
+    assert [v.to_json() for v in vlm] == [v for r in result.records for v in r.decision.vlm]
     added = [r.decision.memory_added for r in result.records if r.decision.memory_added]
     import base64
     for e, node in zip(embeddings, added, strict=True):
         vec = np.frombuffer(base64.b64decode(e["data_b64"]), "<f4")
         assert np.array_equal(vec, np.asarray(node["embedding"], np.float32))  # exact float32
-    assert episode["success"] == result.success and episode["steps"] == result.steps
-    assert episode["path_length"] == pytest.approx(sum(s.info["moved"] for s in result.records))
+    assert episode is not None
+    assert episode.success == result.success and episode.steps == result.steps
+    assert episode.path_length == pytest.approx(sum(s.info["moved"] for s in result.records))
 
 
 def test_two_recordings_are_byte_identical(tmp_path, recorded):
@@ -111,9 +114,9 @@ def test_noisy_profile_recordings_are_byte_identical_and_list_their_errors(tmp_p
         assert log.metadata["vlm"]["backend"] == "standin:noisy"
         assert log.metadata["config"]["vlm"]["standin"]["profile"] == "noisy"
         records = list(log.vlm_records())
-    assert all(r["source"] == "standin" and r["model"] == "standin-1:noisy" for r in records)
-    assert all(isinstance(r["injected"], list) for r in records)
-    assert any(r["injected"] for r in records)
+    assert all(r.source == "standin" and r.model == "standin-1:noisy" for r in records)
+    assert all(isinstance(r.injected, list) for r in records)
+    assert any(r.injected for r in records)
 
 
 def test_doctor_and_cli_on_a_healthy_log(recorded, capsys):
@@ -228,7 +231,7 @@ def test_sigkill_mid_episode_leaves_every_completed_step(tmp_path):
     assert reported - 3 <= steps <= reported + 2
     with EpisodeLog(salvaged) as rec:
         frames = list(rec.frames())
-    assert [s["step"] for s, _ in frames] == list(range(steps))
+    assert [s.step for s, _ in frames] == list(range(steps))
 
 
 def test_ctrl_c_finishes_the_file_and_marks_it_interrupted(tmp_path):
@@ -243,7 +246,7 @@ def test_ctrl_c_finishes_the_file_and_marks_it_interrupted(tmp_path):
     [log] = list(tmp_path.glob("*.mcap"))
     with EpisodeLog(log) as opened:
         episode = opened.episode()
-    assert episode["stop_reason"] == "interrupted" and episode["interrupted"] is True
+    assert episode.stop_reason == "interrupted" and episode.interrupted is True
     assert check(log).status == "interrupted" and check(log).exit_code == 1
 
 

@@ -13,6 +13,7 @@ from mcap.reader import make_reader
 from doraemon_replay.log import schema as topics
 from doraemon_replay.log.doctor import check
 from doraemon_replay.log.reader import EpisodeLog, decode_compressed, decode_raw, image_pixels
+from doraemon_replay.log.records import PoseRecord, StepRecord
 from doraemon_replay.log.writer import LogWriter
 from doraemon_replay.quantize import depth_to_mm, mm_to_depth
 from doraemon_replay.types import CameraIntrinsics, Observation, Pose
@@ -39,8 +40,8 @@ def raw_log(tmp_path_factory) -> tuple[Path, list[Observation]]:
     with LogWriter(path, meta) as w:
         for obs in frames:
             w.frame(obs)
-            w.json(topics.STEP, obs.t_ns, {"step": obs.step, "t_ns": obs.t_ns,
-                                           "pose": obs.pose.to_dict()})
+            w.record(obs.t_ns, StepRecord(step=obs.step, t_ns=obs.t_ns,
+                                          pose=PoseRecord.of(obs.pose)))
             w.end_step()
     return path, frames
 

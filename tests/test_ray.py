@@ -253,7 +253,7 @@ def test_ctrl_c_cancels_the_tasks_and_finishes_running_episodes_as_interrupted(c
     logs = sorted(shared.iterdir())
     assert len(logs) == 1 and logs[0].suffix == ".mcap"  # no partial, claim or probe left
     with EpisodeLog(logs[0]) as log:
-        assert log.episode()["stop_reason"] == "interrupted"
+        assert log.episode().stop_reason == "interrupted"
 
 
 def _timed(srv: ScriptedServer) -> list[float]:

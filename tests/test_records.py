@@ -8,7 +8,6 @@ import json
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any
 
 import msgspec
 import numpy as np
@@ -30,6 +29,7 @@ from doraemon_replay.log.records import (
     Node,
     PoseRecord,
     Record,
+    StepRecord,
     SubgoalRecord,
     TimingRecord,
     TokenCounts,
@@ -210,7 +210,7 @@ def test_older_logs_read_through_the_records_unchanged(path: Path) -> None:
         assert counts[STEP] > 0 and log.episode_record() is not None
 
 
-def _steps_of(path: Path) -> list[dict[str, Any]]:
+def _steps_of(path: Path) -> list[StepRecord]:
     with EpisodeLog(path) as log:
         return list(log.steps())
 
@@ -230,7 +230,7 @@ def test_a_live_recorder_log_replays_strictly(tmp_path: Path) -> None:
         assert -1 in nodes  # the retrieval query, as the sim recorder writes it
         assert log.source == "robot" and log.episode_record() is not None
     steps = _steps_of(out)
-    assert steps and all(s["decision"] is not None for s in steps)
+    assert steps and all(s.decision is not None for s in steps)
     rep = subprocess.run([sys.executable, "-m", "doraemon_replay.cli.main", "replay", str(out)],
                          capture_output=True, text=True, env=env, cwd=tmp_path, timeout=600)
     assert rep.returncode == 0, rep.stdout[-2000:] + rep.stderr[-2000:]
@@ -342,7 +342,7 @@ def test_record_goat_from_the_cli_writes_a_log_that_replays(tmp_path: Path) -> N
         assert [t.agent_task() for t in log.goat_tasks] == [g.task() for g in goat.subgoals]
         assert [t.index for t in log.goat_tasks] == [0, 1]
         assert [s.index for s in log.subgoal_records()] == [0, 1]
-        assert {s.get("subgoal") for s in log.steps()} <= {0, 1}
+        assert {s.subgoal for s in log.steps()} <= {0, 1}
         episode = log.episode_record()
         assert episode is not None and episode.task_kind == "goat" and episode.subgoals == 2
     assert main(["replay", str(log_path)]) == 0

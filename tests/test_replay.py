@@ -159,9 +159,9 @@ def test_resim_reproduces_a_log(tmp_path):
 
     new, result = resim(GOLDEN[0], tmp_path)
     with EpisodeLog(GOLDEN[0]) as a, EpisodeLog(new) as b:
-        old_steps = [s["decision"] for s in a.steps()]
-        new_steps = [s["decision"] for s in b.steps()]
-        assert a.episode()["success"] == b.episode()["success"] == result.success
+        old_steps = [s.decision for s in a.steps()]
+        new_steps = [s.decision for s in b.steps()]
+        assert a.episode().success == b.episode().success == result.success
     assert new_steps == old_steps
     assert replay_log(new).ok
     res = cli("resim", str(GOLDEN[0]), "--out", str(tmp_path / "again"), "--set",

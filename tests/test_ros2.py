@@ -54,7 +54,7 @@ def test_nav2_bag_imports_with_the_odometry_path_length(tmp_path, policy):
     truth = odom_path_length(bag)
     with EpisodeLog(out) as log:
         assert log.source == "ros2"
-        total = sum(s["moved"] for s in log.steps())
+        total = sum(s.moved or 0.0 for s in log.steps())
         assert log.metadata["provenance"]["topics"]["pose"].startswith("/odom")
     assert abs(total - truth) <= 0.01 * truth  # independent of the resampling policy
     assert check(out).status == "healthy"
@@ -115,7 +115,7 @@ def test_image_bag_gives_the_paper_aori_and_the_agent_pass_runs(tmp_path):
     assert res.returncode == 0, res.stderr
     assert "cannot caption" in res.stdout
     with EpisodeLog(passed) as out:
-        steps = list(out.steps())
+        steps = [s.to_json() for s in out.steps()]
         memory = [m.data for m in out.messages(["/doraemon/memory"])]
     assert len(steps) == summary.steps and all(s["stuck"] is not None for s in steps)
     assert any(m["kind"] == "node" for m in memory) and steps[-1]["retrieval"]["ranked"]
@@ -144,7 +144,7 @@ def test_live_recording_api_example_runs(tmp_path):
     assert v.status == "healthy" and v.steps == 6
     with EpisodeLog(out) as log:
         assert log.source == "robot"
-        steps = list(log.steps())
+        steps = [s.to_json() for s in log.steps()]
         assert all(s["pose_after"] is not None for s in steps)
         assert any(True for _ in log.vlm_records())
     assert episode_row(out)["steps"] == 6
@@ -154,7 +154,7 @@ def test_live_recording_api_example_runs(tmp_path):
 
 def imported(log_path: Path) -> tuple[float, dict, list[dict]]:
     with EpisodeLog(log_path) as log:
-        steps = list(log.steps())
+        steps = [s.to_json() for s in log.steps()]
         return sum(s["moved"] for s in steps), log.metadata["provenance"], steps
 
 
@@ -232,7 +232,7 @@ def test_an_images_db3_bag_imports_like_its_mcap_twin_and_the_agent_pass_runs(tm
               "--out", str(passed))
     assert res.returncode == 0, res.stderr
     with EpisodeLog(passed) as out:
-        assert len(list(out.steps())) == len(steps)
+        assert len([s.to_json() for s in out.steps()]) == len(steps)
     assert main(["view", str(passed), "--save", str(tmp_path / "p.rrd")]) == 0
 
 

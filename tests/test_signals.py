@@ -68,7 +68,7 @@ def test_a_signal_stops_every_worker_and_finishes_their_logs(tmp_path, workers, 
     for log in logs:
         with EpisodeLog(log) as opened:
             episode = opened.episode()
-        assert episode["stop_reason"] == "interrupted" and episode["interrupted"] is True
+        assert episode.stop_reason == "interrupted" and episode.interrupted is True
         assert check(log).status == "interrupted" and log.name.endswith(".interrupted.mcap")
     # No worker is left behind.
     deadline = time.monotonic() + 30

@@ -126,7 +126,7 @@ def _corrupt_chunk(src: Path, dst: Path, which: int) -> int:
 def test_recover_skips_a_bad_chunk_and_keeps_the_steps_after_it(base, tmp_path, capsys):
     log, _ = base
     with EpisodeLog(log) as opened:
-        logged = [s["step"] for s in opened.steps()]
+        logged = [s.step for s in opened.steps()]
     # Chunk 0 holds metadata and the scene, then one chunk per step: damage step 1's.
     bad = tmp_path / "bad.mcap"
     _corrupt_chunk(log, bad, 2)
@@ -137,7 +137,7 @@ def test_recover_skips_a_bad_chunk_and_keeps_the_steps_after_it(base, tmp_path, 
     out = tmp_path / "deeper" / "salvaged.mcap"  # a missing folder is created
     steps, lacks = recover(bad, out)
     with EpisodeLog(out) as opened:
-        kept = [s["step"] for s in opened.steps()]
+        kept = [s.step for s in opened.steps()]
         assert opened.episode() is not None
     assert steps == len(kept) == len(logged) - 1 and kept[-1] == logged[-1]
     assert any("damaged chunk" in x for x in lacks)

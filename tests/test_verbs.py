@@ -11,6 +11,7 @@ import pytest
 from doraemon_replay.cli.main import main
 from doraemon_replay.config import Config, apply_overrides
 from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.log.records import PoseRecord, StepRecord
 from doraemon_replay.replay.whatif import whatif_log
 from evaluators.logs import evaluate_log, log_config
 from evaluators.measures import EvalStep, FirstTargetVisible
@@ -101,7 +102,8 @@ def test_a_robot_runs_whatif_is_the_stuck_measure_on_its_poses(robot_log):
 def test_first_target_visible_uses_the_configured_pixel_count():
     seg = np.zeros((10, 10), np.int32)
     seg[:4, :10] = 7  # 40 pixels of goal 7
-    step = EvalStep({"step": 0}, _segmentation=lambda: seg)
+    step = EvalStep(StepRecord(step=0, t_ns=0, pose=PoseRecord(x=0.0, y=0.0, z=0.0, yaw=0.0)),
+                    _segmentation=lambda: seg)
 
     def first(cfg: Config) -> int | None:
         m = FirstTargetVisible(cfg)

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from doraemon_replay.cli.main import main
+from doraemon_replay.log.records import PoseRecord, StepRecord
 from doraemon_replay.log.writer import LogWriter
 from doraemon_replay.types import Pose
 from doraemon_replay.viz.blueprint import entities as blueprint_entities
@@ -80,10 +81,8 @@ def test_a_robot_log_without_house_or_images_still_opens(tmp_path):
     with LogWriter(robot, {"schema_version": "1.0", "source": "robot", "toolkit_version": "x"}) as w:
         for i in range(5):
             pose = Pose(0.5 * i, 0.1 * i, 0.0, 0.1 * i)
-            w.json("/doraemon/step", i * 10**9, {"step": i, "t_ns": i * 10**9,
-                                                 "pose": pose.to_dict(), "pose_after": None,
-                                                 "moved": 0.5, "action": None,
-                                                 "candidates": None, "chosen": None})
+            w.record(i * 10**9, StepRecord(step=i, t_ns=i * 10**9, pose=PoseRecord.of(pose),
+                                           moved=0.5))
             w.end_step()
     rrd = tmp_path / "robot.rrd"
     assert main(["view", str(robot), "--save", str(rrd)]) == 0

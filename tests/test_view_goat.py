@@ -77,7 +77,7 @@ def goat_view(tmp_path_factory):
     with EpisodeLog(log) as opened:
         tasks = [t.to_json() for t in log_tasks(opened)]
         subs = [s.to_json() for s in subgoal_records(opened)]
-        steps = list(opened.steps())
+        steps = [s.to_json() for s in opened.steps()]
         images = [m.data for m in opened.messages([topics.SUBGOAL_IMAGE])]
         nodes, node_step = {}, {}
         for m in opened.messages([topics.MEMORY]):

@@ -14,7 +14,7 @@ import pytest
 from mcap.reader import make_reader
 
 from doraemon_replay.log.foxglove import RawImage, rgb_image
-from doraemon_replay.log.records import StepRecord
+from doraemon_replay.log.records import PoseRecord, StepRecord
 from doraemon_replay.log.writer import LogWriter, visible_ids
 from doraemon_replay.quantize import as_logged, depth_to_mm, logged_mm
 from doraemon_replay.types import CameraIntrinsics, Observation, Pose
@@ -140,7 +140,7 @@ def _messages(path: Path) -> list[tuple[str, bytes]]:
 def test_step_visible_objects_and_batched_order(tmp_path: Path) -> None:
     obs = as_logged(_frame(np.random.default_rng(3)))
     assert obs.segmentation is not None
-    record = StepRecord(step=0, t_ns=5, pose=obs.pose.to_dict())
+    record = StepRecord(step=0, t_ns=5, pose=PoseRecord.of(obs.pose))
     path = tmp_path / "a.mcap"
     with LogWriter(path, {"schema_version": "1.2"}) as w:
         w.log(0, "first")

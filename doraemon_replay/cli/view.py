@@ -153,8 +153,9 @@ def _compare_marks(a: Path, b: Path) -> dict[int, str]:
     from doraemon_replay.replay.compare import first_difference
 
     with EpisodeLog(a) as la, EpisodeLog(b) as lb:
-        sa = {s["step"]: s.get("decision") or s for s in la.steps()}
-        sb = {s["step"]: s.get("decision") or s for s in lb.steps()}
+        # The decision where a step holds one (a recorded log), else the step record itself.
+        sa = {s.step: (s.decision or s).to_json() for s in la.steps()}
+        sb = {s.step: (s.decision or s).to_json() for s in lb.steps()}
     out = {}
     for k in sorted(set(sa) | set(sb)):
         d = first_difference(sa.get(k), sb.get(k))

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from doraemon_replay.errors import InputError
 from doraemon_replay.log.errors import LogError
+from doraemon_replay.log.schema import EPISODE
 from doraemon_replay.outputs import output_error
 
 MARK = ".interrupted"
@@ -47,7 +48,9 @@ def is_interrupted_log(path: Path) -> bool:
 
     try:
         with EpisodeLog(path, validate=False) as log:
-            episode = log.episode()
+            episode = None
+            for m in log.messages([EPISODE]):  # unchecked: the last one, as decoded
+                episode = m.data
     except LogError:
         return False
     return isinstance(episode, dict) and episode.get("interrupted") is True

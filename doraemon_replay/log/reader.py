@@ -42,24 +42,23 @@ from doraemon_replay.log.records import (
     Metadata,
     Record,
     Seeds,
+    StepRecord,
     SubgoalRecord,
+    VlmRecord,
 )
 from doraemon_replay.log.schema import (
     CALIBRATION,
     DEPTH,
-    EPISODE,
     METADATA_NAME,
     RGB,
     SEGMENTATION,
-    STEP,
-    VLM,
     version_problem,
 )
 from doraemon_replay.log.summary import read_open
 from doraemon_replay.log.validate import RECORDS, BadRecord, check_metadata, decode_record
 from doraemon_replay.log.validate import loads as json_loads
 from doraemon_replay.quantize import mm_to_depth
-from doraemon_replay.types import CameraIntrinsics, Observation, Pose, Task
+from doraemon_replay.types import CameraIntrinsics, Observation, Task
 
 if TYPE_CHECKING:
     from doraemon_replay.config import Config
@@ -429,21 +428,19 @@ class EpisodeLog:
         """A GOAT log's subgoal records by index (a crashed log lacks its last ones)."""
         return sorted(self.records(SubgoalRecord), key=lambda rec: rec.index)
 
-    def steps(self) -> Iterator[dict[str, Any]]:
-        for m in self.messages([STEP]):
-            yield m.data
+    def steps(self) -> Iterator[StepRecord]:
+        """The step records, typed, in file order."""
+        return self.records(StepRecord)
 
-    def vlm_records(self) -> Iterator[dict[str, Any]]:
-        for m in self.messages([VLM]):
-            yield m.data
+    def vlm_records(self) -> Iterator[VlmRecord]:
+        """The VLM records (the replay cache), typed, in file order."""
+        return self.records(VlmRecord)
 
-    def episode(self) -> dict[str, Any] | None:
-        last = None
-        for m in self.messages([EPISODE]):
-            last = m.data
-        return last
+    def episode(self) -> EpisodeRecord | None:
+        """The ``/doraemon/episode`` record (None in a log cut before its end)."""
+        return self.episode_record()
 
-    def frames(self, *, segmentation: bool = True) -> Iterator[tuple[dict[str, Any], Observation]]:
+    def frames(self, *, segmentation: bool = True) -> Iterator[tuple[StepRecord, Observation]]:
         """Each step record with its observation as the agent saw it (pixels exact).
 
         Images are decoded a few steps ahead on worker threads (PNG decoding
@@ -455,18 +452,15 @@ class EpisodeLog:
                             self.bundles(segmentation=segmentation))
 
     def bundles(self, *, segmentation: bool = True
-                ) -> Iterator[tuple[dict[str, Any], dict[str, Any]]]:
+                ) -> Iterator[tuple[StepRecord, dict[str, Any]]]:
         """What :meth:`frames` decodes: each step record with its image messages, not yet
         decoded (``observation_from(step, images)`` decodes them)."""
-        topics = [RGB, DEPTH, CALIBRATION, STEP] + ([SEGMENTATION] if segmentation else [])
-        pending: dict[str, Any] = {}
-        for m in self.messages(topics):
-            if m.topic != STEP:
-                pending[m.topic] = m.data
-                continue
-            if RGB in pending and DEPTH in pending:
-                yield m.data, pending
-            pending = {}
+        from doraemon_replay.log.bundles import step_bundles
+
+        topics = [RGB, DEPTH, CALIBRATION] + ([SEGMENTATION] if segmentation else [])
+        for b in step_bundles(self, topics):
+            if RGB in b.messages and DEPTH in b.messages:
+                yield b.step, b.images()
 
 
 _RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
@@ -721,18 +715,17 @@ def intrinsics_from(cal: Any) -> CameraIntrinsics:
     return CameraIntrinsics(int(cal.width), int(cal.height), k[0], k[4], k[2], k[5])
 
 
-def observation_from(step: dict[str, Any], images: dict[str, Any]) -> Observation:
+def observation_from(step: StepRecord, images: dict[str, Any]) -> Observation:
     rgb = image_pixels(images[RGB], rgb=True)
     depth = mm_to_depth(image_pixels(images[DEPTH]))
     seg = None
     if SEGMENTATION in images:
         seg = image_pixels(images[SEGMENTATION]).astype(np.int32)
-    cam = step.get("camera_pose")
-    t_wc = np.array(cam, dtype=np.float64).reshape(4, 4) if cam else np.eye(4)
+    t_wc = step.camera_matrix()
     intr = intrinsics_from(images[CALIBRATION]) if CALIBRATION in images else \
         CameraIntrinsics.from_hfov(rgb.shape[1], rgb.shape[0], 131.0)
-    return Observation(rgb=rgb, depth=depth, pose=Pose.from_dict(step["pose"]), intrinsics=intr,
-                       t_world_camera=t_wc, step=int(step["step"]), t_ns=int(step["t_ns"]),
+    return Observation(rgb=rgb, depth=depth, pose=step.pose.pose(), intrinsics=intr,
+                       t_world_camera=t_wc, step=int(step.step), t_ns=int(step.t_ns),
                        segmentation=seg)
 
 

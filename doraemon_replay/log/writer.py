@@ -179,9 +179,6 @@ class LogWriter:
     def log(self, t_ns: int, message: str, *, level: int = 2) -> None:
         self._put(("proto", LOG, t_ns, fx.log_line(t_ns, message, level=level)))
 
-    def json(self, topic: str, t_ns: int, payload: dict[str, Any]) -> None:
-        self._put(("json", topic, t_ns, payload))
-
     def record(self, t_ns: int, record: Record) -> None:
         """Queue one of our records on its topic."""
         self._put(("json", record.TOPIC, t_ns, record.to_json()))

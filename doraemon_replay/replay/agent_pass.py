@@ -18,7 +18,6 @@ from doraemon_replay.errors import InputError
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.log.records import (
     EpisodeRecord,
-    StepRecord,
     VlmRecord,
     step_record,
     write_decision,
@@ -73,7 +72,7 @@ def agent_pass(path: str | Path, out: str | Path, *, task: str | None, vlm: str 
                                    intrinsics=obs.intrinsics, t_world_camera=obs.t_world_camera)
                 d = agent.perceive(obs, Task(category))
                 write_decision(writer, obs.t_ns, d)
-                rec = StepRecord.from_json(step)
+                rec = step
                 mine = step_record(step=rec.step, t_ns=rec.t_ns, pose=obs.pose, decision=d)
                 writer.record(obs.t_ns, rec.replace(
                     stuck=mine.stuck, retrieval=mine.retrieval, decision=mine.decision))

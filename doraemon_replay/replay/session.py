@@ -14,9 +14,10 @@ from doraemon_replay.agent.core import Agent
 from doraemon_replay.config import Config, apply_overrides
 from doraemon_replay.embedders import TextEmbedder
 from doraemon_replay.errors import CheckFailed, InputError
+from doraemon_replay.log.bundles import step_bundles
 from doraemon_replay.log.reader import EpisodeLog, Message, observation_from
-from doraemon_replay.log.schema import CALIBRATION, DEPTH, EMBEDDING, MEMORY, RGB, STEP, VLM
-from doraemon_replay.log.writer import embedding_from
+from doraemon_replay.log.records import EmbeddingRecord, MemoryRecord, StepRecord
+from doraemon_replay.log.schema import CALIBRATION, DEPTH, EMBEDDING, MEMORY, RGB, VLM
 from doraemon_replay.types import Observation, Task
 from doraemon_replay.vlm.cache import CachedVlm, ResponseCache
 from doraemon_replay.vlm.keys import (
@@ -172,23 +173,25 @@ def _taker(rb: Rebuilt, vlm: Callable[[dict[str, Any]], None] | None = None
     vectors = rb.embedder.vectors if rb.embedder is not None else {}
 
     def take(m: Message) -> None:
+        rec = m.record
         if m.topic == VLM:
-            rb.vlm_records.append(m.data)
+            data = m.data  # the replay cache holds an answer as its JSON (vlm/cache.py)
+            rb.vlm_records.append(data)
             if vlm is not None:
-                vlm(m.data)
-        elif m.topic == MEMORY:
-            if isinstance(m.data, dict) and m.data.get("kind") == "rebuild":
-                rb.rebuilds[m.data.get("step")] = m.data.get("tree")
-        elif "text" in m.data:
-            vectors[m.data["text"]] = embedding_from(m.data)
+                vlm(data)
+        elif isinstance(rec, MemoryRecord):
+            if rec.kind == "rebuild" and rec.tree is not None:
+                rb.rebuilds[rec.step] = rec.tree.to_json()
+        elif isinstance(rec, EmbeddingRecord) and rec.text is not None:
+            vectors[rec.text] = rec.vector()
             if rb.embedder is not None and not rb.embedder.dim:
-                rb.embedder.dim = vectors[m.data["text"]].size
+                rb.embedder.dim = vectors[rec.text].size
 
     return take
 
 
-def prehashed_frames(bundles: Iterable[tuple[dict[str, Any], dict[str, Any]]]
-                     ) -> Iterator[tuple[dict[str, Any], Observation]]:
+def prehashed_frames(bundles: Iterable[tuple[StepRecord, dict[str, Any]]]
+                     ) -> Iterator[tuple[StepRecord, Observation]]:
     """``(step, observation)`` of each bundle (:meth:`EpisodeLog.bundles`), decoded on the
     prefetch threads, which also hash each RGB frame for the VLM cache keys (SHA-256, like
     PNG decoding, releases the GIL, so both overlap the agent's step). Each frame's hash is
@@ -196,8 +199,7 @@ def prehashed_frames(bundles: Iterable[tuple[dict[str, Any], dict[str, Any]]]
     those the agent would compute itself, from the same pixels."""
     from doraemon_replay.executor import prefetch
 
-    def decode(b: tuple[dict[str, Any], dict[str, Any]]
-               ) -> tuple[dict[str, Any], Observation, Prehashed]:
+    def decode(b: tuple[StepRecord, dict[str, Any]]) -> tuple[StepRecord, Observation, Prehashed]:
         obs = observation_from(*b)
         return b[0], obs, prehash(obs.rgb)
 
@@ -246,21 +248,18 @@ class StreamedReplay:
             self.rb.embedder.stand_in = True
         return Agent(self.rb.config, vlm, self.rb.embedder, model=self.rb.model), self.standin
 
-    def frames(self) -> Iterator[tuple[dict[str, Any], Observation]]:
+    def frames(self) -> Iterator[tuple[StepRecord, Observation]]:
         """``log.frames(segmentation=False)``, taking in the records on the way."""
 
-        def bundles() -> Iterator[tuple[dict[str, Any], dict[str, Any]]]:
-            pending: dict[str, Any] = {}
-            for m in self.log.messages([RGB, DEPTH, CALIBRATION, STEP, EMBEDDING, VLM, MEMORY]):
-                if m.topic in (EMBEDDING, VLM, MEMORY):
-                    if not self.complete:
-                        self._take(m)
-                elif m.topic != STEP:
-                    pending[m.topic] = m.data
-                else:
-                    if RGB in pending and DEPTH in pending:
-                        yield m.data, pending
-                    pending = {}
+        def take(m: Message) -> None:
+            if not self.complete:
+                self._take(m)
+
+        def bundles() -> Iterator[tuple[StepRecord, dict[str, Any]]]:
+            for b in step_bundles(self.log, [RGB, DEPTH, CALIBRATION, EMBEDDING, VLM, MEMORY],
+                                  each=take):
+                if RGB in b.messages and DEPTH in b.messages:
+                    yield b.step, b.images()
             self.complete = True  # the pass met every record
 
         yield from prehashed_frames(bundles())

@@ -17,6 +17,7 @@ from typing import Any
 from doraemon_replay.agent.core import Agent
 from doraemon_replay.errors import InputError
 from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.log.records import StepRecord
 from doraemon_replay.replay.ci_output import classname_of
 from doraemon_replay.replay.compare import first_difference, prompt_difference
 from doraemon_replay.replay.session import (
@@ -119,7 +120,7 @@ def replay_log(path: str | Path, *, overrides: Iterable[str] = (), tolerance: fl
 
 
 def _replay(log: EpisodeLog, path: Path, rb: Rebuilt, agent: Agent, standin: WhatIfVlm,
-            frames: Iterable[tuple[dict[str, Any], Observation]],
+            frames: Iterable[tuple[StepRecord, Observation]],
             logged_tree_of: Callable[[Any, Any], Any], *, tolerance: float,
             keep_going: bool) -> ReplayReport:
     report = ReplayReport(path, tolerance=tolerance)
@@ -128,9 +129,9 @@ def _replay(log: EpisodeLog, path: Path, rb: Rebuilt, agent: Agent, standin: Wha
     # Hierarchy rebuilds live on /doraemon/memory, not in the step record: compared too.
     for step, obs in frames:  # replay needs no ground truth
         report.steps += 1
-        logged = step.get("decision")
-        if logged is None:
-            raise InputError(f"{path}: step {step['step']} has no decision to compare")
+        if step.decision is None:
+            raise InputError(f"{path}: step {step.step} has no decision to compare")
+        logged = step.decision.to_json()
         seen = len(standin.misses)
         embed_seen = len(rb.embedder.misses) if rb.embedder else 0
         decision = agent.step(obs, subgoals.task_for(agent, step))

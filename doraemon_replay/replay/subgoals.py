@@ -15,7 +15,7 @@ import numpy as np
 
 from doraemon_replay.agent.core import Agent
 from doraemon_replay.log.reader import EpisodeLog, image_pixels
-from doraemon_replay.log.records import GoatTask
+from doraemon_replay.log.records import GoatTask, StepRecord
 from doraemon_replay.log.schema import SUBGOAL_IMAGE
 from doraemon_replay.types import Task
 
@@ -53,11 +53,11 @@ class SubgoalDriver:
         agent.reset(self.task, seed=self.seed, **kwargs)
         self.current = 0
 
-    def task_for(self, agent: Agent, step: dict[str, Any]) -> Task:
+    def task_for(self, agent: Agent, step: StepRecord) -> Task:
         """The task of this step record, switching the agent to a new subgoal when it starts."""
         if not self.tasks:
             return self.task
-        k = int(step.get("subgoal", self.current))
+        k = int(step.subgoal if step.subgoal is not None else self.current)
         while self.current < k and self.current + 1 < len(self.tasks):
             self.current += 1
             self.task, kwargs = self._goal(self.current)

@@ -16,9 +16,12 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
+import msgspec
+
 from doraemon_replay.config import Config
 from doraemon_replay.errors import UsageError
 from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.log.records import DecisionRecord
 from doraemon_replay.replay.session import (
     prehashed_frames,
     rebuild,
@@ -36,14 +39,14 @@ from evaluators.measures import (
 )
 
 
-def _top1(decision: dict[str, Any]) -> str | None:
-    r = decision.get("retrieval")
-    return r["ranked"][0]["id"] if r and r.get("ranked") else None
+def _top1(decision: DecisionRecord | None) -> str | None:
+    r = decision.retrieval if decision is not None else None
+    return r.ranked[0].id if r is not None and r.ranked else None
 
 
-def _flag(decision: dict[str, Any]) -> bool:
-    s = decision.get("stuck")
-    return bool(s and s.get("flag"))
+def _flag(decision: DecisionRecord | None) -> bool:
+    s = decision.stuck if decision is not None else None
+    return bool(s is not None and s.flag)
 
 
 def spans(steps: list[int]) -> str:
@@ -157,9 +160,10 @@ def whatif_log(path: str | Path, overrides: Iterable[str], *, vlm: str | None = 
             """Each step stepped and compared, then handed to the measures (the AORIs)."""
             for step, obs in prehashed_frames(log.bundles(segmentation=answerer is not None)):
                 report.steps += 1
-                logged = step.get("decision") or {}
-                new = agent.step(obs, subgoals.task_for(agent, step)).as_logged()
-                report.decisions.append(new)
+                logged = step.decision
+                made = agent.step(obs, subgoals.task_for(agent, step)).as_logged()
+                report.decisions.append(made)
+                new = msgspec.convert(made, DecisionRecord)  # typed, as the logged one
                 k = obs.step
                 if _top1(logged) != _top1(new):
                     report.top1_changed.append(k)
@@ -167,15 +171,17 @@ def whatif_log(path: str | Path, overrides: Iterable[str], *, vlm: str | None = 
                     report.stuck_logged.append(k)
                 if _flag(new):
                     report.stuck_whatif.append(k)
-                if logged.get("escape"):
+                if logged is not None and logged.escape:
                     report.escapes_logged.append(k)
-                if new.get("escape"):
+                if new.escape:
                     report.escapes_whatif.append(k)
-                if report.precision_logged is None and (logged.get("precision") or {}).get("active"):
+                if report.precision_logged is None and logged is not None and \
+                        logged.precision is not None and logged.precision.active:
                     report.precision_logged = k
-                if report.precision_whatif is None and new["precision"]["active"]:
+                if report.precision_whatif is None and new.precision is not None and \
+                        new.precision.active:
                     report.precision_whatif = k
-                if logged.get("chosen") != new.get("chosen"):
+                if (logged.chosen if logged is not None else None) != new.chosen:
                     report.chosen_changed.append(k)
                 yield EvalStep(step, _depth=partial(getattr, obs, "depth"),
                                intrinsics=obs.intrinsics.matrix())

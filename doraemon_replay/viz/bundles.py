@@ -12,31 +12,33 @@ from typing import Any
 
 import numpy as np
 
+from doraemon_replay.log import bundles
 from doraemon_replay.log import schema as topics
 from doraemon_replay.log.reader import EpisodeLog, intrinsics_from, observation_from
+from doraemon_replay.log.records import MemoryRecord, StepRecord, VlmRecord
 from doraemon_replay.types import Observation
 
 IMAGE_TOPICS = (topics.RGB, topics.DEPTH, topics.SEGMENTATION, topics.CALIBRATION)
-TOPICS = (*IMAGE_TOPICS, topics.VLM, topics.MEMORY, topics.STEP)
+TOPICS = (*IMAGE_TOPICS, topics.VLM, topics.MEMORY)
 
 
 @dataclass
 class StepBundle:
     """One step: its record, the VLM and memory records and the raw image messages before it."""
 
-    record: dict[str, Any]
-    vlm: list[dict[str, Any]] = field(default_factory=list)
-    memory: list[dict[str, Any]] = field(default_factory=list)
+    record: StepRecord
+    vlm: list[VlmRecord] = field(default_factory=list)
+    memory: list[MemoryRecord] = field(default_factory=list)
     images: dict[str, Any] = field(default_factory=dict)
     observation: Observation | None = None  # decoded when the step has RGB and depth
 
     @property
     def step(self) -> int:
-        return int(self.record["step"])
+        return int(self.record.step)
 
     @property
     def t_ns(self) -> int:
-        return int(self.record["t_ns"])
+        return int(self.record.t_ns)
 
     def intrinsics(self) -> np.ndarray | None:
         cal = self.images.get(topics.CALIBRATION)
@@ -44,18 +46,8 @@ class StepBundle:
 
 
 def _raw(log: EpisodeLog) -> Iterator[StepBundle]:
-    pending = StepBundle({})
-    for m in log.messages(TOPICS):
-        if m.topic == topics.VLM:
-            pending.vlm.append(m.data)
-        elif m.topic == topics.MEMORY:
-            pending.memory.append(m.data)
-        elif m.topic != topics.STEP:
-            pending.images[m.topic] = m.data
-        else:
-            pending.record = m.data
-            yield pending
-            pending = StepBundle({})
+    for b in bundles.step_bundles(log, TOPICS):
+        yield StepBundle(b.step, b.vlm, b.memory, b.images())
 
 
 def _decode(bundle: StepBundle) -> StepBundle:

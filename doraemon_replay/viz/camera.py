@@ -56,18 +56,18 @@ class CameraStage:
             return
         w, h = int(cal.width), int(cal.height)
         s = b.record
-        cands = [c for c in s.get("candidates") or [] if c.get("endpoint_px")]
-        chosen = s.get("chosen")
+        cands = [c for c in s.candidates or [] if c.endpoint_px]
+        chosen = s.chosen
         if cands:
             origin = [w / 2, h - 1]
             rec.log(f"{p}camera/rgb/arrows", rr.Arrows2D(
                 origins=[origin] * len(cands),
-                vectors=[[c["endpoint_px"][0] - origin[0], c["endpoint_px"][1] - origin[1]]
+                vectors=[[c.endpoint_px[0] - origin[0], c.endpoint_px[1] - origin[1]]
                          for c in cands],
-                colors=[CHOSEN if c["id"] == chosen else OTHER for c in cands],
-                radii=[max(1.5, w / 250) if c["id"] == chosen else max(0.8, w / 600)
+                colors=[CHOSEN if c.id == chosen else OTHER for c in cands],
+                radii=[max(1.5, w / 250) if c.id == chosen else max(0.8, w / 600)
                        for c in cands],
-                labels=[str(c["id"]) for c in cands]))
+                labels=[str(c.id) for c in cands]))
         else:
             rec.log(f"{p}camera/rgb/arrows", rr.Clear(recursive=False))
         turn = chosen == 0
@@ -79,7 +79,7 @@ class CameraStage:
     def _pinhole(self, b: StepBundle) -> None:
         rr, rec, p = self.rr, self.rec, self.p
         cal = b.images.get(topics.CALIBRATION)
-        cam = b.record.get("camera_pose")
+        cam = b.record.camera_pose
         if cal is None or cam is None:
             return
         k = list(cal.K)

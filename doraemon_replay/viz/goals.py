@@ -123,13 +123,13 @@ class GoalStage:
 
     def step(self, b: StepBundle) -> None:
         """After the memory stage: this step's new nodes are known."""
-        k = b.record.get("subgoal")
+        k = b.record.subgoal
         if k is None:
             return
         k = int(k)
         for mem in b.memory:
-            if mem.get("kind") == "node":
-                self.node_subgoal.setdefault(int(mem["node"]["id"]), k)
+            if mem.kind == "node" and mem.node is not None:
+                self.node_subgoal.setdefault(int(mem.node.id), k)
         if k != self.current:
             if self.current is not None and self.current not in self.ended:
                 self._end(self.current)  # a log without the previous subgoal's record
@@ -200,12 +200,12 @@ class GoalStage:
             level="INFO" if record.success else "WARN"))
 
     def _retrieved(self, k: int, b: StepBundle) -> None:
-        ranked = (b.record.get("retrieval") or {}).get("ranked") or []
+        ranked = (b.record.retrieval.ranked if b.record.retrieval else None) or []
         seen = self.seen.setdefault(k, set())
         grown: set[int] = set()
         pieces = self.retrieved.setdefault(k, {})
         for r in ranked:
-            rid = str(r.get("id", ""))
+            rid = str(r.id)
             if not rid.startswith("L3:"):
                 continue
             i = int(rid[3:])

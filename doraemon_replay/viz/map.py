@@ -108,13 +108,13 @@ class MapStage:
 
     def step(self, b: StepBundle) -> None:
         rr, rec, p = self.rr, self.rec, self.p
-        pose = b.record["pose"]
-        after = b.record.get("pose_after") or pose
-        x, y, yaw = float(after["x"]), float(after["y"]), float(after.get("yaw", pose["yaw"]))
+        pose = b.record.pose
+        after = b.record.pose_after or pose
+        x, y, yaw = float(after.x), float(after.y), float(after.yaw)
         if len(self.piece) > PATH_PIECE:
             self.piece_index += 1
             self.piece = self.piece[-1:]  # the new strip starts where the last one ended
-        self.piece.append(xy(pose["x"], pose["y"]))
+        self.piece.append(xy(pose.x, pose.y))
         strip = [*self.piece, xy(x, y)]
         name = f"{self.piece_index:04d}"
         rec.log(f"{p}map/trajectory/{name}", rr.LineStrips2D([strip], colors=ROBOT, radii=0.03))

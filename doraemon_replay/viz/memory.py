@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from doraemon_replay.log.records import Retrieval, Tree
 from doraemon_replay.viz.bundles import StepBundle
 from doraemon_replay.viz.map import xy
 
@@ -34,20 +35,20 @@ class MemoryStage:
     def step(self, b: StepBundle) -> None:
         changed: set[int] = set()
         for mem in b.memory:
-            if mem.get("kind") == "node":
-                node = mem["node"]
-                i = int(node["id"])
-                self.nodes[i] = (float(node["x"]), float(node["y"]), str(node.get("caption", "")))
+            if mem.kind == "node" and mem.node is not None:
+                node = mem.node
+                i = int(node.id)
+                self.nodes[i] = (float(node.x), float(node.y), str(node.caption or ""))
                 piece = i // NODE_PIECE
                 self.pieces.setdefault(piece, []).append(i)
-                for other in node.get("neighbors") or []:
+                for other in node.neighbors:
                     self.edges.setdefault(piece, []).append((int(other), i))
                 changed.add(piece)
-            elif mem.get("kind") == "rebuild":
-                self._hulls(mem["tree"])
+            elif mem.kind == "rebuild" and mem.tree is not None:
+                self._hulls(mem.tree)
         for piece in sorted(changed):
             self._piece(piece)
-        self._retrieval(b.record.get("retrieval"))
+        self._retrieval(b.record.retrieval)
 
     def _piece(self, piece: int) -> None:
         rr, rec, p = self.rr, self.rec, self.p
@@ -62,14 +63,14 @@ class MemoryStage:
                 [[xy(*self.nodes[a][:2]), xy(*self.nodes[c][:2])] for a, c in edges],
                 radii=0.012, colors=NODE, draw_order=19.0))
 
-    def _hulls(self, tree: dict[str, Any]) -> None:
+    def _hulls(self, tree: Tree) -> None:
         rr, rec, p = self.rr, self.rec, self.p
         for level, entity in ((2, "areas"), (1, "rooms")):
             strips, colors, labels = [], [], []
-            for n in tree.get("nodes") or []:
-                if n.get("level") != level:
+            for n in tree.nodes:
+                if n.level != level:
                     continue
-                hull = [xy(x, y) for x, y in n.get("hull") or []]
+                hull = [xy(x, y) for x, y in n.hull or []]
                 if len(hull) >= 3:
                     hull.append(hull[0])
                 elif len(hull) == 1:
@@ -78,16 +79,16 @@ class MemoryStage:
                 elif not hull:
                     continue
                 strips.append(hull)
-                colors.append(LABEL_COLORS.get(str(n.get("label")), (200, 200, 200)))
-                labels.append(f"{n['id']} {n.get('label')}" if level == 1 else str(n["id"]))
+                colors.append(LABEL_COLORS.get(str(n.label), (200, 200, 200)))
+                labels.append(f"{n.id} {n.label}" if level == 1 else str(n.id))
             rec.log(f"{p}map/memory/{entity}", rr.LineStrips2D(
                 strips, colors=colors, labels=labels, radii=0.05 if level == 1 else 0.025,
                 show_labels=level == 1, draw_order=10.0 + level))
 
-    def _retrieval(self, retrieval: dict[str, Any] | None) -> None:
+    def _retrieval(self, retrieval: Retrieval | None) -> None:
         rr, rec, p = self.rr, self.rec, self.p
-        ranked = [r for r in (retrieval or {}).get("ranked") or []
-                  if str(r.get("id", "")).startswith("L3:") and int(r["id"][3:]) in self.nodes]
+        ranked = [r for r in (retrieval.ranked if retrieval else None) or []
+                  if r.id.startswith("L3:") and int(r.id[3:]) in self.nodes]
         if not ranked:
             if self.had_retrieval:
                 rec.log(f"{p}map/retrieval", rr.Clear(recursive=False))
@@ -95,10 +96,10 @@ class MemoryStage:
             return
         self.had_retrieval = True
         rec.log(f"{p}map/retrieval", rr.Points2D(
-            [xy(*self.nodes[int(r["id"][3:])][:2]) for r in ranked],
-            radii=[0.06 + 0.14 * float(r["score"]) for r in ranked], colors=RETRIEVED,
-            labels=[f"#{k + 1} {r['id']} score {float(r['score']):.2f} = sem {r['sem']:.2f}, "
-                    f"spa {r['spa']:.2f}, key {r['key']:.2f}, time {r['time']:.2f}"
+            [xy(*self.nodes[int(r.id[3:])][:2]) for r in ranked],
+            radii=[0.06 + 0.14 * float(r.score) for r in ranked], colors=RETRIEVED,
+            labels=[f"#{k + 1} {r.id} score {float(r.score):.2f} = sem {r.sem:.2f}, "
+                    f"spa {r.spa:.2f}, key {r.key:.2f}, time {r.time:.2f}"
                     for k, r in enumerate(ranked)], show_labels=False, draw_order=21.0))
 
     def finish(self) -> None:

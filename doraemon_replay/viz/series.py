@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from doraemon_replay.config import Config
+from doraemon_replay.log.records import EpisodeRecord
 from doraemon_replay.viz.bundles import StepBundle
 from evaluators.measures import (
     AoriPaperMeasure,
@@ -71,7 +72,7 @@ def _num(v: Any) -> float:
 
 class SeriesStage:
     def __init__(self, rr: Any, rec: Any, prefix: str, config: Config,
-                 episode: dict[str, Any] | None, context: dict[str, Any]) -> None:
+                 episode: EpisodeRecord | None, context: dict[str, Any]) -> None:
         self.rr, self.rec, self.p, self.config = rr, rec, prefix, config
         self.measures = [m(config) for m in ordered(MEASURES)]
         for m in self.measures:
@@ -104,22 +105,20 @@ class SeriesStage:
             m.update(es, self.results)
             measured.update(m.step_values())
         s = b.record
-        stuck = s.get("stuck") or {}
-        decision = s.get("decision") or {}
-        retrieval = s.get("retrieval") or {}
+        stuck, decision, retrieval = s.stuck, s.decision, s.retrieval
         row = {
             "aori/paper": measured.get("aori_paper"),
             "aori/position": measured.get("aori_position"),
             "stuck/score": measured.get("stuck_score"),
-            "stuck/agent": stuck.get("score"),
+            "stuck/agent": stuck.score if stuck else None,
             "stuck/threshold": self.config.stuck.score_threshold,
             "motion/eta": measured.get("eta"),
             "motion/rho": measured.get("rho"),
-            "retrieval/top_score": retrieval.get("best"),
+            "retrieval/top_score": retrieval.best if retrieval else None,
             "retrieval/failure_threshold": self.config.retrieval.failure_threshold,
-            "decision/stop_vote": decision.get("stop_vote"),
-            "decision/precision_mode": (None if s.get("precision_mode") is None
-                                        else float(bool(s.get("precision_mode")))),
+            "decision/stop_vote": decision.stop_vote if decision else None,
+            "decision/precision_mode": (None if s.precision_mode is None
+                                        else float(bool(s.precision_mode))),
         }
         for path, v in row.items():
             self.values[path].append(_num(v))

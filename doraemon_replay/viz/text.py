@@ -14,7 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from doraemon_replay.log.records import Metadata
+from doraemon_replay.log.records import DecisionRecord, Metadata, StepRecord, VlmRecord
 from doraemon_replay.viz.bundles import StepBundle
 from doraemon_replay.vlm.parsing import parse_action, parse_done, parse_json_object
 
@@ -50,8 +50,8 @@ def parsed_result(role: str, answer: str, candidates: list[int]) -> str:
     return role
 
 
-def _latency(v: dict[str, Any]) -> str:
-    return f", {float(v['latency_ms']):.0f} ms" if v.get("latency_ms") is not None else ""
+def _latency(v: VlmRecord) -> str:
+    return f", {float(v.latency_ms):.0f} ms" if v.latency_ms is not None else ""
 
 
 class TextStage:
@@ -70,26 +70,26 @@ class TextStage:
     def step(self, b: StepBundle, marks: dict[int, str] | None,
              whatif: dict[str, Any] | None) -> None:
         rr, rec, p, s = self.rr, self.rec, self.p, b.record
-        cands = [int(c["id"]) for c in s.get("candidates") or [] if "id" in c]
+        cands = [int(c.id) for c in s.candidates or []]
         docs = []
         for v in b.vlm:
-            role, answer = str(v.get("role")), str(v.get("answer") or "")
+            role, answer = str(v.role), str(v.answer or "")
             head = parsed_result(role, answer, cands)
             rec.log(f"{p}vlm/{role}", rr.TextLog(
-                f"{head} | {reasoning(answer)} [{v.get('source')}{_latency(v)}]",
+                f"{head} | {reasoning(answer)} [{v.source}{_latency(v)}]",
                 level="INFO" if not head.startswith("unusable") else "WARN"))
-            docs.append(f"## {role}: {head}\n\n{v.get('source')}{_latency(v)}, model "
-                        f"{v.get('model')}, key `{str(v.get('key'))[:16]}`\n\n### Answer\n\n"
-                        f"```text\n{answer}\n```\n\n### Prompt\n\n```text\n{v.get('prompt')}\n```")
+            docs.append(f"## {role}: {head}\n\n{v.source}{_latency(v)}, model "
+                        f"{v.model}, key `{str(v.key)[:16]}`\n\n### Answer\n\n"
+                        f"```text\n{answer}\n```\n\n### Prompt\n\n```text\n{v.prompt}\n```")
         if docs:
             rec.log(f"{p}vlm/exchange", rr.TextDocument(
                 f"# Step {b.step}: {len(docs)} VLM exchange{'s' if len(docs) > 1 else ''}\n\n"
                 + "\n\n".join(docs), media_type=rr.MediaType.MARKDOWN))
-        decision = s.get("decision") or {}
-        if decision.get("graph"):
+        decision = s.decision
+        if decision is not None and decision.graph:
             rec.log(f"{p}agent/knowledge_graph", rr.TextDocument(
-                "\n".join(f"{key}: {val}" for key, val in decision["graph"].items())))
-        for level, event in events(s, decision):
+                "\n".join(f"{key}: {val}" for key, val in decision.graph.items())))
+        for level, event in events(s):
             rec.log(f"{p}agent/events", rr.TextLog(event, level=level))
         if marks and b.step in marks:
             rec.log("replay/divergence", rr.TextLog(f"step {b.step}: {marks[b.step]}",
@@ -105,21 +105,23 @@ class TextStage:
         """Nothing is kept across steps."""
 
 
-def events(step: dict[str, Any], decision: dict[str, Any]) -> list[tuple[str, str]]:
+def events(step: StepRecord) -> list[tuple[str, str]]:
+    """The events of a step worth a line in the viewer's event log."""
     out = []
-    k = step.get("step")
-    if decision.get("escape"):
-        e = decision["escape"]
-        out.append(("WARN", f"step {k}: stuck -> escape {e.get('kind')} {e.get('action')}"))
-    if decision.get("fallback"):
-        f = decision["fallback"]
-        out.append(("WARN", f"step {k}: VLM answer unusable ({f.get('reason')}), fallback to "
-                    f"arrow {f.get('chosen')}"))
-    for flag in decision.get("flags") or []:
+    k = step.step
+    decision = step.decision or DecisionRecord()
+    if decision.escape:
+        e = decision.escape
+        out.append(("WARN", f"step {k}: stuck -> escape {e.kind} {e.action}"))
+    if decision.fallback:
+        f = decision.fallback
+        out.append(("WARN", f"step {k}: VLM answer unusable ({f.reason}), fallback to "
+                    f"arrow {f.chosen}"))
+    for flag in decision.flags or []:
         out.append(("DEBUG", f"step {k}: {flag}"))
-    precision = decision.get("precision") or {}
-    if precision.get("trigger") and precision.get("step") == k:
-        out.append(("INFO", f"step {k}: precision mode on ({precision['trigger']})"))
-    if (step.get("action") or {}).get("type") == "stop":
-        out.append(("INFO", f"step {k}: stop ({decision.get('stop_reason')})"))
+    precision = decision.precision
+    if precision is not None and precision.trigger and precision.step == k:
+        out.append(("INFO", f"step {k}: precision mode on ({precision.trigger})"))
+    if step.action is not None and step.action.type == "stop":
+        out.append(("INFO", f"step {k}: stop ({decision.stop_reason})"))
     return out
