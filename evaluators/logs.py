@@ -18,7 +18,8 @@ import numpy as np
 from doraemon_replay.config import Config
 from doraemon_replay.log import schema as topics
 from doraemon_replay.log.bundles import step_bundles
-from doraemon_replay.log.reader import EpisodeLog, decode_message, image_pixels, intrinsics_from
+from doraemon_replay.log.codecs import image_pixels
+from doraemon_replay.log.reader import EpisodeLog, decode_message, intrinsics_from
 from doraemon_replay.log.records import MemoryRecord, StepRecord, VlmRecord
 from doraemon_replay.quantize import mm_to_depth
 from doraemon_replay.thread_limits import one_blas_thread

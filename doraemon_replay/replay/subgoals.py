@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 
 from doraemon_replay.agent.core import Agent
-from doraemon_replay.log.reader import EpisodeLog, image_pixels
+from doraemon_replay.log.codecs import image_pixels
+from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.log.records import GoatTask, StepRecord
 from doraemon_replay.log.schema import SUBGOAL_IMAGE
 from doraemon_replay.types import Task

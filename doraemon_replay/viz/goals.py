@@ -28,7 +28,8 @@ import math
 from typing import Any
 
 from doraemon_replay.log import schema as topics
-from doraemon_replay.log.reader import EpisodeLog, image_pixels
+from doraemon_replay.log.codecs import image_pixels
+from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.log.records import GoatTask, SubgoalRecord
 from doraemon_replay.viz.bundles import StepBundle
 from doraemon_replay.viz.camera import MEDIA_TYPES
