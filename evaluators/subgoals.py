@@ -87,10 +87,10 @@ def subgoal_rows(path: str | Path, overrides: Sequence[str] = ()) -> list[dict[s
         judged.reset(log.episode(), log.metadata)
         for step in eval_steps(log, {"segmentation"}):
             judged.update(step, {})
-            k = int(step.record.get("subgoal", 0)) if goat else 0
+            k = int(step.record.subgoal or 0) if goat else 0
             for m in step.memory:
-                if m.get("kind") == "node":
-                    node_subgoal[f"L3:{m['node']['id']}"] = k
+                if m.kind == "node" and m.node is not None:
+                    node_subgoal[f"L3:{m.node.id}"] = k
             if k not in stats:
                 stats[k] = RetrievalStats(cfg)
                 stats[k].reset(None, log.metadata)
@@ -98,9 +98,10 @@ def subgoal_rows(path: str | Path, overrides: Sequence[str] = ()) -> list[dict[s
                 for prev in stats.values():
                     stats[k].nodes.update(prev.nodes)
             stats[k].update(step, {})
-            ranked = (step.record.get("retrieval") or {}).get("ranked") or []
-            if ranked and not (step.record.get("retrieval") or {}).get("failed"):
-                earlier.setdefault(k, []).append(node_subgoal.get(ranked[0]["id"], k) < k)
+            retrieval = step.record.retrieval
+            ranked = (retrieval.ranked or []) if retrieval is not None else []
+            if ranked and retrieval is not None and not retrieval.failed:
+                earlier.setdefault(k, []).append(node_subgoal.get(ranked[0].id, k) < k)
         judged.result({})
     verdicts = {int(v["index"]): v for v in judged.detail.get("goals") or ()}
     rows = []

@@ -28,8 +28,9 @@ import numpy as np
 
 from doraemon_replay.config import Config
 from doraemon_replay.errors import DoraemonError
-from doraemon_replay.log.records import Metadata
+from doraemon_replay.log.records import Metadata, PoseRecord
 from doraemon_replay.metrics import spl
+from doraemon_replay.types import Pose
 from doraemon_replay.world.navworld import NavWorld, offline_world
 
 if TYPE_CHECKING:
@@ -67,16 +68,16 @@ class Leg:
     """The steps of one goal (the ObjectNav episode, or one GOAT subgoal) as they stream by:
     its start pose, path length, step count and last step (the stop, if it stopped)."""
 
-    start: Record | None = None
+    start: PoseRecord | None = None
     path_length: float = 0.0
     steps: int = 0
     last: EvalStep | None = None
-    end: Record | None = None  # the pose after its last step
+    end: PoseRecord | None = None  # the pose after its last step
 
     def add(self, step: EvalStep) -> None:
         if self.start is None:
             self.start = step.pose
-        self.path_length += float(step.record.get("moved") or 0.0)
+        self.path_length += float(step.record.moved or 0.0)
         self.steps += 1
         self.last = step
         self.end = step.pose_after
@@ -123,7 +124,7 @@ def in_view(step: EvalStep, least: int, listed_least: int | None
     """Whether the step's frame shows an object over at least ``least`` pixels: the step's
     ``visible_objects`` when the recorder listed them at that threshold, else its
     segmentation (None: the log holds neither, the view rule cannot be judged)."""
-    listed = step.record.get("visible_objects")
+    listed = step.record.visible_objects
     if listed is not None and least == listed_least:
         return frozenset(int(i) for i in listed).__contains__
     seg = step.segmentation()
@@ -149,28 +150,34 @@ def judge(legs: Mapping[int, Leg], context: Record, config: Config) -> list[Verd
     logged = meta.logged_config()
     listed_least = logged.success.min_visible_pixels if logged is not None else None
     least = config.success.min_visible_pixels
-    start = (meta.episode or {}).get("start")
+    first = (meta.episode or {}).get("start")  # the metadata's episode: ObjectNav's or GOAT's
+    start = (float(first["x"]), float(first["y"])) if isinstance(first, Mapping) else None
     out: list[Verdict] = []
     for k, goal in enumerate(goals):
         leg = legs.get(k, Leg())
-        here = leg.start or start
+        here = _xy(leg.start) or start
         ids = _object_ids(world, goal)
         geo = None
         if here is not None:
-            d, _ = world.distance_to_objects(float(here["x"]), float(here["y"]), ids)
+            d, _ = world.distance_to_objects(here[0], here[1], ids)
             geo = d if np.isfinite(d) else None
         success, found = False, None
         last = leg.last
-        if last is not None and (last.record.get("action") or {}).get("type") == "stop":
+        action = last.record.action if last is not None else None
+        if last is not None and action is not None and action.type == "stop":
             seen = in_view(last, least, listed_least)
             if seen is None:
                 return None
             pose = last.pose_after
-            success, found = world.success_seen(float(pose["x"]), float(pose["y"]), ids, seen)
+            success, found = world.success_seen(float(pose.x), float(pose.y), ids, seen)
         out.append(Verdict(k, success, spl(success, geo, leg.path_length), geo, found,
                            leg.path_length, leg.steps))
-        start = leg.end or here  # a subgoal with no steps starts where the body stands
+        start = _xy(leg.end) or here  # a subgoal with no steps starts where the body stands
     return out
+
+
+def _xy(pose: PoseRecord | Pose | None) -> tuple[float, float] | None:
+    return (float(pose.x), float(pose.y)) if pose is not None else None
 
 
 def _object_ids(world: NavWorld, goal: Goal) -> list[int]:

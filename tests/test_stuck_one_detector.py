@@ -23,13 +23,13 @@ def test_agent_and_eval_flag_the_same_steps_under_authors_code(tmp_path):
     res = record_new(RecordJob(5, 0, str(tmp_path), cfg.to_dict()))
     with EpisodeLog(res.path) as log:
         steps = list(log.steps())
-    escapes = [s["step"] for s in steps if (s.get("action") or {}).get("type") == "escape"]
+    escapes = [s.step for s in steps if s.action is not None and s.action.type == "escape"]
     assert len(escapes) >= 2  # the restart after an escape is exercised
-    logged = [(s.get("stuck") or {}) for s in steps]
+    logged = [s.stuck for s in steps]
     got = evaluate_log(res.path, measures=(StuckAnalysis,))["stuck"]
-    assert got["flags"] == [bool(s.get("flag")) for s in logged]
-    assert got["scores"] == [s.get("score") for s in logged]
-    assert got["eta"] == [s.get("eta") for s in logged]
+    assert got["flags"] == [bool(s is not None and s.flag) for s in logged]
+    assert got["scores"] == [s.score if s is not None else None for s in logged]
+    assert got["eta"] == [s.eta if s is not None else None for s in logged]
     assert all(got["flags"][k] for k in escapes)  # each escape is a flagged step
     # The spells eval reports are the agent's: each ends in an escape.
     assert got["spells"] and all(sp["escape"] for sp in got["spells"])

@@ -88,8 +88,11 @@ def test_eval_counts_the_disagreements(fresh, tmp_path, capsys):
 def test_a_robot_log_without_a_goal_keeps_null():
     from evaluators.measures import PathLength, Spl, Success, evaluate_episode
 
-    step = {"step": 0, "t_ns": 0, "pose": {"x": 0.0, "y": 0.0, "z": 0.0, "yaw": 0.0},
-            "moved": 1.0, "action": {"type": "stop", "r": 0.0, "theta": 0.0}}
+    from doraemon_replay.log.records import StepRecord
+
+    step = StepRecord.from_json({
+        "step": 0, "t_ns": 0, "pose": {"x": 0.0, "y": 0.0, "z": 0.0, "yaw": 0.0},
+        "moved": 1.0, "action": {"type": "stop", "r": 0.0, "theta": 0.0}})
     res = evaluate_episode([step], None, measures=(PathLength, Success, Spl),
                            context={"source": "robot"})
     assert res["success"] is None and res["spl"] is None

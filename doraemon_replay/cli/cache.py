@@ -52,11 +52,11 @@ def run(args: argparse.Namespace) -> int:
         if args.action == "export":
             with EpisodeLog(src) as log:
                 for record in log.vlm_records():
-                    cache.add(record)
+                    cache.add(record.to_json())
         else:
             _check_cache_file(Path(src))
-            for record in ResponseCache.load(Path(src)).records():
-                cache.add(record)
+            for entry in ResponseCache.load(Path(src)).records():
+                cache.add(entry)
         print(shown(f"{src}: {len(cache) - before} new answers"))
     with atomic_output(out, force=args.force, inputs=sources) as part:
         cache.save(part)

@@ -11,7 +11,6 @@ other tools' MCAP files (ROS 2 bags) become :class:`NotOurLog`.
 from __future__ import annotations
 
 import io
-import json
 import os
 import struct
 import threading
@@ -20,7 +19,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, BinaryIO, TypeVar, cast
 
-import cv2
 import numpy as np
 import zstandard
 from google.protobuf.message import DecodeError
@@ -36,31 +34,37 @@ from mcap.summary import Summary
 from doraemon_replay.errors import InputError
 from doraemon_replay.inputs import open_input
 from doraemon_replay.log import foxglove as fx
+
+# The image codecs, re-exported: the reader's image API as it was.
+from doraemon_replay.log.codecs import RAW_DTYPES as RAW_DTYPES
+from doraemon_replay.log.codecs import BadImage as BadImage
+from doraemon_replay.log.codecs import decode_compressed as decode_compressed
+from doraemon_replay.log.codecs import decode_raw as decode_raw
+from doraemon_replay.log.codecs import image_pixels as image_pixels
 from doraemon_replay.log.errors import DamagedLog, LogError, NewerSchema, NotOurLog, UnknownSchema
-from doraemon_replay.log.json_decode import loads as json_loads
 from doraemon_replay.log.records import (
     EpisodeRecord,
     GoatTask,
     Metadata,
     Record,
     Seeds,
+    StepRecord,
     SubgoalRecord,
+    VlmRecord,
 )
 from doraemon_replay.log.schema import (
     CALIBRATION,
     DEPTH,
-    EPISODE,
     METADATA_NAME,
     RGB,
     SEGMENTATION,
-    STEP,
-    VLM,
     version_problem,
 )
 from doraemon_replay.log.summary import read_open
-from doraemon_replay.log.validate import BadRecord, check_metadata, check_record
+from doraemon_replay.log.validate import RECORDS, BadRecord, check_metadata, decode_record
+from doraemon_replay.log.validate import loads as json_loads
 from doraemon_replay.quantize import mm_to_depth
-from doraemon_replay.types import CameraIntrinsics, Observation, Pose, Task
+from doraemon_replay.types import CameraIntrinsics, Observation, Task
 
 if TYPE_CHECKING:
     from doraemon_replay.config import Config
@@ -116,12 +120,26 @@ class DamagedChunk:
     end_ns: int
 
 
-@dataclass
 class Message:
-    topic: str
-    log_time: int
-    schema: str
-    data: Any  # a dict for JSON channels, a protobuf message otherwise (undecoded: a memoryview)
+    """One message as read: ``record`` the typed record of a JSON record topic (None for
+    any other); ``data`` a dict for JSON channels (a record's, made from it when first
+    asked for), a protobuf message otherwise (undecoded: a memoryview)."""
+
+    __slots__ = ("_data", "log_time", "record", "schema", "topic")
+
+    def __init__(self, topic: str, log_time: int, schema: str, data: Any,
+                 record: Record | None = None) -> None:
+        self.topic, self.log_time, self.schema = topic, log_time, schema
+        self._data, self.record = data, record
+
+    @property
+    def data(self) -> Any:
+        if self._data is None and self.record is not None:
+            self._data = self.record.to_json()
+        return self._data
+
+    def __repr__(self) -> str:
+        return f"Message({self.topic!r}, {self.log_time}, {self.schema!r})"
 
 
 def open_log_file(path: Path) -> BinaryIO:
@@ -324,9 +342,11 @@ class EpisodeLog:
                 if channel.topic in raw and channel.message_encoding != "json":
                     data = msg.data
                 elif channel.message_encoding == "json":
+                    if self.validate and channel.topic in RECORDS:
+                        yield Message(channel.topic, msg.log_time, name, None, decode_record(
+                            self.path, channel.topic, msg.data, msg.log_time))
+                        continue
                     data = json_record(self.path, channel.topic, msg.data, msg.log_time)
-                    if self.validate:
-                        check_record(self.path, channel.topic, data, msg.log_time)
                 else:
                     data = _proto(name, msg.data)
                 yield Message(channel.topic, msg.log_time, name, data)
@@ -400,32 +420,33 @@ class EpisodeLog:
     def records(self, kind: type[R]) -> Iterator[R]:
         """The records of one type (``log.records(StepRecord)``), in file order."""
         for m in self.messages([kind.TOPIC]):
-            yield kind.from_json(m.data)
+            rec = m.record
+            yield rec if isinstance(rec, kind) else kind.from_json(m.data)
 
     def episode_record(self) -> EpisodeRecord | None:
         """The ``/doraemon/episode`` record (None in a log cut before its end)."""
-        data = self.episode()
-        return EpisodeRecord.from_json(data) if data is not None else None
+        last = None
+        for rec in self.records(EpisodeRecord):
+            last = rec
+        return last
 
     def subgoal_records(self) -> list[SubgoalRecord]:
         """A GOAT log's subgoal records by index (a crashed log lacks its last ones)."""
         return sorted(self.records(SubgoalRecord), key=lambda rec: rec.index)
 
-    def steps(self) -> Iterator[dict[str, Any]]:
-        for m in self.messages([STEP]):
-            yield m.data
+    def steps(self) -> Iterator[StepRecord]:
+        """The step records, typed, in file order."""
+        return self.records(StepRecord)
 
-    def vlm_records(self) -> Iterator[dict[str, Any]]:
-        for m in self.messages([VLM]):
-            yield m.data
+    def vlm_records(self) -> Iterator[VlmRecord]:
+        """The VLM records (the replay cache), typed, in file order."""
+        return self.records(VlmRecord)
 
-    def episode(self) -> dict[str, Any] | None:
-        last = None
-        for m in self.messages([EPISODE]):
-            last = m.data
-        return last
+    def episode(self) -> EpisodeRecord | None:
+        """The ``/doraemon/episode`` record (None in a log cut before its end)."""
+        return self.episode_record()
 
-    def frames(self, *, segmentation: bool = True) -> Iterator[tuple[dict[str, Any], Observation]]:
+    def frames(self, *, segmentation: bool = True) -> Iterator[tuple[StepRecord, Observation]]:
         """Each step record with its observation as the agent saw it (pixels exact).
 
         Images are decoded a few steps ahead on worker threads (PNG decoding
@@ -437,18 +458,15 @@ class EpisodeLog:
                             self.bundles(segmentation=segmentation))
 
     def bundles(self, *, segmentation: bool = True
-                ) -> Iterator[tuple[dict[str, Any], dict[str, Any]]]:
+                ) -> Iterator[tuple[StepRecord, dict[str, Any]]]:
         """What :meth:`frames` decodes: each step record with its image messages, not yet
         decoded (``observation_from(step, images)`` decodes them)."""
-        topics = [RGB, DEPTH, CALIBRATION, STEP] + ([SEGMENTATION] if segmentation else [])
-        pending: dict[str, Any] = {}
-        for m in self.messages(topics):
-            if m.topic != STEP:
-                pending[m.topic] = m.data
-                continue
-            if RGB in pending and DEPTH in pending:
-                yield m.data, pending
-            pending = {}
+        from doraemon_replay.log.bundles import step_bundles
+
+        topics = [RGB, DEPTH, CALIBRATION] + ([SEGMENTATION] if segmentation else [])
+        for b in step_bundles(self, topics):
+            if RGB in b.messages and DEPTH in b.messages:
+                yield b.step, b.images()
 
 
 _RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
@@ -619,65 +637,8 @@ def _uncompressed(chunk: Chunk) -> memoryview:
 
 
 def json_record(path: Path, topic: str, data: bytes | memoryview, log_time: int) -> Any:
-    """A JSON message decoded; text that is not JSON is a :class:`BadRecord`."""
-    try:
-        return json_loads(data)
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        raise BadRecord(f"{path}: bad record on {topic} at t={log_time} ns: not JSON "
-                        f"({type(exc).__name__}); the log is damaged or was edited: "
-                        "'doraemon doctor' lists every bad record") from None
-
-
-DAMAGED = "; the log is damaged or was edited: 'doraemon doctor' lists every bad record"
-
-
-class BadImage(BadRecord, ValueError):
-    """An image record whose pixels do not decode (exit 3); a ValueError too, as the image
-    decoders raised before."""
-
-
-_IMREAD_COLOR_RGB: int | None = getattr(cv2, "IMREAD_COLOR_RGB", None)  # OpenCV 4.10 on
-
-
-def decode_compressed(data: bytes | memoryview, *, rgb: bool) -> np.ndarray:
-    """The pixels of a ``foxglove.CompressedImage`` (a 1.0-1.2 log's PNG frames, a ROS 2
-    bag's JPEG or PNG), decoded by OpenCV: with ``rgb``, 8-bit RGB (straight to RGB where
-    OpenCV can, no BGR image and channel swap: a pass over the pixels less), else as stored."""
-    buf = np.frombuffer(data, np.uint8)
-    if rgb and _IMREAD_COLOR_RGB is not None:
-        img = cv2.imdecode(buf, _IMREAD_COLOR_RGB)
-    elif rgb:
-        img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
-        img = None if img is None else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-    else:
-        img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise BadImage("an image does not decode" + DAMAGED)
-    return cast("np.ndarray", img)
-
-
-RAW_DTYPES: dict[str, tuple[str, int]] = {  # encoding -> (little-endian dtype, channels)
-    "16UC1": ("<u2", 1), "mono16": ("<u2", 1), "mono8": ("u1", 1), "8UC1": ("u1", 1),
-    "rgb8": ("u1", 3), "32FC1": ("<f4", 1),
-}
-
-
-def decode_raw(msg: Any) -> np.ndarray:
-    """The pixels of a ``foxglove.RawImage`` (rows of ``step`` bytes), as a read-only view."""
-    try:
-        dtype, channels = RAW_DTYPES[msg.encoding]
-    except KeyError:
-        raise BadImage(f"raw image encoding {msg.encoding!r} is not one this toolkit "
-                       "writes" + DAMAGED) from None
-    h, w, step = int(msg.height), int(msg.width), int(msg.step)
-    item = np.dtype(dtype).itemsize
-    data = msg.data  # each read of a protobuf bytes field is a fresh copy of the pixels
-    if step % item or step < w * channels * item or len(data) < step * h:
-        raise BadImage(f"a {w}x{h} {msg.encoding} image holds {len(data)} bytes "
-                       f"(row step {step})" + DAMAGED)
-    arr = np.frombuffer(data, dtype=dtype, count=h * step // item).reshape(h, step // item)
-    arr = arr[:, :w * channels]
-    return arr.reshape(h, w, channels) if channels > 1 else arr
+    """A JSON message decoded, unchecked; text that is not JSON is a :class:`BadRecord`."""
+    return json_loads(path, topic, data, log_time)
 
 
 def decode_message(path: Path, schema_name: str, data: bytes | memoryview) -> Any:
@@ -695,31 +656,22 @@ def _proto(schema_name: str, data: bytes | memoryview) -> Any:
     return kind.FromString(data) if kind is not None else bytes(data)
 
 
-def image_pixels(msg: Any, *, rgb: bool = False) -> np.ndarray:
-    """Pixels of an image message as the log stores them: a ``RawImage`` (a copy-free view;
-    depth since 1.1, RGB since 1.3) or a ``CompressedImage`` (PNG or JPEG, decoded)."""
-    if isinstance(msg, fx.RawImage):
-        return decode_raw(msg)
-    return decode_compressed(msg.data, rgb=rgb)
-
-
 def intrinsics_from(cal: Any) -> CameraIntrinsics:
     k = list(cal.K)
     return CameraIntrinsics(int(cal.width), int(cal.height), k[0], k[4], k[2], k[5])
 
 
-def observation_from(step: dict[str, Any], images: dict[str, Any]) -> Observation:
+def observation_from(step: StepRecord, images: dict[str, Any]) -> Observation:
     rgb = image_pixels(images[RGB], rgb=True)
     depth = mm_to_depth(image_pixels(images[DEPTH]))
     seg = None
     if SEGMENTATION in images:
         seg = image_pixels(images[SEGMENTATION]).astype(np.int32)
-    cam = step.get("camera_pose")
-    t_wc = np.array(cam, dtype=np.float64).reshape(4, 4) if cam else np.eye(4)
+    t_wc = step.camera_matrix()
     intr = intrinsics_from(images[CALIBRATION]) if CALIBRATION in images else \
         CameraIntrinsics.from_hfov(rgb.shape[1], rgb.shape[0], 131.0)
-    return Observation(rgb=rgb, depth=depth, pose=Pose.from_dict(step["pose"]), intrinsics=intr,
-                       t_world_camera=t_wc, step=int(step["step"]), t_ns=int(step["t_ns"]),
+    return Observation(rgb=rgb, depth=depth, pose=step.pose.pose(), intrinsics=intr,
+                       t_world_camera=t_wc, step=int(step.step), t_ns=int(step.t_ns),
                        segmentation=seg)
 
 

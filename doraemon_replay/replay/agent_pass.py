@@ -8,7 +8,6 @@ detector run along the recorded path; nothing is driven.
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +18,6 @@ from doraemon_replay.errors import InputError
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.log.records import (
     EpisodeRecord,
-    StepRecord,
     VlmRecord,
     step_record,
     write_decision,
@@ -74,10 +72,10 @@ def agent_pass(path: str | Path, out: str | Path, *, task: str | None, vlm: str 
                                    intrinsics=obs.intrinsics, t_world_camera=obs.t_world_camera)
                 d = agent.perceive(obs, Task(category))
                 write_decision(writer, obs.t_ns, d)
-                rec = StepRecord.from_json(step)
+                rec = step
                 mine = step_record(step=rec.step, t_ns=rec.t_ns, pose=obs.pose, decision=d)
-                writer.record(obs.t_ns, dataclasses.replace(
-                    rec, stuck=mine.stuck, retrieval=mine.retrieval, decision=mine.decision))
+                writer.record(obs.t_ns, rec.replace(
+                    stuck=mine.stuck, retrieval=mine.retrieval, decision=mine.decision))
                 path_length += rec.moved or 0.0
                 writer.end_step()
                 steps += 1
@@ -87,7 +85,7 @@ def agent_pass(path: str | Path, out: str | Path, *, task: str | None, vlm: str 
             # A robot log cut before its end has no episode record: its steps stand for it.
             episode = log.episode_record() or EpisodeRecord(
                 steps=steps, stop_reason="unknown", path_length=path_length)
-            writer.record(t_now[0], dataclasses.replace(episode, target=category))
+            writer.record(t_now[0], episode.replace(target=category))
         except BaseException:
             writer.abandon()
             writer.partial.unlink(missing_ok=True)

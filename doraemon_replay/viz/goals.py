@@ -28,7 +28,8 @@ import math
 from typing import Any
 
 from doraemon_replay.log import schema as topics
-from doraemon_replay.log.reader import EpisodeLog, image_pixels
+from doraemon_replay.log.codecs import image_pixels
+from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.log.records import GoatTask, SubgoalRecord
 from doraemon_replay.viz.bundles import StepBundle
 from doraemon_replay.viz.camera import MEDIA_TYPES
@@ -123,13 +124,13 @@ class GoalStage:
 
     def step(self, b: StepBundle) -> None:
         """After the memory stage: this step's new nodes are known."""
-        k = b.record.get("subgoal")
+        k = b.record.subgoal
         if k is None:
             return
         k = int(k)
         for mem in b.memory:
-            if mem.get("kind") == "node":
-                self.node_subgoal.setdefault(int(mem["node"]["id"]), k)
+            if mem.kind == "node" and mem.node is not None:
+                self.node_subgoal.setdefault(int(mem.node.id), k)
         if k != self.current:
             if self.current is not None and self.current not in self.ended:
                 self._end(self.current)  # a log without the previous subgoal's record
@@ -200,12 +201,12 @@ class GoalStage:
             level="INFO" if record.success else "WARN"))
 
     def _retrieved(self, k: int, b: StepBundle) -> None:
-        ranked = (b.record.get("retrieval") or {}).get("ranked") or []
+        ranked = (b.record.retrieval.ranked if b.record.retrieval else None) or []
         seen = self.seen.setdefault(k, set())
         grown: set[int] = set()
         pieces = self.retrieved.setdefault(k, {})
         for r in ranked:
-            rid = str(r.get("id", ""))
+            rid = str(r.id)
             if not rid.startswith("L3:"):
                 continue
             i = int(rid[3:])
