@@ -9,14 +9,12 @@ static PyMethodDef methods[] = {
      "small_matmul(a, b, m, k, n, out) -> None: a @ b as fixedmath.matmul sums it."},
     {"tree_gram", tree_gram, METH_VARARGS,
      "tree_gram(m_float64, n, k, out) -> None: m @ m.T as fixedmath.gram makes it."},
-    {"close_pairs", close_pairs, METH_VARARGS,
-     "close_pairs(floor_xy, obstacles_xy, d0, d1, first, step, radius) -> (near, points, "
-     "slots): float64 buffers in, bytes out (uint8 near flags; int64 pairs)."},
-    {"unproject", unproject, METH_VARARGS,
-     "unproject(depth, height, width, stride, ru, rv, cam) -> n: the valid grid pixels as "
-     "rows [u z; v z; z] of cam."},
-    {"split_ground", split_ground, METH_VARARGS,
-     "split_ground(rot, t0, t1, t2, x, y, z, cos, sin, tol, top, out) -> (n_floor, n_kept)."},
+    {"corridor_extremes", corridor_extremes, METH_VARARGS,
+     "corridor_extremes(floor_xy, obstacles_xy, d0, d1, first, step, radius) -> (near, best): "
+     "float64 buffers in, bytes out (uint8 near flags; 2 K float64 extremes)."},
+    {"ground_cloud", ground_cloud, METH_VARARGS,
+     "ground_cloud(depth, height, width, stride, ru, rv, rot, t0, t1, t2, x, y, z, cos, sin, "
+     "tol, top, out) -> (n_valid, n_floor, n_kept): the agent-frame floor and obstacle rows."},
     {"seg_ids", seg_ids, METH_VARARGS,
      "seg_ids(int32_segmentation, min_pixels) -> int32 ids as bytes, or None outside 0..65535."},
     {"aori_step", aori_step, METH_VARARGS,

@@ -47,9 +47,8 @@ static inline int aligned(const Py_buffer *b, size_t size) {
 }
 
 /* agent/proposer.c */
-PyObject *close_pairs(PyObject *self, PyObject *args);
-PyObject *unproject(PyObject *self, PyObject *args);
-PyObject *split_ground(PyObject *self, PyObject *args);
+PyObject *corridor_extremes(PyObject *self, PyObject *args);
+PyObject *ground_cloud(PyObject *self, PyObject *args);
 /* agent/core.c */
 PyObject *float_bits_max(PyObject *self, PyObject *args);
 /* metrics.c */

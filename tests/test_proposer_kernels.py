@@ -206,20 +206,26 @@ def test_the_compiled_passes_refuse_buffers_of_the_wrong_size():
     kern = compiled.kernels()
     assert kern is not None
     pts, d = np.zeros((4, 2)), np.ones(5)
-    with pytest.raises(ValueError, match="close_pairs"):
-        kern.close_pairs(pts, pts, d, np.ones(4), -1.0, 0.1, 0.17)  # directions differ
-    with pytest.raises(ValueError, match="close_pairs"):
-        kern.close_pairs(np.zeros(3), pts, d, d, -1.0, 0.1, 0.17)  # half a point
-    with pytest.raises(ValueError, match="close_pairs"):
-        kern.close_pairs(pts, pts, d, d, -1.0, 0.0, 0.17)  # no grid step
-    with pytest.raises(ValueError, match="unproject"):
-        kern.unproject(np.zeros((8, 8), np.float32), 8, 9, 4, np.zeros(4), np.zeros(4),
-                       np.empty(12))
-    with pytest.raises(ValueError, match="split_ground"):
-        kern.split_ground(np.zeros(9), 0, 0, 0, 0, 0, 0, 1, 0, 0.05, 1.0, np.empty(4))
+    with pytest.raises(ValueError, match="corridor_extremes"):
+        kern.corridor_extremes(pts, pts, d, np.ones(4), -1.0, 0.1, 0.17)  # directions differ
+    with pytest.raises(ValueError, match="corridor_extremes"):
+        kern.corridor_extremes(np.zeros(3), pts, d, d, -1.0, 0.1, 0.17)  # half a point
+    with pytest.raises(ValueError, match="corridor_extremes"):
+        kern.corridor_extremes(pts, pts, d, d, -1.0, 0.0, 0.17)  # no grid step
+    rot, rays = np.eye(3), np.zeros(4)
+    args = (0, 0, 0, 0, 0, 0, 1, 0, 0.05, 1.0)
+    with pytest.raises(ValueError, match="ground_cloud"):  # 8 x 9 is not the depth's shape
+        kern.ground_cloud(np.zeros((8, 8), np.float32), 8, 9, 4, rays, rays, rot, *args,
+                          np.empty(8))
+    with pytest.raises(ValueError, match="ground_cloud"):  # no room for the points
+        kern.ground_cloud(np.zeros((8, 8), np.float32), 8, 8, 4, rays, rays, rot, *args,
+                          np.empty(7))
+    with pytest.raises(ValueError, match="ground_cloud"):  # not a 3 x 3 rotation
+        kern.ground_cloud(np.zeros((8, 8), np.float32), 8, 8, 4, rays, rays, np.eye(4), *args,
+                          np.empty(8))
     with pytest.raises(TypeError):
-        kern.unproject(np.zeros((8, 8), np.float32), 8, 8, 4, np.zeros(4), np.zeros(4),
-                       b"read-only")
+        kern.ground_cloud(np.zeros((8, 8), np.float32), 8, 8, 4, rays, rays, rot, *args,
+                          b"read-only")
 
 
 def test_odd_depth_images_give_the_plain_clouds(kernels):
@@ -300,19 +306,21 @@ def test_the_raw_kernels_refuse_what_they_cannot_take():
     th = np.linspace(-1, 1, 5)
     d0, d1 = np.cos(th), np.sin(th)
     pt, none = np.array([[3.0, 0.0]]), np.zeros((0, 2))
-    assert kern.close_pairs(none, none, d0, d1, -1.0, 0.5, 0.2) == (b"", b"", b"")
+    near, best = kern.corridor_extremes(none, none, d0, d1, -1.0, 0.5, 0.2)
+    assert near == b"" and np.frombuffer(best).tolist() == [0.0] * 5 + [-np.inf] * 5
     for first, step, radius in ((-1e300, 0.5, 0.2), (-1.0, 1e-9, 0.2), (-1.0, 0.5, np.nan),
                                 (np.inf, 0.5, 0.2), (-1.0, 0.5, 0.0)):
-        with pytest.raises(ValueError, match="close_pairs"):
-            kern.close_pairs(pt, none, d0, d1, first, step, radius)
+        with pytest.raises(ValueError, match="corridor_extremes"):
+            kern.corridor_extremes(pt, none, d0, d1, first, step, radius)
     odd = memoryview(bytearray(17))[1:]  # 16 bytes, one off alignment
-    with pytest.raises(ValueError, match="close_pairs"):
-        kern.close_pairs(odd, none, d0, d1, -1.0, 0.5, 0.2)
-    with pytest.raises(ValueError, match="unproject"):
-        kern.unproject(np.ones(1, np.float32), 2**62 + 1, 1, 1, np.ones(1), np.ones(1), np.empty(3))
-    with pytest.raises(ValueError, match="unproject"):
-        kern.unproject(np.ones((4, 4), np.float32), 4, 4, 2**62, np.ones(1), np.ones(1),
-                       np.empty(3))
+    with pytest.raises(ValueError, match="corridor_extremes"):
+        kern.corridor_extremes(odd, none, d0, d1, -1.0, 0.5, 0.2)
+    rest = (np.eye(3), 0, 0, 0, 0, 0, 0, 1, 0, 0.05, 1.0, np.empty(2))
+    with pytest.raises(ValueError, match="ground_cloud"):
+        kern.ground_cloud(np.ones(1, np.float32), 2**62 + 1, 1, 1, np.ones(1), np.ones(1), *rest)
+    with pytest.raises(ValueError, match="ground_cloud"):
+        kern.ground_cloud(np.ones((4, 4), np.float32), 4, 4, 2**62, np.ones(1), np.ones(1),
+                          *rest)
     table = np.arange(65536) / 1e3
     with pytest.raises(ValueError, match="mm_points"):
         kern.mm_points(np.ones(2, np.uint16), 2**62 + 1, 2, 1, np.ones(2), np.ones(2), table,
@@ -336,19 +344,19 @@ def test_a_finalizer_calling_the_search_while_it_returns_changes_nothing():
     class Bomb:
         def __del__(self):
             ran.append(1)
-            kern.close_pairs(big, none, d0, d1, -np.pi, step, 0.2)
+            kern.corridor_extremes(big, none, d0, d1, -np.pi, step, 0.2)
 
-    expected = kern.close_pairs(small, none, d0, d1, -np.pi, step, 0.2)
-    kern.close_pairs(big, none, d0, d1, -np.pi, step, 0.2)
+    expected = kern.corridor_extremes(small, none, d0, d1, -np.pi, step, 0.2)
+    kern.corridor_extremes(big, none, d0, d1, -np.pi, step, 0.2)
     old = gc.get_threshold()
     gc.collect()
     try:
-        hold = [(i, i, i) for i in range(5000)]  # no 3-tuple left on the free list
+        hold = [(i, i) for i in range(5000)]  # no 2-tuple left on the free list
         b = Bomb()
         b.self = b
         del b
         gc.set_threshold(1)
-        got = kern.close_pairs(small, none, d0, d1, -np.pi, step, 0.2)
+        got = kern.corridor_extremes(small, none, d0, d1, -np.pi, step, 0.2)
     finally:
         gc.set_threshold(*old)
     del hold

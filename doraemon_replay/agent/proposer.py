@@ -11,10 +11,10 @@ apart, and the turn-around (action 0) follows its cooldown. All of it is
 vectorised numpy; outputs are sorted and rounded, so equal inputs give equal
 candidates.
 
-Where the install built ``_kernels.c`` (:mod:`doraemon_replay.compiled`), the
-unprojection's passes around the rotation and the corridor search run there,
-about twice as fast: the same IEEE operations in the same order (built without
-FMA contraction), so the same points and distances bit for bit, which
+Where the install built the kernels (:mod:`doraemon_replay.compiled`), the
+unprojection with its rotation and height split, and the corridor search run
+there, each in one pass: the same IEEE operations in the same order (built
+without FMA contraction), so the same points and distances bit for bit, which
 tests/test_proposer_kernels.py checks on every golden frame and on random
 clouds, both ways. ``DORAEMON_COMPILED=0`` runs numpy's path anyway.
 """
@@ -141,24 +141,20 @@ def ground_points(obs: Observation, sim: SimConfig, tol: float) -> PointCloud:
 
 def _compiled_ground_points(kern: ModuleType, full: np.ndarray, obs: Observation,
                             sim: SimConfig, tol: float) -> PointCloud:
-    """:func:`ground_points` with the compiled passes before and after the rotation (the
-    rotation itself is the same fixed-order product): the same points, bit for bit."""
+    """:func:`ground_points` in one compiled pass over the grid (the unprojection, the
+    same fixed-order rotation and the height split): the same points, bit for bit."""
     h, w = -(-full.shape[0] // DEPTH_STRIDE), -(-full.shape[1] // DEPTH_STRIDE)
     rays = _pixel_rays(h, w, obs.intrinsics)
-    buf = np.empty(3 * h * w)
-    n_valid = kern.unproject(full, full.shape[0], full.shape[1], DEPTH_STRIDE,
-                                  rays[0], rays[1], buf)
+    t = obs.t_world_camera[:3, 3]
+    local = np.empty((h * w, 2))
+    n_valid, n_floor, n_kept = kern.ground_cloud(
+        full, full.shape[0], full.shape[1], DEPTH_STRIDE, rays[0], rays[1],
+        np.ascontiguousarray(obs.t_world_camera[:3, :3]), float(t[0]), float(t[1]),
+        float(t[2]), obs.pose.x, obs.pose.y, obs.pose.z, math.cos(obs.pose.yaw),
+        math.sin(obs.pose.yaw), tol, sim.agent_height + 0.1, local)
     if n_valid == 0:
         empty = np.zeros((0, 2))
         return PointCloud(empty, empty, 0)
-    cam = buf[:3 * n_valid].reshape(3, n_valid)
-    rot = fixedmath.matmul(obs.t_world_camera[:3, :3], cam)  # as ground_points makes it
-    t = obs.t_world_camera[:3, 3]
-    local = np.empty((n_valid, 2))
-    n_floor, n_kept = kern.split_ground(
-        np.ascontiguousarray(rot, dtype=np.float64), float(t[0]), float(t[1]), float(t[2]),
-        obs.pose.x, obs.pose.y, obs.pose.z, math.cos(obs.pose.yaw), math.sin(obs.pose.yaw),
-        tol, sim.agent_height + 0.1, local)
     return PointCloud(local[:n_floor], local[n_floor:n_kept], n_valid)
 
 
@@ -271,22 +267,21 @@ def _uniform_grid(thetas: np.ndarray) -> tuple[float, float] | None:
 def _pruned_extremes(floor_pts: np.ndarray, obstacles: np.ndarray, d: np.ndarray,
                      grid: tuple[float, float], radius: float) -> tuple[np.ndarray, np.ndarray]:
     """``_dense_extreme`` of the floor and of the obstacles, bit for bit, testing only the
-    (point, direction) pairs that can decide: the pairs found by the compiled corridor
-    search where it was built (``_kernels.c``), else by :func:`_close_pairs`."""
+    (point, direction) pairs that can decide: the compiled corridor search where it was
+    built (``agent/proposer.c``: each pair's along is the product's own value, so its
+    largest is the extreme), else the pairs of :func:`_close_pairs`."""
     kern = compiled.kernels()
     if kern is not None and floor_pts.dtype == obstacles.dtype == np.float64 \
             and 0 < radius < 1e100 and grid[1] >= 1e-6 \
             and len(floor_pts) + len(obstacles) <= 1 << 28:
-        floor_pts = np.ascontiguousarray(floor_pts, dtype=np.float64)
-        obstacles = np.ascontiguousarray(obstacles, dtype=np.float64)
-        near_b, point_b, slot_b = kern.close_pairs(
-            floor_pts, obstacles, np.ascontiguousarray(d[0]), np.ascontiguousarray(d[1]),
-            grid[0], grid[1], radius)
+        near_b, best_b = kern.corridor_extremes(
+            np.ascontiguousarray(floor_pts), np.ascontiguousarray(obstacles),
+            np.ascontiguousarray(d[0]), np.ascontiguousarray(d[1]), grid[0], grid[1], radius)
         near = np.frombuffer(near_b, np.uint8).view(np.bool_)
-        point = np.frombuffer(point_b, np.int64).astype(np.intp, copy=False)
-        k_close = np.frombuffer(slot_b, np.int64).astype(np.intp, copy=False)
-    else:
-        near, point, k_close = _close_pairs(floor_pts, obstacles, d, grid, radius)
+        best = np.frombuffer(best_b, np.float64)
+        return _with_near_points(floor_pts, obstacles, d, radius, near, best[:d.shape[1]].copy(),
+                                 -best[d.shape[1]:])
+    near, point, k_close = _close_pairs(floor_pts, obstacles, d, grid, radius)
     return _extremes_of(floor_pts, obstacles, d, radius, near, point, k_close)
 
 
@@ -417,7 +412,15 @@ def _extremes_of(floor_pts: np.ndarray, obstacles: np.ndarray, d: np.ndarray, ra
         k_o = k_close[f:] - k_all
         np.maximum.at(out, k_close[f:],
                       -_product_rows(obstacles, point[f:] - n_floor, d, k_o))
-    floor_out, nearest = out[:k_all], -out[k_all:]
+    return _with_near_points(floor_pts, obstacles, d, radius, near, out[:k_all], -out[k_all:])
+
+
+def _with_near_points(floor_pts: np.ndarray, obstacles: np.ndarray, d: np.ndarray,
+                      radius: float, near: np.ndarray, floor_out: np.ndarray,
+                      nearest: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The far points' extremes (``floor_out``, ``nearest``: written to) with the near
+    points' dense tests on every direction."""
+    n_floor = len(floor_pts)
     if near.any():  # the near points, every direction with the dense tests
         rows = np.flatnonzero(near)
         for sel, pts, is_floor in ((rows[rows < n_floor], floor_pts, True),
