@@ -114,6 +114,22 @@ def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+def matvec_floats(rows: list[list[float]], v: list[float]) -> list[float]:
+    """:func:`matmul` of a small matrix (as nested Python lists) and a vector, in Python
+    floats: the same left-to-right sums, each product and sum an IEEE double operation
+    rounded once, as numpy's ufuncs round them, so the same bits, without numpy's per-call
+    cost (a projection of one point makes eight ufunc calls on four numbers)."""
+    out = []
+    for row in rows:
+        if len(row) != len(v):
+            raise ValueError(f"matvec_floats: a row of {len(row)} and a vector of {len(v)}")
+        acc = row[0] * v[0]
+        for j in range(1, len(v)):
+            acc = acc + row[j] * v[j]
+        out.append(acc)
+    return out
+
+
 _ROWWISE = 8  # a product with this few rows (a rotation of a frame's points) goes row by row
 
 

@@ -102,3 +102,25 @@ def test_the_row_by_row_product_is_the_broadcast_one(kernels: str) -> None:
         for j in range(1, k):
             acc = acc + a[:, j:j + 1] * b[j:j + 1, :]
         assert fixedmath.matmul(a, b).tobytes() == acc.tobytes(), (m, k, n)
+
+
+def test_the_python_float_product_is_matmuls_own_bits() -> None:
+    # project()'s path: a rigid transform's inverse times a homogeneous point, in Python
+    # floats, is fixedmath.matmul's value bit for bit (and so the logged endpoint pixels).
+    rng = np.random.default_rng(11)
+    for n in (1, 3, 4, 6):
+        for _ in range(200):
+            a = rng.normal(size=(n, n)) * rng.choice([1e-3, 1.0, 1e3])
+            v = rng.normal(size=n) * rng.choice([1e-3, 1.0, 1e3])
+            want = fixedmath.matmul(a, v)
+            got = np.array(fixedmath.matvec_floats(a.tolist(), v.tolist()))
+            assert got.tobytes() == want.tobytes()
+    t = np.eye(4)
+    t[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]
+    t[:3, 3] = [0.3, -1.7, 0.88]
+    inv = fixedmath.rigid_inverse(t)
+    point = [1.25, -0.5, 0.0, 1.0]
+    assert np.array(fixedmath.matvec_floats(inv[:3].tolist(), point)).tobytes() \
+        == fixedmath.matmul(inv, np.array(point))[:3].tobytes()
+    with pytest.raises(ValueError, match="matvec_floats"):
+        fixedmath.matvec_floats([[1.0, 2.0]], [1.0])

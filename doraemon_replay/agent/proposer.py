@@ -441,7 +441,9 @@ def project(obs: Observation, xy: tuple[float, float], inv: np.ndarray | None = 
     ``obs.t_world_camera`` when the caller has it already)."""
     if inv is None:
         inv = fixedmath.rigid_inverse(obs.t_world_camera)
-    cam = fixedmath.matmul(inv, np.array([xy[0], xy[1], obs.pose.z, 1.0]))
+    # fixedmath.matmul's sums in Python floats (the same bits), for the three rows used.
+    cam = fixedmath.matvec_floats(inv[:3].tolist(),
+                                  [float(xy[0]), float(xy[1]), float(obs.pose.z), 1.0])
     if cam[2] <= 1e-6:
         return None
     k = obs.intrinsics
