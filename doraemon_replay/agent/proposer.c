@@ -127,7 +127,8 @@ static inline void walk(int32_t lo, int32_t hi, double x, double y, int floor_pt
     for (Py_ssize_t k = lo; k <= hi; k++) {
         double v;
         int ok = passes(x, y, d0[k], d1[k], floor_pt, radius, &v);
-        if (ok && v > best[k]) best[k] = v;
+        double b = best[k];
+        best[k] = ok & (v > b) ? v : b;  /* a select, not a branch: it mispredicts */
     }
 }
 
