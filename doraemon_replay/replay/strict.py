@@ -8,8 +8,10 @@ reported as that divergence.
 
 from __future__ import annotations
 
+import gc
 import json
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -93,11 +95,25 @@ def _vlm_detail(misses: list[dict[str, Any]]) -> str:
         str(m["logged_prompt"]), str(m["prompt"]))
 
 
+@contextmanager
+def _older_objects_frozen() -> Iterator[None]:
+    """The cyclic garbage collector's passes during one log skip every object made before
+    it (the modules, numpy's, scipy's and OpenCV's, earlier logs' reports): going over them
+    again and again was 5-7 % of a replay's CPU time, and none of them is this log's garbage.
+    They go back to the oldest generation afterwards (what of them became garbage meanwhile
+    is collected then); nothing in a replay's decisions depends on when a collection runs."""
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
 def replay_log(path: str | Path, *, overrides: Iterable[str] = (), tolerance: float = 0.0,
                keep_going: bool = False) -> ReplayReport:
     """Strictly replay one log. ``keep_going`` compares every step even after a divergence."""
     path = Path(path)
-    with EpisodeLog(path) as log, one_blas_thread():
+    with _older_objects_frozen(), EpisodeLog(path) as log, one_blas_thread():
         if log.source != "sim" and not any(True for _ in log.messages(["/doraemon/vlm"])):
             raise InputError(f"{path}: a {log.source} log without agent decisions; use "
                              "'doraemon agent-pass' or 'doraemon whatif' instead")
