@@ -3,6 +3,7 @@ embeddings from the log: no model runs) at 640x360, and retrieval / hierarchy sc
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import time
@@ -35,7 +36,8 @@ def _nodes(n: int, rng: np.random.Generator) -> list[MemoryNode]:
 def agent_step_ms(work: Workload, passes: int = 5) -> tuple[float, float]:
     """(wall, CPU) mean milliseconds of ``Agent.step`` over every step of the logs, best of
     ``passes`` (frames are decoded beforehand: this is the agent alone, every part of its
-    step, on one BLAS thread as replay runs it)."""
+    step, on one BLAS thread and with the objects made before each log frozen for the
+    garbage collector, as replay runs it)."""
     best, best_cpu = math.inf, math.inf
     for _ in range(passes):
         total, cpu, steps = 0.0, 0.0, 0
@@ -45,13 +47,17 @@ def agent_step_ms(work: Workload, passes: int = 5) -> tuple[float, float]:
                 frames = [obs for _, obs in log.frames(segmentation=False)]
             agent, _ = replay_agent(rb)
             agent.reset(rb.task, seed=rb.seed)
-            with one_blas_thread():  # as replay_log runs it
-                for obs in frames:
-                    t0, c0 = time.perf_counter(), time.thread_time()
-                    agent.step(obs, rb.task)
-                    total += time.perf_counter() - t0
-                    cpu += time.thread_time() - c0
-                    steps += 1
+            gc.freeze()  # as replay_log runs a log (strict._older_objects_frozen)
+            try:
+                with one_blas_thread():  # as replay_log runs it
+                    for obs in frames:
+                        t0, c0 = time.perf_counter(), time.thread_time()
+                        agent.step(obs, rb.task)
+                        total += time.perf_counter() - t0
+                        cpu += time.thread_time() - c0
+                        steps += 1
+            finally:
+                gc.unfreeze()
         best = min(best, total / steps * 1000)
         best_cpu = min(best_cpu, cpu / steps * 1000)
     return best, best_cpu
