@@ -301,7 +301,8 @@ PyObject *ground_cloud(PyObject *self, PyObject *args) {
     Py_ssize_t n_valid = 0, n_floor = 0, n_obst = 0;
     ground_pass(depth, gh, gw, stride, width, ru, rv, r, t0, t1, t2, px, py, pz, c, s, tol, top,
                 out, obst, &n_valid, &n_floor, &n_obst);
-    memcpy(out + 2 * n_floor, obst, (size_t)n_obst * 2 * sizeof(double));
+    if (n_obst)  /* (obst may be NULL when the grid is empty) */
+        memcpy(out + 2 * n_floor, obst, (size_t)n_obst * 2 * sizeof(double));
     result = Py_BuildValue("(nnn)", n_valid, n_floor, n_floor + n_obst);
 done:
     PyBuffer_Release(&depth_b);
