@@ -64,6 +64,23 @@ def test_a_changed_retrieval_weight_is_named_at_the_first_divergent_step(monkeyp
     assert "Relevant memory" in text  # and the prompt it changed
 
 
+def test_replay_gives_the_collector_back_every_object_it_froze(tmp_path):
+    # replay_log freezes the objects older than the log for the collector's passes; after a
+    # replay, a divergent one and one that cannot read its log, none is left frozen.
+    import gc
+
+    before = gc.get_freeze_count()
+    assert replay_log(GOLDEN[0]).ok
+    assert replay_log(GOLDEN[0], overrides=["retrieval.w_sem=0.9"]).first is not None
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not a log")
+    try:
+        replay_log(junk)
+    except Exception:  # the reader's own error; only the collector's state matters here
+        pass
+    assert gc.get_freeze_count() == before
+
+
 def test_cli_exit_codes_and_report(tmp_path):
     res = cli("replay", *map(str, GOLDEN), "--report", str(tmp_path / "r.json"))
     assert res.returncode == 0 and f"{len(GOLDEN)} matched, 0 diverged, 0 unreadable" in res.stdout
