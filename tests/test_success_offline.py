@@ -86,9 +86,8 @@ def test_eval_counts_the_disagreements(fresh, tmp_path, capsys):
 
 
 def test_a_robot_log_without_a_goal_keeps_null():
-    from evaluators.measures import PathLength, Spl, Success, evaluate_episode
-
     from doraemon_replay.log.records import StepRecord
+    from evaluators.measures import PathLength, Spl, Success, evaluate_episode
 
     step = StepRecord.from_json({
         "step": 0, "t_ns": 0, "pose": {"x": 0.0, "y": 0.0, "z": 0.0, "yaw": 0.0},
