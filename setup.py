@@ -14,8 +14,8 @@ import sys
 from setuptools import Extension, setup
 
 SOURCES = ["doraemon_replay/_kernels.c", "doraemon_replay/agent/proposer.c",
-           "doraemon_replay/agent/core.c", "doraemon_replay/metrics.c",
-           "doraemon_replay/fixedmath.c", "doraemon_replay/log/writer.c",
+           "doraemon_replay/agent/core.c", "doraemon_replay/numeric/metrics.c",
+           "doraemon_replay/numeric/fixedmath.c", "doraemon_replay/log/writer.c",
            "doraemon_replay/vlm/keys.c"]
 
 # No FMA contraction: each ``x * a - y * b`` must round twice, as numpy's two ufuncs do.

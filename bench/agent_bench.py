@@ -19,7 +19,7 @@ from doraemon_replay.agent.retrieval import Query, retrieve
 from doraemon_replay.config import Config
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.replay.session import rebuild, replay_agent
-from doraemon_replay.thread_limits import one_blas_thread
+from doraemon_replay.runtime.thread_limits import one_blas_thread
 
 
 def _nodes(n: int, rng: np.random.Generator) -> list[MemoryNode]:

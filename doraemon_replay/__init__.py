@@ -9,7 +9,7 @@ The core package holds the neutral layer every other part shares: plain typed
 records (:mod:`doraemon_replay.types`), one error hierarchy
 (:mod:`doraemon_replay.errors`), one nested configuration
 (:mod:`doraemon_replay.config`) and pure metric functions
-(:mod:`doraemon_replay.metrics`). The simulator lives in
+(:mod:`doraemon_replay.numeric.metrics`). The simulator lives in
 :mod:`doraemon_replay.sim` and is imported only by what needs it.
 """
 

@@ -1,5 +1,5 @@
 """The compiled kernels (``_kernels.c`` and the domains' C files it names); see
-:mod:`doraemon_replay.compiled`."""
+:mod:`doraemon_replay.numeric.compiled`."""
 
 from typing import Any
 

@@ -115,7 +115,7 @@ def evaluate(paths: PathsLike, *, paper_aori: bool = True, workers: int = 1,
     """
     import pandas as pd
 
-    from doraemon_replay.executor import each, make_executor
+    from doraemon_replay.runtime.executor import each, make_executor
     from evaluators.logs import fill_setting_columns
 
     files = [str(p) for p in log_paths(paths)]
@@ -215,7 +215,7 @@ def view(paths: PathsLike, *, save: str | Path | None = None, replay: bool = Fal
         marks = {str(p): divergence_marks(replay_log(p, keep_going=True)) for p in logs}
     target = Path(save) if save is not None else None
     if target is not None:
-        from doraemon_replay.outputs import check_output
+        from doraemon_replay.files.outputs import check_output
 
         check_output(target, force=False, inputs=logs, flag="save")
     return build(logs, save=target, spawn=False, marks=marks, notebook=target is None,

@@ -21,8 +21,8 @@ from doraemon_replay.log.bundles import step_bundles
 from doraemon_replay.log.codecs import image_pixels
 from doraemon_replay.log.reader import EpisodeLog, decode_message, intrinsics_from
 from doraemon_replay.log.records import MemoryRecord, StepRecord, VlmRecord
-from doraemon_replay.quantize import mm_to_depth
-from doraemon_replay.thread_limits import one_blas_thread
+from doraemon_replay.numeric.quantize import mm_to_depth
+from doraemon_replay.runtime.thread_limits import one_blas_thread
 from evaluators.measures import DEFAULT_MEASURES, EvalStep, Measure, evaluate_episode
 
 if TYPE_CHECKING:
@@ -42,7 +42,7 @@ def _lazy(fn: Any) -> Any:
 
 def eval_steps(log: EpisodeLog, needs: set[str]) -> Iterator[EvalStep]:
     """Evaluation steps in order; a 1.0 log's PNG depth (when needed) is decoded ahead on threads."""
-    from doraemon_replay.executor import prefetch
+    from doraemon_replay.runtime.executor import prefetch
 
     wanted = [topics.STEP, topics.VLM, topics.MEMORY]
     if "depth" in needs:

@@ -4,7 +4,7 @@ Each measure reads one :class:`EvalStep` at a time (the log's step record,
 the VLM and memory records written with it, and, decoded only when a measure
 asks, the depth and segmentation images), names the measures it depends on,
 and runs in dependency order. The formulas are the shared core's
-(``doraemon_replay.metrics``), so evaluators never import the agent or the
+(``doraemon_replay.numeric.metrics``), so evaluators never import the agent or the
 simulator and run on sim, replayed and robot logs alike. A value that does
 not apply (SPL of a robot log without a goal) is ``None``.
 """
@@ -29,7 +29,7 @@ from doraemon_replay.log.records import (
     StepRecord,
     VlmRecord,
 )
-from doraemon_replay.metrics import (
+from doraemon_replay.numeric.metrics import (
     AoriPaper,
     AoriPosition,
     StuckDetector,
@@ -330,7 +330,7 @@ class AoriPaperMeasure(Measure):
 
 class StuckAnalysis(Measure):
     """Per-step eta, rho, score and flag of the agent's own stuck detector
-    (:class:`~doraemon_replay.metrics.StuckDetector`, with the config's unit and rule) fed
+    (:class:`~doraemon_replay.numeric.metrics.StuckDetector`, with the config's unit and rule) fed
     the logged poses, restarted where the log shows the agent's escape or a pose jump (as
     the agent restarts it); stuck spells."""
 

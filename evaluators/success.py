@@ -22,19 +22,16 @@ import dataclasses
 import json
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from doraemon_replay.config import Config
 from doraemon_replay.errors import DoraemonError
-from doraemon_replay.log.records import Metadata, PoseRecord
-from doraemon_replay.metrics import spl
+from doraemon_replay.log.records import Metadata, PoseRecord, StepRecord
+from doraemon_replay.numeric.metrics import spl
 from doraemon_replay.types import Pose
 from doraemon_replay.world.navworld import NavWorld, offline_world
-
-if TYPE_CHECKING:
-    from evaluators.measures import EvalStep
 
 Record = Mapping[str, Any]
 SPL_TOLERANCE = 1e-9  # a logged SPL is our own float sums over the same numbers
@@ -63,6 +60,20 @@ def world_of(meta: Metadata, config: Config) -> NavWorld | None:
     return world
 
 
+class JudgedStep(Protocol):
+    """What the judge reads of a step (an :class:`evaluators.measures.JudgedStep`)."""
+
+    record: StepRecord
+
+    @property
+    def pose(self) -> PoseRecord: ...
+
+    @property
+    def pose_after(self) -> PoseRecord: ...
+
+    def segmentation(self) -> np.ndarray | None: ...
+
+
 @dataclass
 class Leg:
     """The steps of one goal (the ObjectNav episode, or one GOAT subgoal) as they stream by:
@@ -71,10 +82,10 @@ class Leg:
     start: PoseRecord | None = None
     path_length: float = 0.0
     steps: int = 0
-    last: EvalStep | None = None
+    last: JudgedStep | None = None
     end: PoseRecord | None = None  # the pose after its last step
 
-    def add(self, step: EvalStep) -> None:
+    def add(self, step: JudgedStep) -> None:
         if self.start is None:
             self.start = step.pose
         self.path_length += float(step.record.moved or 0.0)
@@ -119,7 +130,7 @@ def goals_of(meta: Metadata) -> list[Goal] | None:
     return [Goal("category", task.category)] if task is not None else None
 
 
-def in_view(step: EvalStep, least: int, listed_least: int | None
+def in_view(step: JudgedStep, least: int, listed_least: int | None
             ) -> Callable[[int], bool] | None:
     """Whether the step's frame shows an object over at least ``least`` pixels: the step's
     ``visible_objects`` when the recorder listed them at that threshold, else its

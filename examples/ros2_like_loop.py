@@ -27,12 +27,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from doraemon_replay.agent.core import Agent
 from doraemon_replay.config import Config, apply_overrides
-from doraemon_replay.embedders import MiniLmEmbedder
 from doraemon_replay.errors import DoraemonError
-from doraemon_replay.outputs import check_output
-from doraemon_replay.quantize import as_logged
+from doraemon_replay.files.outputs import check_output
+from doraemon_replay.numeric.quantize import as_logged
 from doraemon_replay.sim.env import NavEnv
 from doraemon_replay.vlm.cache import CachedVlm
+from doraemon_replay.vlm.embedders import MiniLmEmbedder
 from doraemon_replay.vlm.standin import StandinVlm
 from doraemon_replay.world.generator import generate_house
 from recorders.live import LiveRecorder

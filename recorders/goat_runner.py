@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from doraemon_replay.agent.core import Agent
-from doraemon_replay.metrics import spl
-from doraemon_replay.quantize import as_logged
+from doraemon_replay.numeric.metrics import spl
+from doraemon_replay.numeric.quantize import as_logged
 from doraemon_replay.sim.env import NavEnv
 from doraemon_replay.types import Observation, Pose
 from doraemon_replay.vlm.perception import perceive

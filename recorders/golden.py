@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from doraemon_replay.errors import DoraemonError, InputError, UsageError
-from doraemon_replay.outputs import make_folder, output_error, publish, write_bytes
+from doraemon_replay.files.outputs import make_folder, output_error, publish, write_bytes
 
 MANIFEST = "doraemon-golden-refresh.json"
 MANIFEST_FORMAT = "doraemon-golden-refresh"

@@ -49,7 +49,7 @@ from doraemon_replay.log.records import (
 )
 from doraemon_replay.log.schema import SUBGOAL_IMAGE
 from doraemon_replay.log.writer import LogWriter
-from doraemon_replay.quantize import depth_to_mm
+from doraemon_replay.numeric.quantize import depth_to_mm
 from doraemon_replay.types import CameraIntrinsics, Decision, Observation, Pose, Task
 
 

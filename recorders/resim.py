@@ -8,8 +8,8 @@ from pathlib import Path
 
 from doraemon_replay.agent.core import Agent
 from doraemon_replay.errors import InputError
+from doraemon_replay.files.outputs import make_folder
 from doraemon_replay.log.reader import EpisodeLog
-from doraemon_replay.outputs import make_folder
 from doraemon_replay.replay.session import rebuild
 from doraemon_replay.sim.build import compile_house
 from doraemon_replay.sim.env import NavEnv

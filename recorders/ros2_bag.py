@@ -24,7 +24,7 @@ from types import TracebackType
 from typing import Any
 
 from doraemon_replay.errors import InputError
-from doraemon_replay.inputs import check_input, open_input
+from doraemon_replay.files.inputs import check_input, open_input
 
 ACCEPTED = ("accepted: a rosbag2 .db3 (sqlite3) or .mcap file, or a bag folder of them "
             "(with or without metadata.yaml)")

@@ -20,8 +20,8 @@ from typing import TYPE_CHECKING, Any
 import cv2
 import numpy as np
 
-from doraemon_replay import fixedmath
 from doraemon_replay.log.records import MAX_COORD, MAX_NUMBER
+from doraemon_replay.numeric import fixedmath
 from doraemon_replay.types import CameraIntrinsics, Pose
 from recorders.ros2_bag import Bag
 from recorders.ros2_poses import (

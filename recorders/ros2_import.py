@@ -39,7 +39,7 @@ from doraemon_replay.config import Config
 from doraemon_replay.errors import InputError
 from doraemon_replay.log.records import EpisodeRecord, Metadata, PoseRecord, Record, step_record
 from doraemon_replay.log.writer import LogWriter
-from doraemon_replay.metrics import spl
+from doraemon_replay.numeric.metrics import spl
 from doraemon_replay.types import Pose, wrap_angle
 from recorders.ros2_bag import Bag, cdr_header, open_bag
 from recorders.ros2_images import (

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from doraemon_replay import fixedmath
+from doraemon_replay.numeric import fixedmath
 from doraemon_replay.types import Pose
 
 MAX_CHAIN = 64  # deeper than any robot's tree: a longer walk is a loop in the transforms

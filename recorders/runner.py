@@ -1,7 +1,7 @@
 """The sim episode runner: environment + agent, one episode at a time.
 
 The runner hands the agent each frame exactly as a log stores it
-(:func:`doraemon_replay.quantize.as_logged`), executes the decision, and
+(:func:`doraemon_replay.numeric.quantize.as_logged`), executes the decision, and
 reports every step to the observers it was given (the MCAP recorder is one),
 so recording wraps the loop instead of living inside the sim or the agent.
 """
@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from doraemon_replay.agent.core import Agent
-from doraemon_replay.metrics import spl
-from doraemon_replay.quantize import as_logged
+from doraemon_replay.numeric.metrics import spl
+from doraemon_replay.numeric.quantize import as_logged
 from doraemon_replay.sim.env import NavEnv
 from doraemon_replay.types import Decision, Observation, Task
 from doraemon_replay.vlm.cache import BudgetExhausted

@@ -14,13 +14,13 @@ from typing import Any, TypeVar
 
 from doraemon_replay.agent.core import Agent
 from doraemon_replay.config import Config, standin_label
-from doraemon_replay.embedders import TextEmbedder, make_embedder
 from doraemon_replay.errors import InputError, UsageError
-from doraemon_replay.outputs import Holder, claim, make_folder, partial_path
+from doraemon_replay.files.outputs import Holder, claim, make_folder, partial_path
 from doraemon_replay.sim.env import NavEnv
 from doraemon_replay.sim.houses import open_house
 from doraemon_replay.vlm.backends import make_backend
 from doraemon_replay.vlm.cache import Budget, CachedVlm
+from doraemon_replay.vlm.embedders import TextEmbedder, make_embedder
 from doraemon_replay.world.parts import detector_labels
 from recorders.goat_record import GOAT
 from recorders.mcap_recorder import McapRecorder
@@ -79,7 +79,7 @@ def record_episode(job: RecordJob) -> RecordSummary | Skipped:
     """Record one episode of the job's task kind; what it came to, or why it was skipped
     (the log exists, or another live run is recording it). A failure raises its
     :class:`DoraemonError` (an executor carries it back from a worker with
-    :func:`~doraemon_replay.executor.each`).
+    :func:`~doraemon_replay.runtime.executor.each`).
 
     The episode is claimed first (an exclusive ``NAME.mcap.claim``), so concurrent
     runs into one folder each record their own episodes; the log is written as

@@ -11,8 +11,8 @@ import pytest
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
-from doraemon_replay import compiled
 from doraemon_replay.config import Config, apply_overrides
+from doraemon_replay.numeric import compiled
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 

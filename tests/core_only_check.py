@@ -26,7 +26,7 @@ def main() -> int:
         else:
             passed += 1
     import doraemon_replay.config
-    import doraemon_replay.metrics
+    import doraemon_replay.numeric.metrics
     import doraemon_replay.world.navgrid  # noqa: F401
     from evaluators.logs import evaluate_log
 

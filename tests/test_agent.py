@@ -12,7 +12,7 @@ import pytest
 from doraemon_replay.agent.core import Agent, AgentError
 from doraemon_replay.agent.decision import Decision
 from doraemon_replay.config import Config, apply_overrides
-from doraemon_replay.quantize import as_logged
+from doraemon_replay.numeric.quantize import as_logged
 from doraemon_replay.sim.env import NavEnv
 from doraemon_replay.types import Task
 from doraemon_replay.vlm.cache import CachedVlm
@@ -26,7 +26,7 @@ SMALL = ["sim.width=320", "sim.height=180"]
 
 @pytest.fixture(scope="module")
 def embedder():
-    from doraemon_replay.embedders import MiniLmEmbedder
+    from doraemon_replay.vlm.embedders import MiniLmEmbedder
 
     return MiniLmEmbedder()
 

@@ -14,12 +14,12 @@ from hypothesis import strategies as st
 from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.spatial.distance import pdist
 
-from doraemon_replay import fixedmath
 from doraemon_replay.agent.core import Agent, _clean_depth_max
 from doraemon_replay.agent.hierarchy import _mean, _mean_rows, flat_clusters
 from doraemon_replay.agent.memory import OBJECT_WORDS, ROOM_WORDS, MemoryNode, caption_keywords
 from doraemon_replay.agent.retrieval import Query, RetrievalResult, Scored, score
 from doraemon_replay.config import Config, preset
+from doraemon_replay.numeric import fixedmath
 from doraemon_replay.types import Action, CameraIntrinsics, Decision, Observation, Pose
 from doraemon_replay.vlm.cache import CachedVlm
 from doraemon_replay.vlm.keys import request_key

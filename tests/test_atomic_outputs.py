@@ -14,10 +14,10 @@ import pytest
 
 from doraemon_replay.cli.main import main
 from doraemon_replay.errors import ServiceError
+from doraemon_replay.files.outputs import Claim, Holder, atomic_output, claim, partial_path
 from doraemon_replay.log.doctor import check, recover
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.log.writer import LogWriter
-from doraemon_replay.outputs import Claim, Holder, atomic_output, claim, partial_path
 from doraemon_replay.vlm.standin import StandinVlm
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -103,7 +103,7 @@ def _sleeper() -> subprocess.Popen:
 
 
 def _write_claim(target: Path, pid: int) -> Path:
-    from doraemon_replay.outputs import _start_time
+    from doraemon_replay.files.outputs import _start_time
 
     file = target.with_name(target.name + ".claim")
     file.write_text(json.dumps({"pid": pid, "host": socket.gethostname(),
@@ -208,7 +208,7 @@ def test_a_staging_name_is_never_an_input_or_an_earlier_file(tmp_path):
     earlier run left): atomic_output stages beside it; a writer that stages at NAME.partial
     itself (the log writer) is refused."""
     from doraemon_replay.errors import InputError
-    from doraemon_replay.outputs import check_output
+    from doraemon_replay.files.outputs import check_output
 
     final = tmp_path / "X.mcap"
     taken = partial_path(final)

@@ -10,7 +10,7 @@ import pytest
 
 from doraemon_replay.cli.main import main
 from doraemon_replay.config import PRESETS, Config, apply_overrides, preset
-from doraemon_replay.config_ranges import RANGES, field_values, markdown
+from doraemon_replay.config.ranges import RANGES, field_values, markdown
 from doraemon_replay.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -19,7 +19,7 @@ GOLDEN = sorted((ROOT / "fixtures" / "golden").glob("*.mcap"))
 
 def test_every_config_field_has_a_range_and_every_range_a_field():
     fields = set(field_values(Config()))
-    assert fields - set(RANGES) == set(), "add these fields to doraemon_replay/config_ranges.py"
+    assert fields - set(RANGES) == set(), "add these fields to doraemon_replay/config/ranges.py"
     assert set(RANGES) - fields == set(), "these ranges name no config field"
 
 

@@ -45,7 +45,7 @@ def test_the_cli_page_holds_every_verbs_help() -> None:
 
 
 def test_the_config_page_lists_every_key_with_its_range() -> None:
-    from doraemon_replay.config_ranges import RANGES
+    from doraemon_replay.config.ranges import RANGES
 
     page = _hook().config_page()
     rows = {m.group(1) for m in re.finditer(r"^\| `([\w.]+)` \|", page, flags=re.M)}

@@ -7,7 +7,7 @@ import importlib.util
 import numpy as np
 import pytest
 
-from doraemon_replay.embedders import first_words
+from doraemon_replay.vlm.embedders import first_words
 
 
 def test_first_words():
@@ -16,7 +16,7 @@ def test_first_words():
 
 @pytest.fixture(scope="module")
 def minilm():
-    from doraemon_replay.embedders import MiniLmEmbedder
+    from doraemon_replay.vlm.embedders import MiniLmEmbedder
 
     return MiniLmEmbedder()
 
@@ -40,7 +40,7 @@ def test_clip_random_weights_and_a_saved_checkpoint(tmp_path):
         pytest.fail("open_clip is not installed: run the clip tests with make test-clip")
     import torch
 
-    from doraemon_replay.embedders import ClipEmbedder
+    from doraemon_replay.vlm.embedders import ClipEmbedder
 
     torch.manual_seed(0)
     random = ClipEmbedder()
@@ -58,7 +58,7 @@ def test_clip_random_weights_and_a_saved_checkpoint(tmp_path):
 
 _POLICY_PROBE = """
 import os, sys
-from doraemon_replay.embedders import MiniLmEmbedder
+from doraemon_replay.vlm.embedders import MiniLmEmbedder
 assert "torch" not in sys.modules
 e = MiniLmEmbedder()
 print(os.environ.get("OMP_WAIT_POLICY"))

@@ -28,8 +28,8 @@ def test_the_readme_table_lists_exactly_the_cli_codes():
              errors.EXIT_SERVICE, errors.EXIT_INTERRUPTED, EXIT_INTERNAL}
     assert listed == codes
     # Import the modules that define error classes, then check every one's code is listed.
+    import doraemon_replay.files.outputs
     import doraemon_replay.log.validate
-    import doraemon_replay.outputs
     import doraemon_replay.replay.session
     import doraemon_replay.vlm.cache  # noqa: F401
 

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from doraemon_replay import compiled
 from doraemon_replay.agent.proposer import PointCloud, free_distances, ray_distances
-from doraemon_replay.metrics import AoriPaper, aori, visible_cells, visible_keys
-from doraemon_replay.quantize import mm_to_depth
+from doraemon_replay.numeric import compiled
+from doraemon_replay.numeric.metrics import AoriPaper, aori, visible_cells, visible_keys
+from doraemon_replay.numeric.quantize import mm_to_depth
 from doraemon_replay.vlm.keys import FrameHashes, image_hash
 
 
@@ -122,7 +122,7 @@ def test_visible_keys_from_millimetres_equal_the_cells_from_metres():
 
 
 def test_the_millimetre_tables_hold_every_uint16_value_as_the_metres_path_sees_it():
-    from doraemon_replay.metrics import _mm_tables
+    from doraemon_replay.numeric.metrics import _mm_tables
 
     every = np.arange(65536, dtype=np.uint16)
     z = mm_to_depth(every).astype(np.float32).astype(np.float64)  # the float path's values

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from doraemon_replay import fixedmath
+from doraemon_replay.numeric import fixedmath
 
 
 def test_tree_sum_is_the_halving_tree_written_out() -> None:

@@ -263,7 +263,7 @@ def edit_yaml(bag: Path, how: str) -> None:
 def one_embedder() -> Iterator[None]:
     """The agent pass's MiniLM, loaded once for the whole run, not once per bag."""
     import doraemon_replay.replay.agent_pass as agent_pass
-    from doraemon_replay.embedders import make_embedder
+    from doraemon_replay.vlm.embedders import make_embedder
 
     loaded: dict[str, Any] = {}
 

@@ -28,7 +28,7 @@ from doraemon_replay.log.reader import EpisodeLog
 ROOT = Path(__file__).resolve().parents[1]
 XSD = ROOT / "tests" / "data" / "junit-10.xsd"
 EPISODES = ((3, 1), (5, 1), (9, 1))  # (house seed, episode index): three different targets
-PLUGIN = "doraemon_replay.pytest_plugin"
+PLUGIN = "doraemon_replay.testing.pytest_plugin"
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from doraemon_replay.config import Config
-from doraemon_replay.metrics import (
+from doraemon_replay.numeric.metrics import (
     AoriPaper,
     AoriPosition,
     CoveredCells,

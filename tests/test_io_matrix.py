@@ -455,7 +455,7 @@ def test_finding_5_view_on_a_full_disk_leaves_no_file(full_dir, capsys):
 def test_finding_10_a_failed_cleanup_does_not_hide_the_error(tmp_path, monkeypatch):
     """The root cause of exit 70 on a read-only file system: removing the staging file raised."""
     from doraemon_replay.errors import InputError
-    from doraemon_replay.outputs import atomic_output
+    from doraemon_replay.files.outputs import atomic_output
 
     real_unlink = Path.unlink
 

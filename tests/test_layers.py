@@ -75,3 +75,19 @@ def test_a_forbidden_import_breaks_its_contract(tmp_path: Path, module: str, lin
     assert res.returncode != 0, res.stdout
     broken = [row for row in res.stdout.splitlines() if row.endswith("BROKEN")]
     assert any(row.startswith(contract) for row in broken), res.stdout
+
+
+def test_the_layer_contract_places_every_subpackage_and_no_module_is_loose():
+    import tomllib
+
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]
+    flow = next(c for c in config["contracts"] if c["id"] == "data-flow")
+    placed = {name.strip() for layer in flow["layers"] for name in layer.split("|")}
+    package = ROOT / "doraemon_replay"
+    subpackages = {f"doraemon_replay.{p.name}" for p in package.iterdir()
+                   if (p / "__init__.py").is_file()}
+    assert subpackages - placed == set(), "add these subpackages to the data-flow layers"
+    assert {"recorders", "evaluators"} <= placed
+    # The package root holds only what every layer shares: the API, the errors, the types.
+    loose = {p.name for p in package.glob("*.py")}
+    assert loose == {"__init__.py", "api.py", "errors.py", "types.py"}, loose

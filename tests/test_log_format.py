@@ -15,7 +15,7 @@ from doraemon_replay.log.doctor import check
 from doraemon_replay.log.reader import EpisodeLog, decode_compressed, decode_raw, image_pixels
 from doraemon_replay.log.records import PoseRecord, StepRecord
 from doraemon_replay.log.writer import LogWriter
-from doraemon_replay.quantize import depth_to_mm, mm_to_depth
+from doraemon_replay.numeric.quantize import depth_to_mm, mm_to_depth
 from doraemon_replay.types import CameraIntrinsics, Observation, Pose
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from doraemon_replay.metrics import (
+from doraemon_replay.numeric.metrics import (
     AoriPaper,
     AoriPosition,
     aori,

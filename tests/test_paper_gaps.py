@@ -16,8 +16,8 @@ from doraemon_replay.agent.memory import MemoryNode
 from doraemon_replay.agent.proposer import ActionProposer, ground_points, ray_distances
 from doraemon_replay.agent.retrieval import RetrievalResult, Scored
 from doraemon_replay.config import Config, ProposerConfig, apply_overrides, preset
-from doraemon_replay.metrics import discrete_steps
-from doraemon_replay.quantize import as_logged
+from doraemon_replay.numeric.metrics import discrete_steps
+from doraemon_replay.numeric.quantize import as_logged
 from doraemon_replay.types import Action, Task
 from doraemon_replay.vlm.cache import CachedVlm
 from doraemon_replay.vlm.prompts import exec_prompt
@@ -53,7 +53,7 @@ def test_all_top_k_ranked_entries_reach_the_exec_prompt(top_k):
 
 
 def test_top_k_4_and_12_give_different_exec_prompts_in_a_run(env3):
-    from doraemon_replay.embedders import MiniLmEmbedder
+    from doraemon_replay.vlm.embedders import MiniLmEmbedder
     from recorders.runner import run_episode
 
     emb = MiniLmEmbedder()

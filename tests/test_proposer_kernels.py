@@ -12,7 +12,6 @@ import cv2
 import numpy as np
 import pytest
 
-from doraemon_replay import compiled, fixedmath
 from doraemon_replay.agent.exploration import TILE, ExplorationMap
 from doraemon_replay.agent.proposer import (
     DEPTH_STRIDE,
@@ -24,6 +23,7 @@ from doraemon_replay.agent.proposer import (
 )
 from doraemon_replay.config import SimConfig
 from doraemon_replay.log.reader import EpisodeLog
+from doraemon_replay.numeric import compiled, fixedmath
 from doraemon_replay.replay.session import rebuild
 from doraemon_replay.types import CameraIntrinsics, Observation, Pose
 

@@ -9,9 +9,9 @@ import pytest
 
 from doraemon_replay.cli.main import main
 from doraemon_replay.errors import ServiceError
+from doraemon_replay.files.outputs import Holder, claim
 from doraemon_replay.log.doctor import check, recover
 from doraemon_replay.log.reader import EpisodeLog
-from doraemon_replay.outputs import Holder, claim
 from tests.test_atomic_outputs import _fail_with
 
 SMALL = ["--house-seed", "9", "--episodes", "1", "--set", "sim.width=160", "--set",
@@ -99,7 +99,7 @@ def test_subgoals_without_goat_is_a_usage_error(tmp_path, capsys):
 
 def test_the_summary_survives_a_worker_path_swap():
     """A Ray worker writes into a temp folder; the summary's path is put back to the driver's."""
-    from doraemon_replay.executor_ray import _restore
+    from doraemon_replay.runtime.executor_ray import _restore
     from recorders.task import RecordSummary, SubgoalSummary
 
     sub = SubgoalSummary(0, "category", "bed", True, 0.5, 3, "agent_stop")

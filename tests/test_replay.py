@@ -1,5 +1,5 @@
 """Replay: readable first divergences, resim, what-if by hand; the goldens replay in every
-full pytest run through the plugin (doraemon_replay.pytest_plugin, see pyproject.toml)."""
+full pytest run through the plugin (doraemon_replay.testing.pytest_plugin, see pyproject.toml)."""
 
 from __future__ import annotations
 

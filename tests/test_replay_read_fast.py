@@ -11,9 +11,9 @@ import cv2
 import numpy as np
 import pytest
 
-from doraemon_replay.executor import prefetch
 from doraemon_replay.log.reader import decode_compressed
-from doraemon_replay.quantize import DEPTH_SCALE_MM, mm_to_depth
+from doraemon_replay.numeric.quantize import DEPTH_SCALE_MM, mm_to_depth
+from doraemon_replay.runtime.executor import prefetch
 from doraemon_replay.vlm.keys import FrameHashes, Prehashed, image_hash, prehash
 
 

@@ -152,8 +152,8 @@ def test_a_keyboard_interrupt_wrapped_by_ctypes_is_interrupted(monkeypatch, caps
     worker's task."""
     import ctypes
 
-    from doraemon_replay import executor, interrupts
     from doraemon_replay.cli import main as cli
+    from doraemon_replay.runtime import executor, interrupts
 
     with pytest.raises(ctypes.ArgumentError) as exc:
         _wrapped_interrupt()
@@ -189,7 +189,7 @@ def test_a_stop_never_raises_inside_a_ctypes_call(monkeypatch):
     (raising there is what ctypes wraps), and the signal comes again a moment later."""
     import ctypes
 
-    from doraemon_replay import interrupts
+    from doraemon_replay.runtime import interrupts
 
     caught: list[BaseException] = []
     # A converter as PyOpenGL's EGL handles have (OpenGL._opaque), run as that package's
@@ -224,7 +224,7 @@ def test_a_stop_never_raises_inside_an_import(tmp_path, monkeypatch):
     """An interrupt in the middle of an import waits for the import to finish: a module is
     never left half made, and CPython's 'unhandled KeyboardInterrupt' note (set when one
     passes through a C extension's own Python code) cannot turn exit 130 into a SIGINT death."""
-    from doraemon_replay import interrupts
+    from doraemon_replay.runtime import interrupts
 
     (tmp_path / "interrupted_import.py").write_text(
         "import os, signal\n"

@@ -16,7 +16,7 @@ import pytest
 from doraemon_replay.log.reader import EpisodeLog, chunk_messages
 from doraemon_replay.log.records import RECORD_TYPES, decode
 from doraemon_replay.log.validate import BadRecord, decode_record
-from doraemon_replay.quantize import depth_to_mm
+from doraemon_replay.numeric.quantize import depth_to_mm
 
 GOLDEN = sorted(Path(__file__).resolve().parent.parent.glob("fixtures/golden*/*.mcap"))
 NOT_FINITE: list[Any] = [math.nan, math.inf, -math.inf, 2**70, -(2**70), 1e300, -1e300]

@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import pytest
 
 from doraemon_replay.errors import EXIT_INPUT, DoraemonError, InputError
-from doraemon_replay.executor import ProcessExecutor, SerialExecutor, each
+from doraemon_replay.runtime.executor import ProcessExecutor, SerialExecutor, each
 
 
 def _every_error_class() -> list[type[DoraemonError]]:

@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 from doraemon_replay.log.foxglove import RawImage, rgb_image
 from doraemon_replay.log.records import PoseRecord, StepRecord
 from doraemon_replay.log.writer import LogWriter, visible_ids
-from doraemon_replay.quantize import as_logged, depth_to_mm, logged_mm
+from doraemon_replay.numeric.quantize import as_logged, depth_to_mm, logged_mm
 from doraemon_replay.types import CameraIntrinsics, Observation, Pose
 
 

@@ -5,7 +5,7 @@ as generated files, so they cannot drift from the code and nothing is written in
 
 - ``reference/cli.md``: every verb's ``--help``, from ``doraemon_replay.cli.main.build_parser``;
 - ``reference/config.md``: every configuration key, its default under each preset and its
-  range, from ``doraemon_replay.config`` and ``doraemon_replay.config_ranges``;
+  range, from ``doraemon_replay.config`` and ``doraemon_replay.config.ranges``;
 - ``reference/log-format.md``: every topic with its schema, every JSON record with its
   fields and its JSON Schema, from ``doraemon_replay.log.schema`` and ``.records``;
 - ``reference/exit-codes.md``: the exit codes and the error classes that carry each, from
@@ -80,13 +80,13 @@ def _cell(value: Any) -> str:
 
 def config_page() -> str:
     from doraemon_replay.config import PRESETS, get_value, preset
-    from doraemon_replay.config_ranges import RANGES
+    from doraemon_replay.config.ranges import RANGES
 
     presets = {name: preset(name) for name in PRESETS}
     head = " | ".join(f"`{n}`" for n in presets)
     lines = ["# Configuration reference", "",
-             "Every key of the nested configuration (`doraemon_replay/config.py`), its value "
-             "under each preset and the values it accepts (`doraemon_replay/config_ranges.py`), "
+             "Every key of the nested configuration (`doraemon_replay/config/__init__.py`), its value "
+             "under each preset and the values it accepts (`doraemon_replay/config/ranges.py`), "
              "generated at each `make docs`. Override any of them with "
              "`--set section.key=value`; a value outside its range is a usage error (exit 2) "
              "naming the key and the range.", "",
@@ -171,7 +171,7 @@ def _error_classes() -> list[type]:
 
     # The modules that define error classes of their own (tests/test_error_table.py too).
     for module in ("doraemon_replay.log.validate", "doraemon_replay.log.errors",
-                   "doraemon_replay.outputs", "doraemon_replay.replay.session",
+                   "doraemon_replay.files.outputs", "doraemon_replay.replay.session",
                    "doraemon_replay.vlm.cache"):
         importlib.import_module(module)
     found: list[type] = []

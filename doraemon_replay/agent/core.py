@@ -20,7 +20,6 @@ from typing import Any
 
 import numpy as np
 
-from doraemon_replay import compiled, fixedmath
 from doraemon_replay.agent.annotate import annotate, label_positions
 from doraemon_replay.agent.decision import Decision
 from doraemon_replay.agent.ensurance import StuckDetector, choose_escape
@@ -30,10 +29,11 @@ from doraemon_replay.agent.memory import MemoryNode, TopologicalMap, caption_key
 from doraemon_replay.agent.proposer import ActionProposer, Candidate
 from doraemon_replay.agent.retrieval import Query, RetrievalResult, retrieve
 from doraemon_replay.config import Config
-from doraemon_replay.embedders import TextEmbedder, first_words
 from doraemon_replay.errors import InputError
+from doraemon_replay.numeric import compiled, fixedmath
 from doraemon_replay.types import Action, Observation, Pose, Task
 from doraemon_replay.vlm.cache import CachedVlm
+from doraemon_replay.vlm.embedders import TextEmbedder, first_words
 from doraemon_replay.vlm.keys import FRAME_HASHES
 from doraemon_replay.vlm.knowledge import KnowledgeGraph, category_graph, graph_from_answer
 from doraemon_replay.vlm.parsing import parse_action, parse_done, parse_json_object

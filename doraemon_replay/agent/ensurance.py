@@ -1,6 +1,6 @@
 """Nav-Ensurance: stuck detection, context-aware escapes, precision mode.
 
-The stuck detector is the shared one (``doraemon_replay.metrics.StuckDetector``),
+The stuck detector is the shared one (``doraemon_replay.numeric.metrics.StuckDetector``),
 the same one the evaluators run on logs. The ``paper`` preset scores a
 window of the last ``window`` steps and flags stuck after ``consecutive``
 windows at or above ``score_threshold``; ``authors_code`` scores windows of
@@ -19,7 +19,7 @@ import numpy as np
 
 from doraemon_replay.agent.proposer import Candidate
 from doraemon_replay.config import EscapeConfig
-from doraemon_replay.metrics import StuckDetector, StuckState
+from doraemon_replay.numeric.metrics import StuckDetector, StuckState
 from doraemon_replay.types import Action, Pose, wrap_angle
 
 __all__ = ["Escape", "StuckDetector", "StuckState", "choose_escape"]

@@ -30,9 +30,9 @@ from scipy.cluster.hierarchy import linkage
 from scipy.spatial import ConvexHull, QhullError
 from scipy.spatial.distance import pdist, squareform
 
-from doraemon_replay import fixedmath
 from doraemon_replay.agent.memory import ROOM_WORDS, MemoryNode
 from doraemon_replay.config import MemoryConfig
+from doraemon_replay.numeric import fixedmath
 from doraemon_replay.vlm.commonsense import room_votes
 
 MAX_LINKAGE_NODES = 1500

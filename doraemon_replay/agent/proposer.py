@@ -11,7 +11,7 @@ apart, and the turn-around (action 0) follows its cooldown. All of it is
 vectorised numpy; outputs are sorted and rounded, so equal inputs give equal
 candidates.
 
-Where the install built the kernels (:mod:`doraemon_replay.compiled`), the
+Where the install built the kernels (:mod:`doraemon_replay.numeric.compiled`), the
 unprojection with its rotation and height split, and the corridor search run
 there, each in one pass: the same IEEE operations in the same order (built
 without FMA contraction), so the same points and distances bit for bit, which
@@ -27,9 +27,9 @@ from types import ModuleType
 
 import numpy as np
 
-from doraemon_replay import compiled, fixedmath
 from doraemon_replay.agent.exploration import ExplorationMap
 from doraemon_replay.config import ProposerConfig, SimConfig
+from doraemon_replay.numeric import compiled, fixedmath
 from doraemon_replay.types import CameraIntrinsics, Observation
 
 DEPTH_STRIDE = 4

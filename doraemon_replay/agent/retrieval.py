@@ -20,10 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from doraemon_replay import fixedmath
 from doraemon_replay.agent.hierarchy import Hierarchy, HNode, leaf_id
 from doraemon_replay.agent.memory import MemoryNode
 from doraemon_replay.config import RetrievalConfig
+from doraemon_replay.numeric import fixedmath
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,6 @@ def _is_the_program() -> bool:
 
 
 if _is_the_program():  # first of all: a Ctrl-C or SIGTERM from here on is exit 130, not 143
-    from doraemon_replay import interrupts
+    from doraemon_replay.runtime import interrupts
 
     interrupts.hold()

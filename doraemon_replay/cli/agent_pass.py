@@ -55,7 +55,7 @@ def agent_pass_job(job: tuple[str, str, str, dict[str, Any]]) -> dict[str, Any]:
 
 
 def _files(job: tuple[Any, ...], force: bool) -> Any:
-    from doraemon_replay.executor_ray import Files
+    from doraemon_replay.runtime.executor_ray import Files
 
     return Files(reads=(job[0],), writes=job[1], force=force)
 

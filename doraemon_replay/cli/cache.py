@@ -18,8 +18,8 @@ from pathlib import Path
 
 from doraemon_replay.cli.common import add_debug_flag
 from doraemon_replay.cli.printable import shown
-from doraemon_replay.inputs import check_input
-from doraemon_replay.outputs import atomic_output, check_output
+from doraemon_replay.files.inputs import check_input
+from doraemon_replay.files.outputs import atomic_output, check_output
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

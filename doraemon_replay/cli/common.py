@@ -185,12 +185,12 @@ def add_executor_flags(p: argparse.ArgumentParser) -> None:
 def executor_from(args: argparse.Namespace, *, files: Callable[[Any], Any] | None = None,
                   requests_per_minute: int = 0) -> Any:
     """The executor the flags of :func:`add_executor_flags` name; ``files`` says which files
-    an item reads and where it writes (see :class:`doraemon_replay.executor_ray.Files`)."""
-    from doraemon_replay.executor import make_executor
-    from doraemon_replay.pacing import Paced
+    an item reads and where it writes (see :class:`doraemon_replay.runtime.executor_ray.Files`)."""
+    from doraemon_replay.runtime.executor import make_executor
+    from doraemon_replay.runtime.pacing import Paced
 
     if getattr(args, "executor", "local") == "ray":
-        from doraemon_replay.executor_ray import RayExecutor, import_ray
+        from doraemon_replay.runtime.executor_ray import RayExecutor, import_ray
 
         import_ray()  # a usage error with the install line, before any work starts
         return RayExecutor(workers=args.workers, address=args.ray_address,
@@ -205,6 +205,6 @@ def executor_from(args: argparse.Namespace, *, files: Callable[[Any], Any] | Non
 def reads_first(job: tuple[Any, ...]) -> Any:
     """The files of a job whose first element is the one log it reads (``files=`` of
     :func:`executor_from` for replay, whatif, eval and sweep)."""
-    from doraemon_replay.executor_ray import Files
+    from doraemon_replay.runtime.executor_ray import Files
 
     return Files(reads=(job[0],))

@@ -35,7 +35,7 @@ from doraemon_replay.cli.common import (
     positive_int,
 )
 from doraemon_replay.errors import CheckFailed, InputError, UsageError
-from doraemon_replay.outputs import output_error, write_bytes
+from doraemon_replay.files.outputs import output_error, write_bytes
 
 if TYPE_CHECKING:
     from doraemon_replay.config import Config

@@ -70,7 +70,7 @@ from doraemon_replay.cli.common import (
 from doraemon_replay.cli.printable import shown
 from doraemon_replay.config import Config, metric_overrides
 from doraemon_replay.errors import DoraemonError, InputError
-from doraemon_replay.outputs import (
+from doraemon_replay.files.outputs import (
     atomic_output,
     check_output,
     check_outputs,
@@ -131,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
     import pandas as pd
 
     from doraemon_replay.cli.common import reads_first
-    from doraemon_replay.executor import each
+    from doraemon_replay.runtime.executor import each
     from evaluators.logs import fill_setting_columns
     from evaluators.table import differences, format_summary, summarise, table_notes
 

@@ -43,8 +43,8 @@ import math
 
 from doraemon_replay.cli.common import add_debug_flag, finite_float, float_in
 from doraemon_replay.errors import InputError, UsageError
+from doraemon_replay.files.outputs import check_output
 from doraemon_replay.log.records import MAX_COORD
-from doraemon_replay.outputs import check_output
 from recorders.ros2_bag import DISTROS
 
 MIN_EVERY_S = 0.001  # a step a millisecond: finer than any pose topic a robot publishes

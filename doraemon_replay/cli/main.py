@@ -16,9 +16,10 @@ import traceback
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from doraemon_replay import __version__, interrupts
+from doraemon_replay import __version__
 from doraemon_replay.cli.printable import EscapingStream, shown
 from doraemon_replay.errors import EXIT_INTERRUPTED, DoraemonError
+from doraemon_replay.runtime import interrupts
 
 if TYPE_CHECKING:
     from doraemon_replay.cli.common import OneLineParser

@@ -41,7 +41,6 @@ from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
-from doraemon_replay import interrupts
 from doraemon_replay.cli.common import (
     add_config_flags,
     add_debug_flag,
@@ -54,8 +53,9 @@ from doraemon_replay.cli.common import (
 )
 from doraemon_replay.cli.printable import shown
 from doraemon_replay.errors import DoraemonError, InputError, UsageError
-from doraemon_replay.executor import each
-from doraemon_replay.outputs import make_folder
+from doraemon_replay.files.outputs import make_folder
+from doraemon_replay.runtime import interrupts
+from doraemon_replay.runtime.executor import each
 from recorders.task import RecordJob, Skipped
 
 if TYPE_CHECKING:
@@ -247,7 +247,7 @@ def _episode(job: RecordJob) -> str:
 
 
 def _files(job: Any) -> Any:
-    from doraemon_replay.executor_ray import Files
+    from doraemon_replay.runtime.executor_ray import Files
 
     return Files(writes=job.out_dir, force=job.overwrite)
 

@@ -43,7 +43,7 @@ from doraemon_replay.cli.common import (
 )
 from doraemon_replay.cli.printable import shown
 from doraemon_replay.errors import EXIT_CHECK_FAILED, EXIT_INPUT, DoraemonError, UsageError
-from doraemon_replay.outputs import atomic_output, check_output, write_bytes
+from doraemon_replay.files.outputs import atomic_output, check_output, write_bytes
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -98,8 +98,8 @@ def _classname(path: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from doraemon_replay.executor import each
     from doraemon_replay.replay.ci_output import github_annotation, write_junit
+    from doraemon_replay.runtime.executor import each
 
     if args.overrides or args.agent_pass:
         return _old_spelling(args)

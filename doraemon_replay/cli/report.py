@@ -29,7 +29,7 @@ import sys
 from tqdm import tqdm
 
 from doraemon_replay.cli.common import add_debug_flag
-from doraemon_replay.outputs import atomic_output, check_output
+from doraemon_replay.files.outputs import atomic_output, check_output
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

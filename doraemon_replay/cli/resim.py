@@ -53,14 +53,14 @@ def _one(job: tuple[str, str, dict[str, Any]]) -> dict[str, Any]:
 
 
 def _files(job: tuple[str, str, dict[str, Any]]) -> Any:
-    from doraemon_replay.executor_ray import Files
+    from doraemon_replay.runtime.executor_ray import Files
 
     return Files(reads=(job[0],), writes=job[1], force=bool(job[2]["force"]))
 
 
 def run(args: argparse.Namespace) -> int:
     from doraemon_replay.config import Config, apply_overrides
-    from doraemon_replay.executor import each
+    from doraemon_replay.runtime.executor import each
 
     vlm = args.vlm if args.vlm_cache == "fallback" else None
     kwargs = dict(overrides=args.overrides, cache_mode=args.vlm_cache, vlm=vlm,

@@ -28,7 +28,7 @@ from doraemon_replay.cli.common import (
 )
 from doraemon_replay.cli.printable import shown
 from doraemon_replay.errors import InputError, UsageError
-from doraemon_replay.outputs import check_output, write_bytes
+from doraemon_replay.files.outputs import check_output, write_bytes
 from doraemon_replay.world.spec import HouseSpec
 
 

@@ -23,7 +23,7 @@ from tqdm import tqdm
 from doraemon_replay.cli.common import add_debug_flag, add_executor_flags, executor_from, positive_int
 from doraemon_replay.cli.printable import shown
 from doraemon_replay.errors import DoraemonError, InputError, UsageError
-from doraemon_replay.outputs import atomic_output, check_output
+from doraemon_replay.files.outputs import atomic_output, check_output
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
 
     from doraemon_replay.cli.common import reads_first
     from doraemon_replay.config import Config, apply_overrides
-    from doraemon_replay.executor import each
+    from doraemon_replay.runtime.executor import each
 
     combos = settings(args.grid)
     for combo in combos:

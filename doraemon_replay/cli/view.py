@@ -29,8 +29,8 @@ from typing import Any
 from doraemon_replay.cli.common import add_debug_flag
 from doraemon_replay.cli.printable import shown
 from doraemon_replay.errors import InputError, UsageError
-from doraemon_replay.inputs import check_input
-from doraemon_replay.outputs import check_outputs
+from doraemon_replay.files.inputs import check_input
+from doraemon_replay.files.outputs import check_outputs
 
 DEFAULT_PORT = 9090  # Rerun's own default for its web viewer
 

@@ -38,7 +38,7 @@ from doraemon_replay.cli.common import (
 )
 from doraemon_replay.cli.printable import shown
 from doraemon_replay.errors import EXIT_INPUT, DoraemonError, UsageError
-from doraemon_replay.outputs import check_output, write_bytes
+from doraemon_replay.files.outputs import check_output, write_bytes
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -67,7 +67,7 @@ def whatif_job(job: tuple[str, list[str], str | None]) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     from doraemon_replay.config import Config, apply_overrides
-    from doraemon_replay.executor import each
+    from doraemon_replay.runtime.executor import each
 
     if not args.overrides:
         raise UsageError("a what-if needs at least one --set KEY=VALUE (a plain replay is "

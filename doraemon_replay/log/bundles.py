@@ -11,8 +11,9 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
+from doraemon_replay.log.message import Message
 from doraemon_replay.log.records import (
     EmbeddingRecord,
     MemoryRecord,
@@ -21,10 +22,14 @@ from doraemon_replay.log.records import (
 )
 from doraemon_replay.log.schema import EMBEDDING, MEMORY, STEP, VLM
 
-if TYPE_CHECKING:
-    from doraemon_replay.log.reader import EpisodeLog, Message
-
 RECORD_TOPICS = (VLM, MEMORY, EMBEDDING)
+
+
+class MessageSource(Protocol):
+    """What a step stream reads from (an :class:`~doraemon_replay.log.reader.EpisodeLog`)."""
+
+    def messages(self, topics: Iterable[str] | None = None, *,
+                 undecoded: Iterable[str] = ()) -> Iterator[Message]: ...
 
 
 @dataclass
@@ -42,7 +47,7 @@ class StepBundle:
         return {topic: m.data for topic, m in self.messages.items()}
 
 
-def step_bundles(log: EpisodeLog, topics: Iterable[str], *, undecoded: Iterable[str] = (),
+def step_bundles(log: MessageSource, topics: Iterable[str], *, undecoded: Iterable[str] = (),
                  each: Callable[[Message], None] | None = None) -> Iterator[StepBundle]:
     """Each step of ``log`` with the messages of ``topics`` written before it, in order.
 

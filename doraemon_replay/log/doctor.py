@@ -33,6 +33,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, IndexType, Writer
 
 from doraemon_replay.errors import InputError
+from doraemon_replay.files.outputs import atomic_output, check_output
 from doraemon_replay.log.errors import DamagedLog, LogError, NotOurLog
 from doraemon_replay.log.reader import (
     READ_ERRORS,
@@ -58,7 +59,6 @@ from doraemon_replay.log.schema import (
 )
 from doraemon_replay.log.validate import RECORDS, BadRecord, metadata_problems, problem, where
 from doraemon_replay.log.writer import LIBRARY
-from doraemon_replay.outputs import atomic_output, check_output
 
 
 @dataclass

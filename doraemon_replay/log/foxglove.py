@@ -25,8 +25,8 @@ from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 
-from doraemon_replay import fixedmath
 from doraemon_replay.log.schema import FRAME_BASE, FRAME_CAMERA, FRAME_WORLD
+from doraemon_replay.numeric import fixedmath
 from doraemon_replay.types import CameraIntrinsics, Pose
 from doraemon_replay.world.parts import Part
 

@@ -17,9 +17,9 @@ import os
 from pathlib import Path
 
 from doraemon_replay.errors import InputError
+from doraemon_replay.files.outputs import output_error
 from doraemon_replay.log.errors import LogError
 from doraemon_replay.log.schema import EPISODE
-from doraemon_replay.outputs import output_error
 
 MARK = ".interrupted"
 MAX_KEPT = 1000  # interrupted copies of one episode: past this, a loop, not a user

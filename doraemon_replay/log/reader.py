@@ -32,16 +32,18 @@ from mcap.stream_reader import CRCValidationError, get_chunk_data_stream
 from mcap.summary import Summary
 
 from doraemon_replay.errors import InputError
-from doraemon_replay.inputs import open_input
+from doraemon_replay.files.inputs import open_input
 from doraemon_replay.log import foxglove as fx
 
 # The image codecs, re-exported: the reader's image API as it was.
+from doraemon_replay.log.bundles import step_bundles
 from doraemon_replay.log.codecs import RAW_DTYPES as RAW_DTYPES
 from doraemon_replay.log.codecs import BadImage as BadImage
 from doraemon_replay.log.codecs import decode_compressed as decode_compressed
 from doraemon_replay.log.codecs import decode_raw as decode_raw
 from doraemon_replay.log.codecs import image_pixels as image_pixels
 from doraemon_replay.log.errors import DamagedLog, LogError, NewerSchema, NotOurLog, UnknownSchema
+from doraemon_replay.log.message import Message as Message
 from doraemon_replay.log.records import (
     EpisodeRecord,
     GoatTask,
@@ -63,7 +65,7 @@ from doraemon_replay.log.schema import (
 from doraemon_replay.log.summary import read_open
 from doraemon_replay.log.validate import RECORDS, BadRecord, check_metadata, decode_record
 from doraemon_replay.log.validate import loads as json_loads
-from doraemon_replay.quantize import mm_to_depth
+from doraemon_replay.numeric.quantize import mm_to_depth
 from doraemon_replay.types import CameraIntrinsics, Observation, Task
 
 if TYPE_CHECKING:
@@ -118,28 +120,6 @@ class DamagedChunk:
     error: str
     start_ns: int
     end_ns: int
-
-
-class Message:
-    """One message as read: ``record`` the typed record of a JSON record topic (None for
-    any other); ``data`` a dict for JSON channels (a record's, made from it when first
-    asked for), a protobuf message otherwise (undecoded: a memoryview)."""
-
-    __slots__ = ("_data", "log_time", "record", "schema", "topic")
-
-    def __init__(self, topic: str, log_time: int, schema: str, data: Any,
-                 record: Record | None = None) -> None:
-        self.topic, self.log_time, self.schema = topic, log_time, schema
-        self._data, self.record = data, record
-
-    @property
-    def data(self) -> Any:
-        if self._data is None and self.record is not None:
-            self._data = self.record.to_json()
-        return self._data
-
-    def __repr__(self) -> str:
-        return f"Message({self.topic!r}, {self.log_time}, {self.schema!r})"
 
 
 def open_log_file(path: Path) -> BinaryIO:
@@ -392,7 +372,7 @@ class EpisodeLog:
         if not summary.chunk_indexes:
             yield from self._reader.iter_messages(topics=topics, log_time_order=False)
             return
-        from doraemon_replay.executor import prefetch
+        from doraemon_replay.runtime.executor import prefetch
 
         ids = None if topics is None else {cid for cid, ch in summary.channels.items()
                                            if ch.topic in topics}
@@ -452,7 +432,7 @@ class EpisodeLog:
         Images are decoded a few steps ahead on worker threads (PNG decoding
         releases the GIL), in order, so the caller's work overlaps the decoding.
         """
-        from doraemon_replay.executor import prefetch
+        from doraemon_replay.runtime.executor import prefetch
 
         yield from prefetch(lambda b: (b[0], observation_from(*b)),
                             self.bundles(segmentation=segmentation))
@@ -461,7 +441,6 @@ class EpisodeLog:
                 ) -> Iterator[tuple[StepRecord, dict[str, Any]]]:
         """What :meth:`frames` decodes: each step record with its image messages, not yet
         decoded (``observation_from(step, images)`` decodes them)."""
-        from doraemon_replay.log.bundles import step_bundles
 
         topics = [RGB, DEPTH, CALIBRATION] + ([SEGMENTATION] if segmentation else [])
         for b in step_bundles(self, topics):

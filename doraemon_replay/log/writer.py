@@ -25,7 +25,14 @@ import numpy as np
 from mcap.writer import CompressionType, IndexType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
-from doraemon_replay import __version__, compiled
+from doraemon_replay import __version__
+from doraemon_replay.files.outputs import (
+    OutputExists,
+    check_output,
+    output_error,
+    partial_path,
+    publish,
+)
 from doraemon_replay.log import foxglove as fx
 from doraemon_replay.log.records import JSON_SCHEMAS, EmbeddingRecord, Metadata, Record, schema_bytes
 from doraemon_replay.log.schema import (
@@ -41,14 +48,8 @@ from doraemon_replay.log.schema import (
     SEGMENTATION,
     TF,
 )
-from doraemon_replay.outputs import (
-    OutputExists,
-    check_output,
-    output_error,
-    partial_path,
-    publish,
-)
-from doraemon_replay.quantize import logged_mm
+from doraemon_replay.numeric import compiled
+from doraemon_replay.numeric.quantize import logged_mm
 from doraemon_replay.types import CameraIntrinsics, Observation, Pose
 from doraemon_replay.world.parts import Part
 

@@ -13,8 +13,8 @@ from typing import Any
 
 from doraemon_replay.agent.core import Agent
 from doraemon_replay.config import apply_overrides
-from doraemon_replay.embedders import make_embedder
 from doraemon_replay.errors import InputError
+from doraemon_replay.files.outputs import check_output
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.log.records import (
     EpisodeRecord,
@@ -23,11 +23,11 @@ from doraemon_replay.log.records import (
     write_decision,
 )
 from doraemon_replay.log.writer import LogWriter
-from doraemon_replay.outputs import check_output
-from doraemon_replay.quantize import depth_to_mm
+from doraemon_replay.numeric.quantize import depth_to_mm
 from doraemon_replay.types import Task
 from doraemon_replay.vlm.backends import OLD_NAMES, make_backend
 from doraemon_replay.vlm.cache import CachedVlm
+from doraemon_replay.vlm.embedders import make_embedder
 
 STANDIN_NOTE = ("the stand-in cannot caption robot frames: it reads what a detector sees in "
                 "an image, and a robot frame has no segmentation; its captions say so. Use "

@@ -12,7 +12,6 @@ import numpy as np
 
 from doraemon_replay.agent.core import Agent
 from doraemon_replay.config import Config, apply_overrides
-from doraemon_replay.embedders import TextEmbedder
 from doraemon_replay.errors import CheckFailed, InputError
 from doraemon_replay.log.bundles import step_bundles
 from doraemon_replay.log.reader import EpisodeLog, Message, observation_from
@@ -20,6 +19,7 @@ from doraemon_replay.log.records import EmbeddingRecord, MemoryRecord, StepRecor
 from doraemon_replay.log.schema import CALIBRATION, DEPTH, EMBEDDING, MEMORY, RGB, VLM
 from doraemon_replay.types import Observation, Task
 from doraemon_replay.vlm.cache import CachedVlm, ResponseCache
+from doraemon_replay.vlm.embedders import TextEmbedder
 from doraemon_replay.vlm.keys import (
     FRAME_HASHES,
     Prehashed,
@@ -197,7 +197,7 @@ def prehashed_frames(bundles: Iterable[tuple[StepRecord, dict[str, Any]]]
     PNG decoding, releases the GIL, so both overlap the agent's step). Each frame's hash is
     handed to :data:`FRAME_HASHES` here, in order, as the frame is handed on: the keys are
     those the agent would compute itself, from the same pixels."""
-    from doraemon_replay.executor import prefetch
+    from doraemon_replay.runtime.executor import prefetch
 
     def decode(b: tuple[StepRecord, dict[str, Any]]) -> tuple[StepRecord, Observation, Prehashed]:
         obs = observation_from(*b)

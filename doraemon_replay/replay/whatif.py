@@ -28,7 +28,7 @@ from doraemon_replay.replay.session import (
     replay_agent,
 )
 from doraemon_replay.replay.subgoals import SubgoalDriver
-from doraemon_replay.thread_limits import one_blas_thread
+from doraemon_replay.runtime.thread_limits import one_blas_thread
 from evaluators.measures import (
     AoriPaperMeasure,
     AoriPositionMeasure,

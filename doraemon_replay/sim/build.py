@@ -15,9 +15,9 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from doraemon_replay import fixedmath
 from doraemon_replay.config import SimConfig
 from doraemon_replay.errors import HouseError, InputError
+from doraemon_replay.numeric import fixedmath
 from doraemon_replay.world.geometry import Obstacles2D
 from doraemon_replay.world.parts import Part, house_parts
 from doraemon_replay.world.spec import HouseSpec, ObjectSpec

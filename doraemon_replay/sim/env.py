@@ -17,9 +17,9 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from doraemon_replay import fixedmath
 from doraemon_replay.config import Config
 from doraemon_replay.errors import InputError
+from doraemon_replay.numeric import fixedmath
 from doraemon_replay.sim.build import CompiledHouse, compile_house
 from doraemon_replay.sim.render import RgbdRenderer
 from doraemon_replay.types import Action, CameraIntrinsics, Observation, Pose, wrap_angle

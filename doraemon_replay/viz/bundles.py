@@ -58,6 +58,6 @@ def _decode(bundle: StepBundle) -> StepBundle:
 
 def step_bundles(log: EpisodeLog) -> Iterator[StepBundle]:
     """Every step of ``log`` in order, images decoded a few steps ahead."""
-    from doraemon_replay.executor import prefetch
+    from doraemon_replay.runtime.executor import prefetch
 
     yield from prefetch(_decode, _raw(log))

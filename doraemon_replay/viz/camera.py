@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from doraemon_replay.log import schema as topics
-from doraemon_replay.quantize import DEPTH_SCALE_MM, depth_to_mm
+from doraemon_replay.numeric.quantize import DEPTH_SCALE_MM, depth_to_mm
 from doraemon_replay.viz.bundles import StepBundle
 
 CHOSEN = (40, 220, 60)

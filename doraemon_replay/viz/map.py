@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from doraemon_replay.metrics import AoriPosition
+from doraemon_replay.numeric.metrics import AoriPosition
 from doraemon_replay.viz.bundles import StepBundle
 from doraemon_replay.world.parts import Part, house_parts
 from doraemon_replay.world.spec import HouseSpec

@@ -18,10 +18,10 @@ from pathlib import Path
 from typing import Any
 
 from doraemon_replay.errors import UsageError
+from doraemon_replay.files.outputs import atomic_output, check_outputs
 from doraemon_replay.log import schema as topics
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.log.subgoals import is_goat
-from doraemon_replay.outputs import atomic_output, check_outputs
 from doraemon_replay.viz.analytics import analytics_off
 from doraemon_replay.viz.blueprint import blueprint
 from doraemon_replay.viz.bundles import step_bundles

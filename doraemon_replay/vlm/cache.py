@@ -24,7 +24,7 @@ from typing import Any, Literal
 
 from doraemon_replay.config import VlmConfig
 from doraemon_replay.errors import CheckFailed, InputError, ServiceError, UsageError
-from doraemon_replay.inputs import open_input
+from doraemon_replay.files.inputs import open_input
 from doraemon_replay.vlm.keys import base_payload, key_from_payload
 from doraemon_replay.vlm.types import VlmBackend, VlmRequest, VlmResponse
 

@@ -24,7 +24,7 @@ from typing import Any, TypedDict
 
 import numpy as np
 
-from doraemon_replay import compiled
+from doraemon_replay.numeric import compiled
 from doraemon_replay.vlm.types import GenerationConfig, VlmRequest
 
 KEY_VERSION = 1

@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 
 from doraemon_replay.errors import ServiceError, UsageError
-from doraemon_replay.pacing import PACED
+from doraemon_replay.runtime.pacing import PACED
 from doraemon_replay.vlm.images import data_url
 from doraemon_replay.vlm.secrets import api_key, environment_secrets, redact
 from doraemon_replay.vlm.types import Source, VlmRequest, VlmResponse

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from doraemon_replay import fixedmath
+from doraemon_replay.numeric import fixedmath
 from doraemon_replay.world.geometry import Obstacles2D
 
 

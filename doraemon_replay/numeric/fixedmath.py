@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from doraemon_replay import compiled
+from doraemon_replay.numeric import compiled
 
 _BLOCK_BYTES = 1 << 24  # the Gram matrix is built in row blocks of at most this many bytes
 

@@ -5,7 +5,7 @@
 built, whether it comes from a preset, a stored config (a log's metadata, a
 file) or ``--set``: a value outside its range is a usage error naming the
 field and the range. ``docs/config-ranges.md`` is this table as a page
-(``python -m doraemon_replay.config_ranges`` writes it; a test keeps it true).
+(``python -m doraemon_replay.config.ranges`` writes it; a test keeps it true).
 A new config field needs an entry here (a test checks that every field has one).
 """
 
@@ -288,7 +288,7 @@ def markdown() -> str:
              "Every configuration field and the values it accepts, checked whenever a config "
              "is built (presets, stored configs, `--set`); a value outside its range is a usage "
              "error (exit 2) naming the field and the range. Written by "
-             "`python -m doraemon_replay.config_ranges` from `doraemon_replay/config_ranges.py`.",
+             "`python -m doraemon_replay.config.ranges` from `doraemon_replay/config/ranges.py`.",
              "", "| field | range | meaning |", "|---|---|---|"]
     for key, rule in RANGES.items():
         lines.append(f"| `{key}` | {rule.describe()} | {rule.why} |")

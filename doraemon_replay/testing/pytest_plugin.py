@@ -19,7 +19,7 @@ are collected (``doraemon golden refresh`` stages new logs outside it and
 keeps replaced ones under names not ending in ``.mcap``). A folder without a
 golden log is a usage error, so a CI job never passes on an empty set. A
 divergence fails the test with the first-divergence report as its whole
-failure text. Disable the plugin with ``-p no:doraemon_replay.pytest_plugin``.
+failure text. Disable the plugin with ``-p no:doraemon_replay.testing.pytest_plugin``.
 """
 
 from __future__ import annotations

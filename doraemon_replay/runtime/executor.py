@@ -19,8 +19,8 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
-from doraemon_replay import interrupts
 from doraemon_replay.errors import DoraemonError
+from doraemon_replay.runtime import interrupts
 
 T = TypeVar("T")
 R = TypeVar("R")

@@ -16,8 +16,8 @@ from types import ModuleType
 
 import numpy as np
 
-from doraemon_replay import compiled, fixedmath
 from doraemon_replay.config import StuckConfig
+from doraemon_replay.numeric import compiled, fixedmath
 from doraemon_replay.types import Pose
 
 _EPS = 1e-12

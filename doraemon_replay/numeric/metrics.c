@@ -1,7 +1,7 @@
 /* The paper AORI's hot loops (metrics.py), compiled: a millimetre depth image's usable
  * points before the rotation, their cells after it, and the per-step update of the cells
  * seen (integers). */
-#include "_kernels.h"
+#include "../_kernels.h"
 
 static int compare_keys(const void *a, const void *b) {
     int64_t x = *(const int64_t *)a, y = *(const int64_t *)b;

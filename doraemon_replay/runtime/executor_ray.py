@@ -1,4 +1,4 @@
-"""The Ray executor behind the seam of :mod:`doraemon_replay.executor` (``--executor ray``).
+"""The Ray executor behind the seam of :mod:`doraemon_replay.runtime.executor` (``--executor ray``).
 
 One Ray task per item (an episode, a log, a log x setting); results come back
 as ``(index, result)`` in completion order, exactly like the local process
@@ -39,15 +39,15 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar
 
 from doraemon_replay.errors import ServiceError, UsageError
-from doraemon_replay.inputs import check_input, open_input
-from doraemon_replay.outputs import (
+from doraemon_replay.files.inputs import check_input, open_input
+from doraemon_replay.files.outputs import (
     CLAIM_SUFFIX,
     PARTIAL_SUFFIX,
     make_folder,
     output_error,
     write_bytes,
 )
-from doraemon_replay.pacing import announce_ray_pace, restore_env, start_ray_pace
+from doraemon_replay.runtime.pacing import announce_ray_pace, restore_env, start_ray_pace
 
 T = TypeVar("T")
 R = TypeVar("R")

@@ -18,8 +18,8 @@ from typing import Protocol
 
 import numpy as np
 
-from doraemon_replay import fixedmath
 from doraemon_replay.errors import InputError, UsageError
+from doraemon_replay.numeric import fixedmath
 
 EMBEDDERS: tuple[str, ...] = ("minilm", "clip")
 

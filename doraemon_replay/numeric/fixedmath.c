@@ -1,7 +1,7 @@
 /* fixedmath.py's dot and Gram matrix, compiled: the same halving-tree sums. */
-#include "_kernels.h"
+#include "../_kernels.h"
 
-/* fixedmath's halving-tree sum (doraemon_replay/fixedmath.py), the same IEEE operations in the
+/* fixedmath's halving-tree sum (doraemon_replay/numeric/fixedmath.py), the same IEEE operations in the
  * same order: the k terms padded with +0.0 to the next power of two w, then t[i] += t[i + w/2]
  * for i < w/2, halving w until one term is left. Products are rounded before any sum
  * (-ffp-contract=off), as numpy's multiply then add. */

@@ -24,7 +24,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from doraemon_replay.config_ranges import check as check_ranges
+from doraemon_replay.config.ranges import check as check_ranges
 from doraemon_replay.errors import ConfigError
 
 
