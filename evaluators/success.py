@@ -52,7 +52,9 @@ def world_of(meta: Metadata, config: Config) -> NavWorld | None:
             if spec is None:
                 return None
             world = offline_world(spec, config)
-        except (DoraemonError, ValueError):  # an MJCF house, or a spec that does not read
+        except (DoraemonError, ValueError, TypeError, KeyError, AttributeError):
+            # an MJCF house, or a spec that does not read (an edited log: doctor names it);
+            # the recorder's verdict stands
             return None
         if len(_WORLDS) >= _MAX_WORLDS:
             _WORLDS.pop(next(iter(_WORLDS)))
@@ -61,7 +63,7 @@ def world_of(meta: Metadata, config: Config) -> NavWorld | None:
 
 
 class JudgedStep(Protocol):
-    """What the judge reads of a step (an :class:`evaluators.measures.JudgedStep`)."""
+    """What the judge reads of a step (an :class:`evaluators.measures.EvalStep`)."""
 
     record: StepRecord
 

@@ -208,13 +208,13 @@ def _live(path: Path, **close: object) -> list[dict]:
 
 def test_the_live_recorder_records_the_last_step_as_it_happened(tmp_path):
     *steps, episode = _live(tmp_path / "a.mcap", final_pose=Pose(5.1, 0.0, 0.0, 0.0), moved=2.6)
-    assert [s["moved"] for s in steps] == [1.0, 1.5, 2.6]
-    assert steps[-1]["pose_after"]["x"] == 5.1
-    assert episode["path_length"] == pytest.approx(5.1) and episode["final_pose"]["x"] == 5.1
+    assert [s.moved for s in steps] == [1.0, 1.5, 2.6]
+    assert steps[-1].pose_after.x == 5.1
+    assert episode.path_length == pytest.approx(5.1) and episode.final_pose.x == 5.1
     # Unreported, the last step's outcome is unknown: null, never a made-up 0 m.
     *steps, episode = _live(tmp_path / "b.mcap")
-    assert steps[-1]["pose_after"] is None and steps[-1]["moved"] is None
-    assert episode["path_length"] == pytest.approx(2.5)
+    assert steps[-1].pose_after is None and steps[-1].moved is None
+    assert episode.path_length == pytest.approx(2.5)
     assert check(tmp_path / "b.mcap").status == "healthy"
 
 

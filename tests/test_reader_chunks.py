@@ -127,13 +127,18 @@ def test_the_crc_is_zlibs() -> None:
                                  '{"a": 1}'.encode("utf-16"), b"{", b"{\xff}", b"{}", b"[1]",
                                  b"", b"{\x00", b'{"a": NaN}'])
 def test_a_record_decodes_from_a_view_as_from_bytes(raw: bytes) -> None:
+    def not_a_number(token: str) -> Any:
+        raise ValueError(token)
+
+    # The oracle is strict JSON (RFC 8259), as the records are written: UTF-8 without a byte
+    # order mark or a lone surrogate, no NaN or Infinity (json.loads of bytes allows all four).
     try:
-        expected: Any = json.loads(raw)
-    except (UnicodeDecodeError, json.JSONDecodeError):
+        expected: Any = json.loads(raw.decode("utf-8"), parse_constant=not_a_number)
+    except (UnicodeDecodeError, ValueError):
         expected = BadRecord
     for data in (raw, memoryview(raw), memoryview(b"xx" + raw)[2:]):
         if expected is BadRecord:
-            with pytest.raises(BadRecord, match="not JSON"):
+            with pytest.raises(BadRecord, match="not JSON|not a finite number"):
                 rd.json_record(Path("x.mcap"), "/t", data, 0)
         else:
             assert rd.json_record(Path("x.mcap"), "/t", data, 0) == expected

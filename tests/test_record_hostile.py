@@ -48,7 +48,7 @@ def test_max_steps_bounds_a_goat_episode(tmp_path, capsys):
     [log] = list(out.glob("house9_goat000_*.mcap"))
     assert _config(log).goat.max_steps == 2
     with EpisodeLog(log) as opened:
-        assert opened.episode()["steps"] == 2
+        assert opened.episode().steps == 2
 
 
 def test_the_help_example_keeps_its_line_continuation(capsys):
