@@ -110,7 +110,9 @@ def test_every_topic_and_field_the_layout_names_is_in_a_fresh_log(fresh_log):
         step = messages["/doraemon/step"]
         for field in set(re.findall(r"\bstep\.(\w+)", src)):
             assert all(field in s for s in step), f"step.{field}"
-        arrows = [c for s in step for c in s["candidates"] if c.get("endpoint_px")]
+        for field in set(re.findall(r"\bdecision\.(\w+)", src)):
+            assert all(field in s["decision"] for s in step), f"decision.{field}"
+        arrows = [c for s in step for c in s["decision"]["candidates"] if c.get("endpoint_px")]
         assert arrows
         for field in set(re.findall(r"\bc\.(\w+)", src)):
             assert all(field in c for c in arrows), f"candidate.{field}"

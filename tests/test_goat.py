@@ -154,14 +154,14 @@ def test_memory_persists_across_subgoals(goat_log):
         subs = [s.to_json() for s in subgoal_records(log)]
         nodes = {f"L3:{m.data['node']['id']}": m.data["step"] for m in log.messages([topics.MEMORY])
                  if m.data.get("kind") == "node"}
-        steps = [s.to_json() for s in log.steps()]
+        steps = list(log.steps())
     later = [s for s in subs[1:] if s["steps"]]
     assert later
     earlier_hits = 0
     for s in later:
         for st in steps[s["start_step"]:s["end_step"]]:
-            ranked = (st.get("retrieval") or {}).get("ranked") or []
-            earlier_hits += sum(1 for r in ranked if nodes.get(r["id"], 10**9) < s["start_step"])
+            ranked = (st.retrieval.ranked if st.retrieval else None) or []
+            earlier_hits += sum(1 for r in ranked if nodes.get(r.id, 10**9) < s["start_step"])
     # A later subgoal's retrieval returns nodes recorded during an earlier one.
     assert earlier_hits > 0
     # The map kept growing: node ids never restart at a subgoal.

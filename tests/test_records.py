@@ -47,6 +47,7 @@ from doraemon_replay.types import Action, Decision, Pose, Task
 ROOT = Path(__file__).resolve().parents[1]
 GOLDENS = sorted((ROOT / "fixtures" / "golden").glob("*.mcap"))
 GOLDENS_1_0 = sorted((ROOT / "fixtures" / "golden-1.0").glob("*.mcap"))
+GOLDENS_1_3 = sorted((ROOT / "fixtures" / "golden-1.3").glob("*.mcap"))
 
 POSE = {"x": 1.0, "y": -2.5, "z": 0.0, "yaw": 0.25}
 NODE = {"id": 3, "x": 1.0, "y": 2.0, "yaw": 0.5, "step": 4, "neighbors": [1, 2],
@@ -182,10 +183,11 @@ def test_a_new_log_carries_the_generated_schemas(tmp_path: Path) -> None:
     assert read == samples()
 
 
-@pytest.mark.parametrize("path", GOLDENS + GOLDENS_1_0, ids=lambda p: f"{p.parent.name}/{p.name}")
+@pytest.mark.parametrize("path", GOLDENS + GOLDENS_1_0 + GOLDENS_1_3,
+                         ids=lambda p: f"{p.parent.name}/{p.name}")
 def test_older_logs_read_through_the_records_unchanged(path: Path) -> None:
     with EpisodeLog(path) as log:
-        assert log.meta.schema_version in ("1.0", "1.1", "1.2", "1.3")
+        assert log.meta.schema_version in ("1.0", "1.1", "1.2", "1.3", "1.4")
         assert log.house is not None and log.sim_episode is not None
         assert log.task is not None and log.seeds.house_seed is not None
         assert Metadata.from_mcap(log.raw_metadata).to_json() == log.meta.to_json()
@@ -316,8 +318,58 @@ def test_a_step_record_keeps_the_decision_replay_compares() -> None:
     assert rec.precision_mode is False and rec.action == rec.decision.action
     assert rec.action is not None and rec.action.to_json() == d.as_logged()["action"]
     assert rec.replace(subgoal=None).to_json().get("subgoal", "absent") == "absent"
-    # The decision's own stuck signals hold no escape (the step's copy does): none is written.
-    assert "escape" not in rec.decision.to_json()["stuck"] and "escape" in rec.to_json()["stuck"]
+    # The decision's own stuck signals hold no escape: the step reads its kind off the escape.
+    assert "escape" not in rec.decision.to_json()["stuck"]
+
+
+SUMMARY = ("action", "candidates", "chosen", "stop_votes", "precision_mode", "stuck",
+           "retrieval")
+
+
+def _as_1_3(rec: StepRecord) -> dict[str, object]:
+    """``rec`` as formats 1.0-1.3 wrote it: the decision's summary beside it, a copy."""
+    out = rec.to_json()
+    out.update({name: None if getattr(rec, name) is None else
+                msgspec.to_builtins(getattr(rec, name)) for name in SUMMARY})
+    return out
+
+
+def test_a_1_4_step_writes_the_decision_once_and_a_1_3_step_reads_the_same() -> None:
+    d = _decision()
+    rec = step_record(step=d.step, t_ns=d.t_ns, pose=Pose.from_dict(d.pose), decision=d)
+    new = rec.to_json()
+    assert not set(SUMMARY) & set(new), "a 1.4 step writes its decision's summary once"
+    assert new["decision"]["action"] == d.as_logged()["action"]
+    old = _as_1_3(rec)
+    assert old["stuck"]["escape"] == "turn_around" and old["precision_mode"] is False
+    for data in (new, old):  # either shape: the same values, the same types
+        got = decode(STEP, json.dumps(data).encode())
+        assert isinstance(got, StepRecord) and got.extra == {}
+        assert [getattr(got, n) for n in SUMMARY] == [getattr(rec, n) for n in SUMMARY]
+        assert got.to_json() == data  # an older step is written back as it was read
+    # A 1.0 step (a robot log's too) may have no decision: its own keys are all there is.
+    bare = {**old, "decision": None, "precision_mode": True}
+    got = decode(STEP, json.dumps(bare).encode())
+    assert isinstance(got, StepRecord) and got.decision is None and got.precision_mode is True
+    assert got.action == rec.action and got.stuck is not None and got.stuck.escape == "turn_around"
+    plain = step_record(step=0, t_ns=0, pose=Pose(0.0, 0.0))
+    assert [getattr(plain, n) for n in SUMMARY] == [None] * len(SUMMARY)
+
+
+def test_an_open_loop_step_keeps_its_own_action_beside_the_decision() -> None:
+    """An agent pass over a robot's run: the robot did not act on the agent's decision, so
+    the step keeps its own (no) action while its stuck signals and retrieval are the agent's."""
+    d = _decision()
+    decided = step_record(step=d.step, t_ns=d.t_ns, pose=Pose.from_dict(d.pose), decision=d)
+    robot = step_record(step=d.step, t_ns=d.t_ns, pose=Pose.from_dict(d.pose))
+    rec = robot.open_loop(decided.decision)
+    assert rec.decision == decided.decision and rec.action is None and rec.chosen is None
+    assert rec.candidates is None and rec.stop_votes is None and rec.precision_mode is None
+    assert rec.stuck == decided.stuck and rec.retrieval == decided.retrieval
+    data = rec.to_json()
+    assert data["action"] is None and "stuck" not in data and "retrieval" not in data
+    again = decode(STEP, json.dumps(data).encode())
+    assert [getattr(again, n) for n in SUMMARY] == [getattr(rec, n) for n in SUMMARY]
 
 
 def test_record_goat_from_the_cli_writes_a_log_that_replays(tmp_path: Path) -> None:

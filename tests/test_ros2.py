@@ -115,10 +115,13 @@ def test_image_bag_gives_the_paper_aori_and_the_agent_pass_runs(tmp_path):
     assert res.returncode == 0, res.stderr
     assert "cannot caption" in res.stdout
     with EpisodeLog(passed) as out:
-        steps = [s.to_json() for s in out.steps()]
+        steps = list(out.steps())
         memory = [m.data for m in out.messages(["/doraemon/memory"])]
-    assert len(steps) == summary.steps and all(s["stuck"] is not None for s in steps)
-    assert any(m["kind"] == "node" for m in memory) and steps[-1]["retrieval"]["ranked"]
+    assert len(steps) == summary.steps and all(s.stuck is not None for s in steps)
+    last = steps[-1].retrieval
+    assert any(m["kind"] == "node" for m in memory) and last is not None and last.ranked
+    # The robot did not act on the agent's decisions: its steps keep their own (no) action.
+    assert all(s.decision is not None and s.action is None and s.chosen is None for s in steps)
     assert main(["view", str(passed), "--save", str(tmp_path / "p.rrd")]) == 0
     res = cli("agent-pass", str(bag), "--out", str(tmp_path / "z.mcap"))
     assert res.returncode == 3  # a bag, not one of our logs: import it first

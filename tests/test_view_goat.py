@@ -77,7 +77,7 @@ def goat_view(tmp_path_factory):
     with EpisodeLog(log) as opened:
         tasks = [t.to_json() for t in log_tasks(opened)]
         subs = [s.to_json() for s in subgoal_records(opened)]
-        steps = [s.to_json() for s in opened.steps()]
+        steps = list(opened.steps())
         images = [m.data for m in opened.messages([topics.SUBGOAL_IMAGE])]
         nodes, node_step = {}, {}
         for m in opened.messages([topics.MEMORY]):
@@ -106,7 +106,7 @@ def test_the_subgoal_boundaries_are_on_the_timeline(goat_view):
     # The subgoal index per step is a series: its steps are the boundaries.
     index = {step: cols["Scalars:scalars"][0] for step, cols in got["/goal/index"]
              if step is not None and "Scalars:scalars" in cols}
-    assert index == {st["step"]: float(st["subgoal"]) for st in goat_view["steps"]}
+    assert index == {st.step: float(st.subgoal) for st in goat_view["steps"]}
 
 
 def test_the_goal_text_is_current_for_each_step(goat_view):
@@ -148,8 +148,8 @@ def test_retrieved_nodes_are_marked_per_subgoal(goat_view):
         k = s["index"]
         expected: set[int] = set()
         for st in goat_view["steps"][s["start_step"]:s["end_step"]]:
-            for r in (st.get("retrieval") or {}).get("ranked") or []:
-                expected.add(int(r["id"][3:]))
+            for r in (st.retrieval.ranked if st.retrieval else None) or []:
+                expected.add(int(r.id[3:]))
         pieces = [e for e in got if e.startswith(f"/map/retrieved/subgoal_{k}/")]
         if not expected:
             assert not pieces

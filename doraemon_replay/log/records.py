@@ -408,8 +408,22 @@ def _schema_of(cls: type[Any], title: str, description: str) -> JSON:
 
 
 # -- the per-step records ---------------------------------------------------------------------
+# 1.0-1.3 wrote the decision's summary beside it; a 1.4 step has a summary key only where the
+# step's own differs from its decision's (an agent pass over a robot's run).
+_OWN = Meta(description="the step's own, where it differs from decision's (1.0-1.3: always "
+            "written, a copy of decision's); absent: decision's stands",
+            extra_json_schema={"deprecated": True})
+
+
 class StepRecord(Record):
-    """``/doraemon/step``: one agent step."""
+    """``/doraemon/step``: one agent step.
+
+    The decision's summary (``action``, ``candidates``, ``chosen``, ``stop_votes``,
+    ``precision_mode``, ``stuck``, ``retrieval``) is read through properties: from the
+    step's own key when the record has one (every 1.0-1.3 step, whose keys are kept as
+    read; an agent pass's step, which did not act on its decision), else from ``decision``
+    (format 1.4 writes it there only). A consumer gets the same values from any version.
+    """
 
     TOPIC: ClassVar[str] = STEP
     TITLE: ClassVar[str] = "doraemon.Step"
@@ -424,13 +438,6 @@ class StepRecord(Record):
     pose_after: PoseRecord | None = None
     moved: Annotated[float, Meta(ge=0, le=MAX_COORD)] | None = None
     collided: bool | None = None
-    action: ActionRecord | None = None
-    candidates: list[Candidate] | None = None
-    chosen: Chosen | None = None
-    stop_votes: list[Vote] | None = None
-    precision_mode: bool | None = None
-    stuck: Stuck | None = None
-    retrieval: Retrieval | None = None
     camera_pose: Annotated[list[Coord], Meta(
         min_length=16, max_length=16,
         description="4x4 world-from-camera, row-major, OpenCV axes (x right, y down, "
@@ -443,6 +450,75 @@ class StepRecord(Record):
                        ] | None = None
     stamp_ns: Annotated[Int64, Meta(
         description="ROS 2 import: the bag's own stamp of this step")] | None = None
+    # The step's own summary keys (UNSET: the record has none, the decision's stand).
+    own_action: Annotated[ActionRecord | None, _OWN] | UnsetType = \
+        msgspec.field(default=UNSET, name="action")
+    own_candidates: Annotated[list[Candidate] | None, _OWN] | UnsetType = \
+        msgspec.field(default=UNSET, name="candidates")
+    own_chosen: Annotated[Chosen | None, _OWN] | UnsetType = \
+        msgspec.field(default=UNSET, name="chosen")
+    own_stop_votes: Annotated[list[Vote] | None, _OWN] | UnsetType = \
+        msgspec.field(default=UNSET, name="stop_votes")
+    own_precision_mode: Annotated[bool | None, _OWN] | UnsetType = \
+        msgspec.field(default=UNSET, name="precision_mode")
+    own_stuck: Annotated[Stuck | None, _OWN] | UnsetType = \
+        msgspec.field(default=UNSET, name="stuck")
+    own_retrieval: Annotated[Retrieval | None, _OWN] | UnsetType = \
+        msgspec.field(default=UNSET, name="retrieval")
+
+    @property
+    def action(self) -> ActionRecord | None:
+        own, d = self.own_action, self.decision
+        return (d.action if d is not None else None) if own is UNSET else own
+
+    @property
+    def candidates(self) -> list[Candidate] | None:
+        own, d = self.own_candidates, self.decision
+        return (d.candidates if d is not None else None) if own is UNSET else own
+
+    @property
+    def chosen(self) -> int | None:
+        own, d = self.own_chosen, self.decision
+        return (d.chosen if d is not None else None) if own is UNSET else own
+
+    @property
+    def stop_votes(self) -> list[int] | None:
+        own, d = self.own_stop_votes, self.decision
+        return (d.stop_votes if d is not None else None) if own is UNSET else own
+
+    @property
+    def precision_mode(self) -> bool | None:
+        """Whether precision mode was on (None: the step has no decision)."""
+        own, d = self.own_precision_mode, self.decision
+        if own is not UNSET:
+            return own
+        if d is None:
+            return None
+        return bool(d.precision.active) if d.precision is not None else False
+
+    @property
+    def stuck(self) -> Stuck | None:
+        """The stuck signals, with the kind of the escape taken (None: none) in ``escape``."""
+        own, d = self.own_stuck, self.decision
+        if own is not UNSET:
+            return own
+        if d is None or d.stuck is None:
+            return None
+        return msgspec.structs.replace(d.stuck, escape=d.escape.kind if d.escape else None)
+
+    @property
+    def retrieval(self) -> Retrieval | None:
+        own, d = self.own_retrieval, self.decision
+        return (d.retrieval if d is not None else None) if own is UNSET else own
+
+    def open_loop(self, decision: DecisionRecord | None) -> StepRecord:
+        """This step with a ``decision`` it did not act on (an agent pass over a robot's
+        run): the step keeps its own action, candidates, arrow, votes and precision mode;
+        its stuck signals and retrieval are the decision's."""
+        return msgspec.structs.replace(
+            self, decision=decision, own_action=self.action, own_candidates=self.candidates,
+            own_chosen=self.chosen, own_stop_votes=self.stop_votes,
+            own_precision_mode=self.precision_mode, own_stuck=UNSET, own_retrieval=UNSET)
 
     def camera_matrix(self) -> np.ndarray:
         """The 4x4 world-from-camera transform (identity when the step has none)."""
@@ -456,21 +532,13 @@ def step_record(*, step: int, t_ns: int, pose: Pose, decision: Decision | None =
                 collided: bool | None = None, t_world_camera: np.ndarray | None = None,
                 visible_objects: list[int] | None = None, subgoal: int | None = None,
                 stamp_ns: int | None = None) -> StepRecord:
-    """The step record every producer writes: the step's pose and outcome, and the decision's
-    summary fields beside the decision itself (as replay compares it)."""
+    """The step record every producer writes (format 1.4): the step's pose and outcome, and
+    the decision as replay compares it; its summary is read from there (:class:`StepRecord`)."""
     d = msgspec.convert(decision.as_logged(), DecisionRecord) if decision is not None else None
-    stuck = None
-    if d is not None and d.stuck is not None:
-        stuck = msgspec.structs.replace(d.stuck, escape=d.escape.kind if d.escape else None)
     return StepRecord(
         step=step, t_ns=t_ns, pose=PoseRecord.of(pose),
         pose_after=PoseRecord.of(pose_after) if pose_after is not None else None,
-        moved=moved, collided=collided, action=d.action if d else None,
-        candidates=d.candidates if d else None, chosen=d.chosen if d else None,
-        stop_votes=d.stop_votes if d else None,
-        precision_mode=bool(d.precision.active) if d and d.precision else
-        (False if d else None), stuck=stuck,
-        retrieval=d.retrieval if d else None,
+        moved=moved, collided=collided,
         camera_pose=[float(v) for v in t_world_camera.reshape(-1)]
         if t_world_camera is not None else None,
         visible_objects=visible_objects, decision=d, subgoal=subgoal, stamp_ns=stamp_ns)

@@ -11,13 +11,16 @@ from __future__ import annotations
 
 import re
 
-SCHEMA_VERSION = "1.3"
+SCHEMA_VERSION = "1.4"
 # 1.1: depth and segmentation are foxglove.RawImage (16UC1) instead of 16-bit PNG in
 # foxglove.CompressedImage; 1.0 logs keep reading (the reader goes by each channel's schema).
 # 1.3: RGB (the camera's and a GOAT goal image) is foxglove.RawImage (rgb8) under the chunk's
 # zstd instead of PNG in foxglove.CompressedImage: half the bytes, lossless, and no codec of
 # our own. A log imported from a ROS 2 bag of compressed images keeps the bag's JPEG/PNG in
 # CompressedImage on /camera/rgb. Older logs keep reading (OpenCV decodes their PNGs).
+# 1.4: a step record holds the decision's summary (action, candidates, chosen, stop_votes,
+# precision_mode, stuck, retrieval) only in its decision, no longer a copy beside it too; older
+# steps keep reading, their own keys kept as read (StepRecord's properties give the same values).
 SCHEMA_MAJOR = 1
 PROFILE = ""  # our logs use standard schemas (protobuf) and JSON; no MCAP profile
 METADATA_NAME = "doraemon.episode"

@@ -74,8 +74,7 @@ def agent_pass(path: str | Path, out: str | Path, *, task: str | None, vlm: str 
                 write_decision(writer, obs.t_ns, d)
                 rec = step
                 mine = step_record(step=rec.step, t_ns=rec.t_ns, pose=obs.pose, decision=d)
-                writer.record(obs.t_ns, rec.replace(
-                    stuck=mine.stuck, retrieval=mine.retrieval, decision=mine.decision))
+                writer.record(obs.t_ns, rec.open_loop(mine.decision))
                 path_length += rec.moved or 0.0
                 writer.end_step()
                 steps += 1
