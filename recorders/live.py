@@ -36,6 +36,7 @@ import numpy as np
 from doraemon_replay.config import Config
 from doraemon_replay.errors import InputError
 from doraemon_replay.log.records import (
+    CameraSpec,
     EpisodeRecord,
     GoatTask,
     Metadata,
@@ -63,9 +64,9 @@ class LiveRecorder:
         and :meth:`end_subgoal`."""
         self.config = config or Config()
         meta = Metadata.of(source="robot", config=self.config,
-                           task={"category": task, "instruction": None}, robot=dict(robot),
-                           vlm=vlm, embedder=embedder,
-                           camera=intrinsics.to_dict() if intrinsics else None)
+                           task=TaskSpec.of(task), robot=dict(robot), vlm=vlm,
+                           embedder=embedder,
+                           camera=CameraSpec.of(intrinsics) if intrinsics else None)
         self.subgoals = [dict(g) for g in subgoals or []]
         for g in self.subgoals:
             if g.get("kind") not in ("category", "language", "image") or not g.get("text"):
@@ -74,7 +75,7 @@ class LiveRecorder:
         if self.subgoals:
             meta = meta.with_(task_kind="goat", tasks=[GoatTask(
                 kind=g["kind"], index=k, category=g.get("category", ""), text=g["text"],
-                task=TaskSpec(**Task(g.get("category", ""), g["text"]).to_dict())).to_json()
+                task=TaskSpec.of(Task(g.get("category", ""), g["text"])))
                 for k, g in enumerate(self.subgoals)])
         self._subgoal: dict[str, Any] | None = None
         self._closing: dict[str, Any] | None = None  # ended, waiting for its last step's move

@@ -13,12 +13,17 @@ from typing import Any
 from doraemon_replay.config import Config
 from doraemon_replay.log.interrupted import free_name
 from doraemon_replay.log.records import (
+    AblationSpec,
+    CameraSpec,
     EpisodeRecord,
     Metadata,
     PoseRecord,
+    SeedsSpec,
     StepRecord,
+    TaskSpec,
     TimingRecord,
     VlmRecord,
+    VlmSpec,
     step_record,
     write_decision,
 )
@@ -38,11 +43,9 @@ def episode_metadata(*, config: Config, house: CompiledHouse, episode: Episode, 
             if vlm_backend.startswith("standin") else "live VLM")
     return Metadata.of(
         source="sim", config=config, house=house.spec.to_dict(), episode=episode.to_dict(),
-        task=episode.task.to_dict(),
-        seeds={"house_seed": episode.house_seed, "episode_index": episode.index,
-               "episode_seed": episode.seed},
-        vlm={"backend": vlm_backend, "model": vlm_model, "note": note}, embedder=embedder,
-        camera=intrinsics.to_dict(), ablation=config.to_dict()["ablation"])
+        task=TaskSpec.of(episode.task), seeds=SeedsSpec.of(episode),
+        vlm=VlmSpec(backend=vlm_backend, model=vlm_model, note=note), embedder=embedder,
+        camera=CameraSpec.of(intrinsics), ablation=AblationSpec.of(config))
 
 
 def cfg_suffix(config: Config | None) -> str:

@@ -37,7 +37,14 @@ from typing import Any
 
 from doraemon_replay.config import Config
 from doraemon_replay.errors import InputError
-from doraemon_replay.log.records import EpisodeRecord, Metadata, PoseRecord, Record, step_record
+from doraemon_replay.log.records import (
+    EpisodeRecord,
+    Metadata,
+    PoseRecord,
+    Record,
+    TaskSpec,
+    step_record,
+)
 from doraemon_replay.log.writer import LogWriter
 from doraemon_replay.numeric.metrics import spl
 from doraemon_replay.types import Pose, wrap_angle
@@ -342,7 +349,7 @@ def write(out: Path, steps: list[tuple[int, Pose]], track: Track, camera: Camera
     t0 = track.poses[0][0]
     skipped = summary.skipped
     meta = Metadata.of(
-        source="ros2", config=config, task={"category": opt.task, "instruction": None},
+        source="ros2", config=config, task=TaskSpec.of(opt.task),
         robot={"base_frame": track.base, "world_frame": track.world},
         provenance={"bag": [str(f) for f in files], "topics": summary.topics,
                     "frames": {"world": track.world, "base": track.base},

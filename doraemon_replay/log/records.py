@@ -700,10 +700,18 @@ def write_decision(writer: JsonSink, t_ns: int, decision: Decision, *,
 
 
 # -- the metadata -----------------------------------------------------------------------------
+# Each JSON field's shape, and the one place a producer builds it from (``SeedsSpec.of``,
+# ``CameraSpec.of``, ...): every producer passes these to ``Metadata.of``/``with_``.
 class SeedsSpec(Shape):
     house_seed: Seed | None = None
     episode_index: Seed = 0
     episode_seed: Seed = 0
+
+    @classmethod
+    def of(cls, episode: Episode) -> SeedsSpec:
+        """The seeds a sim episode came from."""
+        return cls(house_seed=episode.house_seed, episode_index=episode.index,
+                   episode_seed=episode.seed)
 
 
 class EpisodeSpec(Shape):
@@ -719,10 +727,18 @@ class TaskSpec(Shape):
     category: str | None = None
     instruction: str | None = None
 
+    @classmethod
+    def of(cls, task: Task | str | None) -> TaskSpec:
+        """What the agent is told: a task, or a bare category (None: a robot's run with none)."""
+        if isinstance(task, Task):
+            return cls(category=task.category, instruction=task.instruction)
+        return cls(category=task, instruction=None)
+
 
 class VlmSpec(Shape):
     backend: str | None = None
     model: str | None = None
+    note: Annotated[str, Meta(description="what answered, as a person reads it")] | None = None
 
 
 class CameraSpec(Shape):
@@ -733,12 +749,24 @@ class CameraSpec(Shape):
     cx: Pixel = 0.0
     cy: Pixel = 0.0
 
+    @classmethod
+    def of(cls, intrinsics: CameraIntrinsics) -> CameraSpec:
+        i = intrinsics
+        return cls(width=i.width, height=i.height, fx=i.fx, fy=i.fy, cx=i.cx, cy=i.cy)
+
 
 class AblationSpec(Shape):
     dorsal_stream: bool = True
     ventral_stream: bool = True
     code_vlm: bool = True
     nav_ensurance: bool = True
+
+    @classmethod
+    def of(cls, config: Config) -> AblationSpec:
+        """The config's ablation switches."""
+        a = config.ablation
+        return cls(dorsal_stream=a.dorsal_stream, ventral_stream=a.ventral_stream,
+                   code_vlm=a.code_vlm, nav_ensurance=a.nav_ensurance)
 
 
 class FreeForm(Shape):
@@ -873,7 +901,7 @@ class Metadata(Struct, kw_only=True):
 
         return cls(schema_version=SCHEMA_VERSION, toolkit_version=__version__, source=source,
                    config=config.to_dict(), config_hash=config.hash(), preset=config.preset,
-                   **fields_)
+                   **_as_json(fields_))
 
     def to_mcap(self) -> dict[str, str]:
         """The MCAP metadata: one JSON encoding (sorted keys, compact); None fields left out."""
@@ -1076,10 +1104,24 @@ class Metadata(Struct, kw_only=True):
 
     def with_(self, **changes: Any) -> Metadata:
         """A copy with these fields (or ``extra`` keys) changed."""
+        changes = _as_json(changes)
         known = {f.name for f in _META_FIELDS}
         extra = {**self.extra, **{k: v for k, v in changes.items() if k not in known}}
         return msgspec.structs.replace(
             self, **{k: v for k, v in changes.items() if k in known}, extra=extra)
+
+
+def _as_json(fields_: Mapping[str, Any]) -> JSON:
+    """The metadata fields with each typed value (a shape, a ``GoatTask``, a list of them) as
+    the JSON the metadata holds."""
+    def plain(v: Any) -> Any:
+        if isinstance(v, Shape | Record):
+            return v.to_json()
+        if isinstance(v, list):
+            return [plain(x) for x in v]
+        return v
+
+    return {k: plain(v) for k, v in fields_.items()}
 
 
 def _int_or_none(value: Any) -> int | None:

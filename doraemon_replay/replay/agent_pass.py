@@ -18,7 +18,9 @@ from doraemon_replay.files.outputs import check_output
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.log.records import (
     EpisodeRecord,
+    TaskSpec,
     VlmRecord,
+    VlmSpec,
     step_record,
     write_decision,
 )
@@ -54,9 +56,9 @@ def agent_pass(path: str | Path, out: str | Path, *, task: str | None, vlm: str 
         emb = make_embedder(embedder)
         meta = log.meta.with_(
             config=config.to_dict(), config_hash=config.hash(),
-            task={"category": category, "instruction": None},
-            vlm={"backend": label, "model": model,
-                 "note": STANDIN_NOTE if vlm == "standin" else "live VLM"},
+            task=TaskSpec.of(category),
+            vlm=VlmSpec(backend=label, model=model,
+                        note=STANDIN_NOTE if vlm == "standin" else "live VLM"),
             embedder=emb.name, agent_pass="true", agent_pass_of=path.name)
         writer = LogWriter(out, meta, overwrite=force)
         t_now = [0]
