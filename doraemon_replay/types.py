@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import asdict, dataclass, field, fields
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
@@ -201,6 +201,16 @@ def _json_copy(value: Any) -> Any:
     raise _NotPlain
 
 
+class AnsweredRequest(Protocol):
+    """What a decision keeps of each VLM request it made: the VLM layer's record of it
+    (:class:`~doraemon_replay.vlm.record.VlmRecord`), as it was answered."""
+
+    @property
+    def key(self) -> str: ...
+
+    def to_json(self) -> dict[str, Any]: ...
+
+
 @dataclass
 class Decision:
     """The step contract's output: it explains and replays one step.
@@ -217,7 +227,7 @@ class Decision:
     action: Action | None  # None in a perception-only pass (no action was decided)
     chosen: int | None
     candidates: list[dict[str, Any]]
-    vlm: list[dict[str, Any]] = field(default_factory=list)
+    vlm: list[AnsweredRequest] = field(default_factory=list)  # the step's VLM records
     memory_added: dict[str, Any] | None = None
     rebuild: dict[str, Any] | None = None
     retrieval: dict[str, Any] | None = None
@@ -236,6 +246,7 @@ class Decision:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["action"] = self.action.to_dict() if self.action is not None else None
+        d["vlm"] = [v.to_json() for v in self.vlm]
         return d
 
     def as_logged(self) -> dict[str, Any]:
@@ -250,7 +261,7 @@ class Decision:
             d["memory_added"] = {k: v for k, v in d["memory_added"].items() if k != "embedding"}
         if d.get("query"):
             d["query"] = {"text": d["query"]["text"]}
-        d["vlm"] = [v["key"] for v in d["vlm"]]
+        d["vlm"] = [v.key for v in self.vlm]
         # As through JSON and back: tuples become lists, exactly as a reader sees the record.
         # A JSON copy of a dict is a dict; both copies type their result Any.
         try:
@@ -263,6 +274,8 @@ class Decision:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Decision:
+        """``d`` as :meth:`to_dict` gives it, but for ``vlm``: the records themselves
+        (``VlmRecord.from_json`` of each entry; this module is below the VLM layer)."""
         data = dict(d)
         data["action"] = Action.from_dict(d["action"]) if d.get("action") else None
         return cls(**data)

@@ -92,9 +92,9 @@ class LiveRecorder:
         self._closed = False
         self.task = task
 
-    def vlm_sink(self, record: dict[str, Any]) -> None:
+    def vlm_sink(self, record: VlmRecord) -> None:
         """Give this to ``CachedVlm(sink=...)``: answers are logged as they come."""
-        self._writer.record(self._t, VlmRecord.from_json(record))
+        self._writer.record(self._t, record)
 
     def record_step(self, obs: Observation | None = None, *, pose: Pose | None = None,
                     decision: Decision | None = None, t_ns: int | None = None,

@@ -8,7 +8,6 @@ response cache's sink the moment they are answered.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 from doraemon_replay.config import Config
 from doraemon_replay.log.interrupted import free_name
@@ -123,9 +122,9 @@ class McapRecorder(EpisodeObserver):
         self._intrinsics: CameraIntrinsics | None = None
         self.subgoal: int | None = None  # GOAT: the subgoal index each step record holds
 
-    def vlm_sink(self, record: dict[str, Any]) -> None:
+    def vlm_sink(self, record: VlmRecord) -> None:
         if self.writer is not None:
-            self.writer.record(self._t_ns, VlmRecord.from_json(record))
+            self.writer.record(self._t_ns, record)
 
     def log_path(self, episode: Episode) -> Path:
         return self.out_dir / log_name(episode, self.config)

@@ -16,6 +16,7 @@ from doraemon_replay.numeric.quantize import as_logged
 from doraemon_replay.sim.env import NavEnv
 from doraemon_replay.types import Task
 from doraemon_replay.vlm.cache import CachedVlm
+from doraemon_replay.vlm.record import VlmRecord
 from doraemon_replay.vlm.standin import StandinVlm
 from doraemon_replay.world.generator import generate_house
 from doraemon_replay.world.parts import detector_labels
@@ -63,11 +64,12 @@ def test_two_runs_decide_identically_and_decisions_round_trip(embedder):
     assert [r.decision.to_json() for r in a.records] == [r.decision.to_json() for r in b.records]
     for rec in a.records:
         text = rec.decision.to_json()
-        again = Decision.from_dict(json.loads(text))
+        data = json.loads(text)
+        again = Decision.from_dict({**data, "vlm": [VlmRecord.from_json(v) for v in data["vlm"]]})
         assert again.to_json() == text  # lossless: floats round-trip exactly
     first = a.records[0].decision
     assert first.graph and first.graph["status"] == "valid"
-    assert {v["role"] for v in first.vlm} == {"decompose", "stop", "caption", "exec"}
+    assert {v.role for v in first.vlm} == {"decompose", "stop", "caption", "exec"}
     added = [r.decision.memory_added for r in a.records if r.decision.memory_added]
     assert added and all(len(m["embedding"]) == 384 for m in added)
     assert any(r.decision.rebuild for r in a.records)

@@ -83,8 +83,8 @@ def test_round_trip_every_field(recorded):
         assert logged["candidates"] == rec.decision.candidates
         assert step.moved == rec.info["moved"]
         assert logged["stuck"] == rec.decision.stuck
-    assert [v.key for v in vlm] == [v["key"] for r in result.records for v in r.decision.vlm]
-    assert [v.to_json() for v in vlm] == [v for r in result.records for v in r.decision.vlm]
+    assert [v.key for v in vlm] == [v.key for r in result.records for v in r.decision.vlm]
+    assert vlm == [v for r in result.records for v in r.decision.vlm]  # the records as built
     added = [r.decision.memory_added for r in result.records if r.decision.memory_added]
     import base64
     for e, node in zip(embeddings, added, strict=True):

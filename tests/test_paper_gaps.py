@@ -68,8 +68,8 @@ def test_top_k_4_and_12_give_different_exec_prompts_in_a_run(env3):
         agent = Agent(cfg, CachedVlm(backend, mode="record"), emb, model=backend.model,
                       labels=detector_labels(env3.spec))
         result = run_episode(env3, agent, 0)
-        prompts[k] = [v["prompt"] for r in result.records for v in r.decision.vlm
-                      if v["role"] == "exec"]
+        prompts[k] = [v.prompt for r in result.records for v in r.decision.vlm
+                      if v.role == "exec"]
         prompts[k, "lines"] = max(p.split("Relevant memory (most relevant first):\n")[1]
                                   .split("\n\n")[0].count("\n") + 1 for p in prompts[k])
     assert prompts[4] != prompts[12]

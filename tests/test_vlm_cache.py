@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import hashlib
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from doraemon_replay.errors import InputError, UsageError
+from doraemon_replay.log.records import VlmRecord
 from doraemon_replay.vlm.cache import CachedVlm, CacheMiss, ResponseCache
 from doraemon_replay.vlm.keys import image_hash, request_key
 from doraemon_replay.vlm.types import GenerationConfig, VlmRequest, VlmResponse
@@ -42,8 +44,8 @@ def test_record_then_replay_gives_the_same_answers_in_order():
     asked = [req("a", 0), req("b", 1), req("a", 2), req("a", 3)]  # "a" three times
     first = [rec.generate(r).text for r in asked]
     assert len(set(first)) == 4  # the same question keeps every distinct answer
-    assert [r["ordinal"] for r in records] == [0, 0, 1, 2]
-    assert all(r["source"] == "live" and r["latency_ms"] == 12.5 for r in records)
+    assert [r.ordinal for r in records] == [0, 0, 1, 2]
+    assert all(r.source == "live" and r.latency_ms == 12.5 for r in records)
     play = CachedVlm(None, ResponseCache(records), mode="replay")
     again = [play.generate(r) for r in asked]
     assert [a.text for a in again] == first
@@ -114,3 +116,60 @@ def test_modes_are_checked():
         CachedVlm(CountingBackend(), mode="sometimes")  # type: ignore[arg-type]
     with pytest.raises(UsageError):
         CachedVlm(None, mode="record")
+
+
+# A cache file as the toolkit wrote it before the cache held typed records (commit cbb9c35),
+# from the answers of _Scripted below: the file format is unchanged, so it reads and writes
+# back byte for byte, and today's cache writes the same file from the same answers.
+OLD_CACHE_FILE = Path(__file__).parent / "data" / "cache-v1.vlmcache.jsonl"
+
+
+class _Scripted:
+    name = "scripted"
+    source = "live"
+
+    def __init__(self) -> None:
+        self.n = 0
+
+    def generate(self, request: VlmRequest) -> VlmResponse:
+        self.n += 1
+        injected = ({"kind": "swap", "detail": "1<->2"},) if self.n == 2 else ()
+        return VlmResponse(text=f'ans {self.n} "\u00e9" {{"action": {self.n}}}', source="live",
+                           model="m", input_tokens=7, output_tokens=self.n,
+                           latency_ms=12.5 * self.n, injected=injected)
+
+
+def test_the_cache_file_format_is_unchanged_and_records_are_typed(tmp_path):
+    old = OLD_CACHE_FILE
+    loaded = ResponseCache.load(old)
+    assert len(loaded) == 4 and all(isinstance(r, VlmRecord) for r in loaded.records())
+    again = tmp_path / "again.vlmcache.jsonl"
+    loaded.save(again)
+    assert again.read_bytes() == old.read_bytes()
+
+    image = np.arange(48, dtype=np.uint8).reshape(4, 4, 3)
+    first: list[VlmRecord] = []
+    vlm = CachedVlm(_Scripted(), mode="record", sink=first.append)
+    for _ in range(2):
+        vlm.generate(VlmRequest(role="exec", model="m", prompt="where?\nnext", images=(image,),
+                                step=0))
+    vlm.generate(VlmRequest(role="caption", model="m", prompt="say"))
+    second: list[VlmRecord] = []
+    rerun = CachedVlm(_Scripted(), ResponseCache(first), mode="fallback", sink=second.append)
+    rerun.generate(VlmRequest(role="exec", model="m", prompt="where?\nnext", images=(image,),
+                              step=0))
+    rerun.generate(VlmRequest(role="stop", model="m", prompt="stop?", step=3))
+    assert all(isinstance(r, VlmRecord) for r in first + second)
+    assert second[0] == first[0]  # a hit re-records the record it read
+    today = tmp_path / "today.vlmcache.jsonl"
+    ResponseCache(first + second).save(today)
+    assert today.read_bytes() == old.read_bytes()
+
+
+def test_a_cache_record_that_breaks_the_record_rules_is_refused(tmp_path):
+    bad = tmp_path / "bad.vlmcache.jsonl"
+    header, record = OLD_CACHE_FILE.read_text(encoding="utf-8").splitlines()[:2]
+    bad.write_text(header + "\n" + record.replace('"latency_ms": 12.5', '"latency_ms": -1') + "\n",
+                   encoding="utf-8")
+    with pytest.raises(InputError, match=r"damaged cache record \(\$\.latency_ms"):
+        ResponseCache.load(bad)

@@ -144,13 +144,13 @@ def test_noisy_profile_injects_every_error_kind_and_lists_them():
             vlm.generate(VlmRequest(role=role, model=vlm.backend.model, prompt=prompt,  # type: ignore[union-attr]
                                     perception=(_perception(seen),)))
     for r in vlm.cache.records():
-        assert isinstance(r["injected"], list)
-        kinds.update(e["kind"] for e in r["injected"])
+        assert isinstance(r.injected, list)
+        kinds.update(e.kind for e in r.injected)
     assert kinds == {"missed_detection", "confusion", "false_stop", "wrong_arrow", "malformed"}
     perfect = CachedVlm(StandinVlm(), mode="record")
     perfect.generate(VlmRequest(role="exec", model="m", prompt=exec_prompt("chair", _cands(), [],
                                 GRAPH), perception=(_perception(seen),)))
-    assert perfect.cache.records()[0]["injected"] == []
+    assert perfect.cache.records()[0].injected == []
 
 
 def test_same_request_same_answer_and_the_draws_follow_the_key():

@@ -46,6 +46,7 @@ from doraemon_replay.vlm.prompts import (
     plain_exec_prompt,
     stop_prompt,
 )
+from doraemon_replay.vlm.record import VlmRecord
 from doraemon_replay.vlm.types import GenerationConfig, VlmRequest
 
 POSE_JUMP_SLACK_M = 0.25
@@ -74,7 +75,7 @@ class Agent:
                                            config.vlm.max_output_tokens)
         self._outer_sink = vlm.sink
         vlm.sink = self._collect
-        self._records: list[dict[str, Any]] = []
+        self._records: list[VlmRecord] = []
         self.task: Task | None = None
 
     # -- episode lifecycle ---------------------------------------------------------------
@@ -116,7 +117,7 @@ class Agent:
         self.graph: KnowledgeGraph | None = None
         self.query_embedding: np.ndarray | None = None
 
-    def _collect(self, record: dict[str, Any]) -> None:
+    def _collect(self, record: VlmRecord) -> None:
         self._records.append(record)
         if self._outer_sink is not None:
             self._outer_sink(record)

@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
         if args.action == "export":
             with EpisodeLog(src) as log:
                 for record in log.vlm_records():
-                    cache.add(record.to_json())
+                    cache.add(record)
         else:
             _check_cache_file(Path(src))
             for entry in ResponseCache.load(Path(src)).records():

@@ -31,10 +31,9 @@ from __future__ import annotations
 import base64
 import binascii
 import json
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, Protocol, Self, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, Protocol
 
 import msgspec
 import numpy as np
@@ -47,9 +46,24 @@ from doraemon_replay.log.schema import (
     STEP,
     SUBGOAL,
     TIMING,
-    VLM,
 )
 from doraemon_replay.types import CameraIntrinsics, Decision, Pose, Task
+
+# The typed-record base, its value types and the VLM record live with the VLM layer (the
+# response cache below the log builds VLM records); every other record is built on them here,
+# and the log re-exports them under its own name.
+from doraemon_replay.vlm.record import JSON as JSON
+from doraemon_replay.vlm.record import MAX_INT as MAX_INT
+from doraemon_replay.vlm.record import MAX_NUMBER as MAX_NUMBER
+from doraemon_replay.vlm.record import MAX_STEP as MAX_STEP
+from doraemon_replay.vlm.record import Injected as Injected
+from doraemon_replay.vlm.record import Record as Record
+from doraemon_replay.vlm.record import StepNo as StepNo
+from doraemon_replay.vlm.record import TokenCounts as TokenCounts
+from doraemon_replay.vlm.record import VlmRecord as VlmRecord
+from doraemon_replay.vlm.record import finite_problem as finite_problem
+from doraemon_replay.vlm.record import require_finite as _finite
+from doraemon_replay.vlm.record import worded as worded
 
 if TYPE_CHECKING:
     from doraemon_replay.config import Config
@@ -58,16 +72,10 @@ if TYPE_CHECKING:
     from doraemon_replay.world.goat import GoatEpisode
     from doraemon_replay.world.spec import HouseSpec
 
-JSON = dict[str, Any]
-
-MAX_INT = 2**63 - 1  # MCAP times and our seeds are 64-bit
-MAX_STEP = 10**9
 MAX_COORD = 1e6  # metres; anything further is not a house or a robot's run
-MAX_NUMBER = 1e15  # scores, tokens, latencies: finite and below this
 MAX_EMBEDDING_DIM = 1 << 16
 
-# -- the value types: every number bounded (so finite) -----------------------------------------
-StepNo = Annotated[int, Meta(ge=0, le=MAX_STEP)]
+# -- the value types: every number bounded (so finite; more in vlm/record.py) -----------------
 TimeNs = Annotated[int, Meta(ge=0, le=MAX_INT)]
 Int64 = Annotated[int, Meta(ge=-MAX_INT, le=MAX_INT)]
 Seed = Annotated[int, Meta(ge=0, le=MAX_INT)]
@@ -77,7 +85,6 @@ CandidateId = Annotated[int, Meta(ge=0, le=10**6)]
 Chosen = Annotated[int, Meta(ge=-1, le=10**6)]
 Vote = Annotated[int, Meta(ge=0, le=1)]
 Level = Annotated[int, Meta(ge=0, le=3)]
-Tokens = Annotated[int, Meta(ge=0, le=10**12)]
 Coord = Annotated[float, Meta(ge=-MAX_COORD, le=MAX_COORD)]
 Angle = Annotated[float, Meta(ge=-1e3, le=1e3)]  # radians; unwrapped yaw never grows to 1e3
 Radius = Annotated[float, Meta(ge=-1e3, le=1e3)]
@@ -86,45 +93,7 @@ Distance = Annotated[float, Meta(ge=0, le=MAX_COORD * 100)]
 Ratio = Annotated[float, Meta(ge=0, le=1)]
 Pixel = Annotated[float, Meta(ge=-1e7, le=1e7)]
 Point = Annotated[list[Coord], Meta(min_length=2, max_length=2)]
-Role = Literal["decompose", "exec", "stop", "caption"]
 GoalKind = Literal["category", "language", "image"]
-
-
-# -- finiteness of the free-form parts ---------------------------------------------------------
-def finite_problem(v: Any, where: str) -> str | None:
-    """Where a number in the free-form value ``v`` is not finite or past 64 bits (None: none).
-
-    The typed fields bound their numbers themselves; this covers what has no type of its
-    own (the decision's graph, a VLM request's generation settings, keys kept in ``extra``).
-    """
-    t = type(v)
-    if t is float:
-        if not -MAX_NUMBER <= v <= MAX_NUMBER:  # NaN compares false
-            return f"{where}: {v!r} is not a finite number" if not math.isfinite(v) else \
-                f"{where}: a huge number"
-        return None
-    if t is int:
-        return None if -MAX_INT <= v <= MAX_INT else f"{where}: an integer beyond 64 bits"
-    if t is dict:
-        for key, value in v.items():
-            found = finite_problem(value, f"{where}.{key}")
-            if found:
-                return found
-    elif t is list:
-        for i, x in enumerate(v):
-            found = finite_problem(x, f"{where}[{i}]")
-            if found:
-                return found
-    return None
-
-
-def _finite(**values: Any) -> None:
-    """Raise ValueError naming the first free-form value with a number that is not finite."""
-    for name, value in values.items():
-        if value is not None and type(value) is not str:
-            found = finite_problem(value, name)
-            if found:
-                raise ValueError(found)
 
 
 class Shape(Struct, kw_only=True):
@@ -294,119 +263,6 @@ class DecisionRecord(Shape):
         _finite(graph=self.graph, rebuild=self.rebuild if self.rebuild is not UNSET else None)
 
 
-class TokenCounts(Shape):
-    input: Tokens
-    output: Tokens
-
-
-class Injected(Shape):
-    """An error the stand-in's error model injected into an answer."""
-
-    kind: str
-    detail: str = ""
-
-
-# -- the records ---------------------------------------------------------------------------------
-R = TypeVar("R", bound="Record")
-
-
-class Record(Struct, kw_only=True, forbid_unknown_fields=True):
-    """Base of the JSON records: ``to_json`` / ``from_json``, the schema, the check.
-
-    ``forbid_unknown_fields``: a record with a key this version does not know takes the
-    slow path of :func:`decode`, which keeps that key in ``extra``.
-    """
-
-    TOPIC: ClassVar[str] = ""
-    TITLE: ClassVar[str] = ""
-    DESCRIPTION: ClassVar[str] = ""
-    OMIT_NONE: ClassVar[frozenset[str]] = frozenset()
-    SCHEMA_RULES: ClassVar[JSON] = {}  # what the schema adds to the fields' (a tagged rule)
-
-    extra: JSON = {}
-
-    @classmethod
-    def json_schema(cls) -> JSON:
-        """The JSON Schema of this record, as a new log carries it (generated by msgspec)."""
-        return _schema_of(cls, cls.TITLE, cls.DESCRIPTION)
-
-    @classmethod
-    def problem(cls, data: Any, where: str = "$") -> str | None:
-        """What is wrong with ``data`` (decoded JSON) as this record (None when it is fine);
-        the field is named from ``where`` (``$.pose.x``)."""
-        try:
-            cls.from_json(data)
-        except msgspec.ValidationError as exc:
-            return worded(exc, where)
-        except RecursionError:
-            return f"{where}: nested too deep"
-        return None
-
-    def to_json(self) -> JSON:
-        out: JSON = msgspec.to_builtins(self)
-        extra = out.pop("extra")
-        for name in self.OMIT_NONE:
-            if out.get(name, 0) is None:
-                del out[name]
-        out.update(extra)
-        return out
-
-    @classmethod
-    def from_json(cls, data: Any) -> Self:
-        """The record of decoded JSON ``data``, checked (``msgspec.ValidationError``); keys
-        this version does not know are kept in ``extra`` (their numbers finite)."""
-        if not isinstance(data, dict):
-            return msgspec.convert(data, cls)  # its own error: "Expected `object`, got ..."
-        known = _FIELDS_OF.get(cls)
-        if known is None:
-            known = _FIELDS_OF[cls] = frozenset(msgspec.structs.fields(cls)[i].encode_name
-                                                for i in range(len(cls.__struct_fields__))
-                                                ) - {"extra"}
-        if data.keys() <= known:
-            return msgspec.convert(data, cls)
-        extra = {k: v for k, v in data.items() if k not in known}
-        found = finite_problem(extra, "")
-        if found:
-            raise msgspec.ValidationError(f"{found.lstrip('.')}")
-        rec = msgspec.convert({k: v for k, v in data.items() if k in known}, cls)
-        rec.extra = extra
-        return rec
-
-    def replace(self, **changes: Any) -> Self:
-        """A copy with these fields changed."""
-        return msgspec.structs.replace(self, **changes)
-
-
-_FIELDS_OF: dict[type[Any], frozenset[str]] = {}
-
-
-def worded(exc: msgspec.ValidationError, prefix: str = "$") -> str:
-    """msgspec's ``Expected `int`, got `str` - at `$.step``` as ``$.step: expected `int`, got
-    `str``` (the field first, as every message of ours words it); ``prefix`` replaces ``$``."""
-    text = str(exc)
-    what, sep, at = text.rpartition(" - at `")
-    if not sep:
-        text = f"{text[:1].lower()}{text[1:]}"
-        return f"{prefix}: {text}" if prefix != "$" else text
-    path = at.rstrip("`")
-    return f"{prefix}{path[1:]}: {what[:1].lower()}{what[1:]}"
-
-
-def _schema_of(cls: type[Any], title: str, description: str) -> JSON:
-    """``cls``'s JSON Schema, its own object at the top (the nested shapes under ``$defs``),
-    ``extra`` left out (keys beyond the fields are allowed: older and newer logs)."""
-    (ref,), defs = msgspec.json.schema_components([cls], ref_template="#/$defs/{name}")
-    name = ref["$ref"].rsplit("/", 1)[1]
-    out: JSON = dict(defs.pop(name))
-    out["properties"] = {k: v for k, v in out["properties"].items() if k != "extra"}
-    out.pop("additionalProperties", None)
-    out["title"], out["description"] = title, description
-    out.update(getattr(cls, "SCHEMA_RULES", {}))
-    if defs:
-        out["$defs"] = defs
-    return out
-
-
 # -- the per-step records ---------------------------------------------------------------------
 class StepRecord(Record):
     """``/doraemon/step``: one agent step."""
@@ -474,36 +330,6 @@ def step_record(*, step: int, t_ns: int, pose: Pose, decision: Decision | None =
         camera_pose=[float(v) for v in t_world_camera.reshape(-1)]
         if t_world_camera is not None else None,
         visible_objects=visible_objects, decision=d, subgoal=subgoal, stamp_ns=stamp_ns)
-
-
-class VlmRecord(Record):
-    """``/doraemon/vlm``: one VLM request as it was answered (the replay cache)."""
-
-    TOPIC: ClassVar[str] = VLM
-    TITLE: ClassVar[str] = "doraemon.VlmRecord"
-    DESCRIPTION: ClassVar[str] = ("One VLM request as it was answered; this stream is the "
-                                  "replay cache.")
-
-    role: Role
-    model: str
-    key: str
-    prompt: str
-    answer: str
-    source: Literal["live", "cache", "standin", "oracle"]
-    tokens: TokenCounts
-    step: StepNo | None = None
-    ordinal: Annotated[int, Meta(ge=0, le=MAX_STEP)] = 0
-    images: Annotated[list[str], Meta(description="SHA-256 of each image's decoded pixels")
-                      ] | None = None
-    generation: JSON | None = None
-    latency_ms: Annotated[float, Meta(ge=0, le=MAX_NUMBER)] | None = None
-    origin: Annotated[str, Meta(description="who first answered it")] | None = None
-    injected: Annotated[list[Injected], Meta(
-        description="errors the stand-in's error model injected into this answer (kind, "
-                    "detail)")] = []
-
-    def __post_init__(self) -> None:
-        _finite(generation=self.generation)
 
 
 class MemoryRecord(Record):
@@ -607,7 +433,7 @@ class SubgoalRecord(Record):
     end_step: StepNo
     outcome: str
     category: str = ""
-    object_ids: list[ObjectId] = []
+    object_ids: list[ObjectId] = []  # noqa: RUF012 (a msgspec field)
     steps: StepNo | None = None
     start_pose: PoseRecord | None = None
     geodesic_distance: Distance | None = None
@@ -792,7 +618,7 @@ class GoatTask(Record):
     category: str = ""
     text: Annotated[str, Meta(description="the goal as a person reads it")] = ""
     object_ids: Annotated[list[ObjectId], Meta(
-        description="every reachable instance (category), the one instance")] = []
+        description="every reachable instance (category), the one instance")] = []  # noqa: RUF012 (a msgspec field)
     view: Annotated[PoseRecord, Meta(description="an image goal's camera pose")] | None = None
     task: Annotated[TaskSpec, Meta(description="what the agent is told")] | None = None
     goal_perception: Annotated[JSON, Meta(description="what a detector sees in the goal image")

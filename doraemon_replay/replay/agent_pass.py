@@ -19,7 +19,6 @@ from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.log.records import (
     EpisodeRecord,
     TaskSpec,
-    VlmRecord,
     VlmSpec,
     step_record,
     write_decision,
@@ -62,8 +61,7 @@ def agent_pass(path: str | Path, out: str | Path, *, task: str | None, vlm: str 
             embedder=emb.name, agent_pass="true", agent_pass_of=path.name)
         writer = LogWriter(out, meta, overwrite=force)
         t_now = [0]
-        cached = CachedVlm(backend, mode="record",
-                           sink=lambda r: writer.record(t_now[0], VlmRecord.from_json(r)))
+        cached = CachedVlm(backend, mode="record", sink=lambda r: writer.record(t_now[0], r))
         agent = Agent(config, cached, emb, model=model)
         agent.reset(Task(category), seed=log.seeds.episode_seed or 0)
         steps, path_length = 0, 0.0

@@ -15,7 +15,7 @@ from doraemon_replay.config import Config, apply_overrides
 from doraemon_replay.errors import CheckFailed, InputError
 from doraemon_replay.log.bundles import step_bundles
 from doraemon_replay.log.reader import EpisodeLog, Message, observation_from
-from doraemon_replay.log.records import EmbeddingRecord, MemoryRecord, StepRecord
+from doraemon_replay.log.records import EmbeddingRecord, MemoryRecord, StepRecord, VlmRecord
 from doraemon_replay.log.schema import CALIBRATION, DEPTH, EMBEDDING, MEMORY, RGB, VLM
 from doraemon_replay.types import Observation, Task
 from doraemon_replay.vlm.cache import CachedVlm, ResponseCache
@@ -78,7 +78,7 @@ class WhatIfVlm:
     name = "what-if"
     source: Source = "cache"
 
-    def __init__(self, records: Iterable[dict[str, Any]], answerer: VlmBackend | None = None
+    def __init__(self, records: Iterable[VlmRecord], answerer: VlmBackend | None = None
                  ) -> None:
         self.answerer = answerer
         self.load(records)
@@ -86,18 +86,18 @@ class WhatIfVlm:
         self._seen: dict[str, int] = defaultdict(int)
         self.misses: list[dict[str, Any]] = []
 
-    def load(self, records: Iterable[dict[str, Any]]) -> None:
+    def load(self, records: Iterable[VlmRecord]) -> None:
         """Answer from these records (replacing any loaded before)."""
-        self.records: list[dict[str, Any]] = []
-        self.by_key: dict[str, dict[str, Any]] = {}
-        self.by_step: dict[tuple[Any, str], list[dict[str, Any]]] = defaultdict(list)
+        self.records: list[VlmRecord] = []
+        self.by_key: dict[str, VlmRecord] = {}
+        self.by_step: dict[tuple[Any, str], list[VlmRecord]] = defaultdict(list)
         for r in records:
             self.add(r)
 
-    def add(self, record: dict[str, Any]) -> None:
+    def add(self, record: VlmRecord) -> None:
         self.records.append(record)
-        self.by_key[record["key"]] = record
-        self.by_step[(record.get("step"), record["role"])].append(record)
+        self.by_key[record.key] = record
+        self.by_step[(record.step, record.role)].append(record)
 
     def new_episode(self) -> None:
         self._used.clear()
@@ -116,12 +116,12 @@ class WhatIfVlm:
             hit = same[n] if n < len(same) else (same[-1] if same else None)
             self.misses.append({"step": request.step, "role": request.role, "key": key,
                                 "prompt": request.prompt, "answered": hit is not None,
-                                "logged_prompt": hit["prompt"] if hit is not None else None,
+                                "logged_prompt": hit.prompt if hit is not None else None,
                                 "answered_by": self.answerer.name if self.answerer else "log"})
             if self.answerer is not None:
                 answer = self.answerer.generate(dataclasses.replace(request, cache_key=key))
                 return dataclasses.replace(answer, key=key)
-        text = str(hit["answer"]) if hit is not None else ""
+        text = hit.answer if hit is not None else ""
         return VlmResponse(text=text, source="cache", model=request.model, key=key)
 
 
@@ -132,7 +132,7 @@ class Rebuilt:
     seed: int
     model: str
     embedder: LoggedEmbedder | None
-    vlm_records: list[dict[str, Any]]
+    vlm_records: list[VlmRecord]
     labels: dict[int, str] | None = None  # the detector's classes (sim logs: from the house)
     rebuilds: dict[Any, Any] = dataclasses.field(default_factory=dict)  # step -> logged tree
 
@@ -166,7 +166,7 @@ def _setup(log: EpisodeLog, overrides: Iterable[str]) -> Rebuilt:
     return Rebuilt(config, task, seed, model, emb, [], labels, {})
 
 
-def _taker(rb: Rebuilt, vlm: Callable[[dict[str, Any]], None] | None = None
+def _taker(rb: Rebuilt, vlm: Callable[[VlmRecord], None] | None = None
            ) -> Callable[[Message], None]:
     """What takes one ``/doraemon/vlm``, ``/doraemon/embedding`` or ``/doraemon/memory``
     record into ``rb`` (and hands each VLM record to ``vlm`` too)."""
@@ -175,10 +175,10 @@ def _taker(rb: Rebuilt, vlm: Callable[[dict[str, Any]], None] | None = None
     def take(m: Message) -> None:
         rec = m.record
         if m.topic == VLM:
-            data = m.data  # the replay cache holds an answer as its JSON (vlm/cache.py)
-            rb.vlm_records.append(data)
+            answer = rec if isinstance(rec, VlmRecord) else VlmRecord.from_json(m.data)
+            rb.vlm_records.append(answer)
             if vlm is not None:
-                vlm(data)
+                vlm(answer)
         elif isinstance(rec, MemoryRecord):
             if rec.kind == "rebuild" and rec.tree is not None:
                 rb.rebuilds[rec.step] = rec.tree.to_json()
@@ -228,7 +228,7 @@ class StreamedReplay:
         self.log = log
         self.rb = _setup(log, overrides)
         self.complete = False
-        self.served: dict[str, dict[str, Any]] = {}
+        self.served: dict[str, VlmRecord] = {}
         self.trees: dict[Any, Any] = {}  # step -> the logged tree it was compared with
         self.cache = _StreamedCache(self)
         self.standin = WhatIfVlm(())
@@ -237,7 +237,7 @@ class StreamedReplay:
             self.rb.embedder.before_miss = self.finish
             self.rb.embedder.served = {}
 
-    def _vlm(self, record: dict[str, Any]) -> None:
+    def _vlm(self, record: VlmRecord) -> None:
         self.cache.add(record)
         self.standin.add(record)
 
@@ -313,7 +313,7 @@ class _StreamedCache(ResponseCache):
         super().__init__()
         self._stream = stream
 
-    def get(self, key: str) -> dict[str, Any] | None:
+    def get(self, key: str) -> VlmRecord | None:
         hit = super().get(key)
         if hit is None and self._stream.finish():
             hit = super().get(key)

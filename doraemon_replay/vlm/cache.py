@@ -1,7 +1,8 @@
 """The response cache: the heart of deterministic replay.
 
-Every answered request becomes one plain record (the ``/doraemon/vlm`` record
-of a log: step, role, model, key, prompt, answer, tokens, latency, source).
+Every answered request becomes one typed :class:`~doraemon_replay.vlm.record.VlmRecord`
+(the ``/doraemon/vlm`` record of a log: step, role, model, key, prompt, answer, tokens,
+latency, source), built once, here (:meth:`CachedVlm._emit`).
 The cache *is* that stream of records: :class:`CachedVlm` hands each record
 to a sink as soon as it is answered, so a crash loses nothing answered, and
 a cache is rebuilt from the records of one or many logs.
@@ -20,34 +21,36 @@ from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal, cast, get_args
+
+import msgspec
 
 from doraemon_replay.config import VlmConfig
 from doraemon_replay.errors import CheckFailed, InputError, ServiceError, UsageError
 from doraemon_replay.files.inputs import open_input
 from doraemon_replay.vlm.keys import base_payload, key_from_payload
-from doraemon_replay.vlm.types import VlmBackend, VlmRequest, VlmResponse
+from doraemon_replay.vlm.record import Injected, TokenCounts, VlmRecord, worded
+from doraemon_replay.vlm.types import Source, VlmBackend, VlmRequest, VlmResponse
 
 CacheMode = Literal["record", "replay", "fallback", "off"]
 CACHE_MODES: tuple[str, ...] = ("record", "replay", "fallback", "off")
 CACHE_FILE_FORMAT = "doraemon-vlm-cache"
 CACHE_FILE_VERSION = 1
-
-Record = dict[str, Any]
+SOURCES: tuple[str, ...] = get_args(Source)
 
 
 class CacheMiss(CheckFailed):
     """Replay asked for an answer the cache does not hold (exit 1: the code asks something new)."""
 
-    def __init__(self, request: VlmRequest, key: str, nearest: Record | None) -> None:
+    def __init__(self, request: VlmRequest, key: str, nearest: VlmRecord | None) -> None:
         where = f"step {request.step}" if request.step is not None else "outside a step"
         msg = f"VLM cache miss at {where}, role {request.role}, key {key[:16]}"
         if nearest is None:
             msg += ": the cache holds no answer for this role"
         else:
             diff = list(difflib.unified_diff(
-                str(nearest["prompt"]).splitlines(), request.prompt.splitlines(),
-                fromfile=f"cached (step {nearest.get('step')})", tofile="requested",
+                nearest.prompt.splitlines(), request.prompt.splitlines(),
+                fromfile=f"cached (step {nearest.step})", tofile="requested",
                 lineterm="", n=1))
             shown = [line for line in diff[2:] if line.startswith(("-", "+", "@"))][:8]
             msg += ("; nearest cached prompt differs: " + " | ".join(shown) if shown
@@ -105,8 +108,8 @@ class Budget:
 class ResponseCache:
     """Records by key, in the order they were added."""
 
-    def __init__(self, records: Iterable[Record] = ()) -> None:
-        self._by_key: dict[str, Record] = {}
+    def __init__(self, records: Iterable[VlmRecord] = ()) -> None:
+        self._by_key: dict[str, VlmRecord] = {}
         self._order: list[str] = []
         for r in records:
             self.add(r)
@@ -114,33 +117,34 @@ class ResponseCache:
     def __len__(self) -> int:
         return len(self._order)
 
-    def add(self, record: Record) -> None:
-        key = str(record["key"])
+    def add(self, record: VlmRecord) -> None:
+        key = record.key
         if key not in self._by_key:
             self._order.append(key)
         self._by_key[key] = record
 
-    def get(self, key: str) -> Record | None:
+    def get(self, key: str) -> VlmRecord | None:
         return self._by_key.get(key)
 
-    def records(self) -> list[Record]:
+    def records(self) -> list[VlmRecord]:
         return [self._by_key[k] for k in self._order]
 
-    def nearest(self, request: VlmRequest) -> Record | None:
+    def nearest(self, request: VlmRequest) -> VlmRecord | None:
         """The cached record of the same role whose prompt is most similar."""
-        same = [r for r in self.records() if r.get("role") == request.role]
+        same = [r for r in self.records() if r.role == request.role]
         if not same:
             return None
         return max(same, key=lambda r: (difflib.SequenceMatcher(
-            None, str(r["prompt"]), request.prompt, autojunk=False).ratio(), -same.index(r)))
+            None, r.prompt, request.prompt, autojunk=False).ratio(), -same.index(r)))
 
     def save(self, path: Path) -> None:
-        """Write a cache file (JSON lines: a header, then one record per line)."""
+        """Write a cache file (JSON lines: a header, then one record per line, its JSON as a
+        log holds it with the keys sorted)."""
         with Path(path).open("w", encoding="utf-8") as fh:
             fh.write(json.dumps({"format": CACHE_FILE_FORMAT, "version": CACHE_FILE_VERSION})
                      + "\n")
             for r in self.records():
-                fh.write(json.dumps(r, sort_keys=True, ensure_ascii=False) + "\n")
+                fh.write(json.dumps(r.to_json(), sort_keys=True, ensure_ascii=False) + "\n")
 
     @classmethod
     def load(cls, path: Path) -> ResponseCache:
@@ -155,10 +159,13 @@ class ResponseCache:
         if int(header.get("version", 0)) > CACHE_FILE_VERSION:
             raise InputError(f"{path}: cache file version {header['version']} is newer than "
                              f"this toolkit reads ({CACHE_FILE_VERSION}); upgrade doraemon-replay")
-        try:
-            return cls(json.loads(line) for line in lines[1:] if line.strip())
-        except (json.JSONDecodeError, KeyError) as exc:
+        try:  # each line checked as a log's /doraemon/vlm record is
+            return cls(VlmRecord.from_json(json.loads(line)) for line in lines[1:]
+                       if line.strip())
+        except (json.JSONDecodeError, RecursionError) as exc:
             raise InputError(f"{path}: damaged cache record ({exc})") from None
+        except msgspec.ValidationError as exc:
+            raise InputError(f"{path}: damaged cache record ({worded(exc)})") from None
 
 
 class CachedVlm:
@@ -170,7 +177,7 @@ class CachedVlm:
     """
 
     def __init__(self, backend: VlmBackend | None, cache: ResponseCache | None = None, *,
-                 mode: CacheMode = "record", sink: Callable[[Record], None] | None = None,
+                 mode: CacheMode = "record", sink: Callable[[VlmRecord], None] | None = None,
                  budget: Budget | None = None) -> None:
         if mode not in CACHE_MODES:
             raise UsageError(f"unknown VLM cache mode {mode!r}; choose one of {CACHE_MODES}")
@@ -198,16 +205,18 @@ class CachedVlm:
         if self.mode in ("replay", "fallback"):
             hit = self.cache.get(key)
             if hit is not None:
-                response = VlmResponse(text=str(hit["answer"]), source="cache",
-                                       model=str(hit["model"]),
-                                       input_tokens=int(hit["tokens"]["input"]),
-                                       output_tokens=int(hit["tokens"]["output"]), key=key,
-                                       injected=tuple(hit.get("injected") or ()))
+                response = VlmResponse(text=hit.answer, source="cache", model=hit.model,
+                                       input_tokens=hit.tokens.input,
+                                       output_tokens=hit.tokens.output, key=key,
+                                       injected=tuple({"kind": e.kind, "detail": e.detail}
+                                                      for e in hit.injected))
                 # Who answered, not how this run fetched it: a re-recording from the cache
                 # writes the record it read (older refreshed logs said "cache": their origin).
-                self._emit(request, response, ordinal, payload["images"],
-                           cached_source=str(hit.get("origin") or hit["source"]),
-                           cached_latency=hit.get("latency_ms"))
+                # (an origin that names no source this version knows, which no toolkit
+                # writes, counts as the record's source)
+                origin = hit.origin if hit.origin in SOURCES else hit.source
+                self._emit(request, response, key, ordinal, payload["images"],
+                           cached_source=cast("Source", origin), cached_latency=hit.latency_ms)
                 return response
             if self.mode == "replay":
                 raise CacheMiss(request, key, self.cache.nearest(request))
@@ -222,27 +231,28 @@ class CachedVlm:
                                output_tokens=response.output_tokens,
                                latency_ms=response.latency_ms if response.source == "live" else None,
                                key=key, injected=response.injected)
-        record = self._emit(request, response, ordinal, payload["images"])
+        record = self._emit(request, response, key, ordinal, payload["images"])
         self.cache.add(record)
         return response
 
-    def _emit(self, request: VlmRequest, response: VlmResponse, ordinal: int,
-              image_hashes: list[str], *, cached_source: str | None = None,
-              cached_latency: float | None = None) -> Record:
-        record: Record = {
-            "step": request.step, "role": request.role, "model": response.model,
-            "key": response.key, "ordinal": ordinal, "prompt": request.prompt,
-            "images": list(image_hashes),
-            "generation": {"temperature": request.generation.temperature,
-                           "top_p": request.generation.top_p,
-                           "max_output_tokens": request.generation.max_output_tokens},
-            "answer": response.text,
-            "tokens": {"input": response.input_tokens, "output": response.output_tokens},
-            "latency_ms": cached_latency if cached_source else response.latency_ms,
-            "source": cached_source or response.source,
-            "origin": cached_source or response.source,
-            "injected": [dict(e) for e in response.injected],
-        }
+    def _emit(self, request: VlmRequest, response: VlmResponse, key: str, ordinal: int,
+              image_hashes: list[str], *, cached_source: Source | None = None,
+              cached_latency: float | None = None) -> VlmRecord:
+        """The one place a VLM record is built: what was asked, and how it was answered."""
+        source = cached_source or response.source
+        record = VlmRecord(
+            step=request.step, role=request.role, model=response.model, key=key,
+            ordinal=ordinal, prompt=request.prompt, images=list(image_hashes),
+            generation={"temperature": request.generation.temperature,
+                        "top_p": request.generation.top_p,
+                        "max_output_tokens": request.generation.max_output_tokens},
+            answer=response.text,
+            tokens=TokenCounts(input=response.input_tokens, output=response.output_tokens),
+            latency_ms=cached_latency if cached_source else response.latency_ms,
+            source=source,
+            origin=source,
+            injected=[Injected(kind=e["kind"], detail=e.get("detail", ""))
+                      for e in response.injected])
         if self.sink is not None:
             self.sink(record)
         return record
