@@ -11,10 +11,12 @@ the log in the layers: the agent uses it) builds, holds and answers from
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, ClassVar, Literal, Self
+from typing import Annotated, Any, ClassVar, Self
 
 import msgspec
 from msgspec import Meta, Struct
+
+from doraemon_replay.vlm.types import Role, Source
 
 JSON = dict[str, Any]
 
@@ -24,7 +26,6 @@ MAX_NUMBER = 1e15  # scores, tokens, latencies: finite and below this
 
 StepNo = Annotated[int, Meta(ge=0, le=MAX_STEP)]
 Tokens = Annotated[int, Meta(ge=0, le=10**12)]
-Role = Literal["decompose", "exec", "stop", "caption"]
 
 
 # -- finiteness of the free-form parts ---------------------------------------------------------
@@ -189,7 +190,7 @@ class VlmRecord(Record):
     key: str
     prompt: str
     answer: str
-    source: Literal["live", "cache", "standin", "oracle"]
+    source: Source
     tokens: TokenCounts
     step: StepNo | None = None
     ordinal: Annotated[int, Meta(ge=0, le=MAX_STEP)] = 0
