@@ -8,17 +8,21 @@ response cache's sink the moment they are answered.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 from doraemon_replay.config import Config
 from doraemon_replay.log.interrupted import free_name
 from doraemon_replay.log.records import (
+    AblationSpec,
+    CameraSpec,
     EpisodeRecord,
     Metadata,
     PoseRecord,
+    SeedsSpec,
     StepRecord,
+    TaskSpec,
     TimingRecord,
     VlmRecord,
+    VlmSpec,
     step_record,
     write_decision,
 )
@@ -38,11 +42,9 @@ def episode_metadata(*, config: Config, house: CompiledHouse, episode: Episode, 
             if vlm_backend.startswith("standin") else "live VLM")
     return Metadata.of(
         source="sim", config=config, house=house.spec.to_dict(), episode=episode.to_dict(),
-        task=episode.task.to_dict(),
-        seeds={"house_seed": episode.house_seed, "episode_index": episode.index,
-               "episode_seed": episode.seed},
-        vlm={"backend": vlm_backend, "model": vlm_model, "note": note}, embedder=embedder,
-        camera=intrinsics.to_dict(), ablation=config.to_dict()["ablation"])
+        task=TaskSpec.of(episode.task), seeds=SeedsSpec.of(episode),
+        vlm=VlmSpec(backend=vlm_backend, model=vlm_model, note=note), embedder=embedder,
+        camera=CameraSpec.of(intrinsics), ablation=AblationSpec.of(config))
 
 
 def cfg_suffix(config: Config | None) -> str:
@@ -120,9 +122,9 @@ class McapRecorder(EpisodeObserver):
         self._intrinsics: CameraIntrinsics | None = None
         self.subgoal: int | None = None  # GOAT: the subgoal index each step record holds
 
-    def vlm_sink(self, record: dict[str, Any]) -> None:
+    def vlm_sink(self, record: VlmRecord) -> None:
         if self.writer is not None:
-            self.writer.record(self._t_ns, VlmRecord.from_json(record))
+            self.writer.record(self._t_ns, record)
 
     def log_path(self, episode: Episode) -> Path:
         return self.out_dir / log_name(episode, self.config)

@@ -18,7 +18,8 @@ from doraemon_replay.files.outputs import check_output
 from doraemon_replay.log.reader import EpisodeLog
 from doraemon_replay.log.records import (
     EpisodeRecord,
-    VlmRecord,
+    TaskSpec,
+    VlmSpec,
     step_record,
     write_decision,
 )
@@ -54,14 +55,13 @@ def agent_pass(path: str | Path, out: str | Path, *, task: str | None, vlm: str 
         emb = make_embedder(embedder)
         meta = log.meta.with_(
             config=config.to_dict(), config_hash=config.hash(),
-            task={"category": category, "instruction": None},
-            vlm={"backend": label, "model": model,
-                 "note": STANDIN_NOTE if vlm == "standin" else "live VLM"},
+            task=TaskSpec.of(category),
+            vlm=VlmSpec(backend=label, model=model,
+                        note=STANDIN_NOTE if vlm == "standin" else "live VLM"),
             embedder=emb.name, agent_pass="true", agent_pass_of=path.name)
         writer = LogWriter(out, meta, overwrite=force)
         t_now = [0]
-        cached = CachedVlm(backend, mode="record",
-                           sink=lambda r: writer.record(t_now[0], VlmRecord.from_json(r)))
+        cached = CachedVlm(backend, mode="record", sink=lambda r: writer.record(t_now[0], r))
         agent = Agent(config, cached, emb, model=model)
         agent.reset(Task(category), seed=log.seeds.episode_seed or 0)
         steps, path_length = 0, 0.0
