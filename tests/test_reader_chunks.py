@@ -138,7 +138,7 @@ def test_a_record_decodes_from_a_view_as_from_bytes(raw: bytes) -> None:
         expected = BadRecord
     for data in (raw, memoryview(raw), memoryview(b"xx" + raw)[2:]):
         if expected is BadRecord:
-            with pytest.raises(BadRecord, match="not JSON|not a finite number"):
+            with pytest.raises(BadRecord, match=r"not JSON|not a finite number"):
                 rd.json_record(Path("x.mcap"), "/t", data, 0)
         else:
             assert rd.json_record(Path("x.mcap"), "/t", data, 0) == expected
