@@ -163,8 +163,7 @@ def judge(legs: Mapping[int, Leg], context: Record, config: Config) -> list[Verd
     logged = meta.logged_config()
     listed_least = logged.success.min_visible_pixels if logged is not None else None
     least = config.success.min_visible_pixels
-    first = (meta.episode or {}).get("start")  # the metadata's episode: ObjectNav's or GOAT's
-    start = (float(first["x"]), float(first["y"])) if isinstance(first, Mapping) else None
+    start = _xy(meta.start_pose())
     out: list[Verdict] = []
     for k, goal in enumerate(goals):
         leg = legs.get(k, Leg())

@@ -962,6 +962,15 @@ class Metadata(Struct, kw_only=True):
         return CameraIntrinsics(int(c["width"]), int(c["height"]), float(c["fx"]),
                                 float(c["fy"]), float(c["cx"]), float(c["cy"]))
 
+    def start_pose(self) -> Pose | None:
+        """Where the episode (ObjectNav's, or a GOAT episode's first subgoal) started; None
+        for a log that names no start (a robot's) or an edited one that names it wrongly."""
+        start = (self.episode or {}).get("start")
+        try:
+            return Pose.from_dict(start) if isinstance(start, dict) else None
+        except (KeyError, TypeError, ValueError):
+            return None
+
     def goal_ids(self) -> list[int]:
         return [int(g) for g in (self.episode or {}).get("goal_ids", [])]
 
