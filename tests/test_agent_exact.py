@@ -25,6 +25,7 @@ from doraemon_replay.vlm.cache import CachedVlm
 from doraemon_replay.vlm.keys import request_key
 from doraemon_replay.vlm.knowledge import KnowledgeGraph, Relation, graph_from_answer
 from doraemon_replay.vlm.parsing import parse_action, parse_json_object
+from doraemon_replay.vlm.record import TokenCounts, VlmRecord
 from doraemon_replay.vlm.types import VlmRequest, VlmResponse
 
 
@@ -251,7 +252,8 @@ def _decision(**fields):
     base = dict(step=3, t_ns=5, pose={"x": 0.5, "y": -0.0, "z": 0.0, "yaw": 1e-300},
                 action=Action.move(0.5, -0.25), chosen=2,
                 candidates=[{"id": 2, "endpoint_px": (3, 4), "r": 0.1}],
-                vlm=[{"key": "k1", "prompt": "p"}],
+                vlm=[VlmRecord(role="exec", model="m", key="k1", prompt="p", answer="a",
+                               source="standin", tokens=TokenCounts(input=1, output=1))],
                 memory_added={"id": 0, "embedding": [0.25], "keywords": ("tv",)},
                 query={"text": "find a tv", "embedding": [0.5]}, rebuild={"nodes": []})
     base.update(fields)
